@@ -1,0 +1,71 @@
+r"""Box-constrained quadratic program of control-limited DDP (Tassa, Mansard & Todorov 2014).
+
+Solves
+
+.. math::
+    \min_{\delta u}\ \tfrac12 \delta u^T H \delta u + g^T \delta u
+    \quad \text{s.t.} \quad lo \le \delta u \le hi
+
+by projected Newton with an Armijo line search along the projection arc, for a fixed
+number of iterations (so it runs inside ``lax.scan`` and ``vmap``). The free set at the
+solution gives the feedback gains of the clamped problem: rows of clamped controls are 0.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+_STEPS = 0.5 ** jnp.arange(12)  # line-search ladder along the projection arc
+
+
+class BoxQPSolution(NamedTuple):
+    """Attributes:
+        x: ``(m,)`` minimizer.
+        free: ``(m,)`` bool, controls not clamped at a bound.
+    """
+
+    x: jnp.ndarray
+    free: jnp.ndarray
+
+
+def masked_inverse_apply(H, free, rhs):
+    """Solve ``H_ff z_f = rhs_f`` on the free set (zeros on clamped rows).
+
+    Args:
+        H: ``(m, m)``; free: ``(m,)`` bool; rhs: ``(m,)`` or ``(m, k)``.
+    """
+    f = free.astype(H.dtype)
+    Hm = H * jnp.outer(f, f) + jnp.diag(1.0 - f)
+    r = rhs * (f if rhs.ndim == 1 else f[:, None])
+    z = jnp.linalg.solve(Hm, r)
+    return z * (f if rhs.ndim == 1 else f[:, None])
+
+
+def box_qp(H, g, lo, hi, x0, iterations: int = 12) -> BoxQPSolution:
+    """Projected-Newton solution of the box QP (``H`` must be positive definite).
+
+    Args:
+        H: ``(m, m)``; g: ``(m,)``; lo, hi: ``(m,)`` bounds (may be infinite);
+        x0: ``(m,)`` warm start (clamped into the box first).
+    """
+    def f(x):
+        return 0.5 * x @ H @ x + g @ x
+
+    def clamped_set(x, grad):
+        return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
+
+    def body(_, x):
+        grad = g + H @ x
+        free = ~clamped_set(x, grad)
+        dx = -masked_inverse_apply(H, free, grad)
+        cands = jnp.clip(x[None, :] + _STEPS[:, None] * dx[None, :], lo, hi)
+        fc = jax.vmap(f)(cands)
+        decrease = fc - f(x) <= 1e-8 * jnp.sum(grad[None, :] * (cands - x[None, :]), axis=1)
+        first = jnp.argmax(decrease)
+        return jnp.where(jnp.any(decrease), cands[first], x)
+
+    x = jax.lax.fori_loop(0, iterations, body, jnp.clip(x0, lo, hi))
+    free = ~clamped_set(x, g + H @ x)
+    return BoxQPSolution(x, free)

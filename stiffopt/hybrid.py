@@ -1,0 +1,402 @@
+r"""Hybrid optimal control problems with time-based switching (paper eqs. 5-11).
+
+A movement is a known sequence of phases :math:`j = 0, \dots, K`. Phase ``j`` runs the
+continuous dynamics :math:`\dot x = f_j(x, u)` (eq. 7) for a duration
+:math:`\tau_j = T_{j+1} - T_j`, discretized into ``num_steps`` :math:`N_j` equal steps of
+length :math:`\Delta t_j = \tau_j / N_j` (eq. 14). Between phase ``j-1`` and ``j`` a reset
+map :math:`x(T_j^+) = \Delta^j(x(T_j^-))` (eq. 8) jumps the state, and a via-point cost
+:math:`\psi^j(x(T_j^-))` is charged on the pre-jump state. The composite cost is eq. 9,
+
+.. math::
+    J = \phi(x(T_f)) + \sum_{j=1}^K \psi^j(x(T_j^-))
+        + \sum_j \sum_{k=0}^{N_j-1} h_j(x_k, u_k)\, \Delta t_j + c(\tau),
+
+where :math:`c(\tau)` is an optional cost on the phase durations (e.g. :math:`w_T T_1` of
+eq. 44). The running cost is integrated with the left rectangle rule, as in eq. 16.
+
+Conventions:
+    * Arrays are float64. ``xs[j]`` has shape ``(N_j + 1, n)``: ``xs[j][0]`` is the
+      post-reset state at the start of phase ``j`` and ``xs[j][-1]`` the pre-reset state
+      :math:`x(T_{j+1}^-)`. ``us[j]`` has shape ``(N_j, m)``; control ``us[j][k]`` is held
+      constant (zero-order hold) over step ``k``.
+    * Every user callable takes ``(x, u, params)`` or ``(x, params)``; ``params`` is any
+      pytree of arrays (weights, targets, model parameters). Numbers that change between
+      solves belong in ``params``, ``x0``, the durations or the bounds: these are passed
+      to compiled code as arguments, so changing them never recompiles. The callables and
+      the step counts are static: two problems that share them share compiled code.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Callable, NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+Array = Any
+
+INTEGRATORS = ("euler", "rk4")
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One continuous phase of a hybrid movement (eq. 7).
+
+    Attributes:
+        dynamics: ``f(x, u, params) -> (n,)`` continuous-time dynamics of this phase.
+        running_cost: ``h(x, u, params) -> ()`` integrand of the running cost.
+        num_steps: number of discretization steps :math:`N_j \\ge 1` (static).
+        duration: nominal duration :math:`\\tau_j` in seconds (a number; not static).
+        name: label used in tables and plots.
+    """
+
+    dynamics: Callable
+    running_cost: Callable
+    num_steps: int
+    duration: float = field(default=1.0, compare=False)
+    name: str = field(default="", compare=False)
+
+
+@dataclass(frozen=True)
+class Transition:
+    """The switch between two consecutive phases (eqs. 8 and 9).
+
+    Attributes:
+        reset: ``Delta(x, params) -> (n,)`` discrete state jump; ``None`` is the identity.
+        via_cost: ``psi(x, params) -> ()`` via-point cost on the pre-jump state;
+            ``None`` is zero.
+    """
+
+    reset: Optional[Callable] = None
+    via_cost: Optional[Callable] = None
+
+
+class ProblemData(NamedTuple):
+    """The numbers of a problem, passed to compiled code as traced arguments.
+
+    Attributes:
+        x0: ``(n,)`` initial state (before ``initial_state`` is applied).
+        durations: ``(K+1,)`` phase durations :math:`\\tau_j`.
+        params: user pytree handed to every callable.
+        u_min: ``(m,)`` lower control bounds (``-inf`` for none).
+        u_max: ``(m,)`` upper control bounds (``+inf`` for none).
+    """
+
+    x0: Array
+    durations: Array
+    params: Any
+    u_min: Array
+    u_max: Array
+
+
+def _is_finite_number(v) -> bool:
+    try:
+        return bool(np.isfinite(float(v)))
+    except (TypeError, ValueError):
+        return False
+
+
+@dataclass(frozen=True)
+class HybridProblem:
+    """A hybrid optimal control problem with a known phase sequence (eqs. 7-9).
+
+    Only the callables, ``num_steps``, sizes and ``integrator`` take part in equality and
+    hashing, so compiled solvers are reused by any problem that differs in numbers only.
+
+    Attributes:
+        phases: the ``K+1`` phases.
+        transitions: the ``K`` transitions; ``transitions[j]`` sits between ``phases[j]``
+            and ``phases[j+1]``.
+        terminal_cost: ``phi(x, params) -> ()`` on :math:`x(T_f)`.
+        state_dim: ``n``.
+        control_dim: ``m``.
+        x0: ``(n,)`` initial state.
+        params: pytree handed to every callable.
+        u_min, u_max: ``(m,)`` control bounds or ``None`` (unbounded).
+        integrator: ``"euler"`` (eq. 14, the paper's) or ``"rk4"``.
+        duration_cost: optional ``c(durations, params) -> ()``, durations ``(K+1,)``.
+        initial_state: optional ``x0_fn(x0, params) -> (n,)``, for initial states that
+            depend on optimized parameters (e.g. a servo resting at a constant command).
+    """
+
+    phases: Sequence[Phase]
+    transitions: Sequence[Transition]
+    terminal_cost: Callable
+    state_dim: int
+    control_dim: int
+    x0: Array = field(default=None, compare=False)
+    params: Any = field(default=None, compare=False)
+    u_min: Optional[Array] = field(default=None, compare=False)
+    u_max: Optional[Array] = field(default=None, compare=False)
+    integrator: str = "euler"
+    duration_cost: Optional[Callable] = None
+    initial_state: Optional[Callable] = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "phases", tuple(self.phases))
+        object.__setattr__(self, "transitions", tuple(self.transitions))
+        self._validate()
+
+    # ------------------------------------------------------------------ validation
+    def _validate(self):
+        def bad(arg, expected, received):
+            raise ValueError(f"{arg}: expected {expected}, received {received!r}")
+
+        for name in ("state_dim", "control_dim"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                bad(name, "a positive integer", v)
+        if len(self.phases) < 1:
+            bad("phases", "at least one Phase", self.phases)
+        for j, ph in enumerate(self.phases):
+            if not isinstance(ph, Phase):
+                bad(f"phases[{j}]", "a stiffopt.Phase", type(ph).__name__)
+            if not callable(ph.dynamics):
+                bad(f"phases[{j}].dynamics", "a callable f(x, u, params)", ph.dynamics)
+            if not callable(ph.running_cost):
+                bad(f"phases[{j}].running_cost", "a callable h(x, u, params)", ph.running_cost)
+            if not isinstance(ph.num_steps, (int, np.integer)) or isinstance(ph.num_steps, bool) \
+                    or ph.num_steps < 1:
+                bad(f"phases[{j}].num_steps", "an integer >= 1", ph.num_steps)
+            if not _is_finite_number(ph.duration) or float(ph.duration) <= 0:
+                bad(f"phases[{j}].duration", "a finite duration > 0 s", ph.duration)
+        K = len(self.phases) - 1
+        if len(self.transitions) != K:
+            bad("transitions", f"{K} Transition(s) for {K + 1} phase(s)",
+                f"{len(self.transitions)} transition(s)")
+        for j, tr in enumerate(self.transitions):
+            if not isinstance(tr, Transition):
+                bad(f"transitions[{j}]", "a stiffopt.Transition", type(tr).__name__)
+            for nm in ("reset", "via_cost"):
+                fn = getattr(tr, nm)
+                if fn is not None and not callable(fn):
+                    bad(f"transitions[{j}].{nm}", "a callable or None", fn)
+        if not callable(self.terminal_cost):
+            bad("terminal_cost", "a callable phi(x, params)", self.terminal_cost)
+        if self.integrator not in INTEGRATORS:
+            bad("integrator", f"one of {INTEGRATORS}", self.integrator)
+        for nm in ("duration_cost", "initial_state"):
+            fn = getattr(self, nm)
+            if fn is not None and not callable(fn):
+                bad(nm, "a callable or None", fn)
+        if self.x0 is None:
+            bad("x0", f"an array of shape ({self.state_dim},)", None)
+        x0 = np.asarray(self.x0, dtype=float) if _all_numeric(self.x0) else None
+        if x0 is None or x0.shape != (self.state_dim,):
+            bad("x0", f"an array of shape ({self.state_dim},)",
+                getattr(np.asarray(self.x0), "shape", self.x0))
+        if not np.all(np.isfinite(x0)):
+            bad("x0", "finite values", x0.tolist())
+        lo, hi = self.bounds()
+        if np.any(lo > hi):
+            bad("u_min/u_max", "u_min <= u_max elementwise",
+                f"u_min={lo.tolist()}, u_max={hi.tolist()}")
+        self._check_shapes()
+
+    def _check_shapes(self):
+        n, m = self.state_dim, self.control_dim
+        x = jax.ShapeDtypeStruct((n,), jnp.float64)
+        u = jax.ShapeDtypeStruct((m,), jnp.float64)
+        p = self.params
+
+        def shape_of(fn, *args, what):
+            try:
+                return jax.eval_shape(fn, *args)
+            except Exception as exc:  # noqa: BLE001 - re-raised with context
+                raise ValueError(f"{what}: calling it with x of shape ({n},), u of shape "
+                                 f"({m},) and params failed: {type(exc).__name__}: {exc}") from exc
+
+        for j, ph in enumerate(self.phases):
+            s = shape_of(ph.dynamics, x, u, p, what=f"phases[{j}].dynamics")
+            if getattr(s, "shape", None) != (n,):
+                raise ValueError(f"phases[{j}].dynamics: expected output of shape ({n},), "
+                                 f"received {getattr(s, 'shape', s)}")
+            s = shape_of(ph.running_cost, x, u, p, what=f"phases[{j}].running_cost")
+            if getattr(s, "shape", None) != ():
+                raise ValueError(f"phases[{j}].running_cost: expected a scalar, received shape "
+                                 f"{getattr(s, 'shape', s)}")
+        for j, tr in enumerate(self.transitions):
+            if tr.reset is not None:
+                s = shape_of(tr.reset, x, p, what=f"transitions[{j}].reset")
+                if getattr(s, "shape", None) != (n,):
+                    raise ValueError(f"transitions[{j}].reset: expected output of shape ({n},), "
+                                     f"received {getattr(s, 'shape', s)}")
+            if tr.via_cost is not None:
+                s = shape_of(tr.via_cost, x, p, what=f"transitions[{j}].via_cost")
+                if getattr(s, "shape", None) != ():
+                    raise ValueError(f"transitions[{j}].via_cost: expected a scalar, received "
+                                     f"shape {getattr(s, 'shape', s)}")
+        s = shape_of(self.terminal_cost, x, p, what="terminal_cost")
+        if getattr(s, "shape", None) != ():
+            raise ValueError(f"terminal_cost: expected a scalar, received shape "
+                             f"{getattr(s, 'shape', s)}")
+
+    # ------------------------------------------------------------------ accessors
+    @property
+    def num_phases(self) -> int:
+        return len(self.phases)
+
+    @property
+    def num_steps(self) -> tuple:
+        return tuple(int(ph.num_steps) for ph in self.phases)
+
+    @property
+    def durations(self) -> np.ndarray:
+        """``(K+1,)`` nominal phase durations."""
+        return np.array([float(ph.duration) for ph in self.phases])
+
+    def bounds(self):
+        m = self.control_dim
+
+        def one(v, fill, name):
+            if v is None:
+                return np.full(m, fill)
+            a = np.asarray(v, dtype=float)
+            if a.shape == ():
+                a = np.full(m, float(a))
+            if a.shape != (m,):
+                raise ValueError(f"{name}: expected shape ({m},), received {a.shape}")
+            if np.any(np.isnan(a)):
+                raise ValueError(f"{name}: expected numbers, received NaN in {a.tolist()}")
+            return a
+
+        return one(self.u_min, -np.inf, "u_min"), one(self.u_max, np.inf, "u_max")
+
+    def data(self, durations=None, params=None, x0=None) -> ProblemData:
+        """The problem's numbers as a :class:`ProblemData` (optionally overridden)."""
+        lo, hi = self.bounds()
+        d = self.durations if durations is None else np.asarray(durations, dtype=float)
+        if d.shape != (self.num_phases,):
+            raise ValueError(f"durations: expected shape ({self.num_phases},), received {d.shape}")
+        if not np.all(np.isfinite(d)) or np.any(d <= 0):
+            raise ValueError(f"durations: expected finite values > 0, received {d.tolist()}")
+        return ProblemData(
+            x0=jnp.asarray(self.x0 if x0 is None else x0, dtype=jnp.float64),
+            durations=jnp.asarray(d), params=self.params if params is None else params,
+            u_min=jnp.asarray(lo), u_max=jnp.asarray(hi))
+
+    def replace(self, **changes) -> "HybridProblem":
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _all_numeric(v) -> bool:
+    try:
+        np.asarray(v, dtype=float)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+# ---------------------------------------------------------------------- discretization
+def discrete_step(f: Callable, integrator: str) -> Callable:
+    """Discrete dynamics ``F(x, u, dt, params)`` of ``f`` (eq. 14 for Euler)."""
+    if integrator == "euler":
+        def F(x, u, dt, p):
+            return x + dt * f(x, u, p)
+    else:
+        def F(x, u, dt, p):
+            k1 = f(x, u, p)
+            k2 = f(x + 0.5 * dt * k1, u, p)
+            k3 = f(x + 0.5 * dt * k2, u, p)
+            k4 = f(x + dt * k3, u, p)
+            return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return F
+
+
+def time_steps(problem: HybridProblem, durations: Array) -> Array:
+    """``(K+1,)`` step lengths :math:`\\Delta t_j = \\tau_j / N_j`."""
+    return durations / jnp.asarray(problem.num_steps, dtype=jnp.float64)
+
+
+def initial_state(problem: HybridProblem, data: ProblemData) -> Array:
+    if problem.initial_state is None:
+        return data.x0
+    return problem.initial_state(data.x0, data.params)
+
+
+def apply_reset(tr: Transition, x: Array, params) -> Array:
+    return x if tr.reset is None else tr.reset(x, params)
+
+
+def rollout(problem: HybridProblem, data: ProblemData, us: Sequence[Array]) -> tuple:
+    """Open-loop rollout of the hybrid dynamics (eqs. 7-8, discretized).
+
+    Args:
+        us: per phase ``(N_j, m)`` controls.
+
+    Returns:
+        tuple of per-phase ``(N_j + 1, n)`` states.
+    """
+    dts = time_steps(problem, data.durations)
+    x = initial_state(problem, data)
+    xs = []
+    for j, ph in enumerate(problem.phases):
+        if j > 0:
+            x = apply_reset(problem.transitions[j - 1], x, data.params)
+        F = discrete_step(ph.dynamics, problem.integrator)
+
+        def body(xk, uk, F=F, dt=dts[j]):
+            xn = F(xk, uk, dt, data.params)
+            return xn, xn
+
+        x_end, traj = jax.lax.scan(body, x, us[j])
+        xs.append(jnp.concatenate([x[None], traj], axis=0))
+        x = x_end
+    return tuple(xs)
+
+
+class CostBreakdown(NamedTuple):
+    """Terms of the composite cost (eq. 9).
+
+    Attributes:
+        total: ``()`` the whole cost J.
+        terminal: ``()`` :math:`\\phi(x(T_f))`.
+        via: ``(K,)`` via-point costs :math:`\\psi^j(x(T_j^-))`.
+        running: ``(K+1,)`` running cost integrated over each phase.
+        duration: ``()`` the duration cost :math:`c(\\tau)` (0 if none).
+    """
+
+    total: Array
+    terminal: Array
+    via: Array
+    running: Array
+    duration: Array
+
+
+def trajectory_cost(problem: HybridProblem, data: ProblemData, xs, us) -> CostBreakdown:
+    """The composite cost (eq. 9) of a discretized hybrid trajectory."""
+    dts = time_steps(problem, data.durations)
+    p = data.params
+    running = jnp.stack([
+        jnp.sum(jax.vmap(ph.running_cost, in_axes=(0, 0, None))(xs[j][:-1], us[j], p)) * dts[j]
+        for j, ph in enumerate(problem.phases)])
+    via = jnp.stack([jnp.asarray(0.0) if tr.via_cost is None else tr.via_cost(xs[j][-1], p)
+                     for j, tr in enumerate(problem.transitions)]) \
+        if problem.transitions else jnp.zeros((0,))
+    terminal = problem.terminal_cost(xs[-1][-1], p)
+    dur = jnp.asarray(0.0) if problem.duration_cost is None \
+        else problem.duration_cost(data.durations, p)
+    total = terminal + jnp.sum(via) + jnp.sum(running) + dur
+    return CostBreakdown(total, terminal, via, running, dur)
+
+
+def total_cost(problem: HybridProblem, data: ProblemData, us) -> Array:
+    """J of the open-loop rollout of ``us`` (a differentiable function of data and us)."""
+    return trajectory_cost(problem, data, rollout(problem, data, us), us).total
+
+
+def switching_times(durations) -> np.ndarray:
+    """Switching instants and final time from phase durations (eqs. 31-32): ``(K+1,)``
+    array ``[T_1, ..., T_K, T_f]`` with ``T_0 = 0``."""
+    return np.cumsum(np.asarray(durations, dtype=float))
+
+
+def time_grids(problem: HybridProblem, durations) -> tuple:
+    """Per-phase ``(N_j + 1,)`` time grids starting at :math:`T_j`."""
+    durations = np.asarray(durations, dtype=float)
+    starts = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
+    return tuple(s + np.linspace(0.0, d, n + 1)
+                 for s, d, n in zip(starts, durations, problem.num_steps))

@@ -1,0 +1,389 @@
+r"""iLQR for time-based switching dynamics with state jumps (paper Sect. 3.1, eqs. 12-27).
+
+One iteration, around the nominal :math:`(\bar x, \bar u)`:
+
+1. :func:`linearize`: :math:`A_k, B_k` of the discrete step (eq. 14, by ``jax.jacfwd``)
+   and :math:`\Gamma_{k_j}` of each reset (eq. 15).
+2. :func:`quadratize`: the local quadratic model of the composite cost (eq. 16).
+3. :func:`backward_pass`: the Riccati recursion (eqs. 20-24) with the jump update
+   (eqs. 25-26) at each switch. The minimization over :math:`\delta u_k` is the
+   box-constrained QP of control-limited DDP (Tassa et al. 2014), so that the new controls
+   respect :math:`u_{min} \le u \le u_{max}`; feedback gains of clamped controls are 0.
+   :math:`H = Q_{uu}` is regularized as :math:`H + \mu I` with Tassa et al.'s (2012)
+   adaptive schedule.
+4. :func:`forward_pass`: the closed-loop rollout
+   :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
+   backtracking line search on the true cost, accepted when the actual reduction is at
+   least ``c1`` times the expected one.
+
+Convergence: relative cost change below ``tol`` after an accepted step, or an expected
+reduction below ``tol * |J|``. The output is Algorithm 1's feedback law
+:math:`u(x, t) = u_{opt}(t) + L_{opt}(t)(x(t) - x_{opt}(t))`, with gains recomputed at the
+final trajectory.
+"""
+from __future__ import annotations
+
+import enum
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .boxqp import box_qp, masked_inverse_apply
+from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
+                     time_steps, trajectory_cost)
+
+
+class Status(enum.IntEnum):
+    """Outcome of a solve; ``MESSAGES[status]`` is the readable explanation."""
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    LINE_SEARCH_FAILED = 2
+    NON_FINITE = 3
+    INTERRUPTED = 4
+
+
+RUNNING = -1
+
+MESSAGES = {
+    Status.CONVERGED: "converged: relative cost change or expected reduction below tolerance",
+    Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
+    Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
+                                "regularization; the result is the best iterate found"),
+    Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
+                        "cost); fix the initial guess or the model"),
+    Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
+}
+
+
+class ILQROptions(NamedTuple):
+    """Numbers of the iLQR iteration (passed traced: changing them never recompiles).
+
+    Attributes:
+        max_iter: maximum number of iterations.
+        tol: relative tolerance on the cost change and on the expected reduction.
+        mu_init: initial regularization of :math:`Q_{uu}`.
+        mu_min: below this the regularization is set to 0.
+        mu_max: above this the solve stops with ``LINE_SEARCH_FAILED``.
+        mu_factor: Tassa's :math:`\\Delta_0` (growth factor of the regularization).
+        c1: sufficient-decrease ratio of actual to expected reduction.
+        min_alpha: smallest line-search step (steps are 1, 1/2, 1/4, ... down to it).
+    """
+
+    max_iter: int = 200
+    tol: float = 1e-8
+    mu_init: float = 0.0
+    mu_min: float = 1e-6
+    mu_max: float = 1e10
+    mu_factor: float = 1.6
+    c1: float = 1e-4
+    min_alpha: float = 1e-4
+
+
+_ALPHAS = 0.5 ** jnp.arange(16)
+
+
+class Derivatives(NamedTuple):
+    """Local models along the nominal trajectory; per-phase tuples.
+
+    Attributes:
+        A: ``(N_j, n, n)``; B: ``(N_j, n, m)`` (eq. 14).
+        lx: ``(N_j, n)``; lu: ``(N_j, m)``; lxx: ``(N_j, n, n)``; luu: ``(N_j, m, m)``;
+            lux: ``(N_j, m, n)`` derivatives of the step cost :math:`h\\,\\Delta t_j`.
+        Gamma: ``(K, n, n)`` reset Jacobians (eq. 15).
+        psi_x: ``(K, n)``; psi_xx: ``(K, n, n)`` via-point cost derivatives.
+        phi_x: ``(n,)``; phi_xx: ``(n, n)`` terminal cost derivatives.
+    """
+
+    A: tuple
+    B: tuple
+    lx: tuple
+    lu: tuple
+    lxx: tuple
+    luu: tuple
+    lux: tuple
+    Gamma: tuple
+    psi_x: tuple
+    psi_xx: tuple
+    phi_x: jnp.ndarray
+    phi_xx: jnp.ndarray
+
+
+class ILQRState(NamedTuple):
+    """Iteration state (all arrays; per-phase tuples for trajectories).
+
+    Attributes:
+        xs: per phase ``(N_j+1, n)``; us: per phase ``(N_j, m)``; l: per phase ``(N_j, m)``
+        feedforward of the last backward pass; L: per phase ``(N_j, m, n)`` gains;
+        cost: ``()``; mu, delta: regularization and its factor; iteration: ``()`` int;
+        status: ``()`` int (``RUNNING`` = -1 while iterating); expected: expected reduction
+        of the last step; alpha: last accepted step; dcost: last cost reduction.
+    """
+
+    xs: tuple
+    us: tuple
+    l: tuple
+    L: tuple
+    cost: jnp.ndarray
+    mu: jnp.ndarray
+    delta: jnp.ndarray
+    iteration: jnp.ndarray
+    status: jnp.ndarray
+    expected: jnp.ndarray
+    alpha: jnp.ndarray
+    dcost: jnp.ndarray
+
+
+# ------------------------------------------------------------------------ local models
+def linearize(problem: HybridProblem, data: ProblemData, xs, us):
+    """``(A, B, Gamma)``: step Jacobians per phase (eq. 14) and reset Jacobians (eq. 15)."""
+    dts = time_steps(problem, data.durations)
+    p = data.params
+    A, B = [], []
+    for j, ph in enumerate(problem.phases):
+        F = discrete_step(ph.dynamics, problem.integrator)
+        jac = jax.vmap(jax.jacfwd(F, argnums=(0, 1)), in_axes=(0, 0, None, None))
+        a, b = jac(xs[j][:-1], us[j], dts[j], p)
+        A.append(a)
+        B.append(b)
+    Gamma = tuple(jnp.eye(problem.state_dim) if tr.reset is None
+                  else jax.jacfwd(tr.reset)(xs[j][-1], p)
+                  for j, tr in enumerate(problem.transitions))
+    return tuple(A), tuple(B), Gamma
+
+
+def quadratize(problem: HybridProblem, data: ProblemData, xs, us):
+    """Derivatives of the composite cost (eq. 16), as the cost fields of Derivatives."""
+    n = problem.state_dim
+    dts = time_steps(problem, data.durations)
+    p = data.params
+    lx, lu, lxx, luu, lux = [], [], [], [], []
+    for j, ph in enumerate(problem.phases):
+        def step_cost(z, dt=dts[j], h=ph.running_cost):
+            return h(z[:n], z[n:], p) * dt
+
+        z = jnp.concatenate([xs[j][:-1], us[j]], axis=1)
+        g = jax.vmap(jax.grad(step_cost))(z)
+        H = jax.vmap(jax.hessian(step_cost))(z)
+        lx.append(g[:, :n])
+        lu.append(g[:, n:])
+        lxx.append(H[:, :n, :n])
+        luu.append(H[:, n:, n:])
+        lux.append(H[:, n:, :n])
+    zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
+    psi_x, psi_xx = [], []
+    for j, tr in enumerate(problem.transitions):
+        psi = tr.via_cost or zero
+        psi_x.append(jax.grad(psi)(xs[j][-1], p))
+        psi_xx.append(jax.hessian(psi)(xs[j][-1], p))
+    phi_x = jax.grad(problem.terminal_cost)(xs[-1][-1], p)
+    phi_xx = jax.hessian(problem.terminal_cost)(xs[-1][-1], p)
+    return (tuple(lx), tuple(lu), tuple(lxx), tuple(luu), tuple(lux), tuple(psi_x),
+            tuple(psi_xx), phi_x, phi_xx)
+
+
+def derivatives(problem: HybridProblem, data: ProblemData, xs, us) -> Derivatives:
+    A, B, Gamma = linearize(problem, data, xs, us)
+    lx, lu, lxx, luu, lux, psi_x, psi_xx, phi_x, phi_xx = quadratize(problem, data, xs, us)
+    return Derivatives(A, B, lx, lu, lxx, luu, lux, Gamma, psi_x, psi_xx, phi_x, phi_xx)
+
+
+# ------------------------------------------------------------------------ backward pass
+def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us, l_prev, mu):
+    """Riccati recursion with jumps (eqs. 20-26) and the box-QP control step.
+
+    Returns:
+        ``(l, L, dV1, dV2, failed)``: per-phase feedforward ``(N_j, m)`` and gains
+        ``(N_j, m, n)``, the linear and quadratic terms of the expected cost change
+        :math:`\\Delta J(\\alpha) = \\alpha\\, dV_1 + \\alpha^2 dV_2`, and whether some
+        :math:`Q_{uu} + \\mu I` was not positive definite.
+    """
+    m = problem.control_dim
+    eye = jnp.eye(m)
+
+    def step(carry, inp):
+        Vx, Vxx, dV1, dV2, failed = carry
+        A, B, lx, lu, lxx, luu, lux, u, lp = inp
+        Qx = lx + A.T @ Vx
+        Qu = lu + B.T @ Vx
+        Qxx = lxx + A.T @ Vxx @ A
+        Quu = luu + B.T @ Vxx @ B
+        Qux = lux + B.T @ Vxx @ A
+        H = 0.5 * (Quu + Quu.T) + mu * eye
+        chol = jnp.linalg.cholesky(H)
+        bad = ~jnp.all(jnp.isfinite(chol))
+        H = jnp.where(bad, eye, H)
+        sol = box_qp(H, Qu, data.u_min - u, data.u_max - u, lp)
+        k = sol.x
+        K = -masked_inverse_apply(H, sol.free, Qux)
+        Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k          # eq. 21
+        Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K       # eq. 20
+        Vxx = 0.5 * (Vxx + Vxx.T)
+        return (Vx, Vxx, dV1 + k @ Qu, dV2 + 0.5 * k @ Quu @ k, failed | bad), (k, K)
+
+    carry = (d.phi_x, d.phi_xx, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(False))
+    ls, Ls = [None] * problem.num_phases, [None] * problem.num_phases
+    for j in reversed(range(problem.num_phases)):
+        inp = (d.A[j], d.B[j], d.lx[j], d.lu[j], d.lxx[j], d.luu[j], d.lux[j], us[j], l_prev[j])
+        carry, (ls[j], Ls[j]) = jax.lax.scan(step, carry, inp, reverse=True)
+        if j > 0:  # jump update at the switch k_j (eqs. 25-26)
+            Vx, Vxx, dV1, dV2, failed = carry
+            G = d.Gamma[j - 1]
+            Vx = d.psi_x[j - 1] + G.T @ Vx
+            Vxx = d.psi_xx[j - 1] + G.T @ Vxx @ G
+            carry = (Vx, 0.5 * (Vxx + Vxx.T), dV1, dV2, failed)
+    _, _, dV1, dV2, failed = carry
+    return tuple(ls), tuple(Ls), dV1, dV2, failed
+
+
+# ------------------------------------------------------------------------ forward pass
+def forward_pass(problem: HybridProblem, data: ProblemData, xs, us, l, L, alpha):
+    """Closed-loop rollout with step ``alpha``; returns ``(xs_new, us_new, cost)``.
+
+    A non-finite rollout returns cost ``inf`` (and is then rejected by the line search).
+    """
+    dts = time_steps(problem, data.durations)
+    p = data.params
+    x = initial_state(problem, data)
+    xs_new, us_new = [], []
+    for j, ph in enumerate(problem.phases):
+        if j > 0:
+            x = apply_reset(problem.transitions[j - 1], x, p)
+        F = discrete_step(ph.dynamics, problem.integrator)
+
+        def body(xk, inp, F=F, dt=dts[j]):
+            xb, ub, lk, Lk = inp
+            uk = jnp.clip(ub + alpha * lk + Lk @ (xk - xb), data.u_min, data.u_max)
+            xn = F(xk, uk, dt, p)
+            return xn, (xn, uk)
+
+        x_end, (traj, uj) = jax.lax.scan(body, x, (xs[j][:-1], us[j], l[j], L[j]))
+        xs_new.append(jnp.concatenate([x[None], traj], axis=0))
+        us_new.append(uj)
+        x = x_end
+    xs_new, us_new = tuple(xs_new), tuple(us_new)
+    cost = trajectory_cost(problem, data, xs_new, us_new).total
+    finite = jnp.isfinite(cost) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in xs_new]))
+    return xs_new, us_new, jnp.where(finite, cost, jnp.inf)
+
+
+# ------------------------------------------------------------------------ iteration
+def _zeros_like_policy(problem, us):
+    n = problem.state_dim
+    l = tuple(jnp.zeros_like(u) for u in us)
+    L = tuple(jnp.zeros(u.shape + (n,)) for u in us)
+    return l, L
+
+
+def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROptions) -> ILQRState:
+    """Initial state: rollout of ``us`` (clipped to the bounds)."""
+    us = tuple(jnp.clip(u, data.u_min, data.u_max) for u in us)
+    l, L = _zeros_like_policy(problem, us)
+    xs, us, cost = forward_pass(problem, data, tuple(jnp.zeros((u.shape[0] + 1,
+                                problem.state_dim)) for u in us), us, l, L, 0.0)
+    status = jnp.where(jnp.isfinite(cost), RUNNING, int(Status.NON_FINITE))
+    f = jnp.asarray
+    return ILQRState(xs, us, l, L, cost, f(options.mu_init, dtype=jnp.float64),
+                     f(1.0), f(0), f(status), f(0.0), f(0.0), f(0.0))
+
+
+def _regularized_backward(problem, data, d, state, options):
+    """Backward pass, increasing mu until every H is positive definite (or mu > mu_max)."""
+
+    def run(mu):
+        return backward_pass(problem, data, d, state.us, state.l, mu)
+
+    def cond(c):
+        return c[0][4] & (c[1] <= options.mu_max)
+
+    def body(c):
+        _, mu, delta = c
+        delta = jnp.maximum(options.mu_factor, delta * options.mu_factor)
+        mu = jnp.maximum(options.mu_min, mu * delta)
+        return run(mu), mu, delta
+
+    out = run(state.mu)
+    return jax.lax.while_loop(cond, body, (out, state.mu, state.delta))
+
+
+def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
+              options: ILQROptions) -> ILQRState:
+    """One iLQR iteration (Algorithm 1, lines 5): local models, backward pass, line search."""
+    d = derivatives(problem, data, state.xs, state.us)
+    (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(problem, data, d, state, options)
+    expected_full = -(dV1 + dV2)
+    scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
+    small_expected = (~failed) & (expected_full <= options.tol * scale)
+
+    def ls_cond(c):
+        i, accepted = c[0], c[1]
+        return (~accepted) & (i < _ALPHAS.shape[0]) & (_ALPHAS[jnp.minimum(i, 15)] >= options.min_alpha)
+
+    def ls_body(c):
+        i, _, xs, us, cost, alpha, expd = c
+        a = _ALPHAS[i]
+        xn, un, cn = forward_pass(problem, data, state.xs, state.us, l, L, a)
+        expected = -(a * dV1 + a * a * dV2)
+        ok = jnp.isfinite(cn) & (state.cost - cn > options.c1 * jnp.maximum(expected, 0.0)) \
+            & (cn < state.cost)
+        return (i + 1, ok, xn, un, cn, a, expected)
+
+    init = (jnp.asarray(0), jnp.asarray(False), state.xs, state.us, state.cost,
+            jnp.asarray(0.0), jnp.asarray(0.0))
+    run_ls = (~failed) & (~small_expected)
+    _, accepted, xs, us, cost, alpha, expected = jax.lax.cond(
+        run_ls, lambda c: jax.lax.while_loop(ls_cond, ls_body, c), lambda c: c, init)
+    accepted = accepted & run_ls
+
+    # Tassa et al. (2012) regularization schedule.
+    dec = jnp.minimum(1.0 / options.mu_factor, delta / options.mu_factor)
+    mu_dec = jnp.where(mu * dec > options.mu_min, mu * dec, 0.0)
+    inc = jnp.maximum(options.mu_factor, delta * options.mu_factor)
+    mu_inc = jnp.maximum(options.mu_min, mu * inc)
+    new_mu = jnp.where(accepted | small_expected, mu_dec, mu_inc)
+    new_delta = jnp.where(accepted | small_expected, dec, inc)
+
+    dcost = jnp.where(accepted, state.cost - cost, 0.0)
+    it = state.iteration + 1
+    converged = small_expected | (accepted & (dcost <= options.tol * scale))
+    status = jnp.where(converged, int(Status.CONVERGED),
+             jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
+             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))
+    keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
+        lambda a, b: jnp.where(accepted, a, b), new, old)
+    return ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
+                     jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
+                     jnp.asarray(status), jnp.where(run_ls, expected, expected_full),
+                     jnp.where(accepted, alpha, 0.0), dcost)
+
+
+def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
+                   options: ILQROptions):
+    """Gains :math:`L_{opt}` and feedforward at the current trajectory (Algorithm 1 output)."""
+    d = derivatives(problem, data, state.xs, state.us)
+    (l, L, _, _, _), _, _ = _regularized_backward(problem, data, d, state._replace(
+        mu=jnp.maximum(state.mu, 0.0)), options)
+    return l, L
+
+
+def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
+              options: ILQROptions) -> ILQRState:
+    """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final."""
+    state = state._replace(status=jnp.where(state.status == int(Status.CONVERGED), RUNNING,
+                                            state.status),
+                           iteration=jnp.asarray(0))
+    return jax.lax.while_loop(lambda s: s.status == RUNNING,
+                              lambda s: ilqr_step(problem, data, s, options), state)
+
+
+jit_init = jax.jit(ilqr_init, static_argnums=0)
+jit_step = jax.jit(ilqr_step, static_argnums=0)
+jit_gains = jax.jit(feedback_gains, static_argnums=0)
+jit_loop = jax.jit(ilqr_loop, static_argnums=0)
+
+
+@partial(jax.jit, static_argnums=0)
+def jit_cost_breakdown(problem, data, xs, us):
+    return trajectory_cost(problem, data, xs, us)

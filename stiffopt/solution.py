@@ -1,0 +1,102 @@
+"""The result of a solve: trajectories, the feedback law, costs, status and history.
+
+:class:`Solution` holds NumPy arrays only (no tracers), so it can be saved, loaded
+(:mod:`stiffopt.io`), printed and replayed. Its :meth:`Solution.policy` is Algorithm 1's
+output, :math:`u(x, t) = u_{opt}(t) + L_{opt}(t)(x - x_{opt}(t))`, on the time grid of the
+solve (zero-order hold, phase by phase).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from .ilqr import MESSAGES, Status
+
+
+@dataclass
+class Solution:
+    """Optimal trajectory and feedback law of a hybrid problem.
+
+    Attributes:
+        x: per phase ``(N_j+1, n)`` states; ``x[j][0]`` is post-reset, ``x[j][-1]`` pre-reset.
+        u: per phase ``(N_j, m)`` optimal (feedforward) controls :math:`u_{opt}`.
+        gains: per phase ``(N_j, m, n)`` feedback gains :math:`L_{opt}`.
+        t: per phase ``(N_j+1,)`` time grids.
+        durations: ``(K+1,)`` phase durations.
+        cost: total cost J (eq. 9).
+        cost_terms: ``{"terminal", "via" (K,), "running" (K+1,), "duration"}``.
+        status: a :class:`~stiffopt.Status`.
+        message: readable explanation of the status.
+        iterations: total iLQR iterations.
+        history: one dict per (outer or inner) iteration.
+        beta: ``(K+1,)`` temporal scaling factors (eq. 29) relative to the nominal
+            durations, or ``None`` for a fixed-time solve.
+        params: the parameters used (optimized static parameters included).
+        info: free-form extras (solver settings, timing).
+    """
+
+    x: tuple
+    u: tuple
+    gains: tuple
+    t: tuple
+    durations: np.ndarray
+    cost: float
+    cost_terms: dict
+    status: Status
+    message: str
+    iterations: int
+    history: list = field(default_factory=list)
+    beta: Optional[np.ndarray] = None
+    params: Any = None
+    info: dict = field(default_factory=dict)
+
+    @property
+    def switching_times(self) -> np.ndarray:
+        """``(K,)`` switching instants :math:`T_1..T_K` (eq. 31)."""
+        return np.cumsum(self.durations)[:-1]
+
+    @property
+    def final_time(self) -> float:
+        """:math:`T_f` (eq. 32)."""
+        return float(np.sum(self.durations))
+
+    @property
+    def converged(self) -> bool:
+        return self.status == Status.CONVERGED
+
+    def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:
+        """Feedback law of phase ``phase`` at time ``t_in_phase`` since the phase began.
+
+        Past the planned end of the phase the last gain and control are held.
+        """
+        tj = self.t[phase] - self.t[phase][0]
+        N = self.u[phase].shape[0]
+        k = int(np.clip(np.searchsorted(tj, t_in_phase, side="right") - 1, 0, N - 1))
+        return self.u[phase][k] + self.gains[phase][k] @ (np.asarray(x) - self.x[phase][k])
+
+    def concatenated(self):
+        """``(t, x, u)`` stacked over phases: t ``(sum N_j + K + 1,)``, x likewise,
+        u ``(sum N_j,)`` rows (controls on the left end of each step)."""
+        return (np.concatenate(self.t), np.concatenate(self.x), np.concatenate(self.u))
+
+    def __str__(self) -> str:
+        lines = [f"stiffopt.Solution: {self.status.name} ({self.message})",
+                 f"  cost J = {self.cost:.6g}  (terminal {self.cost_terms['terminal']:.4g}, "
+                 f"via {np.round(self.cost_terms['via'], 4).tolist()}, running "
+                 f"{np.round(self.cost_terms['running'], 4).tolist()}, duration "
+                 f"{self.cost_terms['duration']:.4g})",
+                 f"  durations {np.round(self.durations, 4).tolist()} s, switching times "
+                 f"{np.round(self.switching_times, 4).tolist()} s, final time "
+                 f"{self.final_time:.4f} s",
+                 f"  iterations {self.iterations}"]
+        if self.beta is not None:
+            lines.append(f"  beta {np.round(self.beta, 4).tolist()}")
+        return "\n".join(lines)
+
+    __repr__ = __str__
+
+
+def status_message(status: int) -> str:
+    return MESSAGES[Status(int(status))]

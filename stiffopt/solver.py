@@ -1,0 +1,181 @@
+"""Fixed-time solve of a hybrid problem: iLQR with jumps (Algorithm 1, lines 4-6).
+
+:func:`solve` is the Python driver around the compiled :func:`stiffopt.ilqr.ilqr_step`: it
+validates the initial guess, prints an iteration table when ``verbose``, stops cleanly on
+Ctrl-C with the best iterate so far, and returns a :class:`~stiffopt.Solution` whose
+feedback gains are recomputed at the final trajectory.
+"""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from .hybrid import HybridProblem, ProblemData, time_grids
+from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, jit_cost_breakdown,
+                   jit_gains, jit_init, jit_step)
+from .solution import Solution
+
+
+def initial_controls(problem: HybridProblem, u_init=None) -> tuple:
+    """Per-phase ``(N_j, m)`` controls from ``u_init``.
+
+    ``u_init`` may be ``None`` (zeros, clipped into the bounds), an ``(m,)`` constant, an
+    ``(sum N_j, m)`` array, or a sequence of per-phase ``(N_j, m)`` arrays.
+    """
+    m, Ns = problem.control_dim, problem.num_steps
+    lo, hi = problem.bounds()
+    if u_init is None:
+        u0 = np.clip(np.zeros(m), lo, hi)
+        return tuple(jnp.tile(u0, (N, 1)) for N in Ns)
+    if isinstance(u_init, (list, tuple)) and len(u_init) == len(Ns) and all(
+            np.ndim(a) == 2 for a in u_init):
+        out = []
+        for j, (a, N) in enumerate(zip(u_init, Ns)):
+            a = np.asarray(a, dtype=float)
+            if a.shape != (N, m):
+                raise ValueError(f"u_init[{j}]: expected shape ({N}, {m}), received {a.shape}")
+            out.append(a)
+    else:
+        a = np.asarray(u_init, dtype=float)
+        if a.shape == (m,):
+            out = [np.tile(a, (N, 1)) for N in Ns]
+        elif a.shape == (sum(Ns), m):
+            out = np.split(a, np.cumsum(Ns)[:-1])
+        else:
+            raise ValueError(f"u_init: expected shape ({m},), ({sum(Ns)}, {m}) or one "
+                             f"(N_j, {m}) array per phase, received {a.shape}")
+    for j, a in enumerate(out):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"u_init: expected finite values, received non-finite in phase {j}")
+    return tuple(jnp.asarray(a) for a in out)
+
+
+def check_options(options: Optional[ILQROptions]) -> ILQROptions:
+    options = ILQROptions() if options is None else options
+    if not isinstance(options, ILQROptions):
+        raise ValueError(f"options: expected stiffopt.ILQROptions, received "
+                         f"{type(options).__name__}")
+    if int(options.max_iter) < 1:
+        raise ValueError(f"options.max_iter: expected an integer >= 1, received {options.max_iter}")
+    for nm in ("tol", "mu_min", "mu_max", "mu_factor", "c1", "min_alpha"):
+        v = float(getattr(options, nm))
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"options.{nm}: expected a finite number > 0, received {v}")
+    if float(options.mu_factor) <= 1:
+        raise ValueError(f"options.mu_factor: expected > 1, received {options.mu_factor}")
+    if not np.isfinite(options.mu_init) or options.mu_init < 0:
+        raise ValueError(f"options.mu_init: expected a finite number >= 0, received "
+                         f"{options.mu_init}")
+    return options
+
+
+def traced_options(options: ILQROptions) -> ILQROptions:
+    """Options as arrays, so that changing them never recompiles."""
+    return ILQROptions(*(jnp.asarray(v) for v in options))
+
+
+def freeze_nonfinite(xs):
+    """States after a blow-up are held at the last finite state (never return NaN)."""
+    out = []
+    last = None
+    for a in xs:
+        a = np.array(a, dtype=float)
+        for k in range(a.shape[0]):
+            if np.all(np.isfinite(a[k])):
+                last = a[k]
+            else:
+                a[k] = last if last is not None else 0.0
+        out.append(a)
+    return tuple(out)
+
+
+def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, options,
+                  status: Status, history: list, beta=None, info=None,
+                  iterations: Optional[int] = None) -> Solution:
+    """Build a :class:`Solution` (gains recomputed at the final trajectory)."""
+    if status == Status.NON_FINITE:
+        l, L = state.l, state.L
+        breakdown = None
+    else:
+        l, L = jit_gains(problem, data, state, traced_options(options))
+        breakdown = jit_cost_breakdown(problem, data, state.xs, state.us)
+    durations = np.asarray(data.durations, dtype=float)
+    if breakdown is None:
+        terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
+                 "running": [float("inf")] * problem.num_phases, "duration": float("inf")}
+        cost = float("inf")
+    else:
+        terms = {"terminal": float(breakdown.terminal),
+                 "via": np.asarray(breakdown.via, dtype=float).tolist(),
+                 "running": np.asarray(breakdown.running, dtype=float).tolist(),
+                 "duration": float(breakdown.duration)}
+        cost = float(breakdown.total)
+    gains = tuple(np.nan_to_num(np.asarray(a), nan=0.0, posinf=0.0, neginf=0.0) for a in L)
+    return Solution(
+        x=freeze_nonfinite(state.xs), u=tuple(np.asarray(a) for a in state.us), gains=gains,
+        t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
+        status=status, message=MESSAGES[status],
+        iterations=int(state.iteration) if iterations is None else iterations,
+        history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
+
+
+def _to_numpy(p):
+    import jax
+    return jax.tree_util.tree_map(lambda a: np.asarray(a), p)
+
+
+HEADER = f"{'iter':>5} {'cost':>14} {'expected':>11} {'reduction':>11} {'mu':>9} {'alpha':>8}"
+
+
+def _row(s: ILQRState) -> str:
+    return (f"{int(s.iteration):5d} {float(s.cost):14.8g} {float(s.expected):11.3e} "
+            f"{float(s.dcost):11.3e} {float(s.mu):9.2e} {float(s.alpha):8.4f}")
+
+
+def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions] = None,
+          durations=None, params=None, verbose: bool = False) -> Solution:
+    """Optimize the controls of a hybrid problem for fixed phase durations (eqs. 12-27).
+
+    Args:
+        problem: the :class:`~stiffopt.HybridProblem`.
+        u_init: initial control guess (see :func:`initial_controls`).
+        options: :class:`~stiffopt.ILQROptions`.
+        durations: ``(K+1,)`` phase durations overriding the nominal ones.
+        params: parameters overriding ``problem.params``.
+        verbose: print an iteration table.
+
+    Returns:
+        :class:`~stiffopt.Solution` with the feedback law ``u_opt + L_opt (x - x_opt)``.
+    """
+    options = check_options(options)
+    data = problem.data(durations=durations, params=params)
+    us0 = initial_controls(problem, u_init)
+    opts = traced_options(options)
+    t0 = time.perf_counter()
+    state = jit_init(problem, data, us0, opts)
+    history = [{"iteration": 0, "cost": float(state.cost)}]
+    if verbose:
+        print(HEADER)
+        print(_row(state))
+    status = Status(int(state.status)) if int(state.status) != RUNNING else None
+    try:
+        while status is None:
+            state = jit_step(problem, data, state, opts)
+            history.append({"iteration": int(state.iteration), "cost": float(state.cost),
+                            "expected": float(state.expected), "mu": float(state.mu),
+                            "alpha": float(state.alpha)})
+            if verbose:
+                print(_row(state))
+            if int(state.status) != RUNNING:
+                status = Status(int(state.status))
+    except KeyboardInterrupt:
+        status = Status.INTERRUPTED
+    info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
+            "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
+    sol = make_solution(problem, data, state, options, status, history, info=info)
+    if verbose:
+        print(sol)
+    return sol

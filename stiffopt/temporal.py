@@ -1,0 +1,391 @@
+r"""Temporal optimization of switching instants and final time (eqs. 28-32, Algorithm 1).
+
+Each phase gets a scaling factor :math:`\beta_j`, :math:`\Delta t'_j = \Delta t_j/\beta_j`
+(eq. 29), so that its duration is :math:`\tau_j = \tau_j^{nom}/\beta_j` and the switching
+instants and final time follow by eqs. 31-32. Algorithm 1 alternates an iLQR solve of the
+controls at fixed :math:`\beta` (run to convergence, warm-started from the previous
+controls, which keep their step index while the grid stretches) with an update of
+:math:`\beta`.
+
+Gradient: :math:`\nabla_\beta J` is computed exactly by autodiff of the discretized rollout
+cost with respect to the durations, **holding the control sequence fixed** (open loop).
+Why: at a converged inner solution :math:`U^*(\tau)`, :math:`\partial J/\partial U = 0`
+(or satisfies the KKT conditions of the control box), so by the envelope theorem
+:math:`dJ^*/d\tau = \partial J(U^*, \tau)/\partial\tau`: the open-loop partial derivative
+*is* the exact gradient of the optimal cost :math:`J^*(\tau)`. Holding the feedback policy
+fixed instead gives the same value at convergence but costs an extra closed-loop
+differentiation. The same argument gives exact gradients for optimized static parameters
+(e.g. the constant pre-tension command of Sect. 4.4).
+
+Outer updates (``method``):
+    * ``"gradient"`` -- the paper's eq. 30, :math:`\beta \leftarrow \beta - \eta\nabla_\beta J`,
+      with :math:`\beta` kept in the box implied by the duration bounds (so it stays > 0).
+    * ``"quasi-newton"`` (default, beyond the paper) -- BFGS in :math:`s = \log\tau` with a
+      trust region on the step; a step is kept only if the re-optimized cost decreases.
+      Working in :math:`\log\tau` keeps durations positive and makes the problem
+      scale-free.
+
+Everything is a pure JAX function (``lax.while_loop``), so a whole spatio-temporal solve
+can be ``vmap``-ed over a batch of problem data (:func:`solve_spatiotemporal_batch`).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from typing import NamedTuple, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .hybrid import HybridProblem, ProblemData, total_cost
+from .ilqr import ILQROptions, ILQRState, RUNNING, Status, ilqr_init, ilqr_loop
+from .solver import (check_options, initial_controls, make_solution, traced_options)
+
+METHODS = ("quasi-newton", "gradient")
+
+
+@dataclass(frozen=True)
+class TemporalOptions:
+    """Settings of the outer (temporal) loop of Algorithm 1.
+
+    Attributes:
+        method: ``"quasi-newton"`` or ``"gradient"`` (the paper's eq. 30).
+        free: which phase durations are optimized (``None``: all).
+        duration_bounds: ``(lo, hi)``, each a number or ``(K+1,)``; default
+            ``(nominal/4, 4*nominal)``.
+        free_params: names of scalar entries of a dict ``params`` optimized with the
+            durations (e.g. ``("u2",)`` for fixed stiffness).
+        param_bounds: ``{name: (lo, hi)}`` for ``free_params``.
+        max_outer: maximum outer iterations.
+        tol: stop when the outer step (in log-duration / parameter units) is below it.
+        learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
+        trust_radius: initial and maximum step of ``"quasi-newton"``.
+    """
+
+    method: str = "quasi-newton"
+    free: Optional[Sequence[bool]] = None
+    duration_bounds: Optional[tuple] = None
+    free_params: Sequence[str] = ()
+    param_bounds: dict = field(default_factory=dict)
+    max_outer: int = 40
+    tol: float = 1e-5
+    learning_rate: float = 0.01
+    trust_radius: float = 0.1
+
+
+class _Layout(NamedTuple):
+    """Static description of the outer variables (hashable)."""
+
+    free_idx: tuple
+    param_names: tuple
+    method: str
+
+
+class OuterNumbers(NamedTuple):
+    nominal: jnp.ndarray  # (K+1,) nominal durations
+    lo: jnp.ndarray       # (nv,) bounds of the outer variables
+    hi: jnp.ndarray
+    tol: jnp.ndarray
+    eta: jnp.ndarray
+    radius_max: jnp.ndarray
+    max_outer: jnp.ndarray
+
+
+class OuterState(NamedTuple):
+    v: jnp.ndarray        # (nv,) log durations (free ones) then free parameters
+    cost: jnp.ndarray
+    grad: jnp.ndarray     # (nv,) dJ/dv
+    Hinv: jnp.ndarray     # (nv, nv)
+    radius: jnp.ndarray
+    inner: ILQRState
+    iteration: jnp.ndarray
+    inner_iterations: jnp.ndarray
+    status: jnp.ndarray
+    step: jnp.ndarray     # last step size (inf norm)
+
+
+def _unpack(layout: _Layout, v, data: ProblemData) -> ProblemData:
+    nf = len(layout.free_idx)
+    d = data.durations
+    if nf:
+        d = d.at[jnp.asarray(layout.free_idx)].set(jnp.exp(v[:nf]))
+    p = data.params
+    if layout.param_names:
+        p = dict(p)
+        for i, name in enumerate(layout.param_names):
+            p[name] = v[nf + i]
+    return data._replace(durations=d, params=p)
+
+
+def _pack(layout: _Layout, data: ProblemData):
+    parts = [jnp.log(data.durations[jnp.asarray(layout.free_idx)])] if layout.free_idx else []
+    if layout.param_names:
+        parts.append(jnp.stack([jnp.asarray(data.params[nm], dtype=jnp.float64)
+                                for nm in layout.param_names]))
+    return jnp.concatenate(parts) if parts else jnp.zeros((0,))
+
+
+def outer_gradient(problem, layout, v, data, us):
+    """Exact :math:`dJ/dv` with the controls held fixed (envelope theorem, see module doc)."""
+    return jax.grad(lambda vv: total_cost(problem, _unpack(layout, vv, data), us))(v)
+
+
+def _inner(problem, layout, v, data, us, opts):
+    d = _unpack(layout, v, data)
+    st = ilqr_loop(problem, d, ilqr_init(problem, d, us, opts), opts)
+    return st, outer_gradient(problem, layout, v, data, st.us)
+
+
+def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
+    """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
+    v = _pack(layout, data)
+    st, g = _inner(problem, layout, v, data, us, opts)
+    nv = v.shape[0]
+    gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
+    r0 = nums.radius_max
+    return OuterState(v, st.cost, g, jnp.eye(nv) * (r0 / gmax), r0, st, jnp.asarray(0),
+                      st.iteration, jnp.where(st.status == int(Status.NON_FINITE),
+                                             int(Status.NON_FINITE), RUNNING),
+                      jnp.asarray(jnp.inf))
+
+
+def _beta_of(layout, v, nums):
+    nf = len(layout.free_idx)
+    return nums.nominal[jnp.asarray(layout.free_idx)] / jnp.exp(v[:nf]) if nf else v[:0]
+
+
+def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers) -> OuterState:
+    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
+    nf = len(layout.free_idx)
+    v, g = state.v, state.grad
+    if layout.method == "gradient":
+        # eq. 30 on beta for the durations; plain gradient on free parameters.
+        beta = _beta_of(layout, v, nums)
+        tau_nom = nums.nominal[jnp.asarray(layout.free_idx)] if nf else v[:0]
+        # dJ/dbeta = dJ/dlog(tau) * dlog(tau)/dbeta = g * (-1/beta)
+        beta_new = beta - nums.eta * (g[:nf] * (-1.0 / beta))
+        beta_lo = tau_nom / jnp.exp(nums.hi[:nf])
+        beta_hi = tau_nom / jnp.exp(nums.lo[:nf])
+        beta_new = jnp.clip(beta_new, beta_lo, beta_hi)
+        v_new = jnp.concatenate([jnp.log(tau_nom / beta_new), v[nf:] - nums.eta * g[nf:]])
+    else:
+        dv = -state.Hinv @ g
+        dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
+        v_new = v + dv
+    v_new = jnp.clip(v_new, nums.lo, nums.hi)
+    st, g_new = _inner(problem, layout, v_new, data, state.inner.us, opts)
+    s = v_new - v
+    step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
+    finite = jnp.isfinite(st.cost)
+    if layout.method == "gradient":
+        accept = finite
+        Hinv, radius = state.Hinv, state.radius
+    else:
+        accept = finite & (st.cost < state.cost)
+        y = g_new - g
+        sy = s @ y
+        rho = 1.0 / jnp.where(sy > 1e-12, sy, 1.0)
+        I = jnp.eye(s.shape[0])
+        H_bfgs = (I - rho * jnp.outer(s, y)) @ state.Hinv @ (I - rho * jnp.outer(y, s)) \
+            + rho * jnp.outer(s, s)
+        Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
+        radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, nums.radius_max),
+                           0.25 * state.radius)
+    keep = lambda a, b: jax.tree_util.tree_map(  # noqa: E731
+        lambda x, y: jnp.where(accept, x, y), a, b)
+    it = state.iteration + 1
+    small = step <= nums.tol
+    if layout.method != "gradient":
+        small = small | (radius <= nums.tol)
+    status = jnp.where(small, int(Status.CONVERGED),
+                       jnp.where(it >= nums.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
+    return OuterState(keep(v_new, v), keep(st.cost, state.cost), keep(g_new, g), Hinv, radius,
+                      keep(st, state.inner), it, state.inner_iterations + st.iteration,
+                      jnp.asarray(status), step)
+
+
+def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:
+    st = outer_init(problem, layout, data, us, opts, nums)
+    return jax.lax.while_loop(lambda s: s.status == RUNNING,
+                              lambda s: outer_step(problem, layout, data, s, opts, nums), st)
+
+
+_jit_outer_init = jax.jit(outer_init, static_argnums=(0, 1))
+_jit_outer_step = jax.jit(outer_step, static_argnums=(0, 1))
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _batched_outer(problem, layout, data, us, opts, nums):
+    return jax.vmap(lambda d, u: outer_loop(problem, layout, d, u, opts, nums))(data, us)
+
+
+# ---------------------------------------------------------------------- public API
+def _setup(problem: HybridProblem, temporal: Optional[TemporalOptions], data: ProblemData):
+    t = TemporalOptions() if temporal is None else temporal
+    if not isinstance(t, TemporalOptions):
+        raise ValueError(f"temporal: expected stiffopt.TemporalOptions, received "
+                         f"{type(t).__name__}")
+    if t.method not in METHODS:
+        raise ValueError(f"temporal.method: expected one of {METHODS}, received {t.method!r}")
+    K1 = problem.num_phases
+    free = (True,) * K1 if t.free is None else tuple(bool(b) for b in t.free)
+    if len(free) != K1:
+        raise ValueError(f"temporal.free: expected {K1} booleans, received {len(free)}")
+    nominal = np.asarray(data.durations, dtype=float)
+    if t.duration_bounds is None:
+        lo, hi = nominal / 4.0, nominal * 4.0
+    else:
+        lo = np.broadcast_to(np.asarray(t.duration_bounds[0], dtype=float), (K1,))
+        hi = np.broadcast_to(np.asarray(t.duration_bounds[1], dtype=float), (K1,))
+        if np.any(~np.isfinite(lo)) or np.any(lo <= 0) or np.any(hi < lo):
+            raise ValueError(f"temporal.duration_bounds: expected 0 < lo <= hi, received "
+                             f"lo={lo.tolist()}, hi={hi.tolist()}")
+        if np.any(nominal < lo) or np.any(nominal > hi):
+            raise ValueError(f"durations: expected within temporal.duration_bounds "
+                             f"[{lo.tolist()}, {hi.tolist()}], received {nominal.tolist()}")
+    idx = tuple(i for i in range(K1) if free[i])
+    names = tuple(t.free_params)
+    if names and not isinstance(data.params, dict):
+        raise ValueError("temporal.free_params: expected problem.params to be a dict, "
+                         f"received {type(data.params).__name__}")
+    plo, phi = [], []
+    for nm in names:
+        if nm not in data.params or np.ndim(data.params[nm]) != 0:
+            raise ValueError(f"temporal.free_params: {nm!r} must name a scalar entry of params")
+        b = t.param_bounds.get(nm, (-np.inf, np.inf))
+        plo.append(float(b[0]))
+        phi.append(float(b[1]))
+    for nm, v in (("max_outer", t.max_outer),):
+        if int(v) < 1:
+            raise ValueError(f"temporal.{nm}: expected an integer >= 1, received {v}")
+    for nm in ("tol", "learning_rate", "trust_radius"):
+        v = float(getattr(t, nm))
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"temporal.{nm}: expected a finite number > 0, received {v}")
+    layout = _Layout(idx, names, t.method)
+    nums = OuterNumbers(
+        nominal=jnp.asarray(nominal),
+        lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),
+        hi=jnp.asarray(np.concatenate([np.log(hi[list(idx)]), phi])),
+        tol=jnp.asarray(t.tol), eta=jnp.asarray(t.learning_rate),
+        radius_max=jnp.asarray(t.trust_radius), max_outer=jnp.asarray(t.max_outer))
+    return t, layout, nums
+
+
+def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
+                         temporal: Optional[TemporalOptions] = None,
+                         options: Optional[ILQROptions] = None, durations=None, params=None,
+                         verbose: bool = False, progress=None):
+    """Algorithm 1: optimize controls, switching instants and final time together.
+
+    Args:
+        problem: the :class:`~stiffopt.HybridProblem` (nominal durations are the start).
+        u_init: initial control guess.
+        temporal: :class:`TemporalOptions` (method, free durations, bounds, ...).
+        options: :class:`~stiffopt.ILQROptions` of the inner solves.
+        durations, params: override the problem's nominal durations / parameters.
+        verbose: print one line per outer iteration.
+        progress: optional callable ``progress(outer_state)`` called after each iteration.
+
+    Returns:
+        :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
+        law at the optimal timing; ``history`` has one entry per outer iteration.
+    """
+    options = check_options(options)
+    data = problem.data(durations=durations, params=params)
+    t, layout, nums = _setup(problem, temporal, data)
+    data = data._replace(params=_floatify(data.params, layout.param_names))
+    opts = traced_options(options)
+    us = initial_controls(problem, u_init)
+    t0 = time.perf_counter()
+    st = _jit_outer_init(problem, layout, data, us, opts, nums)
+    history = [_hist(layout, st, data)]
+    if verbose:
+        print(f"{'outer':>5} {'cost':>14} {'step':>9} {'inner':>6}  durations [s]"
+              + ("  params" if layout.param_names else ""))
+        _print_row(layout, st, data)
+    status = None if int(st.status) == RUNNING else Status(int(st.status))
+    try:
+        while status is None:
+            st = _jit_outer_step(problem, layout, data, st, opts, nums)
+            history.append(_hist(layout, st, data))
+            if verbose:
+                _print_row(layout, st, data)
+            if progress is not None:
+                progress(st)
+            if int(st.status) != RUNNING:
+                status = Status(int(st.status))
+    except KeyboardInterrupt:
+        status = Status.INTERRUPTED
+    final = _unpack(layout, st.v, data)
+    inner_status = Status(int(st.inner.status)) if int(st.inner.status) != RUNNING \
+        else Status.MAX_ITERATIONS
+    if status == Status.CONVERGED and inner_status != Status.CONVERGED:
+        status = inner_status
+    beta = np.asarray(nums.nominal) / np.asarray(final.durations)
+    info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
+            "temporal": _temporal_dict(t), "outer_iterations": int(st.iteration),
+            "inner_status": inner_status.name, "integrator": problem.integrator,
+            "num_steps": list(problem.num_steps),
+            "gradient": np.asarray(st.grad).tolist()}
+    return make_solution(problem, final, st.inner, options, status, history, beta=beta,
+                         info=info, iterations=int(st.inner_iterations))
+
+
+def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch,
+                               *, temporal: Optional[TemporalOptions] = None,
+                               options: Optional[ILQROptions] = None):
+    """``vmap`` of the whole Algorithm 1 over a batch of :class:`~stiffopt.ProblemData`.
+
+    Args:
+        data_batch: ProblemData whose leaves have a leading batch axis ``B``.
+        u_init_batch: per phase ``(B, N_j, m)`` initial controls.
+
+    Returns:
+        the batched final :class:`OuterState` (``.v``, ``.cost``, ``.inner.xs``, ...) and
+        a function ``durations(state)`` giving ``(B, K+1)`` durations.
+    """
+    options = check_options(options)
+    first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
+    t, layout, nums = _setup(problem, temporal, first)
+    st = _batched_outer(problem, layout, data_batch, tuple(u_init_batch),
+                        traced_options(options), nums)
+    durs = jax.vmap(lambda v, d: _unpack(layout, v, d).durations)(st.v, data_batch)
+    return st, np.asarray(durs)
+
+
+def _floatify(params, names):
+    if not names:
+        return params
+    p = dict(params)
+    for nm in names:
+        p[nm] = jnp.asarray(p[nm], dtype=jnp.float64)
+    return p
+
+
+def _temporal_dict(t: TemporalOptions) -> dict:
+    return {"method": t.method, "free": None if t.free is None else list(t.free),
+            "duration_bounds": None if t.duration_bounds is None else
+            [np.asarray(b).tolist() for b in t.duration_bounds],
+            "free_params": list(t.free_params), "max_outer": t.max_outer, "tol": t.tol,
+            "learning_rate": t.learning_rate, "trust_radius": t.trust_radius}
+
+
+def _hist(layout, st: OuterState, data) -> dict:
+    d = _unpack(layout, st.v, data)
+    h = {"outer": int(st.iteration), "cost": float(st.cost),
+         "durations": np.asarray(d.durations).tolist(), "step": float(st.step),
+         "inner_iterations": int(st.inner_iterations)}
+    for nm in layout.param_names:
+        h[nm] = float(d.params[nm])
+    return h
+
+
+def _print_row(layout, st, data):
+    h = _hist(layout, st, data)
+    extra = "  " + " ".join(f"{nm}={h[nm]:.5f}" for nm in layout.param_names) \
+        if layout.param_names else ""
+    print(f"{h['outer']:5d} {h['cost']:14.8g} {h['step']:9.2e} {h['inner_iterations']:6d}  "
+          + " ".join(f"{x:.5f}" for x in h["durations"]) + extra)
