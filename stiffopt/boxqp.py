@@ -6,7 +6,7 @@ Solves
     \min_{\delta u}\ \tfrac12 \delta u^T H \delta u + g^T \delta u
     \quad \text{s.t.} \quad lo \le \delta u \le hi
 
-by projected Newton with an Armijo line search along the projection arc, for a fixed
+by projected Newton with an Armijo line search along the projection arc, with a bounded
 number of iterations (so it runs inside ``lax.scan`` and ``vmap``). The free set at the
 solution gives the feedback gains of the clamped problem: rows of clamped controls are 0.
 """
@@ -30,6 +30,38 @@ class BoxQPSolution(NamedTuple):
     free: jnp.ndarray
 
 
+def cholesky(H):
+    """Cholesky factor of a small ``(m, m)`` matrix, unrolled (NaN if not positive definite).
+
+    For the control dimensions of robots (m <= ~10) this is much faster inside
+    ``lax.scan`` on CPU than a LAPACK call per step.
+    """
+    m = H.shape[0]
+    Lc = [[None] * m for _ in range(m)]
+    for i in range(m):
+        for j in range(i + 1):
+            s = H[i, j] - sum((Lc[i][k] * Lc[j][k] for k in range(j)), start=0.0)
+            if i == j:
+                Lc[i][j] = jnp.sqrt(jnp.where(s > 0, s, jnp.nan))
+            else:
+                Lc[i][j] = s / Lc[j][j]
+    zero = jnp.zeros((), H.dtype)
+    return jnp.stack([jnp.stack([Lc[i][j] if j <= i else zero for j in range(m)])
+                      for i in range(m)])
+
+
+def cholesky_solve(Lc, rhs):
+    """Solve ``(Lc Lc^T) z = rhs`` by unrolled substitutions; rhs ``(m,)`` or ``(m, k)``."""
+    m = Lc.shape[0]
+    y = [None] * m
+    for i in range(m):
+        y[i] = (rhs[i] - sum((Lc[i, k] * y[k] for k in range(i)), start=0.0)) / Lc[i, i]
+    z = [None] * m
+    for i in reversed(range(m)):
+        z[i] = (y[i] - sum((Lc[k, i] * z[k] for k in range(i + 1, m)), start=0.0)) / Lc[i, i]
+    return jnp.stack(z)
+
+
 def masked_inverse_apply(H, free, rhs):
     """Solve ``H_ff z_f = rhs_f`` on the free set (zeros on clamped rows).
 
@@ -39,12 +71,16 @@ def masked_inverse_apply(H, free, rhs):
     f = free.astype(H.dtype)
     Hm = H * jnp.outer(f, f) + jnp.diag(1.0 - f)
     r = rhs * (f if rhs.ndim == 1 else f[:, None])
-    z = jnp.linalg.solve(Hm, r)
+    z = cholesky_solve(cholesky(Hm), r)
     return z * (f if rhs.ndim == 1 else f[:, None])
 
 
-def box_qp(H, g, lo, hi, x0, iterations: int = 12) -> BoxQPSolution:
+def box_qp(H, g, lo, hi, x0, iterations: int = 20) -> BoxQPSolution:
     """Projected-Newton solution of the box QP (``H`` must be positive definite).
+
+    The unconstrained minimizer is returned at once when it lies in the box; otherwise
+    projected-Newton iterations run from ``x0`` until the free set and the iterate stop
+    changing (at most ``iterations``).
 
     Args:
         H: ``(m, m)``; g: ``(m,)``; lo, hi: ``(m,)`` bounds (may be infinite);
@@ -56,16 +92,25 @@ def box_qp(H, g, lo, hi, x0, iterations: int = 12) -> BoxQPSolution:
     def clamped_set(x, grad):
         return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
 
-    def body(_, x):
+    def body(c):
+        i, x, _ = c
         grad = g + H @ x
         free = ~clamped_set(x, grad)
         dx = -masked_inverse_apply(H, free, grad)
         cands = jnp.clip(x[None, :] + _STEPS[:, None] * dx[None, :], lo, hi)
         fc = jax.vmap(f)(cands)
         decrease = fc - f(x) <= 1e-8 * jnp.sum(grad[None, :] * (cands - x[None, :]), axis=1)
-        first = jnp.argmax(decrease)
-        return jnp.where(jnp.any(decrease), cands[first], x)
+        xn = jnp.where(jnp.any(decrease), cands[jnp.argmax(decrease)], x)
+        moved = jnp.max(jnp.abs(xn - x)) > 1e-13 * (1.0 + jnp.max(jnp.abs(x)))
+        return i + 1, xn, moved
 
-    x = jax.lax.fori_loop(0, iterations, body, jnp.clip(x0, lo, hi))
+    def constrained(_):
+        _, x, _ = jax.lax.while_loop(lambda c: (c[0] < iterations) & c[2], body,
+                                     (0, jnp.clip(x0, lo, hi), True))
+        return x
+
+    x_free = -cholesky_solve(cholesky(H), g)
+    inside = jnp.all((x_free >= lo) & (x_free <= hi))
+    x = jax.lax.cond(inside, lambda _: x_free, constrained, None)
     free = ~clamped_set(x, g + H @ x)
     return BoxQPSolution(x, free)

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .boxqp import box_qp, masked_inverse_apply
+from .boxqp import box_qp, cholesky, masked_inverse_apply
 from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
                      time_steps, trajectory_cost)
 
@@ -70,6 +70,9 @@ class ILQROptions(NamedTuple):
         mu_factor: Tassa's :math:`\\Delta_0` (growth factor of the regularization).
         c1: sufficient-decrease ratio of actual to expected reduction.
         min_alpha: smallest line-search step (steps are 1, 1/2, 1/4, ... down to it).
+        reg_control: weight of the control-space regularization :math:`\mu I`.
+        reg_state: weight of the state-space regularization :math:`\mu B^T B`,
+            :math:`\mu B^T A` (Tassa et al. 2012), which also damps the feedback gains.
     """
 
     max_iter: int = 200
@@ -80,9 +83,12 @@ class ILQROptions(NamedTuple):
     mu_factor: float = 1.6
     c1: float = 1e-4
     min_alpha: float = 1e-4
+    reg_control: float = 1.0
+    reg_state: float = 0.0
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
+UNROLL = 4  # lax.scan unrolling: fewer loop iterations, more fusion (measured faster on CPU)
 
 
 class Derivatives(NamedTuple):
@@ -191,7 +197,8 @@ def derivatives(problem: HybridProblem, data: ProblemData, xs, us) -> Derivative
 
 
 # ------------------------------------------------------------------------ backward pass
-def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us, l_prev, mu):
+def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us, l_prev, mu,
+                  options_reg=(1.0, 0.0)):
     """Riccati recursion with jumps (eqs. 20-26) and the box-QP control step.
 
     Returns:
@@ -211,13 +218,16 @@ def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us,
         Qxx = lxx + A.T @ Vxx @ A
         Quu = luu + B.T @ Vxx @ B
         Qux = lux + B.T @ Vxx @ A
-        H = 0.5 * (Quu + Quu.T) + mu * eye
-        chol = jnp.linalg.cholesky(H)
+        # Regularization (Tassa et al. 2012): control-space mu*I and/or state-space
+        # mu*B'B in H with mu*B'A in G (equivalent to V_xx + mu*I in the Q terms).
+        H = 0.5 * (Quu + Quu.T) + mu * (options_reg[0] * eye + options_reg[1] * B.T @ B)
+        Qux_r = Qux + mu * options_reg[1] * B.T @ A
+        chol = cholesky(H)
         bad = ~jnp.all(jnp.isfinite(chol))
         H = jnp.where(bad, eye, H)
         sol = box_qp(H, Qu, data.u_min - u, data.u_max - u, lp)
         k = sol.x
-        K = -masked_inverse_apply(H, sol.free, Qux)
+        K = -masked_inverse_apply(H, sol.free, Qux_r)
         Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k          # eq. 21
         Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K       # eq. 20
         Vxx = 0.5 * (Vxx + Vxx.T)
@@ -227,7 +237,7 @@ def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us,
     ls, Ls = [None] * problem.num_phases, [None] * problem.num_phases
     for j in reversed(range(problem.num_phases)):
         inp = (d.A[j], d.B[j], d.lx[j], d.lu[j], d.lxx[j], d.luu[j], d.lux[j], us[j], l_prev[j])
-        carry, (ls[j], Ls[j]) = jax.lax.scan(step, carry, inp, reverse=True)
+        carry, (ls[j], Ls[j]) = jax.lax.scan(step, carry, inp, reverse=True, unroll=UNROLL)
         if j > 0:  # jump update at the switch k_j (eqs. 25-26)
             Vx, Vxx, dV1, dV2, failed = carry
             G = d.Gamma[j - 1]
@@ -293,7 +303,8 @@ def _regularized_backward(problem, data, d, state, options):
     """Backward pass, increasing mu until every H is positive definite (or mu > mu_max)."""
 
     def run(mu):
-        return backward_pass(problem, data, d, state.us, state.l, mu)
+        return backward_pass(problem, data, d, state.us, state.l, mu,
+                             (options.reg_control, options.reg_state))
 
     def cond(c):
         return c[0][4] & (c[1] <= options.mu_max)

@@ -10,12 +10,13 @@ from __future__ import annotations
 import time
 from typing import Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, ProblemData, time_grids
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, jit_cost_breakdown,
-                   jit_gains, jit_init, jit_step)
+from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, ilqr_init, ilqr_loop,
+                   jit_cost_breakdown, jit_gains, jit_init, jit_step)
 from .solution import Solution
 
 
@@ -123,7 +124,6 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
 
 
 def _to_numpy(p):
-    import jax
     return jax.tree_util.tree_map(lambda a: np.asarray(a), p)
 
 
@@ -179,3 +179,27 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
     if verbose:
         print(sol)
     return sol
+
+
+def _batched_loop(problem, data, us, opts):
+    return jax.vmap(lambda d, u: ilqr_loop(problem, d, ilqr_init(problem, d, u, opts), opts))(
+        data, us)
+
+
+def solve_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch, *,
+                options: Optional[ILQROptions] = None) -> ILQRState:
+    """Fixed-time iLQR ``vmap``-ed over a batch of problem data.
+
+    Args:
+        data_batch: :class:`~stiffopt.ProblemData` whose leaves carry a leading batch axis.
+        u_init_batch: per phase ``(B, N_j, m)`` initial controls.
+
+    Returns:
+        the batched final :class:`~stiffopt.ilqr.ILQRState` (``.cost``, ``.xs``, ``.us``,
+        ``.status``, ...).
+    """
+    options = check_options(options)
+    return _jit_batched_loop(problem, data_batch, tuple(u_init_batch), traced_options(options))
+
+
+_jit_batched_loop = jax.jit(_batched_loop, static_argnums=0)

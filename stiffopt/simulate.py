@@ -1,0 +1,179 @@
+r"""Replay of optimized commands on the continuous-time model (accurate adaptive ODE solve).
+
+Two kinds of simulation, both with SciPy's ``solve_ivp`` (DOP853 by default):
+
+* :func:`replay` -- time-based switching at the planned instants: open-loop
+  :math:`u_{opt}` or the sampled feedback law :math:`u = u_{opt,k} + L_{opt,k}(x(t_k) -
+  x_{opt,k})`, held constant over each control interval (as a robot running the plan at
+  the control rate would). Returns the trajectory and the cost of the *continuous* motion
+  (running cost integrated by the ODE solver alongside the state), to compare with the
+  discrete cost of the optimizer.
+* :func:`simulate_events` -- state-triggered switching with event detection (``events`` of
+  ``solve_ivp``): each phase ends when its guard crosses zero, the reset map is applied and
+  the next phase's time-indexed feedback law is re-indexed from that event.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .hybrid import HybridProblem, apply_reset
+from .solution import Solution
+
+
+def _numpy_fn(fn, params):
+    jf = jax.jit(lambda x, u: fn(x, u, params))
+    return lambda x, u: np.asarray(jf(jnp.asarray(x), jnp.asarray(u)))
+
+
+@dataclass
+class Replay:
+    """A replayed motion.
+
+    Attributes:
+        t: per phase ``(N_j+1,)`` sample times; x: per phase ``(N_j+1, n)`` states at them;
+        u: per phase ``(N_j, m)`` applied controls; cost: total cost of the continuous
+        motion; terminal: its terminal cost; via: ``(K,)`` via-point costs; running:
+        ``(K+1,)`` running costs (integrated by the ODE solver).
+    """
+
+    t: tuple
+    x: tuple
+    u: tuple
+    cost: float
+    terminal: float
+    via: np.ndarray
+    running: np.ndarray
+
+
+def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
+           method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-10,
+           disturbance: Optional[Callable] = None) -> Replay:
+    """Run the solution's commands on the continuous dynamics with planned switching times.
+
+    Args:
+        feedback: apply the sampled feedback law instead of the open-loop commands.
+        disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
+    """
+    p = sol.params
+    n = problem.state_dim
+    x = np.asarray(problem.initial_state(jnp.asarray(problem.x0), p) if problem.initial_state
+                   else problem.x0, dtype=float)
+    ts, xs, us, running, via = [], [], [], [], []
+    for j, ph in enumerate(problem.phases):
+        if j > 0:
+            tr = problem.transitions[j - 1]
+            via.append(0.0 if tr.via_cost is None else float(tr.via_cost(jnp.asarray(x), p)))
+            x = np.asarray(apply_reset(tr, jnp.asarray(x), p), dtype=float)
+        f = _numpy_fn(ph.dynamics, p)
+        hfun = _numpy_fn(ph.running_cost, p)
+        tg = sol.t[j]
+        traj, uj, run = [x.copy()], [], 0.0
+        for k in range(len(tg) - 1):
+            u = sol.u[j][k] + (sol.gains[j][k] @ (x - sol.x[j][k]) if feedback else 0.0)
+            u = np.clip(u, *problem.bounds())
+
+            def rhs(t, z, u=u):
+                dx = f(z[:n], u)
+                if disturbance is not None:
+                    dx = dx + disturbance(t, z[:n])
+                return np.concatenate([dx, np.atleast_1d(hfun(z[:n], u))])
+
+            r = solve_ivp(rhs, (tg[k], tg[k + 1]), np.concatenate([x, [0.0]]), method=method,
+                          rtol=rtol, atol=atol)
+            x = r.y[:n, -1]
+            run += r.y[n, -1]
+            traj.append(x.copy())
+            uj.append(u)
+        ts.append(np.asarray(tg))
+        xs.append(np.asarray(traj))
+        us.append(np.asarray(uj))
+        running.append(run)
+    terminal = float(problem.terminal_cost(jnp.asarray(x), p))
+    dur = 0.0 if problem.duration_cost is None else float(
+        problem.duration_cost(jnp.asarray(sol.durations), p))
+    total = terminal + float(np.sum(via)) + float(np.sum(running)) + dur
+    return Replay(tuple(ts), tuple(xs), tuple(us), total, terminal, np.asarray(via),
+                  np.asarray(running))
+
+
+@dataclass
+class EventPhase:
+    """A phase of a state-triggered simulation.
+
+    Attributes:
+        dynamics: ``f(x, u, params)``; guard: ``g(x, params) -> ()``, the phase ends when
+        it crosses zero in ``direction``; reset: map applied at that event (or ``None``).
+    """
+
+    dynamics: Callable
+    guard: Callable
+    direction: float
+    reset: Optional[Callable] = None
+
+
+def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
+                    t_end: float, max_events: int = 10000, control_dt: float = 1e-3,
+                    failure: Optional[Callable] = None, disturbance: Optional[Callable] = None,
+                    method: str = "DOP853", rtol: float = 1e-9, atol: float = 1e-9):
+    """Event-based hybrid simulation with a time-indexed feedback policy.
+
+    Phases cycle in order (``0, 1, ..., P-1, 0, ...``). In each phase the control is the
+    sampled ``policy(phase, t_since_phase_start, x)``, held for ``control_dt``.
+
+    Args:
+        failure: optional ``fail(x) -> bool`` checked at every sample; stops the run.
+        disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
+
+    Returns:
+        dict with ``t`` ``(S,)``, ``x`` ``(S, n)``, ``u`` ``(S, m)``, ``phase`` ``(S,)``,
+        ``events`` (list of ``(t, phase_ended)``) and ``failed`` (bool) / ``reason``.
+    """
+    fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
+    gs = [jax.jit(lambda x, g=ph.guard: g(x, params)) for ph in phases]
+    resets = [None if ph.reset is None else jax.jit(lambda x, r=ph.reset: r(x, params))
+              for ph in phases]
+    t, x, j, t_phase = 0.0, np.asarray(x0, dtype=float), 0, 0.0
+    T, X, U, PH, events = [t], [x.copy()], [], [j], []
+    failed, reason = False, ""
+    while t < t_end and len(events) < max_events:
+        u = np.asarray(policy(j, t - t_phase, x), dtype=float)
+        t1 = min(t + control_dt, t_end)
+
+        def ev(tt, z, j=j):
+            return float(gs[j](jnp.asarray(z)))
+        ev.terminal = True
+        ev.direction = phases[j].direction
+
+        def rhs(tt, z, u=u, j=j):
+            dx = fs[j](z, u)
+            return dx if disturbance is None else dx + disturbance(tt, z)
+
+        r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol, events=ev)
+        t, x = float(r.t[-1]), r.y[:, -1].copy()
+        if r.status == 1 and len(r.t_events[0]):
+            t = float(r.t_events[0][0])
+            x = r.y_events[0][0].copy()
+            if resets[j] is not None:
+                x = np.asarray(resets[j](jnp.asarray(x)), dtype=float)
+            events.append((t, j))
+            j = (j + 1) % len(phases)
+            t_phase = t
+        T.append(t)
+        X.append(x.copy())
+        U.append(u)
+        PH.append(j)
+        if not np.all(np.isfinite(x)):
+            failed, reason = True, "non-finite state"
+            break
+        if failure is not None and failure(x):
+            failed, reason = True, "failure condition"
+            break
+    U.append(U[-1] if U else np.zeros(0))
+    return {"t": np.asarray(T), "x": np.asarray(X), "u": np.asarray(U), "phase": np.asarray(PH),
+            "events": events, "failed": failed, "reason": reason}
