@@ -59,7 +59,7 @@ MESSAGES = {
 
 
 class ILQROptions(NamedTuple):
-    """Numbers of the iLQR iteration (passed traced: changing them never recompiles).
+    r"""Numbers of the iLQR iteration (passed traced: changing them never recompiles).
 
     Attributes:
         max_iter: maximum number of iterations.

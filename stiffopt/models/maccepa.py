@@ -65,8 +65,14 @@ def joint_stiffness(q, qm1, qm2, p: MaccepaParams):
 
 
 def linearized_stiffness(F, p: MaccepaParams):
-    """Approximation k ~ F / sqrt(B^2 + C^2 - 2BC) = F / (C - B) (eq. 40)."""
-    return F / jnp.sqrt(p.B ** 2 + p.C ** 2 - 2 * p.B * p.C)
+    """Small-deflection stiffness, eq. 40 corrected: :math:`k \\approx BC\\,F/(C - B)`.
+
+    Linearizing eq. 34 about :math:`q_{m1} = q` gives :math:`k = F/\\gamma'_0` with the
+    paper's own :math:`\\gamma' = \\gamma/BC` (eq. 39), i.e. :math:`BC\\,F/(C-B)`. Eq. 40 as
+    printed, :math:`F/\\sqrt{B^2+C^2-2BC}`, lacks the factor :math:`BC` (0.00375 m^2 here);
+    ``tests/test_models.py`` checks the corrected form against the exact stiffness.
+    """
+    return p.B * p.C * F / jnp.sqrt(p.B ** 2 + p.C ** 2 - 2 * p.B * p.C)
 
 
 def servo_acceleration(qm, dqm, u, p: MaccepaParams):

@@ -1,0 +1,223 @@
+"""The ``stiffopt`` command: reproduce the paper, solve a task, export, simulate, bench.
+
+Bad input (unknown key, wrong type, non-physical value, missing directory) prints one
+line ``stiffopt: error: ...`` and exits with status 2, without a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _add_verbosity(p):
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--verbose", action="store_true", help="print iteration tables")
+    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="stiffopt", description=(
+        "Spatio-temporal optimal control of hybrid robots with variable stiffness "
+        "(Nakanishi et al., Autonomous Robots 2017)."))
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    rp = sub.add_parser("reproduce", help="run a paper experiment and write results/figures")
+    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "all"])
+    rp.add_argument("--out", required=True, help="output directory")
+    rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
+    _add_verbosity(rp)
+
+    sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
+    sp.add_argument("kind", nargs="?", choices=["brachiation"], default=None)
+    sp.add_argument("--config", help="TOML task file (see stiffopt.config)")
+    sp.add_argument("--d-start", type=float)
+    sp.add_argument("--d-target", type=float)
+    sp.add_argument("--T", type=float, help="nominal (or fixed) duration [s]")
+    sp.add_argument("--N", type=int, help="number of time steps")
+    sp.add_argument("--integrator", choices=["euler", "rk4"])
+    sp.add_argument("--fixed-stiffness", action="store_true")
+    sp.add_argument("--no-temporal", action="store_true", help="keep the duration fixed")
+    sp.add_argument("--out", required=True)
+    _add_verbosity(sp)
+
+    ep = sub.add_parser("export", help="write open-loop commands (and gains) at a control rate")
+    ep.add_argument("dir")
+    ep.add_argument("--rate", type=float, default=1000.0, help="control rate [Hz]")
+    ep.add_argument("--format", choices=["csv"], default="csv")
+    ep.add_argument("--gains", action="store_true", help="also write the feedback gains")
+    ep.add_argument("--output", help="file to write (default DIR/commands_<rate>Hz.csv)")
+
+    mp = sub.add_parser("simulate", help="re-run a saved controller on the continuous model")
+    mp.add_argument("dir")
+    mp.add_argument("--feedback", action="store_true", help="use the feedback law")
+    mp.add_argument("--push", action="append", default=[], metavar="T0:DUR:INDEX:VALUE",
+                    help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
+    _add_verbosity(mp)
+
+    bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py)")
+    bp.add_argument("--quick", action="store_true")
+    bp.add_argument("--out", default="bench")
+    return ap
+
+
+def _fail(msg):
+    print(f"stiffopt: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _cmd_reproduce(a):
+    from .report import reproduce
+    reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
+              echo=(lambda *x: None) if a.quiet else print)
+    return 0
+
+
+def _solve_config(a) -> dict:
+    from .config import load_toml, validate
+    cfg = load_toml(a.config) if a.config else {}
+    flags = {"d_start": a.d_start, "d_target": a.d_target, "T": a.T, "N": a.N,
+             "integrator": a.integrator}
+    task = dict(cfg.get("task", {}))
+    task.update({k: v for k, v in flags.items() if v is not None})
+    if a.fixed_stiffness:
+        task["fixed_stiffness"] = True
+    cfg["task"] = task
+    if a.no_temporal:
+        cfg.setdefault("temporal", {})["optimize"] = False
+    return validate(cfg)
+
+
+def _cmd_solve(a):
+    import tomli_w
+
+    from .config import build
+    from .experiments import brachiation as bx
+    from .io import save_solution, write_json
+    from .simulate import replay
+    from .solver import solve
+    from .temporal import solve_spatiotemporal
+    if a.kind is None and not a.config:
+        raise ValueError("solve: give a task kind ('brachiation') or --config FILE")
+    cfg = _solve_config(a)
+    prob, temporal, u0 = build(cfg)
+    if temporal is None:
+        sol = solve(prob, u0, options=bx.SOLVER_OPTIONS, verbose=a.verbose)
+    else:
+        sol = solve_spatiotemporal(prob, u0, temporal=temporal, options=bx.SOLVER_OPTIONS,
+                                   verbose=a.verbose)
+    out = Path(a.out)
+    save_solution(out, sol)
+    (out / "task.toml").write_text(tomli_w.dumps(cfg))
+    rep = replay(prob, sol)
+    res = {"J": sol.cost, "T_f": sol.final_time, "status": sol.status.name,
+           "final_error_m": bx.gripper_error(sol.x[-1][-1], prob),
+           "replay_error_m": bx.gripper_error(rep.x[-1][-1], prob), "config": cfg}
+    write_json(out / "results.json", res)
+    if not a.quiet:
+        print(sol)
+        print(f"final gripper error {res['final_error_m']:.4f} m (replayed "
+              f"{res['replay_error_m']:.4f} m); results in {out}")
+    return 0
+
+
+def _load_task(d: Path):
+    from .config import build, load_toml
+    from .io import load
+    sol = load(d)
+    task = d / "task.toml"
+    if not task.exists():
+        raise FileNotFoundError(f"{task}: no task description (written by 'stiffopt solve')")
+    prob, _, _ = build(load_toml(task))
+    params = dict(prob.params)
+    if "u2" in params and isinstance(sol.params, dict) and "u2" in sol.params:
+        params["u2"] = float(np.asarray(sol.params["u2"]))
+    return prob.replace(params=params), sol
+
+
+def _cmd_export(a):
+    from .export import export_csv
+    from .io import load
+    if a.rate <= 0 or not np.isfinite(a.rate):
+        raise ValueError(f"--rate: value {a.rate} is not allowed: expected a rate > 0 Hz")
+    sol = load(a.dir)
+    path = Path(a.output) if a.output else Path(a.dir) / f"commands_{a.rate:g}Hz.csv"
+    export_csv(sol, path, a.rate, gains=a.gains)
+    print(f"wrote {path}")
+    return 0
+
+
+def _parse_push(s):
+    try:
+        t0, dur, idx, val = s.split(":")
+        return float(t0), float(dur), int(idx), float(val)
+    except ValueError:
+        raise ValueError(f"--push: value {s!r} is not allowed: expected T0:DUR:INDEX:VALUE") \
+            from None
+
+
+def _cmd_simulate(a):
+    from . import plots
+    from .experiments import brachiation as bx
+    from .io import write_json
+    from .simulate import replay
+    d = Path(a.dir)
+    prob, sol = _load_task(d)
+    pushes = [_parse_push(s) for s in a.push]
+    for _, _, idx, _ in pushes:
+        if not 0 <= idx < prob.state_dim:
+            raise ValueError(f"--push: state index {idx} is not allowed: expected 0..{prob.state_dim - 1}")
+
+    def dist(t, x):
+        dx = np.zeros(prob.state_dim)
+        for t0, dur, idx, val in pushes:
+            if t0 <= t <= t0 + dur:
+                dx[idx] += val
+        return dx
+    rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None)
+    err = bx.gripper_error(rep.x[-1][-1], prob)
+    write_json(d / "simulate.json", {"feedback": a.feedback, "pushes": pushes,
+                                     "final_error_m": err, "cost": rep.cost})
+    fig = plots.plt.figure(figsize=(7, 4))
+    ax = fig.add_subplot(111)
+    for j in range(len(sol.x)):
+        ax.plot(sol.t[j], sol.x[j][:, :2], color="0.6", lw=1)
+        ax.plot(rep.t[j], rep.x[j][:, :2], lw=2)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("q1, q2 [rad]")
+    ax.set_title(f"replay ({'feedback' if a.feedback else 'open loop'}): final error {err:.4f} m")
+    plots.save(fig, d / "simulate.png")
+    if not a.quiet:
+        print(f"final gripper error {err:.4f} m, replayed cost {rep.cost:.4f}; "
+              f"wrote {d / 'simulate.json'} and {d / 'simulate.png'}")
+    return 0
+
+
+def _cmd_bench(a):
+    import runpy
+    script = Path(__file__).resolve().parent.parent / "benchmarks" / "run.py"
+    if not script.exists():
+        raise FileNotFoundError(f"{script}: the benchmark suite ships with the source tree")
+    sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out]
+    runpy.run_path(str(script), run_name="__main__")
+    return 0
+
+
+COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_export,
+            "simulate": _cmd_simulate, "bench": _cmd_bench}
+
+
+def main(argv=None) -> int:
+    a = parser().parse_args(argv)
+    try:
+        return COMMANDS[a.command](a)
+    except (ValueError, FileNotFoundError) as exc:
+        return _fail(str(exc))
+    except KeyboardInterrupt:
+        return _fail("interrupted")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

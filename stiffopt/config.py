@@ -1,0 +1,171 @@
+"""Validated task configuration (TOML file or command-line flags) for ``stiffopt solve``.
+
+Every value is checked on load against :data:`SCHEMA`: unknown keys, wrong types,
+non-finite numbers and out-of-range or non-physical values raise :class:`ConfigError`
+with a one-line message naming the key, the value and what is allowed.
+
+Example ``task.toml``::
+
+    [task]
+    kind = "brachiation"
+    d_start = 0.42
+    d_target = 0.50
+    [temporal]
+    optimize = true
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """A configuration value is not allowed (message names key, value, rule)."""
+
+
+def _num(lo=None, hi=None, lo_open=False, integer=False):
+    return ("int" if integer else "float", lo, hi, lo_open)
+
+
+SCHEMA = {
+    "task": {"kind": ("choice", ("brachiation",)), "d_start": _num(0.0, 0.9, True),
+             "d_target": _num(0.0, 0.9, True), "T": _num(0.0, 10.0, True),
+             "N": _num(1, 100000, integer=True), "integrator": ("choice", ("euler", "rk4")),
+             "fixed_stiffness": ("bool",), "u2": _num(0.0, math.pi / 2)},
+    "robot": {"m1": _num(0.0, None, True), "m2": _num(0.0, None, True),
+              "I1": _num(0.0, None, True), "I2": _num(0.0, None, True),
+              "l1": _num(0.0, None, True), "l2": _num(0.0, None, True),
+              "lc1": _num(0.0), "lc2": _num(0.0), "d1": _num(0.0), "d2": _num(0.0),
+              "g": _num(0.0, None, True)},
+    "actuator": {"kappa": _num(0.0, None, True), "B": _num(0.0, None, True),
+                 "C": _num(0.0, None, True), "rd": _num(0.0, None, True),
+                 "alpha1": _num(0.0, None, True), "alpha2": _num(0.0, None, True)},
+    "cost": {"QT": ("list", 4, 0.0), "R1": ("list", 2, 0.0, True), "R2": _num(0.0)},
+    "temporal": {"optimize": ("bool",), "method": ("choice", ("quasi-newton", "gradient")),
+                 "max_outer": _num(1, 10000, integer=True), "trust_radius": _num(0.0, 5.0, True),
+                 "learning_rate": _num(0.0, None, True), "tol": _num(0.0, None, True)},
+    "solver": {"max_iter": _num(1, 100000, integer=True), "tol": _num(0.0, None, True)},
+}
+
+
+def _check_number(key, v, kind, lo, hi, lo_open):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{key}: value {v!r} is not allowed: expected "
+                          f"{'an integer' if kind == 'int' else 'a number'}")
+    if kind == "int" and not isinstance(v, int):
+        raise ConfigError(f"{key}: value {v!r} is not allowed: expected an integer")
+    if not math.isfinite(v):
+        raise ConfigError(f"{key}: value {v!r} is not allowed: expected a finite number")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ConfigError(f"{key}: value {v!r} is not allowed: expected "
+                          f"{'>' if lo_open else '>='} {lo}")
+    if hi is not None and v > hi:
+        raise ConfigError(f"{key}: value {v!r} is not allowed: expected <= {hi}")
+    return float(v) if kind == "float" else int(v)
+
+
+def validate(cfg: dict) -> dict:
+    """Check a nested config dict against :data:`SCHEMA`; returns a normalized copy."""
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"config: expected a table of sections, received {type(cfg).__name__}")
+    out = {}
+    for sec, table in cfg.items():
+        if sec not in SCHEMA:
+            raise ConfigError(f"{sec}: unknown section; allowed: {', '.join(SCHEMA)}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{sec}: value {table!r} is not allowed: expected a table")
+        out[sec] = {}
+        for k, v in table.items():
+            key = f"{sec}.{k}"
+            if k not in SCHEMA[sec]:
+                raise ConfigError(f"{key}: unknown key; allowed: {', '.join(SCHEMA[sec])}")
+            rule = SCHEMA[sec][k]
+            if rule[0] == "choice":
+                if v not in rule[1]:
+                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected one of "
+                                      f"{list(rule[1])}")
+                out[sec][k] = v
+            elif rule[0] == "bool":
+                if not isinstance(v, bool):
+                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected true or false")
+                out[sec][k] = v
+            elif rule[0] == "list":
+                n, lo = rule[1], rule[2]
+                strict = len(rule) > 3 and rule[3]
+                if not isinstance(v, list) or len(v) != n:
+                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected a list of "
+                                      f"{n} numbers")
+                out[sec][k] = [_check_number(f"{key}[{i}]", x, "float", lo, None, strict)
+                               for i, x in enumerate(v)]
+            else:
+                out[sec][k] = _check_number(key, v, *rule)
+    _check_physical(out)
+    return out
+
+
+def _check_physical(cfg):
+    r, a, t = cfg.get("robot", {}), cfg.get("actuator", {}), cfg.get("task", {})
+    from .models.brachiator import BrachiatorParams
+    from .models.maccepa import MaccepaParams
+    rp = BrachiatorParams()._replace(**r)
+    ap = MaccepaParams()._replace(**a)
+    for i in (1, 2):
+        lc, ln = getattr(rp, f"lc{i}"), getattr(rp, f"l{i}")
+        if lc > ln:
+            raise ConfigError(f"robot.lc{i}: value {lc!r} is not allowed: expected <= "
+                              f"robot.l{i} = {ln}")
+    if ap.C <= ap.B:
+        raise ConfigError(f"actuator.C: value {ap.C!r} is not allowed: expected > actuator.B "
+                          f"= {ap.B} (spring rest length C - B must be positive)")
+    for k in ("d_start", "d_target"):
+        if k in t and t[k] >= rp.l1 + rp.l2:
+            raise ConfigError(f"task.{k}: value {t[k]!r} is not allowed: expected < l1 + l2 = "
+                              f"{rp.l1 + rp.l2} (the bars must be within reach)")
+
+
+def load_toml(path) -> dict:
+    """Read and validate a TOML task file."""
+    p = Path(path)
+    if not p.exists():
+        raise ConfigError(f"config: file {str(p)!r} does not exist")
+    try:
+        cfg = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config: {str(p)!r} is not valid TOML: {exc}") from None
+    return validate(cfg)
+
+
+def build(cfg: dict):
+    """``(problem, temporal_options_or_None, u_init)`` for a validated config."""
+    from .experiments import brachiation as bx
+    from .models.brachiator import BrachiatorParams
+    from .models.maccepa import MaccepaParams
+    from .temporal import TemporalOptions
+    t, c = cfg.get("task", {}), cfg.get("cost", {})
+    robot = BrachiatorParams()._replace(**cfg.get("robot", {}))
+    act = MaccepaParams()._replace(**cfg.get("actuator", {}))
+    fixed = t.get("fixed_stiffness", False)
+    prob = bx.swing_problem(d_start=t.get("d_start", bx.D_START),
+                            d_target=t.get("d_target", bx.D_TARGET), T=t.get("T", bx.T_NOMINAL),
+                            N=t.get("N", bx.N_STEPS), integrator=t.get("integrator", bx.INTEGRATOR),
+                            fixed_stiffness=fixed, u2=t.get("u2", 0.3), robot=robot, act=act)
+    params = dict(prob.params)
+    for k, key in (("QT", "QT"), ("R1", "R1")):
+        if k in c:
+            params[key] = np.asarray(c[k])
+    if "R2" in c:
+        params["R2"] = np.asarray(c["R2"])
+    prob = prob.replace(params=params)
+    tc = cfg.get("temporal", {})
+    temporal = None
+    if tc.get("optimize", True):
+        kw = {k: tc[k] for k in ("method", "max_outer", "trust_radius", "learning_rate", "tol")
+              if k in tc}
+        kw.setdefault("trust_radius", 0.05)
+        if fixed:
+            kw.update(free_params=("u2",), param_bounds={"u2": (0.0, math.pi / 2)})
+        temporal = TemporalOptions(**kw)
+    return prob, temporal, np.zeros(prob.control_dim)

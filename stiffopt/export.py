@@ -1,0 +1,56 @@
+"""Export of open-loop commands (and feedback gains) at a robot's control rate.
+
+The commands of a :class:`~stiffopt.Solution` are piecewise constant on the solver's grid;
+:func:`resample` samples them (zero-order hold) at ``rate`` Hz from t = 0 to T_f. The CSV
+header states the columns and their units.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .io import _atomic_write
+from .solution import Solution
+
+
+def resample(sol: Solution, rate: float):
+    """``(t (S,), phase (S,), u (S, m), gains (S, m, n))`` sampled at ``rate`` Hz."""
+    T = sol.final_time
+    t = np.arange(0.0, T + 0.5 / rate, 1.0 / rate)
+    t = t[t <= T + 1e-12]
+    starts = np.concatenate([[0.0], np.cumsum(sol.durations)[:-1]])
+    phase = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(sol.u) - 1)
+    u, L = [], []
+    for ti, j in zip(t, phase):
+        tj = sol.t[j] - sol.t[j][0]
+        eps = 1e-9 * (tj[1] - tj[0])  # a sample on a grid point takes the new step's control
+        k = int(np.clip(np.searchsorted(tj, ti - starts[j] + eps, side="right") - 1, 0,
+                        len(sol.u[j]) - 1))
+        u.append(sol.u[j][k])
+        L.append(sol.gains[j][k])
+    return t, phase, np.asarray(u), np.asarray(L)
+
+
+def export_csv(sol: Solution, path, rate: float, gains: bool = False, units=None):
+    """Write ``t, phase, u_0..u_{m-1}`` (and ``L_i_j`` gains) at ``rate`` Hz to ``path``."""
+    t, phase, u, L = resample(sol, rate)
+    m = u.shape[1]
+    units = units or ["rad"] * m
+    cols = ["t [s]", "phase [-]"] + [f"u{i + 1} [{units[i]}]" for i in range(m)]
+    data = [t, phase, *u.T]
+    if gains:
+        n = L.shape[2]
+        for i in range(m):
+            for j in range(n):
+                cols.append(f"L{i + 1}_{j + 1} [{units[i]}/state unit]")
+                data.append(L[:, i, j])
+    header = (f"stiffopt open-loop commands at {rate:g} Hz (zero-order hold), T_f = "
+              f"{sol.final_time:.6f} s, switching times {np.round(sol.switching_times, 6).tolist()}"
+              f" s\n" + ",".join(cols))
+    arr = np.column_stack(data)
+
+    def write(fh):
+        np.savetxt(fh, arr, delimiter=",", header=header, comments="# ", fmt="%.9g")
+    _atomic_write(Path(path), write)
+    return Path(path)

@@ -1,0 +1,188 @@
+"""Figures like the paper's (matplotlib, Agg backend: files only, no screen).
+
+Functions take experiment data and return a :class:`matplotlib.figure.Figure` (or write
+an animation file); :func:`save` writes a figure as PNG.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
+
+from .experiments import brachiation as bx  # noqa: E402
+
+
+def save(fig, path):
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def _links(x, robot, pivot=(0.0, 0.0), sign=1.0):
+    q1, q12 = x[..., 0], x[..., 0] + x[..., 1]
+    e = np.stack([pivot[0] + sign * robot.l1 * np.sin(q1), pivot[1] - robot.l1 * np.cos(q1)], -1)
+    g = e + np.stack([sign * robot.l2 * np.sin(q12), -robot.l2 * np.cos(q12)], -1)
+    return np.broadcast_to(np.asarray(pivot), e.shape), e, g
+
+
+def stick_figure(ax, xs, robot, bars, frames=12, color="C0", alpha_min=0.25):
+    """Draw stick figures of the states ``xs (S, 8)`` and the bars on ``ax``."""
+    idx = np.linspace(0, len(xs) - 1, frames).round().astype(int)
+    p, e, g = _links(xs[idx], robot)
+    for i, k in enumerate(range(len(idx))):
+        a = alpha_min + (1 - alpha_min) * i / max(len(idx) - 1, 1)
+        ax.plot([p[k, 0], e[k, 0], g[k, 0]], [p[k, 1], e[k, 1], g[k, 1]], "-o", color=color,
+                alpha=a, lw=2, ms=3)
+    _, _, gt = _links(xs, robot)
+    ax.plot(gt[:, 0], gt[:, 1], ":", color="k", lw=1, label="gripper path")
+    ax.plot([b for b in bars], [0.0] * len(bars), "ks", ms=8, label="bars")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+
+
+def swing_figure(data: dict):
+    """Fig. 3: (a) the swing, (b) joint angles and servo positions, (c) torque, spring
+    tension and joint stiffness; optimal T thick, fixed horizons thin."""
+    sol, prob = data["solution"], data["problem"]
+    p = prob.params
+    robot = p["robot"]
+    fig = plt.figure(figsize=(13, 8.5))
+    gs = fig.add_gridspec(3, 3, width_ratios=[1.35, 1, 1])
+    ax = fig.add_subplot(gs[:, 0])
+    stick_figure(ax, sol.x[0], robot, [-bx.D_START, 0.0, float(p["target"][0])])
+    ax.set_title(f"(a) optimal swing, T = {sol.final_time:.3f} s")
+    ax.legend(loc="upper center", fontsize=8)
+    series = []
+    for f in data["fixed"]:
+        t = np.linspace(0, f["T"], f["x"].shape[0])
+        series.append((t, f["x"], np.vstack([f["u"], f["u"][-1:]]), False, f["T"]))
+    t = sol.t[0]
+    series.append((t, sol.x[0], np.vstack([sol.u[0], sol.u[0][-1:]]), True, sol.final_time))
+    axes_b = [fig.add_subplot(gs[i, 1]) for i in range(3)]
+    axes_c = [fig.add_subplot(gs[i, 2]) for i in range(3)]
+    for t, x, u, opt, T in series:
+        kw = dict(color="C0", lw=2.4, zorder=5) if opt else dict(color="0.6", lw=0.9)
+        axes_b[0].plot(t, x[:, 0], **kw)
+        axes_b[1].plot(t, x[:, 1], **kw)
+        axes_b[1].plot(t, x[:, 4], ls="--", **kw)
+        axes_b[2].plot(t, x[:, 5], **kw)
+        tau, F, k = bx.actuator_profiles(x, u, p)
+        axes_c[0].plot(t, tau, **kw)
+        axes_c[1].plot(t, F, **kw)
+        axes_c[2].plot(t, k, **kw)
+    labels_b = ["q1 [rad]", "q2 (solid), qm1 (dashed) [rad]", "qm2 [rad]"]
+    labels_c = ["joint torque [N m]", "spring tension [N]", "joint stiffness [N m/rad]"]
+    for a, lab in zip(axes_b, labels_b):
+        a.set_ylabel(lab, fontsize=9)
+        a.grid(alpha=0.3)
+    for a, lab in zip(axes_c, labels_c):
+        a.set_ylabel(lab, fontsize=9)
+        a.grid(alpha=0.3)
+    axes_b[0].set_title("(b) joints and servos")
+    axes_c[0].set_title("(c) torque, tension, stiffness")
+    axes_b[-1].set_xlabel("time [s]")
+    axes_c[-1].set_xlabel("time [s]")
+    fig.suptitle("Single swing, d_start = 0.42 m to d_target = 0.46 m: optimal T (blue) and "
+                 "fixed T = 0.70 ... 0.90 s (grey)", fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def cost_curve_figure(res: dict):
+    """J against fixed T, with the temporally optimized T* and J*."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    T = [d["T"] for d in res["dense_T"]]
+    J = [d["J"] for d in res["dense_T"]]
+    ax.plot(T, J, "o-", color="0.4", label="fixed T (iLQR)")
+    ax.plot([res["T_opt"]], [res["J_opt"]], "r*", ms=14, label="temporal optimization")
+    ax.plot([res["paper"]["T_opt"]], [res["paper"]["J_opt"]], "bx", ms=10, mew=2, label="paper")
+    ax.set_xlabel("movement duration T [s]")
+    ax.set_ylabel("cost J")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    ax.set_title("Cost of the swing against its duration")
+    fig.tight_layout()
+    return fig
+
+
+def stiffness_figure(data: dict):
+    """Variable vs fixed stiffness: stick figures, u2 and spring tension."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for sol, prob, name, c in ((data["variable"], data["problem_variable"], "variable", "C0"),
+                               (data["fixed"], data["problem_fixed"], "fixed", "C3")):
+        p = dict(prob.params)
+        if "u2" in sol.params:
+            p["u2"] = float(sol.params["u2"])
+        x = sol.x[0]
+        u = sol.u[0] if sol.u[0].shape[1] == 2 else np.column_stack(
+            [sol.u[0][:, 0], np.full(len(sol.u[0]), p["u2"])])
+        u = np.vstack([u, u[-1:]])
+        tau, F, k = bx.actuator_profiles(x, u, p)
+        axes[0].plot(sol.t[0], x[:, 1], color=c, label=f"{name}: J = {sol.cost:.3f}, "
+                     f"T = {sol.final_time:.3f} s")
+        axes[1].plot(sol.t[0], u[:, 1], color=c, label=f"{name} u2")
+        axes[1].plot(sol.t[0], x[:, 5], color=c, ls="--", label=f"{name} qm2")
+        axes[2].plot(sol.t[0], F, color=c, label=name)
+    axes[0].set_ylabel("elbow angle q2 [rad]")
+    axes[1].set_ylabel("pre-tension command / servo [rad]")
+    axes[2].set_ylabel("spring tension F [N]")
+    for a in axes:
+        a.set_xlabel("time [s]")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle("Optimal variable vs fixed stiffness (Sect. 4.4)")
+    fig.tight_layout()
+    return fig
+
+
+def range_figure(res: dict):
+    """Final gripper error against target distance, variable and fixed stiffness."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    d = [t["d_target"] for t in res["targets"]]
+    ax.semilogy(d, [t["variable_error_m"] for t in res["targets"]], "o-", label="variable")
+    ax.semilogy(d, [t["fixed_error_m"] for t in res["targets"]], "s-", label="fixed")
+    ax.axhline(res["tolerance_m"], color="k", ls="--", lw=1, label="0.01 m tolerance")
+    for kind, c in (("variable", "C0"), ("fixed", "C1")):
+        lo, hi = res["paper"][kind]
+        ax.axvspan(lo, hi, color=c, alpha=0.08)
+    ax.set_xlabel("target distance d_target [m]")
+    ax.set_ylabel("final gripper error [m]")
+    ax.set_title("Reachable range from d_start = 0.42 m (shaded: paper's ranges)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def swing_animation(xs, robot, bars, path, fps=25, seconds=None, title=""):
+    """Write a GIF of the brachiator moving through states ``xs (S, 8)``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = int(min(len(xs), 60 if seconds is None else seconds * fps))
+    idx = np.linspace(0, len(xs) - 1, frames).round().astype(int)
+    p, e, g = _links(xs[idx], robot)
+    fig, ax = plt.subplots(figsize=(5, 4))
+    ax.plot(bars, [0.0] * len(bars), "ks", ms=8)
+    (line,) = ax.plot([], [], "-o", color="C0", lw=3, ms=5)
+    ax.set_xlim(min(bars) - 0.2, max(bars) + 0.2)
+    ax.set_ylim(-0.95, 0.25)
+    ax.set_aspect("equal")
+    ax.set_title(title)
+
+    def update(i):
+        line.set_data([p[i, 0], e[i, 0], g[i, 0]], [p[i, 1], e[i, 1], g[i, 1]])
+        return (line,)
+
+    anim = FuncAnimation(fig, update, frames=len(idx), blit=True)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

@@ -1,0 +1,132 @@
+"""Command line, configuration validation, saving/loading, export."""
+import json
+
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import cli
+from stiffopt.config import ConfigError, validate
+from stiffopt.export import resample
+from stiffopt.io import load, save_solution
+from stiffopt.simulate import replay
+from test_temporal import one_phase
+
+BAD_FLAGS = [
+    ["solve", "brachiation", "--d-start", "-0.4", "--out", "o"],
+    ["solve", "brachiation", "--d-start", "0", "--out", "o"],
+    ["solve", "brachiation", "--d-start", "nan", "--out", "o"],
+    ["solve", "brachiation", "--d-start", "inf", "--out", "o"],
+    ["solve", "brachiation", "--d-start", "0.95", "--out", "o"],
+    ["solve", "brachiation", "--d-target", "-1", "--out", "o"],
+    ["solve", "brachiation", "--d-target", "2.0", "--out", "o"],
+    ["solve", "brachiation", "--T", "0", "--out", "o"],
+    ["solve", "brachiation", "--T", "-0.5", "--out", "o"],
+    ["solve", "brachiation", "--T", "nan", "--out", "o"],
+    ["solve", "brachiation", "--N", "0", "--out", "o"],
+    ["solve", "brachiation", "--N", "-5", "--out", "o"],
+    ["solve", "--out", "o"],
+    ["export", "/nonexistent/dir"],
+    ["simulate", "/nonexistent/dir"],
+]
+
+BAD_TOML = [
+    ("[task]\nd_start = 0.42\nbogus = 1\n", "task.bogus"),
+    ("[tasks]\nd_start = 0.42\n", "tasks"),
+    ("[task]\nd_start = 'far'\n", "task.d_start"),
+    ("[task]\nN = 10.5\n", "task.N"),
+    ("[task]\nN = 0\n", "task.N"),
+    ("[task]\nintegrator = 'leapfrog'\n", "task.integrator"),
+    ("[task]\nfixed_stiffness = 1\n", "task.fixed_stiffness"),
+    ("[task]\nu2 = 2.0\n", "task.u2"),
+    ("[task]\nT = inf\n", "task.T"),
+    ("[task]\nT = nan\n", "task.T"),
+    ("[robot]\nm1 = -1.0\n", "robot.m1"),
+    ("[robot]\nm2 = 0.0\n", "robot.m2"),
+    ("[robot]\nI1 = -0.1\n", "robot.I1"),
+    ("[robot]\nl1 = 0.0\n", "robot.l1"),
+    ("[robot]\nlc1 = 0.9\n", "robot.lc1"),
+    ("[robot]\nd2 = -0.01\n", "robot.d2"),
+    ("[robot]\ng = 0.0\n", "robot.g"),
+    ("[actuator]\nkappa = -771.0\n", "actuator.kappa"),
+    ("[actuator]\nB = 0.2\nC = 0.1\n", "actuator.C"),
+    ("[actuator]\nalpha1 = 0.0\n", "actuator.alpha1"),
+    ("[cost]\nQT = [1.0, 2.0]\n", "cost.QT"),
+    ("[cost]\nQT = [1.0, 2.0, -3.0, 4.0]\n", "cost.QT[2]"),
+    ("[cost]\nR1 = [0.0, 1e-4]\n", "cost.R1[0]"),
+    ("[cost]\nR2 = -0.01\n", "cost.R2"),
+    ("[temporal]\nmethod = 'adam'\n", "temporal.method"),
+    ("[temporal]\nmax_outer = 0\n", "temporal.max_outer"),
+    ("[temporal]\ntrust_radius = -1.0\n", "temporal.trust_radius"),
+    ("[solver]\nmax_iter = true\n", "solver.max_iter"),
+    ("[task\nd_start = 0.4\n", "not valid TOML"),
+    ("task = 3\n", "task"),
+    ("[task]\nd_start = 0.42\nd_start = 0.43\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize("argv", BAD_FLAGS)
+def test_bad_flags_exit_2_with_one_line(argv, capsys, tmp_path):
+    argv = [a if a != "o" else str(tmp_path / "o") for a in argv]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("stiffopt: error:")
+    assert "Traceback" not in err[0]
+
+
+@pytest.mark.parametrize("text, key", BAD_TOML)
+def test_bad_toml_exit_2_naming_the_key(text, key, capsys, tmp_path):
+    f = tmp_path / "task.toml"
+    f.write_text(text)
+    assert cli.main(["solve", "--config", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0], err
+
+
+def test_valid_config_normalizes():
+    cfg = validate({"task": {"d_start": 0.42, "N": 100}, "cost": {"R2": 0}})
+    assert cfg["task"]["N"] == 100 and cfg["cost"]["R2"] == 0.0
+    with pytest.raises(ConfigError):
+        validate({"task": {"d_start": float("nan")}})
+
+
+def test_save_load_roundtrip_and_replay_is_identical(tmp_path):
+    prob = one_phase(N=20)
+    sol = so.solve(prob, options=so.ILQROptions(max_iter=3))
+    save_solution(tmp_path, sol)
+    back = load(tmp_path)
+    for a, b in zip(sol.x + sol.u + sol.gains + sol.t, back.x + back.u + back.gains + back.t):
+        np.testing.assert_array_equal(a, b)
+    assert back.cost == sol.cost and back.status == sol.status
+    r1 = replay(prob, sol, feedback=True)
+    r2 = replay(prob, back, feedback=True)
+    np.testing.assert_array_equal(r1.x[0], r2.x[0])
+    meta = json.loads((tmp_path / "solution.json").read_text())
+    assert "versions" in meta and meta["status"] == sol.status.name
+    assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporaries
+    with pytest.raises(FileNotFoundError):
+        load(tmp_path / "missing")
+
+
+def test_export_resamples_zero_order_hold(tmp_path):
+    prob = one_phase(N=20, T=2.0)
+    sol = so.solve(prob, options=so.ILQROptions(max_iter=3))
+    save_solution(tmp_path, sol)
+    assert cli.main(["export", str(tmp_path), "--rate", "100", "--gains"]) == 0
+    csv = tmp_path / "commands_100Hz.csv"
+    lines = csv.read_text().splitlines()
+    assert lines[1].startswith("# t [s],phase [-],u1 [rad]")
+    arr = np.loadtxt(csv, delimiter=",")
+    assert arr.shape[0] == 201 and arr.shape[1] == 2 + 1 + 2
+    t, _, u, _ = resample(sol, 100.0)
+    k = np.minimum((t / 0.1 + 1e-9).astype(int), 19)
+    np.testing.assert_allclose(u[:, 0], sol.u[0][k, 0])
+    np.testing.assert_allclose(arr[:, 2], u[:, 0], rtol=1e-8)
+
+
+def test_help_of_every_subcommand(capsys):
+    for sub in ["reproduce", "solve", "export", "simulate", "bench"]:
+        with pytest.raises(SystemExit) as e:
+            cli.main([sub, "--help"])
+        assert e.value.code == 0
+        assert "usage: stiffopt " + sub in capsys.readouterr().out
