@@ -11,10 +11,16 @@ from .hybrid import (CostBreakdown, HybridProblem, Phase, ProblemData, Transitio
                      rollout, switching_times, total_cost, trajectory_cost)
 from .ilqr import ILQROptions, Status  # noqa: E402
 from .solution import Solution  # noqa: E402
-from .solver import solve  # noqa: E402
+from .solver import solve, solve_batch  # noqa: E402
+from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402
+                       solve_spatiotemporal_batch)
+from .sequential import solve_sequential  # noqa: E402
+from .io import load, save_solution  # noqa: E402
 
 __version__ = "0.1.0"
 
 __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown", "rollout",
            "total_cost", "trajectory_cost", "switching_times", "ILQROptions", "Status",
-           "Solution", "solve", "__version__"]
+           "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
+           "solve_spatiotemporal_batch", "solve_sequential", "load", "save_solution",
+           "__version__"]

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from .boxqp import box_qp, cholesky, masked_inverse_apply
 from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
-                     time_steps, trajectory_cost)
+                     rollout, time_steps, trajectory_cost)
 
 
 class Status(enum.IntEnum):
@@ -288,12 +288,14 @@ def _zeros_like_policy(problem, us):
 
 
 def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROptions) -> ILQRState:
-    """Initial state: rollout of ``us`` (clipped to the bounds)."""
+    """Initial state: open-loop rollout of ``us`` (clipped to the bounds)."""
     us = tuple(jnp.clip(u, data.u_min, data.u_max) for u in us)
     l, L = _zeros_like_policy(problem, us)
-    xs, us, cost = forward_pass(problem, data, tuple(jnp.zeros((u.shape[0] + 1,
-                                problem.state_dim)) for u in us), us, l, L, 0.0)
-    status = jnp.where(jnp.isfinite(cost), RUNNING, int(Status.NON_FINITE))
+    xs = rollout(problem, data, us)
+    cost = trajectory_cost(problem, data, xs, us).total
+    finite = jnp.isfinite(cost) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in xs]))
+    cost = jnp.where(finite, cost, jnp.inf)
+    status = jnp.where(finite, RUNNING, int(Status.NON_FINITE))
     f = jnp.asarray
     return ILQRState(xs, us, l, L, cost, f(options.mu_init, dtype=jnp.float64),
                      f(1.0), f(0), f(status), f(0.0), f(0.0), f(0.0))

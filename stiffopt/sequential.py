@@ -1,0 +1,95 @@
+r"""Sequential, phase-by-phase optimization (paper eqs. 10-11), the baseline of Sects. 5.2, 6.3.
+
+Phase ``j`` is optimized alone with its own cost
+:math:`J_j = \psi^j(x(T_j^-)) + \int_{T_{j-1}}^{T_j} h\,dt` (eq. 10; the last phase uses the
+terminal cost, eq. 11), starting from the previous phase's final state after the reset.
+Optionally each phase's duration is optimized too (with the same Algorithm 1). The total
+cost reported is the composite cost (eq. 9) of the concatenated result, so it compares
+directly with the multi-phase optimum.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import jax.numpy as jnp
+import numpy as np
+
+from .hybrid import HybridProblem, Phase, apply_reset
+from .ilqr import ILQROptions, Status
+from .solver import initial_controls, make_solution, solve
+from .temporal import TemporalOptions, solve_spatiotemporal
+
+
+@dataclass(frozen=True)
+class _ViaAsTerminal:
+    fn: Optional[Callable]
+
+    def __call__(self, x, p):
+        return jnp.asarray(0.0) if self.fn is None else self.fn(x, p)
+
+
+@dataclass(frozen=True)
+class _PhaseDurationCost:
+    """Duration cost of the full problem as a function of one phase's duration."""
+
+    fn: Callable
+    index: int
+
+    def __call__(self, d, p):
+        return self.fn(p["__durations"].at[self.index].set(d[0]), p["__params"])
+
+
+@dataclass(frozen=True)
+class _Unwrap:
+    fn: Callable
+
+    def __call__(self, *args):
+        return self.fn(*args[:-1], args[-1]["__params"])
+
+
+def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations: bool = False,
+                     temporal: Optional[TemporalOptions] = None,
+                     options: Optional[ILQROptions] = None, verbose: bool = False):
+    """Optimize each phase in turn (eqs. 10-11); returns a :class:`~stiffopt.Solution` of the
+    whole movement and the list of per-phase solutions."""
+    us0 = initial_controls(problem, u_init)
+    durations = problem.durations.copy()
+    x = np.asarray(problem.x0 if problem.initial_state is None else
+                   problem.initial_state(jnp.asarray(problem.x0), problem.params), dtype=float)
+    parts = []
+    for j, ph in enumerate(problem.phases):
+        if j > 0:
+            x = np.asarray(apply_reset(problem.transitions[j - 1], jnp.asarray(x),
+                                       problem.params), dtype=float)
+        last = j == problem.num_phases - 1
+        term = problem.terminal_cost if last else _ViaAsTerminal(problem.transitions[j].via_cost)
+        params = {"__params": problem.params, "__durations": jnp.asarray(durations)}
+        dc = None if problem.duration_cost is None else _PhaseDurationCost(problem.duration_cost, j)
+        sub = HybridProblem([Phase(_Unwrap(ph.dynamics), _Unwrap(ph.running_cost), ph.num_steps,
+                                   float(durations[j]), ph.name)], [], _Unwrap(term),
+                            problem.state_dim, problem.control_dim, x0=x, params=params,
+                            u_min=problem.u_min, u_max=problem.u_max,
+                            integrator=problem.integrator, duration_cost=dc)
+        if optimize_durations:
+            s = solve_spatiotemporal(sub, (np.asarray(us0[j]),), temporal=temporal,
+                                     options=options, verbose=verbose)
+        else:
+            s = solve(sub, (np.asarray(us0[j]),), options=options, verbose=verbose)
+        durations[j] = s.durations[0]
+        parts.append(s)
+        x = s.x[0][-1]
+    # composite cost (eq. 9) of the concatenated controls, evaluated on the full problem
+    from .ilqr import ILQRState, jit_init
+    from .solver import traced_options
+    opts = options or ILQROptions()
+    data = problem.data(durations=durations)
+    st = jit_init(problem, data, tuple(jnp.asarray(s.u[0]) for s in parts), traced_options(opts))
+    status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
+        max((s.status for s in parts), key=int)
+    st = ILQRState(*st)
+    sol = make_solution(problem, data, st, opts, status,
+                        history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
+                        info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},
+                        iterations=sum(s.iterations for s in parts))
+    return sol, parts
