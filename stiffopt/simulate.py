@@ -152,7 +152,7 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
 
         def rhs(tt, z, u=u, j=j):
             dx = fs[j](z, u)
-            return dx if disturbance is None else dx + disturbance(tt, z)
+            return dx if disturbance is None else dx + disturbance(tt, z, j)
 
         r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol, events=ev)
         t, x = float(r.t[-1]), r.y[:, -1].copy()
