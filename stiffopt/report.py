@@ -14,7 +14,7 @@ from . import plots
 from .experiments import swing
 from .io import save_solution, versions, write_json
 
-EXPERIMENTS = ("swing", "stiffness", "range")
+EXPERIMENTS = ("swing", "stiffness", "range", "hopping")
 
 
 def _rel(ours, paper):
@@ -79,7 +79,40 @@ def reproduce_range(out: Path, quick=False, verbose=False):
     return res, rows
 
 
-RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range}
+def reproduce_hopping(out: Path, quick=False, verbose=False):
+    from .experiments import hopping
+    data = hopping.run_hopping(quick=quick, verbose=verbose)
+    res = data["results"]
+    save_solution(out, data["complete"], name="complete")
+    save_solution(out, data["individual"], name="individual")
+    write_json(out / "results.json", {**res, "versions": versions()})
+    plots.save(plots.hopping_figure(data["push"], hopping.PUSHES,
+                                    title="(complete-cycle controller, pushes shaded)"),
+               out / "fig10_hopping_push.png")
+    plots.save(plots.cycles_figure(data["sims"]), out / "cycles.png")
+    plots.hopping_animation(data["push"], out / "hopping.gif")
+    if "robustness" in res:
+        plots.save(plots.robustness_figure(res["robustness"]), out / "robustness_map.png")
+    pp = res["paper"]
+    rows = [("T1 [s]", pp["T1"], f"{res['T1']:.4f}", _rel(res["T1"], pp["T1"])),
+            ("T_f [s]", pp["T_f"], f"{res['T_f']:.4f}", _rel(res["T_f"], pp["T_f"])),
+            ("J complete (our weights)", pp["J_complete"], f"{res['J_complete']:.4f}",
+             "weights differ"),
+            ("J individual (our weights)", pp["J_individual"], f"{res['J_individual']:.4f}",
+             "weights differ"),
+            ("T1 / stance, individual [s]", f"{pp['T1_ind']} / {pp['T_stance_ind']}",
+             f"{res['T1_individual']:.4f} / {res['T_stance_individual']:.4f}", ""),
+            (f"hops in {res['horizon_s']:.0f} s, complete", "stable",
+             f"{res['cycles_complete']}{' (fell)' if res['complete_failed'] else ''}", ""),
+            (f"hops in {res['horizon_s']:.0f} s, individual", "fell after 25",
+             f"{res['cycles_individual']}{' (fell)' if res['individual_failed'] else ''}", ""),
+            ("push +150 N at 1 s, -250 N at 2 s", "recovered",
+             "recovered" if res["push_recovered"] else "fell", "")]
+    return res, rows
+
+
+RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
+           "hopping": reproduce_hopping}
 
 
 def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print):

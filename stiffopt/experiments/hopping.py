@@ -11,10 +11,15 @@ One cycle (eqs. 51-52): flight (phase 0) then stance (phase 1), touch-down map b
 Our weights (the paper gives none):
 
 * periodicity terminal cost on ``Delta_LO(x(T_f)) - x0``, zero weight on ``x_com`` and on
-  ``dr`` (which the lift-off map resets): ``Q_Tf = 100`` on ``y, theta, phi, r`` and ``10`` on
-  the velocities;
+  ``dr`` (which the lift-off map resets): ``Q_Tf = 1000`` on ``y, theta, phi, r`` and ``100``
+  on the velocities;
 * touch-down via-point: ``Q_{T1,1} = 1e4`` on the foot height, ``Q_{T1,2} = 10`` on ``mu^2``;
-* running: ``R = diag(1e-3, 1e-3, 1e-5, 1e-9)`` on ``u`` (small weights on the stiffnesses).
+* running: ``R = diag(1e-2, 1e-2, 1e-3, 1e-7)`` on ``u`` (small weights on the stiffnesses).
+
+Why these: in a scan (fixed-time solves, 12 s event-based runs) the periodicity weight set
+whether the feedback law stabilizes the gait: with ``Q_Tf = 100`` every weight set we tried
+fell within 6-9 hops; with ``Q_Tf = 1000`` the runs went on. ``R`` was raised from
+``1e-3..1e-9`` because tiny stiffness weights give gains of order 1e6 that saturate.
 
 Discretization: RK4, 100 flight steps and 40 stance steps; nominal durations from the
 passive orbit. Event-based running: the time-indexed feedback law of each phase is
@@ -39,9 +44,9 @@ THETA0 = np.deg2rad(-6.0)
 K_LEG = 20448.6
 PAPER = {"T1": 0.410, "T_f": 0.487, "J_complete": 1.624, "T1_ind": 0.410, "T_stance_ind": 0.080,
          "J_individual": 1.686, "cycles_individual": 25}
-Q_TF = np.array([0.0, 100.0, 100.0, 100.0, 100.0, 10.0, 10.0, 10.0, 10.0, 0.0])
+Q_TF = np.array([0.0, 1000.0, 1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0, 100.0, 0.0])
 Q_FOOT, Q_MU = 1e4, 10.0
-R = np.array([1e-3, 1e-3, 1e-5, 1e-9])
+R = np.array([1e-2, 1e-2, 1e-3, 1e-7])
 N_FLIGHT, N_STANCE = 100, 40
 SOLVER_OPTIONS = ILQROptions(max_iter=300, mu_min=1e-6)
 
@@ -208,3 +213,72 @@ def policy_of(sol, u_fallback=None):
     def pol(j, t, x):
         return np.clip(sol.policy(j, t, x), hp.U_MIN, hp.U_MAX)
     return pol
+
+
+# ------------------------------------------------------------------ the experiment
+PUSHES = ((1.0, 0.05, 150.0), (2.0, 0.05, -250.0))
+
+
+def _cost_terms(sol):
+    return {"J": sol.cost, "T1": float(sol.durations[0]), "T_stance": float(sol.durations[1]),
+            "T_f": sol.final_time, "status": sol.status.name, "terms": sol.cost_terms}
+
+
+def robustness_map(sol, x0, magnitudes, phases, horizon=6.0, t_push=1.0):
+    """Push recovery on a grid: push of ``fx`` [N] for 0.05 s at ``t_push + phase * T_f``.
+
+    Returns ``ok[i, j]`` (bool) for magnitude i and phase j: still running at ``horizon``.
+    """
+    ok = np.zeros((len(magnitudes), len(phases)), dtype=bool)
+    for i, fx in enumerate(magnitudes):
+        for j, ph in enumerate(phases):
+            t0 = t_push + ph * sol.final_time
+            sim = run_cycles(policy_of(sol), x0, horizon, pushes=((t0, 0.05, fx),))
+            ok[i, j] = not sim["failed"]
+    return ok
+
+
+def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> dict:
+    """Sect. 6.3: optimize one cycle (complete and individual), then run event-based."""
+    from ..sequential import solve_sequential
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    gait = passive_gait()
+    prob = cycle_problem(gait)
+    u0 = np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5)
+    comp = solve_spatiotemporal(prob, u0, temporal=temporal, options=SOLVER_OPTIONS,
+                                verbose=verbose)
+    ind, parts = solve_sequential(prob, u0, optimize_durations=True, temporal=temporal,
+                                  options=SOLVER_OPTIONS)
+    horizon = 10.0 if quick else 50.0
+    sims = {}
+    for name, sol in (("complete", comp), ("individual", ind)):
+        sims[name] = run_cycles(policy_of(sol), gait["x0"], horizon)
+        if progress:
+            progress(name)
+    push = run_cycles(policy_of(comp), gait["x0"], 6.0, pushes=PUSHES)
+    passive = run_cycles(lambda j, t, x: u0, np.round(gait["x0"], 4), 200.0, control_dt=0.1)
+    res = {"T1": float(comp.durations[0]), "T_f": comp.final_time, "J_complete": comp.cost,
+           "J_individual": ind.cost, "T1_individual": float(ind.durations[0]),
+           "T_stance_individual": float(ind.durations[1]),
+           "cycles_complete": sims["complete"]["cycles"],
+           "complete_failed": sims["complete"]["failed"],
+           "cycles_individual": sims["individual"]["cycles"],
+           "individual_failed": sims["individual"]["failed"],
+           "horizon_s": horizon, "push_recovered": not push["failed"],
+           "push_cycles": push["cycles"], "pushes": [list(p) for p in PUSHES],
+           "passive": {"k_h": gait["k_h"], "k_l": gait["k_l"], "T1": gait["T1"],
+                       "T_stance": gait["T_stance"], "residual": gait["residual"],
+                       "x0": gait["x0"], "cycles_from_x0_rounded_4_decimals": passive["cycles"],
+                       "fell": passive["failed"]},
+           "complete": _cost_terms(comp), "individual": _cost_terms(ind),
+           "weights": {"Q_Tf": Q_TF, "Q_foot": Q_FOOT, "Q_mu": Q_MU, "R": R},
+           "N": [N_FLIGHT, N_STANCE], "paper": PAPER}
+    if not quick:
+        mags = np.array([-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0])
+        phases = np.array([0.0, 0.25, 0.5, 0.75, 0.9])
+        res["robustness"] = {"magnitudes_N": mags, "phases": phases,
+                             "complete": robustness_map(comp, gait["x0"], mags, phases),
+                             "individual": robustness_map(ind, gait["x0"], mags, phases)}
+    return {"results": res, "complete": comp, "individual": ind, "problem": prob, "sims": sims,
+            "push": push, "gait": gait}
