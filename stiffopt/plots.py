@@ -284,3 +284,72 @@ def hopping_animation(sim, path, fps=25, t_end=4.0):
     anim.save(path, writer=PillowWriter(fps=fps))
     plt.close(fig)
     return path
+
+
+# ------------------------------------------------------------------------ multi-swing
+def _world_chain(sol, problem, d_bars):
+    """Stick-figure points of every phase in one world frame (bars at 0, d1, d1+d2, ...)."""
+    p = problem.params
+    robots = [p["robot"], p["robot_flipped"], p["robot"]]
+    pivots = np.concatenate([[0.0], np.cumsum(d_bars)])
+    out = []
+    for j, xs in enumerate(sol.x):
+        piv, e, g = _links(xs, robots[j], pivot=(pivots[j], 0.0))
+        out.append((piv, e, g))
+    return out, pivots
+
+
+def multiswing_figure(data: dict, d_bars):
+    sol, prob = data["full"], data["problem"]
+    chain, bars = _world_chain(sol, prob, d_bars)
+    fig = plt.figure(figsize=(13, 8))
+    gs = fig.add_gridspec(3, 1, height_ratios=[1.4, 1, 1])
+    ax = fig.add_subplot(gs[0])
+    colors = ["C0", "C1", "C2"]
+    for j, (piv, e, g) in enumerate(chain):
+        idx = np.linspace(0, len(e) - 1, 25 if j == 0 else 8).round().astype(int)
+        for k in idx:
+            ax.plot([piv[k, 0], e[k, 0], g[k, 0]], [piv[k, 1], e[k, 1], g[k, 1]], "-",
+                    color=colors[j], alpha=0.5, lw=1.2)
+    ax.plot(bars, np.zeros_like(bars), "ks", ms=8)
+    ax.set_aspect("equal")
+    ax.set_title(f"(a) swing-up and two swings: T1 = {sol.switching_times[0]:.3f}, "
+                 f"T2 = {sol.switching_times[1]:.3f}, Tf = {sol.final_time:.3f} s, J = {sol.cost:.2f}")
+    t, x, _ = sol.concatenated()
+    for r, (cols, lab) in enumerate([((0, 1), "q1, q2 [rad]"), ((4, 5), "qm1, qm2 [rad]")]):
+        a = fig.add_subplot(gs[r + 1])
+        for c in cols:
+            a.plot(t, x[:, c], lw=1.2, label=["q1", "q2", "", "", "qm1", "qm2"][c])
+        for T in sol.switching_times:
+            a.axvline(T, color="k", ls="--", lw=1)
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="upper left")
+    a.set_xlabel("time [s] (dashed: switching instants)")
+    fig.tight_layout()
+    return fig
+
+
+def multiswing_animation(data: dict, d_bars, path, fps=20):
+    sol, prob = data["full"], data["problem"]
+    chain, bars = _world_chain(sol, prob, d_bars)
+    frames = []
+    for j, (piv, e, g) in enumerate(chain):
+        step = max(1, int(round(1.0 / fps / (sol.t[j][1] - sol.t[j][0]))))
+        frames += [(piv[k], e[k], g[k]) for k in range(0, len(e), step)]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(bars, np.zeros_like(bars), "ks", ms=8)
+    (line,) = ax.plot([], [], "-o", color="C0", lw=3, ms=4)
+    ax.set_xlim(-0.6, bars[-1] + 0.6)
+    ax.set_ylim(-1.0, 0.5)
+    ax.set_aspect("equal")
+
+    def update(i):
+        pv, e, g = frames[i]
+        line.set_data([pv[0], e[0], g[0]], [pv[1], e[1], g[1]])
+        return (line,)
+
+    FuncAnimation(fig, update, frames=len(frames), blit=True).save(
+        Path(path), writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return Path(path)

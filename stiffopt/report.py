@@ -14,7 +14,7 @@ from . import plots
 from .experiments import swing
 from .io import save_solution, versions, write_json
 
-EXPERIMENTS = ("swing", "stiffness", "range", "hopping")
+EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping")
 
 
 def _rel(ours, paper):
@@ -38,7 +38,11 @@ def reproduce_swing(out: Path, quick=False, verbose=False):
     p = data["problem"].params
     plots.swing_animation(data["solution"].x[0], p["robot"], [-0.42, 0.0, 0.46],
                           out / "swing.gif", title=f"optimal swing, T = {res['T_opt']:.3f} s")
-    rows = [("T* [s]", res["paper"]["T_opt"], f"{res['T_opt']:.4f}",
+    return res, rows_swing(res)
+
+
+def rows_swing(res):
+    return [("T* [s]", res["paper"]["T_opt"], f"{res['T_opt']:.4f}",
              _rel(res["T_opt"], res["paper"]["T_opt"])),
             ("J*", res["paper"]["J_opt"], f"{res['J_opt']:.4f}",
              _rel(res["J_opt"], res["paper"]["J_opt"])),
@@ -48,7 +52,6 @@ def reproduce_swing(out: Path, quick=False, verbose=False):
             ("replayed cost", "-", f"{res['replay_cost']:.4f}",
              _rel(res["replay_cost"], res["J_opt"]) + " vs discrete"),
             ("argmin of fixed-T sweep [s]", "-", f"{res['dense_T_argmin']:.2f}", "")]
-    return res, rows
 
 
 def reproduce_stiffness(out: Path, quick=False, verbose=False):
@@ -58,13 +61,16 @@ def reproduce_stiffness(out: Path, quick=False, verbose=False):
     save_solution(out, data["fixed"], name="fixed")
     write_json(out / "results.json", {**res, "versions": versions()})
     plots.save(plots.stiffness_figure(data), out / "variable_vs_fixed.png")
-    rows = [("J variable", res["paper"]["J_variable"], f"{res['J_variable']:.4f}",
+    return res, rows_stiffness(res)
+
+
+def rows_stiffness(res):
+    return [("J variable", res["paper"]["J_variable"], f"{res['J_variable']:.4f}",
              _rel(res["J_variable"], res["paper"]["J_variable"])),
             ("J fixed", res["paper"]["J_fixed"], f"{res['J_fixed']:.4f}",
              _rel(res["J_fixed"], res["paper"]["J_fixed"])),
             ("u2 fixed [rad]", "-", f"{res['u2_fixed']:.4f}", ""),
             ("T variable / fixed [s]", "-", f"{res['T_variable']:.4f} / {res['T_fixed']:.4f}", "")]
-    return res, rows
 
 
 def reproduce_range(out: Path, quick=False, verbose=False):
@@ -72,11 +78,14 @@ def reproduce_range(out: Path, quick=False, verbose=False):
     res = data["results"]
     write_json(out / "results.json", {**res, "versions": versions()})
     plots.save(plots.range_figure(res), out / "reachable_range.png")
+    return res, rows_range(res)
+
+
+def rows_range(res):
     fmt = lambda r: "none" if r is None else f"[{r[0]:.2f}, {r[1]:.2f}]"  # noqa: E731
-    rows = [("range, variable stiffness [m]", fmt(res["paper"]["variable"]),
+    return [("range, variable stiffness [m]", fmt(res["paper"]["variable"]),
              fmt(res["variable"]), ""),
             ("range, fixed stiffness [m]", fmt(res["paper"]["fixed"]), fmt(res["fixed"]), "")]
-    return res, rows
 
 
 def reproduce_hopping(out: Path, quick=False, verbose=False):
@@ -93,8 +102,12 @@ def reproduce_hopping(out: Path, quick=False, verbose=False):
     plots.hopping_animation(data["push"], out / "hopping.gif")
     if "robustness" in res:
         plots.save(plots.robustness_figure(res["robustness"]), out / "robustness_map.png")
+    return res, rows_hopping(res)
+
+
+def rows_hopping(res):
     pp = res["paper"]
-    rows = [("T1 [s]", pp["T1"], f"{res['T1']:.4f}", _rel(res["T1"], pp["T1"])),
+    return [("T1 [s]", pp["T1"], f"{res['T1']:.4f}", _rel(res["T1"], pp["T1"])),
             ("T_f [s]", pp["T_f"], f"{res['T_f']:.4f}", _rel(res["T_f"], pp["T_f"])),
             ("J complete (our weights)", pp["J_complete"], f"{res['J_complete']:.4f}",
              "weights differ"),
@@ -106,13 +119,16 @@ def reproduce_hopping(out: Path, quick=False, verbose=False):
              f"{res['cycles_complete']}{' (fell)' if res['complete_failed'] else ''}", ""),
             (f"hops in {res['horizon_s']:.0f} s, individual", "fell after 25",
              f"{res['cycles_individual']}{' (fell)' if res['individual_failed'] else ''}", ""),
+            (f"hops in {res['horizon_s']:.0f} s, individual at the complete durations", "-",
+             f"{res['cycles_individual_fixed_durations']}"
+             f"{' (fell)' if res['individual_fixed_durations_failed'] else ''}",
+             f"J = {res['J_individual_fixed_durations']:.3f}"),
             ("push +150 N at 1 s, -250 N at 2 s", "recovered",
              "recovered" if res["push_recovered"] else "fell", "")]
-    return res, rows
 
 
 RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
-           "hopping": reproduce_hopping}
+           "hopping": reproduce_hopping, "multiswing": None}
 
 
 def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print):
@@ -133,15 +149,80 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print):
     return sections
 
 
-def write_report(out: Path, sections, quick):
+def reproduce_multiswing(out: Path, quick=False, verbose=False):
+    from .experiments import multiswing as ms
+    data = ms.run_multiswing(quick=quick, verbose=verbose)
+    res = data["results"]
+    for nm in ("full", "multi", "sequential"):
+        save_solution(out, data[nm], name=nm)
+    write_json(out / "results.json", {**res, "versions": versions()})
+    plots.save(plots.multiswing_figure(data, ms.D_BARS), out / "fig5_multiswing.png")
+    plots.multiswing_animation(data, ms.D_BARS, out / "multiswing.gif")
+    return res, rows_multiswing(res)
+
+
+def rows_multiswing(res):
+    pp, ft = res["paper"], res["fixed_times"]
+    e = res["grasp_errors_m"]
+    return [("T1, T2 [s]", f"{pp['T_switch'][0]}, {pp['T_switch'][1]}",
+             f"{res['T_switch'][0]:.3f}, {res['T_switch'][1]:.3f}", ""),
+            ("Tf [s]", pp["T_f"], f"{res['T_f']:.3f}", _rel(res["T_f"], pp["T_f"])),
+            ("J (temporal)", pp["J"], f"{res['J']:.3f}", _rel(res["J"], pp["J"])),
+            ("grasp errors, temporal [m]", "-", ", ".join(f"{v:.4f}" for v in e), ""),
+            ("fixed times: J sequential", pp["sequential"]["J"], f"{ft['sequential']['J']:.3f}",
+             _rel(ft["sequential"]["J"], pp["sequential"]["J"])),
+            ("fixed times: final error sequential [m]", pp["sequential"]["final_error_m"],
+             f"{ft['sequential']['final_error_m']:.4f}", ""),
+            ("fixed times: J multi-phase", pp["multiphase"]["J"], f"{ft['multiphase']['J']:.3f}",
+             _rel(ft["multiphase"]["J"], pp["multiphase"]["J"])),
+            ("fixed times: final / max error multi-phase [m]",
+             f"{pp['multiphase']['final_error_m']} / {pp['multiphase']['max_error_m']}",
+             f"{ft['multiphase']['final_error_m']:.4f} / {ft['multiphase']['max_error_m']:.4f}", ""),
+            ("replayed grasp errors, feedback [m]", "-",
+             ", ".join(f"{v:.4f}" for v in res["replay_feedback_errors_m"]), "")]
+
+
+ROWS = {"swing": rows_swing, "stiffness": rows_stiffness, "range": rows_range,
+        "hopping": rows_hopping, "multiswing": rows_multiswing}
+
+
+def collect(root, dest, names=EXPERIMENTS, note=""):
+    """Build ``dest/report.md`` (and .html) from results already written under ``root/NAME``,
+    copying their figures to ``dest/figures/NAME``; experiments not run are listed."""
+    import json
+    import shutil
+    root, dest = Path(root), Path(dest)
+    sections, missing = [], []
+    for nm in names:
+        f = root / nm / "results.json"
+        if not f.exists():
+            missing.append(nm)
+            continue
+        res = json.loads(f.read_text())
+        fig_dir = dest / "figures" / nm
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        for img in list((root / nm).glob("*.png")) + list((root / nm).glob("*.gif")):
+            shutil.copy(img, fig_dir / img.name)
+        sections.append((nm, fig_dir, table(ROWS[nm](res)), None))
+    write_report(dest, sections, quick=False, missing=missing, note=note)
+
+
+def write_report(out: Path, sections, quick, missing=(), note=""):
     lines = ["# stiffopt: paper vs ours", "",
              "Nakanishi, Radulescu, Braun & Vijayakumar, *Spatio-temporal stiffness optimization "
              "with switching dynamics*, Autonomous Robots 41 (2017).", "",
              f"Settings: {'quick' if quick else 'full'} run; versions {versions()}.", ""]
+    if note:
+        lines += [note, ""]
     for nm, sub, text, elapsed in sections:
-        lines += [f"## {nm}", "", f"Wall time {elapsed:.0f} s.", "", text, ""]
+        lines += [f"## {nm}", ""]
+        if elapsed is not None:
+            lines += [f"Wall time {elapsed:.0f} s.", ""]
+        lines += [text, ""]
         for png in sorted(Path(sub).glob("*.png")) + sorted(Path(sub).glob("*.gif")):
             lines += [f"![{png.stem}]({png.relative_to(out)})", ""]
+    if missing:
+        lines += ["## Not run for this report", "", ", ".join(missing), ""]
     (out / "report.md").write_text("\n".join(lines))
     _html(out, "\n".join(lines))
 
@@ -177,3 +258,5 @@ def headline(res_swing) -> str:
 
 
 __all__ = ["reproduce", "EXPERIMENTS", "table", "np"]
+
+RUNNERS["multiswing"] = reproduce_multiswing

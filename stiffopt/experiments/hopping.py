@@ -250,9 +250,14 @@ def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> di
                                 verbose=verbose)
     ind, parts = solve_sequential(prob, u0, optimize_durations=True, temporal=temporal,
                                   options=SOLVER_OPTIONS)
+    # diagnostic: phase-by-phase at the complete-cycle durations (isolates the gains' role)
+    ind_fixed, _ = solve_sequential(prob.replace(phases=[
+        ph.__class__(ph.dynamics, ph.running_cost, ph.num_steps, float(d), ph.name)
+        for ph, d in zip(prob.phases, comp.durations)]), u0, options=SOLVER_OPTIONS)
     horizon = 10.0 if quick else 50.0
     sims = {}
-    for name, sol in (("complete", comp), ("individual", ind)):
+    for name, sol in (("complete", comp), ("individual", ind),
+                      ("individual at complete durations", ind_fixed)):
         sims[name] = run_cycles(policy_of(sol), gait["x0"], horizon)
         if progress:
             progress(name)
@@ -265,6 +270,10 @@ def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> di
            "complete_failed": sims["complete"]["failed"],
            "cycles_individual": sims["individual"]["cycles"],
            "individual_failed": sims["individual"]["failed"],
+           "J_individual_fixed_durations": ind_fixed.cost,
+           "cycles_individual_fixed_durations": sims["individual at complete durations"]["cycles"],
+           "individual_fixed_durations_failed":
+               sims["individual at complete durations"]["failed"],
            "horizon_s": horizon, "push_recovered": not push["failed"],
            "push_cycles": push["cycles"], "pushes": [list(p) for p in PUSHES],
            "passive": {"k_h": gait["k_h"], "k_l": gait["k_l"], "T1": gait["T1"],

@@ -1,0 +1,202 @@
+r"""Multi-phase brachiation of paper Sect. 5: swing-up, then two swings (eqs. 41-44).
+
+Phases: 0 = swing-up on subsystem i = 1 (hand 1 holding, Table 1) from the suspended
+posture to the bar at d1 = 0.40 m; 1 = swing on the flipped subsystem i = 2 to d2 = 0.42 m;
+2 = swing on i = 1 to d3 = 0.46 m (distances from the bar held). The handhold map
+(eqs. 42-43) sits between phases; via-point costs at each grasp and the terminal cost use
+``Q = diag(1e4, 1e4, 10, 10)`` on the gripper relative to the target bar; running cost
+``u'R1 u + R2 F^2``; time cost ``w_T T1`` with ``w_T = 1``.
+
+Joint-limit penalty (swing-up only): ``w_q * max(0, |q2| - 1.745)^2``. It is soft because the
+grasp posture needs ``|q2| ~ 2.24 rad``; the paper does not give its weight, we use
+``w_q = 300`` by default and report J for 100, 300 and 1000.
+
+Initialization (no stored control sequence): the swing-up's initial controls come from
+simulating an energy-pumping law on the model, ``u1 = -(pi/2) tanh(3 dq1)``, ``u2 = 0.8``
+(it brings the link energy from -8.52 J to about -5.5 J, the energy of the grasp posture,
+in 5.2 s). The swing-up is then optimized alone (bar 1 as terminal cost), and that
+solution, with zero controls for the two swings, starts the multi-phase optimization.
+
+Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2, 0.7,
+0.8 s); ``--quick`` uses dt = 10 ms.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..hybrid import HybridProblem, Phase, Transition, discrete_step
+from ..ilqr import ILQROptions
+from ..models import brachiator as br
+from ..models import maccepa as mc
+
+D_BARS = (0.40, 0.42, 0.46)
+T_NOMINAL = (5.2, 0.7, 0.8)     # T1 = 5.2, T2 = 5.9, Tf = 6.7 s
+PAPER = {"T_switch": [5.259, 6.033], "T_f": 6.835, "J": 37.815,
+         "sequential": {"J": 101.053, "final_error_m": 0.0697},
+         "multiphase": {"J": 50.228, "final_error_m": 0.0020, "max_error_m": 0.0109}}
+Q2_MAX = 1.745
+W_Q = 300.0
+SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=400)
+
+
+def dyn_hand1(x, u, p):
+    return br.dynamics(x, u, p["robot"], p["act"])
+
+
+def dyn_hand2(x, u, p):
+    return br.dynamics(x, u, p["robot_flipped"], p["act"])
+
+
+def running(x, u, p):
+    F = br.spring_tension(x, p["act"])
+    return u @ (p["R1"] * u) + p["R2"] * F ** 2
+
+
+def running_swingup(x, u, p):
+    excess = jnp.maximum(jnp.abs(x[1]) - p["q2_max"], 0.0)
+    return running(x, u, p) + p["w_q"] * excess ** 2
+
+
+def _grip_cost(x, robot, target, Q):
+    e = br.gripper(x, robot) - jnp.array([target, 0.0, 0.0, 0.0])
+    return e @ (Q * e)
+
+
+def via_bar1(x, p):
+    return _grip_cost(x, p["robot"], p["d"][0], p["Q"])
+
+
+def via_bar2(x, p):
+    return _grip_cost(x, p["robot_flipped"], p["d"][1], p["Q"])
+
+
+def final_bar3(x, p):
+    return _grip_cost(x, p["robot"], p["d"][2], p["Q"])
+
+
+def handhold(x, p):
+    return br.handhold_reset(x)
+
+
+def swingup_time_cost(d, p):
+    return p["w_T"] * d[0]
+
+
+def params(w_q=W_Q, d=D_BARS):
+    robot = br.BrachiatorParams()
+    return {"robot": robot, "robot_flipped": br.flipped(robot), "act": mc.MaccepaParams(),
+            "R1": jnp.array([1e-4, 1e-4]), "R2": jnp.asarray(0.01),
+            "Q": jnp.array([1e4, 1e4, 10.0, 10.0]), "d": jnp.asarray(d),
+            "w_T": jnp.asarray(1.0), "w_q": jnp.asarray(w_q), "q2_max": jnp.asarray(Q2_MAX)}
+
+
+def steps(dt):
+    return tuple(int(round(T / dt)) for T in T_NOMINAL)
+
+
+def multiswing_problem(dt=0.005, w_q=W_Q, durations=T_NOMINAL) -> HybridProblem:
+    N = steps(dt)
+    lo, hi = mc.bounds(mc.MaccepaParams())
+    return HybridProblem(
+        [Phase(dyn_hand1, running_swingup, N[0], durations[0], "swing-up"),
+         Phase(dyn_hand2, running, N[1], durations[1], "swing 2"),
+         Phase(dyn_hand1, running, N[2], durations[2], "swing 3")],
+        [Transition(handhold, via_bar1), Transition(handhold, via_bar2)], final_bar3, 8, 2,
+        x0=np.zeros(8), params=params(w_q), u_min=lo, u_max=hi, integrator="rk4",
+        duration_cost=swingup_time_cost)
+
+
+def swingup_problem(dt=0.005, w_q=W_Q) -> HybridProblem:
+    lo, hi = mc.bounds(mc.MaccepaParams())
+    return HybridProblem([Phase(dyn_hand1, running_swingup, steps(dt)[0], T_NOMINAL[0],
+                                "swing-up")], [], via_bar1, 8, 2, x0=np.zeros(8),
+                         params=params(w_q), u_min=lo, u_max=hi, integrator="rk4")
+
+
+def pumping_controls(N, T, gain=3.0, u2=0.8):
+    """Initial swing-up controls from the energy-pumping law ``u1 = -(pi/2) tanh(3 dq1)``."""
+    p = params()
+    F = jax.jit(lambda x, u, dt: discrete_step(dyn_hand1, "rk4")(x, u, dt, p))
+    x = np.zeros(8)
+    x[0] = 0.01  # a small push off the equilibrium, where the pumping law is silent
+    us = []
+    for _ in range(N):
+        u = np.array([-np.pi / 2 * np.tanh(gain * x[2]), u2])
+        us.append(u)
+        x = np.asarray(F(jnp.asarray(x), jnp.asarray(u), T / N))
+    return np.asarray(us)
+
+
+def grasp_errors(sol, problem):
+    """Distance of the gripper from each target bar at T1^-, T2^-, Tf [m]."""
+    p = problem.params
+    robots = [p["robot"], p["robot_flipped"], p["robot"]]
+    return [float(np.hypot(*(np.asarray(br.gripper(jnp.asarray(sol.x[j][-1]), robots[j]))[:2]
+                             - [float(p["d"][j]), 0.0]))) for j in range(3)]
+
+
+def solve_chain(dt=0.005, w_q=W_Q, verbose=False):
+    """Initialization chain (module doc): pumping law -> swing-up alone -> multi-phase."""
+    from ..solver import solve
+    sp = swingup_problem(dt, w_q)
+    s0 = solve(sp, pumping_controls(sp.num_steps[0], T_NOMINAL[0]), options=SOLVER_OPTIONS)
+    mp = multiswing_problem(dt, w_q)
+    u_init = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
+    multi = solve(mp, u_init, options=SOLVER_OPTIONS, verbose=verbose)
+    return mp, u_init, multi
+
+
+def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 300.0, 1000.0),
+                   starts=(5.0, 5.4)) -> dict:
+    """Sect. 5.2: fixed-time sequential vs multi-phase, then temporal optimization."""
+    from ..sequential import solve_sequential
+    from ..simulate import replay
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    dt = 0.01 if quick else 0.005
+    mp, u_init, multi = solve_chain(dt, W_Q, verbose)
+    seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 30)
+    full = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
+                                options=SOLVER_OPTIONS, verbose=verbose)
+    rep_ol = replay(mp, full)
+    rep_fb = replay(mp, full, feedback=True)
+
+    def errs_of(xs):
+        return grasp_errors(type("S", (), {"x": xs})(), mp)
+
+    res = {"T_switch": full.switching_times.tolist(), "T_f": full.final_time, "J": full.cost,
+           "grasp_errors_m": grasp_errors(full, mp), "status": full.status.name,
+           "replay_open_loop_errors_m": errs_of(rep_ol.x),
+           "replay_feedback_errors_m": errs_of(rep_fb.x),
+           "fixed_times": {
+               "T": np.cumsum(T_NOMINAL).tolist(),
+               "sequential": {"J": seq.cost, "final_error_m": grasp_errors(seq, mp)[-1],
+                              "errors_m": grasp_errors(seq, mp), "status": seq.status.name},
+               "multiphase": {"J": multi.cost, "final_error_m": grasp_errors(multi, mp)[-1],
+                              "max_error_m": max(grasp_errors(multi, mp)),
+                              "errors_m": grasp_errors(multi, mp), "status": multi.status.name}},
+           "grasp_servo_state": {
+               "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
+               "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
+           "dt": dt, "w_q": W_Q, "paper": PAPER}
+    if not quick:
+        wq = []
+        for w in weights:
+            if w == W_Q:
+                wq.append({"w_q": w, "J_fixed_times": multi.cost,
+                           "errors_m": grasp_errors(multi, mp)})
+                continue
+            p2, _, m2 = solve_chain(dt, w)
+            wq.append({"w_q": w, "J_fixed_times": m2.cost, "errors_m": grasp_errors(m2, p2)})
+        res["penalty_weights"] = wq
+        alt = []
+        for T1 in starts:
+            d = (T1,) + T_NOMINAL[1:]
+            s = solve_spatiotemporal(mp, [np.asarray(u) for u in full.u], temporal=temporal,
+                                     options=SOLVER_OPTIONS, durations=d)
+            alt.append({"T1_start": T1, "T_switch": s.switching_times.tolist(),
+                        "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mp)})
+        res["other_starts"] = alt
+    return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp}
