@@ -211,6 +211,8 @@ COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_exp
 
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
+    from . import temporal
+    temporal.SHOW_PROGRESS = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
     try:
         return COMMANDS[a.command](a)
     except (ValueError, FileNotFoundError) as exc:

@@ -44,6 +44,9 @@ from .ilqr import ILQROptions, ILQRState, RUNNING, Status, ilqr_init, ilqr_loop
 from .solver import (check_options, initial_controls, make_solution, traced_options)
 
 METHODS = ("quasi-newton", "gradient")
+SHOW_PROGRESS = False
+"""Default of ``solve_spatiotemporal(progress=None)``: a tqdm bar over outer iterations
+(the ``stiffopt`` command turns it on unless ``--quiet``)."""
 
 
 @dataclass(frozen=True)
@@ -287,7 +290,9 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
         options: :class:`~stiffopt.ILQROptions` of the inner solves.
         durations, params: override the problem's nominal durations / parameters.
         verbose: print one line per outer iteration.
-        progress: optional callable ``progress(outer_state)`` called after each iteration.
+        progress: ``True`` for a tqdm progress bar over outer iterations, a callable
+            ``progress(outer_state)`` called after each iteration, or ``None`` for the module
+            default :data:`SHOW_PROGRESS`.
 
     Returns:
         :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
@@ -307,18 +312,29 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
               + ("  params" if layout.param_names else ""))
         _print_row(layout, st, data)
     status = None if int(st.status) == RUNNING else Status(int(st.status))
+    progress = SHOW_PROGRESS if progress is None else progress
+    bar = None
+    if progress is True and not verbose:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=t.max_outer, desc="temporal optimization", unit="outer", leave=False)
     try:
         while status is None:
             st = _jit_outer_step(problem, layout, data, st, opts, nums)
             history.append(_hist(layout, st, data))
             if verbose:
                 _print_row(layout, st, data)
-            if progress is not None:
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(J=f"{float(st.cost):.5g}", inner=int(st.inner_iterations))
+            elif callable(progress):
                 progress(st)
             if int(st.status) != RUNNING:
                 status = Status(int(st.status))
     except KeyboardInterrupt:
         status = Status.INTERRUPTED
+    finally:
+        if bar is not None:
+            bar.close()
     final = _unpack(layout, st.v, data)
     inner_status = Status(int(st.inner.status)) if int(st.inner.status) != RUNNING \
         else Status.MAX_ITERATIONS
