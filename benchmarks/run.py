@@ -93,7 +93,7 @@ def outer_methods(N):
     prob = bx.swing_problem(N=N)
     out = []
     for method, kw in (("quasi-newton", {}), ("gradient", {"learning_rate": 0.002})):
-        t = so.TemporalOptions(method=method, tol=1e-5, trust_radius=0.05, max_outer=200, **kw)
+        t = so.TemporalOptions(method=method, tol=1e-5, trust_radius=0.05, max_outer=60, **kw)
         so.solve_spatiotemporal(prob, np.zeros(2), temporal=t, options=bx.SOLVER_OPTIONS.__class__(
             **{**bx.SOLVER_OPTIONS._asdict(), "max_iter": 1}))
         t0 = time.perf_counter()

@@ -254,7 +254,7 @@ def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> di
     ind_fixed, _ = solve_sequential(prob.replace(phases=[
         ph.__class__(ph.dynamics, ph.running_cost, ph.num_steps, float(d), ph.name)
         for ph, d in zip(prob.phases, comp.durations)]), u0, options=SOLVER_OPTIONS)
-    horizon = 10.0 if quick else 50.0
+    horizon = 10.0 if quick else 60.0
     sims = {}
     for name, sol in (("complete", comp), ("individual", ind),
                       ("individual at complete durations", ind_fixed)):

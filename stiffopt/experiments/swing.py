@@ -107,7 +107,7 @@ def run_stiffness(quick: bool = False, verbose: bool = False) -> dict:
 def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
     """Sect. 4.4: reachable targets from d_start = 0.42 m, T optimized for each (batched)."""
     s = _settings(quick)
-    targets = np.round(np.arange(0.35, 0.6501, 0.05 if quick else 0.01), 3)
+    targets = np.round(np.arange(0.35, 0.6501, 0.01), 3)  # quick: N = 100, same targets
     out = {"targets": []}
     errs = {}
     for kind in ("variable", "fixed"):
