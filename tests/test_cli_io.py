@@ -130,3 +130,21 @@ def test_help_of_every_subcommand(capsys):
             cli.main([sub, "--help"])
         assert e.value.code == 0
         assert "usage: stiffopt " + sub in capsys.readouterr().out
+
+
+def test_ctrl_c_returns_best_iterate_with_status(monkeypatch):
+    from stiffopt import ilqr, solver
+    prob = one_phase(N=20)
+    calls = {"n": 0}
+    real = ilqr.jit_step
+
+    def step(*a):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*a)
+    monkeypatch.setattr(solver, "jit_step", step)
+    sol = so.solve(prob)
+    assert sol.status == so.Status.INTERRUPTED and "interrupted" in sol.message
+    assert sol.iterations == 1 and np.isfinite(sol.cost)
+    assert sol.cost <= sol.history[0]["cost"]

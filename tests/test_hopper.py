@@ -103,3 +103,17 @@ def test_passive_robot_runs_several_steps_then_falls(gait):
     sim = H.run_cycles(pol, x0, t_end=200.0, control_dt=0.1)
     assert sim["failed"]
     assert 5 <= sim["cycles"] <= 200
+
+
+def test_quick_cycle_optimization_runs_20_hops_event_based(gait):
+    import stiffopt as so
+    prob = H.cycle_problem(gait)
+    u0 = np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])
+    sol = so.solve(prob, u0, options=H.SOLVER_OPTIONS)  # fixed times: the quick setting
+    assert sol.status == so.Status.CONVERGED
+    # the touch-down via-point holds: foot on the ground and (almost) no impact loss
+    x_td = sol.x[0][-1]
+    assert abs(float(hp.foot(jnp.asarray(x_td))[1])) < 5e-3
+    sim = H.run_cycles(H.policy_of(sol), gait["x0"], t_end=10.5)
+    assert not sim["failed"], sim["reason"]
+    assert sim["cycles"] >= 20
