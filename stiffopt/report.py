@@ -85,7 +85,10 @@ def rows_range(res):
     fmt = lambda r: "none" if r is None else f"[{r[0]:.2f}, {r[1]:.2f}]"  # noqa: E731
     return [("range, variable stiffness [m]", fmt(res["paper"]["variable"]),
              fmt(res["variable"]), ""),
-            ("range, fixed stiffness [m]", fmt(res["paper"]["fixed"]), fmt(res["fixed"]), "")]
+            ("range, fixed stiffness [m]", fmt(res["paper"]["fixed"]), fmt(res["fixed"]), "")] + [
+            (f"final error at d_target = {t['d_target']:.2f} m, variable / fixed [m]", "-",
+             f"{t['variable_error_m']:.4f} / {t['fixed_error_m']:.4f}",
+             f"T = {t['variable_T']:.3f} / {t['fixed_T']:.3f} s") for t in res["targets"]]
 
 
 def reproduce_hopping(out: Path, quick=False, verbose=False):
@@ -204,14 +207,15 @@ def collect(root, dest, names=EXPERIMENTS, note=""):
         for img in list((root / nm).glob("*.png")) + list((root / nm).glob("*.gif")):
             shutil.copy(img, fig_dir / img.name)
         sections.append((nm, fig_dir, table(ROWS[nm](res)), None))
-    write_report(dest, sections, quick=False, missing=missing, note=note)
+    write_report(dest, sections, quick=None, missing=missing, note=note)
 
 
 def write_report(out: Path, sections, quick, missing=(), note=""):
     lines = ["# stiffopt: paper vs ours", "",
              "Nakanishi, Radulescu, Braun & Vijayakumar, *Spatio-temporal stiffness optimization "
              "with switching dynamics*, Autonomous Robots 41 (2017).", "",
-             f"Settings: {'quick' if quick else 'full'} run; versions {versions()}.", ""]
+             (f"Settings: {'quick' if quick else 'full'} run; " if quick is not None else "")
+             + f"versions {versions()}.", ""]
     if note:
         lines += [note, ""]
     for nm, sub, text, elapsed in sections:
