@@ -82,9 +82,7 @@ def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose
                    robot.l1 * ca.cos(q1) * dq1 + robot.l2 * ca.cos(q12) * dq12,
                    robot.l1 * ca.sin(q1) * dq1 + robot.l2 * ca.sin(q12) * dq12)
     J += 1e4 * (y[0] ** 2 + y[1] ** 2) + 10 * (y[2] ** 2 + y[3] ** 2)
-    x_init = np.array(x0)
     if fixed_stiffness:
-        x_init[5] = u2c
         opti.subject_to(X[:, 0] == ca.vertcat(*[x0[i] if i != 5 else u2c for i in range(8)]))
         opti.subject_to(opti.bounded(0, u2c, np.pi / 2))
         opti.set_initial(u2c, u2_0)

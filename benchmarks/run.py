@@ -50,7 +50,7 @@ def time_iteration(N, repeats=5):
     # changing numbers (dt, x0, weights) must not recompile
     before = ilqr.jit_step._cache_size()
     p2 = dict(prob.params)
-    p2["R2"] = 0.02
+    p2["R2"] = 0.02  # a Python float where the problem had an array: must not recompile
     ilqr.jit_step(prob, prob.replace(params=p2).data(durations=[0.7]), st, opts)
     recompiled = ilqr.jit_step._cache_size() != before
     return {"N": N, "iteration_s": float(np.median(ts)),

@@ -53,6 +53,10 @@ def parser() -> argparse.ArgumentParser:
     mp = sub.add_parser("simulate", help="re-run a saved controller on the continuous model")
     mp.add_argument("dir")
     mp.add_argument("--feedback", action="store_true", help="use the feedback law")
+    mp.add_argument("--event-based", action="store_true",
+                    help="state-triggered: the swing ends when the gripper comes within "
+                         "--grasp-radius of the bar (not at the planned time)")
+    mp.add_argument("--grasp-radius", type=float, default=0.01, help="[m], with --event-based")
     mp.add_argument("--push", action="append", default=[], metavar="T0:DUR:INDEX:VALUE",
                     help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
     _add_verbosity(mp)
@@ -176,6 +180,8 @@ def _cmd_simulate(a):
             if t0 <= t <= t0 + dur:
                 dx[idx] += val
         return dx
+    if a.event_based:
+        return _simulate_event_based(a, prob, sol, dist if pushes else None, d)
     rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None)
     err = bx.gripper_error(rep.x[-1][-1], prob)
     write_json(d / "simulate.json", {"feedback": a.feedback, "pushes": pushes,
@@ -192,6 +198,49 @@ def _cmd_simulate(a):
     if not a.quiet:
         print(f"final gripper error {err:.4f} m, replayed cost {rep.cost:.4f}; "
               f"wrote {d / 'simulate.json'} and {d / 'simulate.png'}")
+    return 0
+
+
+def _simulate_event_based(a, prob, sol, dist, d):
+    """Grasp when the gripper enters the radius around the bar (state-triggered)."""
+    import jax.numpy as jnp
+
+    from .experiments import brachiation as bx
+    from .io import write_json
+    from .models import brachiator as br
+    from .simulate import EventPhase, simulate_events
+    if not (0 < a.grasp_radius < 0.2):
+        raise ValueError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
+                         f"0 < r < 0.2 m")
+    p = prob.params
+
+    def guard(x, q):
+        e = br.gripper(x, q["robot"])[:2] - q["target"][:2]
+        return jnp.sqrt(e @ e) - a.grasp_radius
+
+    lo, hi = prob.bounds()
+    dt = float(sol.t[0][1] - sol.t[0][0])
+
+    def policy(j, t, x):
+        if a.feedback:
+            return np.clip(sol.policy(0, t, x), lo, hi)
+        k = min(int(t / dt + 1e-9), len(sol.u[0]) - 1)
+        return sol.u[0][k]
+    x0 = np.asarray(prob.initial_state(jnp.asarray(prob.x0), p) if prob.initial_state
+                    else prob.x0, dtype=float)
+    sim = simulate_events([EventPhase(prob.phases[0].dynamics, guard, -1.0, None)], x0, policy, p,
+                          t_end=1.5 * sol.final_time, max_events=1, control_dt=dt,
+                          disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
+    grasped = len(sim["events"]) > 0
+    t_grasp = sim["events"][0][0] if grasped else None
+    err = bx.gripper_error(sim["x"][-1], prob)
+    write_json(d / "simulate_event_based.json", {"grasped": grasped, "t_grasp": t_grasp,
+                                                 "planned_T": sol.final_time, "error_m": err,
+                                                 "feedback": a.feedback})
+    if not a.quiet:
+        print(f"{'grasped' if grasped else 'no grasp'}"
+              + (f" at t = {t_grasp:.4f} s (planned {sol.final_time:.4f} s)" if grasped else
+                 f" within {1.5 * sol.final_time:.3f} s") + f"; wrote {d / 'simulate_event_based.json'}")
     return 0
 
 

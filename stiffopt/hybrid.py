@@ -274,12 +274,28 @@ class HybridProblem:
             raise ValueError(f"durations: expected finite values > 0, received {d.tolist()}")
         return ProblemData(
             x0=jnp.asarray(self.x0 if x0 is None else x0, dtype=jnp.float64),
-            durations=jnp.asarray(d), params=self.params if params is None else params,
+            durations=jnp.asarray(d),
+            params=normalize_params(self.params if params is None else params),
             u_min=jnp.asarray(lo), u_max=jnp.asarray(hi))
 
     def replace(self, **changes) -> "HybridProblem":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+
+def normalize_params(params):
+    """Floating-point leaves as strongly typed float64 arrays.
+
+    A Python float and a float64 array are different abstract types to ``jax.jit`` (weak
+    typing), so without this, replacing ``0.01`` by ``jnp.asarray(0.02)`` in ``params`` would
+    recompile. Integer and boolean leaves are kept as they are.
+    """
+    def leaf(v):
+        a = np.asarray(v) if not isinstance(v, jax.Array) else v
+        if jnp.issubdtype(a.dtype, jnp.floating) or isinstance(v, float):
+            return jnp.asarray(v, dtype=jnp.float64)
+        return v
+    return jax.tree_util.tree_map(leaf, params)
 
 
 def _all_numeric(v) -> bool:

@@ -142,6 +142,16 @@ class ILQRState(NamedTuple):
     dcost: jnp.ndarray
 
 
+def _typed(state: ILQRState) -> ILQRState:
+    """Fix the scalar fields' dtypes, so that init and step states share one signature
+    (otherwise a weakly typed scalar would make the second iteration recompile)."""
+    f, i = jnp.float64, jnp.int32
+    return state._replace(cost=jnp.asarray(state.cost, f), mu=jnp.asarray(state.mu, f),
+                          delta=jnp.asarray(state.delta, f), iteration=jnp.asarray(state.iteration, i),
+                          status=jnp.asarray(state.status, i), expected=jnp.asarray(state.expected, f),
+                          alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f))
+
+
 # ------------------------------------------------------------------------ local models
 def linearize(problem: HybridProblem, data: ProblemData, xs, us):
     """``(A, B, Gamma)``: step Jacobians per phase (eq. 14) and reset Jacobians (eq. 15)."""
@@ -297,8 +307,8 @@ def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROption
     cost = jnp.where(finite, cost, jnp.inf)
     status = jnp.where(finite, RUNNING, int(Status.NON_FINITE))
     f = jnp.asarray
-    return ILQRState(xs, us, l, L, cost, f(options.mu_init, dtype=jnp.float64),
-                     f(1.0), f(0), f(status), f(0.0), f(0.0), f(0.0))
+    return _typed(ILQRState(xs, us, l, L, cost, f(options.mu_init), f(1.0), f(0), f(status),
+                            f(0.0), f(0.0), f(0.0)))
 
 
 def _regularized_backward(problem, data, d, state, options):
@@ -366,10 +376,10 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
              jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))
     keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
         lambda a, b: jnp.where(accepted, a, b), new, old)
-    return ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
-                     jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
-                     jnp.asarray(status), jnp.where(run_ls, expected, expected_full),
-                     jnp.where(accepted, alpha, 0.0), dcost)
+    return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
+                            jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
+                            jnp.asarray(status), jnp.where(run_ls, expected, expected_full),
+                            jnp.where(accepted, alpha, 0.0), dcost))
 
 
 def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
@@ -386,7 +396,7 @@ def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
     """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final."""
     state = state._replace(status=jnp.where(state.status == int(Status.CONVERGED), RUNNING,
                                             state.status),
-                           iteration=jnp.asarray(0))
+                           iteration=jnp.asarray(0, jnp.int32))
     return jax.lax.while_loop(lambda s: s.status == RUNNING,
                               lambda s: ilqr_step(problem, data, s, options), state)
 

@@ -109,6 +109,15 @@ class OuterState(NamedTuple):
     step: jnp.ndarray     # last step size (inf norm)
 
 
+def _typed(st: OuterState) -> OuterState:
+    """Fixed scalar dtypes: init and step states share one signature (no recompiles)."""
+    f, i = jnp.float64, jnp.int32
+    return st._replace(cost=jnp.asarray(st.cost, f), radius=jnp.asarray(st.radius, f),
+                       iteration=jnp.asarray(st.iteration, i),
+                       inner_iterations=jnp.asarray(st.inner_iterations, i),
+                       status=jnp.asarray(st.status, i), step=jnp.asarray(st.step, f))
+
+
 def _unpack(layout: _Layout, v, data: ProblemData) -> ProblemData:
     nf = len(layout.free_idx)
     d = data.durations
@@ -148,10 +157,9 @@ def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterStat
     nv = v.shape[0]
     gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
     r0 = nums.radius_max
-    return OuterState(v, st.cost, g, jnp.eye(nv) * (r0 / gmax), r0, st, jnp.asarray(0),
-                      st.iteration, jnp.where(st.status == int(Status.NON_FINITE),
-                                             int(Status.NON_FINITE), RUNNING),
-                      jnp.asarray(jnp.inf))
+    return _typed(OuterState(v, st.cost, g, jnp.eye(nv) * (r0 / gmax), r0, st, 0, st.iteration,
+                             jnp.where(st.status == int(Status.NON_FINITE),
+                                       int(Status.NON_FINITE), RUNNING), jnp.inf))
 
 
 def _beta_of(layout, v, nums):
@@ -204,9 +212,9 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
         small = small | (radius <= nums.tol)
     status = jnp.where(small, int(Status.CONVERGED),
                        jnp.where(it >= nums.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
-    return OuterState(keep(v_new, v), keep(st.cost, state.cost), keep(g_new, g), Hinv, radius,
-                      keep(st, state.inner), it, state.inner_iterations + st.iteration,
-                      jnp.asarray(status), step)
+    return _typed(OuterState(keep(v_new, v), keep(st.cost, state.cost), keep(g_new, g), Hinv,
+                             radius, keep(st, state.inner), it,
+                             state.inner_iterations + st.iteration, status, step))
 
 
 def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:

@@ -179,3 +179,17 @@ def test_changing_numbers_does_not_recompile():
         so.solve(prob.replace(params=p2, x0=rng.normal(size=3)), durations=[0.5 + s, 0.9],
                  options=so.ILQROptions(max_iter=2, tol=1e-3 * (s + 1)))
     assert ilqr.jit_step._cache_size() == before
+
+
+def test_python_floats_and_arrays_share_compiled_code():
+    from stiffopt import ilqr
+    rng = np.random.default_rng(6)
+    p = random_params(rng, 3, 2)
+    prob = switched_problem(p, rng.normal(size=3))
+    so.solve(prob, options=ONE_STEP)
+    before = ilqr.jit_step._cache_size()
+    p2 = {k: np.asarray(v) for k, v in p.items()}   # NumPy instead of JAX arrays
+    p2["Qv"] = np.asarray(p["Qv"], dtype=np.float32) * 2.0  # and float32: normalized
+    p2["R"] = np.asarray(p["R"]).tolist() and np.asarray(p["R"])
+    so.solve(prob.replace(params=p2), options=ONE_STEP)
+    assert ilqr.jit_step._cache_size() == before
