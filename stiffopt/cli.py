@@ -182,7 +182,8 @@ def _cmd_simulate(a):
         return dx
     if a.event_based:
         return _simulate_event_based(a, prob, sol, dist if pushes else None, d)
-    rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None)
+    rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None,
+                 params=prob.params)
     err = bx.gripper_error(rep.x[-1][-1], prob)
     write_json(d / "simulate.json", {"feedback": a.feedback, "pushes": pushes,
                                      "final_error_m": err, "cost": rep.cost})

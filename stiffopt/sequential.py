@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, Phase, apply_reset
-from .ilqr import ILQROptions, Status
-from .solver import initial_controls, make_solution, solve
+from .ilqr import ILQROptions, Status, jit_init
+from .solver import initial_controls, make_solution, solve, traced_options
 from .temporal import TemporalOptions, solve_spatiotemporal
 
 
@@ -80,14 +80,11 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
         parts.append(s)
         x = s.x[0][-1]
     # composite cost (eq. 9) of the concatenated controls, evaluated on the full problem
-    from .ilqr import ILQRState, jit_init
-    from .solver import traced_options
     opts = options or ILQROptions()
     data = problem.data(durations=durations)
     st = jit_init(problem, data, tuple(jnp.asarray(s.u[0]) for s in parts), traced_options(opts))
     status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
         max((s.status for s in parts), key=int)
-    st = ILQRState(*st)
     sol = make_solution(problem, data, st, opts, status,
                         history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
                         info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},

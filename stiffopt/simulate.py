@@ -53,14 +53,17 @@ class Replay:
 
 def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
            method: str = "DOP853", rtol: float = 1e-10, atol: float = 1e-10,
-           disturbance: Optional[Callable] = None) -> Replay:
+           disturbance: Optional[Callable] = None, params=None) -> Replay:
     """Run the solution's commands on the continuous dynamics with planned switching times.
 
     Args:
         feedback: apply the sampled feedback law instead of the open-loop commands.
         disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
+        params: parameters for the callables; default ``sol.params`` (pass the problem's
+            when the solution was loaded from disk, where structured parameters come back
+            as plain dicts).
     """
-    p = sol.params
+    p = sol.params if params is None else params
     n = problem.state_dim
     x = np.asarray(problem.initial_state(jnp.asarray(problem.x0), p) if problem.initial_state
                    else problem.x0, dtype=float)

@@ -73,7 +73,9 @@ class Solution:
         """
         tj = self.t[phase] - self.t[phase][0]
         N = self.u[phase].shape[0]
-        k = int(np.clip(np.searchsorted(tj, t_in_phase, side="right") - 1, 0, N - 1))
+        # a time on a grid point up to round-off belongs to the step that starts there
+        eps = 1e-6 * (tj[1] - tj[0])
+        k = int(np.clip(np.searchsorted(tj, t_in_phase + eps, side="right") - 1, 0, N - 1))
         return self.u[phase][k] + self.gains[phase][k] @ (np.asarray(x) - self.x[phase][k])
 
     def concatenated(self):

@@ -148,3 +148,13 @@ def test_ctrl_c_returns_best_iterate_with_status(monkeypatch):
     assert sol.status == so.Status.INTERRUPTED and "interrupted" in sol.message
     assert sol.iterations == 1 and np.isfinite(sol.cost)
     assert sol.cost <= sol.history[0]["cost"]
+
+
+def test_policy_index_is_robust_to_round_off():
+    prob = one_phase(N=20, T=2.0)
+    sol = so.solve(prob, options=so.ILQROptions(max_iter=2))
+    dt = 0.1
+    t = 0.0
+    for k in range(20):  # accumulated times land on grid points up to round-off
+        np.testing.assert_array_equal(sol.policy(0, t, sol.x[0][k]), sol.u[0][k])
+        t += dt
