@@ -404,7 +404,6 @@ def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
 jit_init = jax.jit(ilqr_init, static_argnums=0)
 jit_step = jax.jit(ilqr_step, static_argnums=0)
 jit_gains = jax.jit(feedback_gains, static_argnums=0)
-jit_loop = jax.jit(ilqr_loop, static_argnums=0)
 
 
 @partial(jax.jit, static_argnums=0)

@@ -8,8 +8,6 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
-
 from . import plots
 from .experiments import swing
 from .io import save_solution, versions, write_json
@@ -256,11 +254,6 @@ def _html(out: Path, md: str):
     (out / "report.html").write_text(f"<html><body>{text}</body></html>")
 
 
-def headline(res_swing) -> str:
-    return table([("T*", 0.806, f"{res_swing['T_opt']:.3f}", ""),
-                  ("J*", 2.979, f"{res_swing['J_opt']:.3f}", "")])
-
-
-__all__ = ["reproduce", "EXPERIMENTS", "table", "np"]
+__all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]
 
 RUNNERS["multiswing"] = reproduce_multiswing

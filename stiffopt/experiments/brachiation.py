@@ -21,6 +21,7 @@ argument as the durations'); the pre-tension servo starts at ``qm2(0) = u2``.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -108,7 +109,6 @@ def gripper_error(x, problem: HybridProblem) -> float:
 
 def actuator_profiles(x, u_full, p):
     """``(torque, tension, stiffness)`` along states ``x (S, 8)`` (eqs. 34-36)."""
-    import jax
     a = p["act"]
     q, qm1, qm2 = x[:, 1], x[:, 4], x[:, 5]
     tau = jax.vmap(mc.joint_torque, in_axes=(0, 0, 0, None))(q, qm1, qm2, a)

@@ -208,7 +208,7 @@ def cycle_problem(gait=None, N=(N_FLIGHT, N_STANCE), p=hp.HopperParams()) -> Hyb
         params=params, u_min=hp.U_MIN, u_max=hp.U_MAX, integrator="rk4")
 
 
-def policy_of(sol, u_fallback=None):
+def policy_of(sol):
     """Time-indexed feedback law per phase, re-indexed at each event (holds past the end)."""
     def pol(j, t, x):
         return np.clip(sol.policy(j, t, x), hp.U_MIN, hp.U_MAX)

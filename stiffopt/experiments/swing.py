@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..hybrid import ProblemData
+from ..models import brachiator as br
 from ..simulate import replay
 from ..solver import solve_batch
 from ..temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
@@ -128,7 +129,6 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
                                               options=bx.SOLVER_OPTIONS)
         elapsed = time.perf_counter() - t0
         xe = np.asarray(st.inner.xs[-1][:, -1])
-        from ..models import brachiator as br
         e = [float(np.hypot(*(np.asarray(br.gripper(jnp.asarray(xe[i]), base.params["robot"]))[:2]
                               - [targets[i], 0.0]))) for i in range(B)]
         errs[kind] = (e, np.asarray(st.cost), durs[:, 0], elapsed)

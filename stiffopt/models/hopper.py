@@ -55,7 +55,7 @@ def flight_dynamics(x, u, p: HopperParams, fx=0.0):
 
 def stance_dynamics(x, u, p: HopperParams, fx=0.0):
     """Eq. 46 (toe pinned) in the 10-D state, with an optional horizontal force ``fx``."""
-    th, ph, r = x[2], x[3], x[4]
+    th, r = x[2], x[4]
     dth, dr = x[7], x[9]
     tau, f = hip_torque(x, u), leg_force(x, u, p)
     s, c = jnp.sin(th), jnp.cos(th)
