@@ -109,9 +109,14 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
     """Sect. 4.4: reachable targets from d_start = 0.42 m, T optimized for each (batched)."""
     s = _settings(quick)
     targets = np.round(np.arange(0.35, 0.6501, 0.01), 3)  # quick: N = 100, same targets
+    from tqdm.auto import tqdm
+
+    from ..temporal import SHOW_PROGRESS
     out = {"targets": []}
     errs = {}
-    for kind in ("variable", "fixed"):
+    kinds = tqdm(("variable", "fixed"), desc=f"range sweep ({len(targets)} targets batched)",
+                 unit="kind", disable=not SHOW_PROGRESS)
+    for kind in kinds:
         fixed = kind == "fixed"
         prob = bx.swing_problem(N=s["N"], integrator=s["integrator"], fixed_stiffness=fixed)
         base = prob.data()
