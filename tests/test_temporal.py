@@ -150,10 +150,11 @@ def test_temporal_options_are_validated():
 
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
-    prob = one_phase(N=30)
+    prob = one_phase(N=30)  # a structure no other test compiles
+    before = temporal._jit_outer_step._cache_size()
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))
     n = temporal._jit_outer_step._cache_size()
-    assert n == 1  # several outer steps, one compilation
+    assert n == before + 1  # several outer steps, one compilation
     p2 = dict(prob.params, w=2.0, D=jnp.array([1.3]))
     sol = solve_spatiotemporal(prob.replace(params=p2, x0=np.array([0.1, 0.0])), durations=[1.5],
                                temporal=TemporalOptions(tol=1e-6, trust_radius=0.2))
