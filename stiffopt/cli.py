@@ -207,6 +207,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
     import jax.numpy as jnp
 
     from .experiments import brachiation as bx
+    from .hybrid import initial_state
     from .io import write_json
     from .models import brachiator as br
     from .simulate import EventPhase, simulate_events
@@ -227,8 +228,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
             return np.clip(sol.policy(0, t, x), lo, hi)
         k = min(int(t / dt + 1e-9), len(sol.u[0]) - 1)
         return sol.u[0][k]
-    x0 = np.asarray(prob.initial_state(jnp.asarray(prob.x0), p) if prob.initial_state
-                    else prob.x0, dtype=float)
+    x0 = np.asarray(initial_state(prob, prob.data()), dtype=float)
     sim = simulate_events([EventPhase(prob.phases[0].dynamics, guard, -1.0, None)], x0, policy, p,
                           t_end=1.5 * sol.final_time, max_events=1, control_dt=dt,
                           disturbance=(lambda t, x, j: dist(t, x)) if dist else None)

@@ -298,6 +298,13 @@ def normalize_params(params):
     return jax.tree_util.tree_map(leaf, params)
 
 
+def batch_data(data: ProblemData, size: int, **overrides) -> ProblemData:
+    """``data`` repeated along a new leading batch axis of ``size`` (for ``vmap``-ed solves);
+    ``overrides`` replace whole fields (already batched), e.g. ``durations=...``."""
+    tiled = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (size,) + jnp.shape(a)), data)
+    return tiled._replace(**overrides)
+
+
 def _all_numeric(v) -> bool:
     try:
         np.asarray(v, dtype=float)

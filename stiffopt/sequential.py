@@ -15,7 +15,7 @@ from typing import Callable, Optional
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, Phase, apply_reset
+from .hybrid import HybridProblem, Phase, apply_reset, initial_state
 from .ilqr import ILQROptions, Status, jit_init
 from .solver import initial_controls, make_solution, solve, traced_options
 from .temporal import TemporalOptions, solve_spatiotemporal
@@ -55,8 +55,7 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
     whole movement and the list of per-phase solutions."""
     us0 = initial_controls(problem, u_init)
     durations = problem.durations.copy()
-    x = np.asarray(problem.x0 if problem.initial_state is None else
-                   problem.initial_state(jnp.asarray(problem.x0), problem.params), dtype=float)
+    x = np.asarray(initial_state(problem, problem.data()), dtype=float)
     parts = []
     for j, ph in enumerate(problem.phases):
         if j > 0:

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .hybrid import HybridProblem, apply_reset
+from .hybrid import HybridProblem, apply_reset, initial_state
 from .solution import Solution
 
 
@@ -65,8 +65,7 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     """
     p = sol.params if params is None else params
     n = problem.state_dim
-    x = np.asarray(problem.initial_state(jnp.asarray(problem.x0), p) if problem.initial_state
-                   else problem.x0, dtype=float)
+    x = np.asarray(initial_state(problem, problem.data(params=p)), dtype=float)
     ts, xs, us, running, via = [], [], [], [], []
     for j, ph in enumerate(problem.phases):
         if j > 0:

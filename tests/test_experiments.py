@@ -39,19 +39,17 @@ def test_quick_fixed_stiffness_costs_more():
 
 def test_batched_range_sweep_separates_reachable_from_unreachable():
     """A 2-target version of the reachable-range sweep (vmap over the whole Algorithm 1)."""
-    import jax
     import jax.numpy as jnp
 
-    from stiffopt import ProblemData, solve_spatiotemporal_batch
+    from stiffopt import solve_spatiotemporal_batch
+    from stiffopt.hybrid import batch_data
     from stiffopt.experiments import brachiation as bx
     from stiffopt.models import brachiator as br
     prob = bx.swing_problem(N=100)
     base = prob.data()
     targets = np.array([0.46, 0.65])
-    params = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (2,) + jnp.shape(a)), base.params)
-    params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in targets])
-    data = ProblemData(jnp.tile(base.x0, (2, 1)), jnp.tile(base.durations, (2, 1)), params,
-                       jnp.tile(base.u_min, (2, 1)), jnp.tile(base.u_max, (2, 1)))
+    data = batch_data(base, 2)
+    data.params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in targets])
     st, durs = solve_spatiotemporal_batch(prob, data, (jnp.zeros((2, 100, 2)),),
                                           temporal=swing.TEMPORAL, options=bx.SOLVER_OPTIONS)
     err = [float(np.hypot(*(np.asarray(br.gripper(st.inner.xs[0][i, -1], base.params["robot"]))[:2]

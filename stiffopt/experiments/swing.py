@@ -6,11 +6,10 @@ from __future__ import annotations
 
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..hybrid import ProblemData
+from ..hybrid import batch_data
 from ..models import brachiator as br
 from ..simulate import replay
 from ..solver import solve_batch
@@ -39,12 +38,8 @@ def replay_errors(problem, sol):
 
 def fixed_horizon_sweep(problem, Ts, u_init):
     """Fixed-T solves for every T in ``Ts``, batched with ``vmap``."""
-    base = problem.data()
     B = len(Ts)
-    data = ProblemData(jnp.tile(base.x0, (B, 1)), jnp.asarray(Ts)[:, None],
-                       jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)),
-                                              base.params),
-                       jnp.tile(base.u_min, (B, 1)), jnp.tile(base.u_max, (B, 1)))
+    data = batch_data(problem.data(), B, durations=jnp.asarray(Ts)[:, None])
     us = tuple(jnp.tile(jnp.asarray(u)[None], (B, 1, 1)) for u in u_init)
     st = solve_batch(problem, data, us, options=bx.SOLVER_OPTIONS)
     xs_end = np.asarray(st.xs[-1][:, -1])
@@ -121,11 +116,8 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
         prob = bx.swing_problem(N=s["N"], integrator=s["integrator"], fixed_stiffness=fixed)
         base = prob.data()
         B = len(targets)
-        params = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (B,) + jnp.shape(a)),
-                                        base.params)
-        params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in targets])
-        data = ProblemData(jnp.tile(base.x0, (B, 1)), jnp.tile(base.durations, (B, 1)), params,
-                           jnp.tile(base.u_min, (B, 1)), jnp.tile(base.u_max, (B, 1)))
+        data = batch_data(base, B)
+        data.params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in targets])
         us = (jnp.zeros((B, s["N"], prob.control_dim)),)
         temporal = TEMPORAL if not fixed else TemporalOptions(
             trust_radius=0.05, tol=1e-5, free_params=("u2",), param_bounds={"u2": (0.0, np.pi / 2)})
