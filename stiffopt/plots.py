@@ -353,3 +353,47 @@ def multiswing_animation(data: dict, d_bars, path, fps=20):
         Path(path), writer=PillowWriter(fps=fps))
     plt.close(fig)
     return Path(path)
+
+
+def mismatch_figure(rob: dict, raw: dict):
+    """Multi-swing model-mismatch study: success rates against the size of the mismatch,
+    and the distribution of the largest grasp error at one parameter spread."""
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    styles = {"open loop": ("C3", "o"), "feedback": ("C0", "s"),
+              "feedback, state-triggered": ("C2", "^")}
+    for kind, ax, xlab in (("parameters", axes[0], "parameter spread [+-%]"),
+                           ("timing", axes[1], "grasp timing spread [+- ms]")):
+        for mode, (c, mk) in styles.items():
+            rows = [r for r in rob["rows"] if r["perturbation"] == kind and r["controller"] == mode]
+            if not rows:
+                continue
+            xs = [100 * r["size"] if kind == "parameters" else r["size"] for r in rows]
+            ax.plot(xs, [100 * r["success_rate"] for r in rows], marker=mk, color=c, label=mode)
+        sizes = sorted({100 * r["size"] if kind == "parameters" else r["size"]
+                        for r in rob["rows"] if r["perturbation"] == kind})
+        if kind == "parameters":
+            ax.set_xscale("log")
+            ax.minorticks_off()
+        ax.set_xticks(sizes, [f"{v:g}" for v in sizes])
+        ax.set_xlabel(xlab)
+        ax.set_ylabel("all three grasps within 1 cm [% of samples]")
+        ax.set_ylim(-3, 103)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{kind} mismatch ({rob['samples']} samples)")
+    axes[0].legend(fontsize=8)
+    spread = rob["spreads"][min(1, len(rob["spreads"]) - 1)]
+    for mode, (c, _) in styles.items():
+        e = raw.get(("parameters", spread, mode))
+        if e is None:
+            continue
+        mx = np.sort(np.nan_to_num(np.max(e, axis=1), nan=10.0, posinf=10.0))
+        axes[2].step(np.clip(mx, 1e-4, 2.0), np.arange(1, len(mx) + 1) / len(mx), color=c,
+                     where="post", label=mode)
+    axes[2].axvline(rob["tol_m"], color="k", lw=0.8, ls="--")
+    axes[2].set_xscale("log")
+    axes[2].set_xlabel("largest grasp error of the movement [m]")
+    axes[2].set_ylabel("fraction of samples")
+    axes[2].set_title(f"parameters +-{100 * spread:g} %")
+    axes[2].grid(alpha=0.3)
+    fig.tight_layout()
+    return fig

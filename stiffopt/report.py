@@ -159,13 +159,15 @@ def reproduce_multiswing(out: Path, quick=False, verbose=False):
     write_json(out / "results.json", {**res, "versions": versions()})
     plots.save(plots.multiswing_figure(data, ms.D_BARS), out / "fig5_multiswing.png")
     plots.multiswing_animation(data, ms.D_BARS, out / "multiswing.gif")
+    plots.save(plots.mismatch_figure(res["robustness"], data["robustness_raw"]),
+               out / "multiswing_mismatch.png")
     return res, rows_multiswing(res)
 
 
 def rows_multiswing(res):
     pp, ft = res["paper"], res["fixed_times"]
     e = res["grasp_errors_m"]
-    return [("T1, T2 [s]", f"{pp['T_switch'][0]}, {pp['T_switch'][1]}",
+    rows = [("T1, T2 [s]", f"{pp['T_switch'][0]}, {pp['T_switch'][1]}",
              f"{res['T_switch'][0]:.3f}, {res['T_switch'][1]:.3f}", ""),
             ("Tf [s]", pp["T_f"], f"{res['T_f']:.3f}", _rel(res["T_f"], pp["T_f"])),
             ("J (temporal)", pp["J"], f"{res['J']:.3f}", _rel(res["J"], pp["J"])),
@@ -181,6 +183,27 @@ def rows_multiswing(res):
              f"{ft['multiphase']['final_error_m']:.4f} / {ft['multiphase']['max_error_m']:.4f}", ""),
             ("replayed grasp errors, feedback [m]", "-",
              ", ".join(f"{v:.4f}" for v in res["replay_feedback_errors_m"]), "")]
+    st = res.get("state_triggered")
+    if st:
+        rows.append(("state-triggered grasps (hand closes within 1 cm)", "-",
+                     "; ".join(f"bar {g['bar']}: " + (f"t {g['t']:.3f} s (plan {g['t_planned']:.3f})"
+                                                      if g["grasped"] else "missed")
+                               for g in st["grasps"]), ""))
+    for r in res.get("robustness", {}).get("rows", []):
+        if r["perturbation"] == "nominal" or r["controller"] == "open loop" and r["size"] not in (0.01, 10.0):
+            continue
+        unit = " %" if r["perturbation"] == "parameters" else " ms"
+        size = 100 * r["size"] if r["perturbation"] == "parameters" else r["size"]
+        rows.append((f"mismatch +-{size:g}{unit} {r['perturbation']}, {r['controller']}: success",
+                     "-", f"{100 * r['success_rate']:.0f} % (per grasp "
+                     + ", ".join(f"{100 * v:.0f}" for v in r["grasp_success_rates"]) + " %)", ""))
+    for w in res.get("penalty_weights", []):
+        rows.append((f"fixed times, w_q = {w['w_q']:g}: J multi-phase", "-",
+                     f"{w['J_fixed_times']:.3f}", ""))
+    for s in res.get("other_starts", []):
+        rows.append((f"temporal from T1 = {s['T1_start']} s (dt {1e3 * s['dt']:g} ms): T1, Tf, J",
+                     "-", f"{s['T_switch'][0]:.3f}, {s['T_f']:.3f}, {s['J']:.3f}", ""))
+    return rows
 
 
 ROWS = {"swing": rows_swing, "stiffness": rows_stiffness, "range": rows_range,

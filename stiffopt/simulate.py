@@ -120,7 +120,7 @@ class EventPhase:
 
 
 def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
-                    t_end: float, max_events: int = 10000, control_dt: float = 1e-3,
+                    t_end: float, max_events: int = 10000, control_dt=1e-3, arm_after=0.0,
                     failure: Optional[Callable] = None, disturbance: Optional[Callable] = None,
                     method: str = "DOP853", rtol: float = 1e-9, atol: float = 1e-9):
     """Event-based hybrid simulation with a time-indexed feedback policy.
@@ -129,23 +129,37 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
     sampled ``policy(phase, t_since_phase_start, x)``, held for ``control_dt``.
 
     Args:
+        control_dt: the sampling period, one for all phases or one per phase (the plan's
+            control rate of each phase, so that the law is sampled on its own grid).
+        arm_after: time into a phase before its guard is watched, one or one per phase
+            (a guard already satisfied when a phase starts must not end it at once).
         failure: optional ``fail(x) -> bool`` checked at every sample; stops the run.
         disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
 
     Returns:
         dict with ``t`` ``(S,)``, ``x`` ``(S, n)``, ``u`` ``(S, m)``, ``phase`` ``(S,)``,
-        ``events`` (list of ``(t, phase_ended)``) and ``failed`` (bool) / ``reason``.
+        ``events`` (list of ``(t, phase_ended)``), ``event_states`` ``(E, n)`` (the states
+        at the events, before their resets) and ``failed`` (bool) / ``reason``.
     """
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
     gs = [jax.jit(lambda x, g=ph.guard: g(x, params)) for ph in phases]
     resets = [None if ph.reset is None else jax.jit(lambda x, r=ph.reset: r(x, params))
               for ph in phases]
+    P = len(phases)
+    cdt = np.broadcast_to(np.asarray(control_dt, dtype=float), (P,))
+    arm = np.broadcast_to(np.asarray(arm_after, dtype=float), (P,))
+    if np.any(cdt <= 0) or np.any(arm < 0):
+        raise ValueError(f"control_dt > 0 and arm_after >= 0 expected, received {control_dt}, "
+                         f"{arm_after}")
     t, x, j, t_phase = 0.0, np.asarray(x0, dtype=float), 0, 0.0
-    T, X, U, PH, events = [t], [x.copy()], [], [j], []
+    T, X, U, PH, events, event_states = [t], [x.copy()], [], [j], [], []
     failed, reason = False, ""
     while t < t_end and len(events) < max_events:
         u = np.asarray(policy(j, t - t_phase, x), dtype=float)
-        t1 = min(t + control_dt, t_end)
+        # samples on the phase's own grid t_phase + i * dt
+        i = np.floor((t - t_phase) / cdt[j] + 1e-9) + 1
+        t1 = min(t_phase + i * cdt[j], t_end)
+        armed = t - t_phase >= arm[j] - 1e-12
 
         def ev(tt, z, j=j):
             return float(gs[j](jnp.asarray(z)))
@@ -156,15 +170,17 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             dx = fs[j](z, u)
             return dx if disturbance is None else dx + disturbance(tt, z, j)
 
-        r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol, events=ev)
+        r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol,
+                      events=ev if armed else None)
         t, x = float(r.t[-1]), r.y[:, -1].copy()
-        if r.status == 1 and len(r.t_events[0]):
+        if armed and r.status == 1 and len(r.t_events[0]):
             t = float(r.t_events[0][0])
             x = r.y_events[0][0].copy()
+            event_states.append(x.copy())
             if resets[j] is not None:
                 x = np.asarray(resets[j](jnp.asarray(x)), dtype=float)
             events.append((t, j))
-            j = (j + 1) % len(phases)
+            j = (j + 1) % P
             t_phase = t
         T.append(t)
         X.append(x.copy())
@@ -178,4 +194,5 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             break
     U.append(U[-1] if U else np.zeros(0))
     return {"t": np.asarray(T), "x": np.asarray(X), "u": np.asarray(U), "phase": np.asarray(PH),
-            "events": events, "failed": failed, "reason": reason}
+            "events": events, "event_states": np.asarray(event_states).reshape(-1, len(x)),
+            "failed": failed, "reason": reason}

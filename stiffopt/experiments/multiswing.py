@@ -22,6 +22,8 @@ Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2,
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -149,15 +151,23 @@ def solve_chain(dt=0.005, w_q=W_Q, verbose=False):
 
 
 def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 300.0, 1000.0),
-                   starts=(5.0, 5.4)) -> dict:
-    """Sect. 5.2: fixed-time sequential vs multi-phase, then temporal optimization."""
+                   starts=(5.0, 5.2, 5.4), samples=None) -> dict:
+    """Sect. 5.2: fixed-time sequential vs multi-phase, then temporal optimization, the
+    state-triggered grasp simulation and the model-mismatch study.
+
+    Full mode (dt = 5 ms) also reports J for several joint-limit weights at the nominal
+    times and temporal optimizations from other starting swing-up durations ``starts``; to
+    keep the run near an hour on two cores that comparison uses dt = 10 ms for all of its
+    starts (the nominal one included, so they compare with each other).
+    """
     from ..sequential import solve_sequential
     from ..simulate import replay
     from ..temporal import TemporalOptions, solve_spatiotemporal
     dt = 0.01 if quick else 0.005
+    samples = (20 if quick else 200) if samples is None else samples
     mp, u_init, multi = solve_chain(dt, W_Q, verbose)
     seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 30)
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 15)
     full = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
                                 options=SOLVER_OPTIONS, verbose=verbose)
     rep_ol = replay(mp, full)
@@ -168,6 +178,8 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
 
     res = {"T_switch": full.switching_times.tolist(), "T_f": full.final_time, "J": full.cost,
            "grasp_errors_m": grasp_errors(full, mp), "status": full.status.name,
+           "outer_iterations": full.info.get("outer_iterations"),
+           "inner_iterations": full.iterations,
            "replay_open_loop_errors_m": errs_of(rep_ol.x),
            "replay_feedback_errors_m": errs_of(rep_fb.x),
            "fixed_times": {
@@ -181,6 +193,11 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
                "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
                "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
            "dt": dt, "w_q": W_Q, "paper": PAPER}
+    res["state_triggered"] = event_grasp_simulation(mp, full)
+    rob, rob_raw = robustness_study(mp, full, samples=samples,
+                                    spreads=(0.01, 0.05) if quick else (0.005, 0.01, 0.02, 0.05, 0.1),
+                                    timings_ms=(10.0,) if quick else (5.0, 10.0, 20.0))
+    res["robustness"] = rob
     if not quick:
         wq = []
         for w in weights:
@@ -191,12 +208,135 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
             p2, _, m2 = solve_chain(dt, w)
             wq.append({"w_q": w, "J_fixed_times": m2.cost, "errors_m": grasp_errors(m2, p2)})
         res["penalty_weights"] = wq
+        dt_s = 0.01
+        mq, _, mq_multi = solve_chain(dt_s, W_Q)
+        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
         alt = []
         for T1 in starts:
             d = (T1,) + T_NOMINAL[1:]
-            s = solve_spatiotemporal(mp, [np.asarray(u) for u in full.u], temporal=temporal,
+            s = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s,
                                      options=SOLVER_OPTIONS, durations=d)
-            alt.append({"T1_start": T1, "T_switch": s.switching_times.tolist(),
-                        "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mp)})
+            alt.append({"T1_start": T1, "dt": dt_s, "T_switch": s.switching_times.tolist(),
+                        "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mq),
+                        "status": s.status.name})
         res["other_starts"] = alt
-    return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp}
+    return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp,
+            "robustness_raw": rob_raw}
+
+
+def _grasp_guard(robot_key, j, radius):
+    """Guard of phase ``j``: ``radius^2 - |gripper - bar j|^2``; it crosses zero upwards when
+    the bar comes within the hand's reach ``radius`` (the hand closes there)."""
+    def guard(x, p):
+        e = br.gripper(x, p[robot_key])[:2] - jnp.array([p["d"][j], 0.0])
+        return radius ** 2 - e @ e
+    return guard
+
+
+ROBOT_OF_PHASE = ("robot", "robot_flipped", "robot")
+GRASP_RADIUS = 0.01
+
+
+@lru_cache(maxsize=None)
+def grasp_guards(radius=GRASP_RADIUS):
+    """The three phases' grasp guards (cached: the batched rollout compiles once per radius)."""
+    return tuple(_grasp_guard(ROBOT_OF_PHASE[j], j, radius) for j in range(3))
+
+
+def event_grasp_simulation(problem, sol, radius=GRASP_RADIUS):
+    """State-triggered grasps: the feedback law on the continuous model (DOP853), each
+    hand closing when its bar comes within ``radius`` of the gripper (no earlier than half
+    the planned phase), not at the planned instant; the next phase's law is re-indexed
+    from that event and sampled at the plan's control rate.
+
+    Returns per grasp whether it happened, its time, the planned time and the gripper's
+    speed there; success when all three happen.
+    """
+    from ..simulate import EventPhase, simulate_events
+    p = sol.params if sol.params is not None else problem.params
+    guards = grasp_guards(radius)
+    phases = [EventPhase(problem.phases[j].dynamics, guards[j], 1.0, handhold if j < 2 else None)
+              for j in range(3)]
+    dts = sol.durations / np.asarray(problem.num_steps)
+    planned = np.cumsum(sol.durations)
+    sim = simulate_events(phases, np.asarray(problem.x0, dtype=float), sol.policy, p,
+                          t_end=planned[-1] + 0.2 * sol.durations[-1], max_events=3,
+                          control_dt=tuple(dts), arm_after=tuple(0.5 * sol.durations))
+    grasps = []
+    for j in range(3):
+        if j >= len(sim["events"]):
+            grasps.append({"bar": j + 1, "grasped": False, "t": None,
+                           "t_planned": float(planned[j]), "speed_m_s": None})
+            break
+        y = np.asarray(br.gripper(jnp.asarray(sim["event_states"][j]), p[ROBOT_OF_PHASE[j]]))
+        grasps.append({"bar": j + 1, "grasped": True, "t": float(sim["events"][j][0]),
+                       "t_planned": float(planned[j]), "speed_m_s": float(np.hypot(*y[2:]))})
+    return {"radius_m": radius, "grasps": grasps,
+            "success": bool(len(grasps) == 3 and all(g["grasped"] for g in grasps))}
+
+
+ROBUST_SPREAD = ("robot.m1", "robot.m2", "robot.I1", "robot.I2", "robot.d1", "robot.d2",
+                 "act.alpha1", "act.alpha2", "act.kappa")
+
+
+def robustness_study(problem, sol, samples=200, spreads=(0.005, 0.01, 0.02, 0.05, 0.1),
+                     timings_ms=(5.0, 10.0, 20.0), seed=0, tol=GRASP_RADIUS):
+    """Model-mismatch study (paper Sect. 7's future work), batched with ``vmap``.
+
+    Parameter mismatch: masses, inertias, joint friction, servo bandwidths and the spring
+    constant scaled by independent ``U(1 - s, 1 + s)`` factors for each spread ``s`` (the
+    flipped subsystem follows the same perturbed robot). Timing mismatch: every grasp
+    instant moved by a whole number of control steps drawn uniformly within ``+-t`` ms.
+    Open-loop commands and the feedback law run on every sample (RK4, two sub-steps per
+    control interval, time-based switching), and for parameter mismatch also the feedback
+    law with state-triggered grasps (each hand closes when its bar comes within ``tol``, as in
+    :func:`event_grasp_simulation`); a sample succeeds when all three grasps are within
+    ``tol`` of their bars (for state-triggered grasps: when all three happen). Returns the summary rows and the raw ``(samples, 3)``
+    grasp errors of each case.
+    """
+    from ..montecarlo import perturbed_rollouts, sample_parameters, success_rate
+    p = problem.params
+    nominal = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(jnp.asarray(a, float),
+                                                                (samples,) + jnp.shape(a)), p)
+    dt = float(np.min(sol.durations / np.asarray(problem.num_steps)))
+
+    def errors(ends, params):
+        out = []
+        for j in range(3):
+            y = jax.vmap(br.gripper)(jnp.asarray(ends[:, j]), params[ROBOT_OF_PHASE[j]])
+            out.append(np.hypot(np.asarray(y[:, 0]) - float(p["d"][j]), np.asarray(y[:, 1])))
+        return np.stack(out, axis=1)
+
+    cases = [("nominal", 0.0, nominal, None)]
+    for i, s in enumerate(spreads):
+        pb, _ = sample_parameters({"robot": p["robot"], "act": p["act"]},
+                                  {k: s for k in ROBUST_SPREAD}, samples, seed + i)
+        cases.append(("parameters", s, {**nominal, "robot": pb["robot"], "act": pb["act"],
+                                        "robot_flipped": br.flipped(pb["robot"])}, None))
+    for i, t_ms in enumerate(timings_ms):
+        k = int(round(t_ms * 1e-3 / dt))
+        shifts = np.random.default_rng(seed + 100 + i).integers(-k, k + 1, size=(samples, 3))
+        cases.append(("timing", t_ms, nominal, shifts))
+    rows, raw = [], {}
+    extra = int(0.2 * min(problem.num_steps))
+    for kind, size, params_b, shifts in cases:
+        modes = [("open loop", False, None), ("feedback", True, None)]
+        if kind != "timing":
+            modes.append(("feedback, state-triggered", True, grasp_guards(tol)))
+        for mode, fb, guards in modes:
+            ends, _, fired = perturbed_rollouts(problem, sol, params_b, feedback=fb,
+                                                shifts=shifts, guards=guards, max_extra=extra,
+                                                return_events=True)
+            e = errors(ends, params_b)
+            if guards is not None:      # a grasp that happened is within reach by definition
+                e = np.where(fired, np.minimum(e, tol), np.maximum(e, np.nextafter(tol, 1)))
+            raw[(kind, size, mode)] = e
+            mx = np.nan_to_num(e.max(axis=1), nan=np.inf)
+            rows.append({"perturbation": kind, "size": size, "controller": mode,
+                         "success_rate": success_rate(e, tol),
+                         "grasp_success_rates": np.mean(np.nan_to_num(e, nan=np.inf) <= tol,
+                                                        axis=0).tolist(),
+                         "median_max_error_m": float(np.median(mx))})
+    return {"samples": samples, "spreads": list(spreads), "timings_ms": list(timings_ms),
+            "control_dt_s": dt, "tol_m": tol, "parameters": list(ROBUST_SPREAD), "seed": seed,
+            "rows": rows}, raw

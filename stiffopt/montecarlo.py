@@ -1,0 +1,177 @@
+r"""Batched robustness studies: a solution's commands run on perturbed models (``vmap``).
+
+The optimizer plans on a nominal model; the robot it runs on differs. :func:`perturbed_rollouts`
+runs the open-loop commands :math:`u_{opt}` or the feedback law
+:math:`u = u_{opt,k} + L_{opt,k}(x_k - x_{opt,k})` (eq. 27, zero-order hold at the plan's
+control rate, clipped to the control bounds) on a batch of models at once, with
+time-based switching whose instants may also be perturbed:
+
+* every sample has its own parameter pytree (same structure as the problem's), so masses,
+  inertias, friction, actuator constants ... can all differ;
+* the end of phase ``j`` may be moved by ``shifts[j]`` control steps (a late grasp holds the
+  last command and gain of the phase; an early one cuts the phase short);
+* the dynamics are integrated with RK4 at ``substeps`` sub-steps per control interval (finer
+  than the planner's own step, so the mismatch of the discretization is part of the test).
+
+Everything is one compiled function of the numbers (plan, parameters, shifts), ``vmap``-ed
+over the samples; :func:`sample_parameters` draws uniform relative perturbations of named
+leaves of a parameter pytree.
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .hybrid import HybridProblem, apply_reset, discrete_step, initial_state, time_steps
+from .solution import Solution
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, data, plan,
+              params_b, shifts_b, feedback):
+    us, xs, Ls = plan
+    dts = time_steps(problem, data.durations)
+
+    def one(params, shifts):
+        x = initial_state(problem, data._replace(params=params))
+        ends, steps, hits = [], [], []
+        for j, ph in enumerate(problem.phases):
+            if j > 0:
+                x = apply_reset(problem.transitions[j - 1], x, params)
+            F = discrete_step(ph.dynamics, "rk4")
+            N = problem.num_steps[j]
+            h = dts[j] / substeps
+            g = None if guards is None else guards[j]
+
+            def body(carry, k, F=F, N=N, j=j, h=h, g=g):
+                x, done, n_done = carry
+                i = jnp.minimum(k, N - 1)
+                u = us[j][i] + feedback * (Ls[j][i] @ (x - xs[j][jnp.minimum(k, N)]))
+                u = jnp.clip(u, data.u_min, data.u_max)
+                xn = jax.lax.fori_loop(0, substeps, lambda _, z: F(z, u, h, params), x)
+                if g is None:       # time-based switching, possibly shifted
+                    stop = k >= N + shifts[j]
+                    x_end = xn
+                else:               # state-triggered: the guard crosses zero upwards
+                    g0, g1 = g(x, params), g(xn, params)
+                    hit = (k >= N // 2) & (g0 < 0) & (g1 >= 0)
+                    theta = jnp.clip(-g0 / jnp.where(hit, g1 - g0, 1.0), 0.0, 1.0)
+                    x_end = jnp.where(hit, x + theta * (xn - x), xn)
+                    stop = jnp.zeros((), bool)
+                    done_now = hit
+                if g is None:
+                    done_now = jnp.zeros((), bool)
+                active = ~done & ~stop
+                x_new = jnp.where(active, x_end, x)
+                done = done | (active & done_now)
+                n_done = n_done + active
+                return (x_new, done, n_done), None
+
+            (x, hit, n), _ = jax.lax.scan(body, (x, jnp.zeros((), bool), jnp.zeros((), int)),
+                                          jnp.arange(N + max_shift))
+            ends.append(x)
+            steps.append(n)
+            hits.append(hit)
+        return jnp.stack(ends), jnp.stack(steps), jnp.stack(hits)
+
+    return jax.vmap(one)(params_b, shifts_b)
+
+
+def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
+                       feedback: bool, shifts=None, substeps: int = 2, guards=None,
+                       max_extra: int = 0, return_events: bool = False):
+    """States at the end of every phase (before its reset) for a batch of models.
+
+    Args:
+        params_batch: the problem's parameter pytree with a leading batch axis ``B`` on
+            every leaf (see :func:`sample_parameters`).
+        feedback: apply the feedback law (``True``) or the open-loop commands.
+        shifts: optional ``(B, K+1)`` integers, control steps by which each phase's end is
+            delayed (> 0) or advanced (< 0); time-based switching only.
+        substeps: RK4 sub-steps per control interval.
+        guards: optional per-phase ``g(x, params) -> ()`` (hashable callables): switch
+            state-triggered instead, when ``g`` crosses zero upwards (no earlier than half
+            the planned phase; the crossing state is interpolated linearly within the step),
+            or after ``N_j + max_extra`` steps if it never does.
+        max_extra: steps a state-triggered phase may run past its plan.
+        return_events: also return the ``(B, K+1)`` number of steps each phase ran and
+            whether its guard fired (always ``False`` for time-based switching).
+
+    Returns:
+        ``(B, K+1, n)`` end-of-phase states; with ``return_events`` the tuple
+        ``(states, steps, fired)``.
+    """
+    leaves = jax.tree_util.tree_leaves(params_batch)
+    if not leaves:
+        raise ValueError("params_batch: expected a pytree with array leaves, received none")
+    B = int(np.shape(leaves[0])[0])
+    K1 = problem.num_phases
+    shifts = np.zeros((B, K1), dtype=int) if shifts is None else np.asarray(shifts, dtype=int)
+    if shifts.shape != (B, K1):
+        raise ValueError(f"shifts: expected shape ({B}, {K1}), received {shifts.shape}")
+    if np.any(shifts < -np.asarray(problem.num_steps) + 1):
+        raise ValueError("shifts: a phase cannot be cut by all of its steps")
+    if substeps < 1:
+        raise ValueError(f"substeps: expected an integer >= 1, received {substeps}")
+    if guards is not None:
+        guards = tuple(guards)
+        if len(guards) != K1:
+            raise ValueError(f"guards: expected one per phase ({K1}), received {len(guards)}")
+        if np.any(shifts != 0):
+            raise ValueError("shifts: only for time-based switching (guards=None)")
+    max_shift = int(max(0, shifts.max())) if guards is None else int(max_extra)
+    data = problem.data(durations=sol.durations)
+    plan = (tuple(jnp.asarray(u) for u in sol.u), tuple(jnp.asarray(x) for x in sol.x),
+            tuple(jnp.asarray(L) for L in sol.gains))
+    out = _rollouts(problem, max_shift, int(substeps), guards, data, plan, params_batch,
+                    jnp.asarray(shifts), jnp.asarray(1.0 if feedback else 0.0))
+    out = tuple(np.asarray(o) for o in out)
+    return out if return_events else out[0]
+
+
+def sample_parameters(params, spread: dict, size: int, seed: int = 0):
+    """``size`` copies of ``params`` with named leaves scaled by ``U(1 - s, 1 + s)``.
+
+    Args:
+        params: a pytree of NamedTuples / dicts (e.g. ``{"robot": BrachiatorParams(), ...}``).
+        spread: ``{"robot.m1": 0.1, "act.kappa": 0.1, ...}``, dotted paths to leaves and their
+            relative half-widths.
+
+    Returns:
+        ``(batch, factors)``: the batched pytree and ``{path: (size,) factor}``.
+    """
+    rng = np.random.default_rng(seed)
+    factors = {k: rng.uniform(1 - s, 1 + s, size) for k, s in spread.items()}
+
+    def path_of(kp):
+        return ".".join(str(getattr(k, "key", getattr(k, "name", getattr(k, "idx", k))))
+                        for k in kp)
+
+    found = set()
+
+    def leaf(kp, v):
+        p = path_of(kp)
+        a = np.broadcast_to(np.asarray(v, dtype=float), (size,) + np.shape(v))
+        if p in factors:
+            found.add(p)
+            a = a * factors[p].reshape((size,) + (1,) * np.ndim(v))
+        return jnp.asarray(a)
+
+    batch = jax.tree_util.tree_map_with_path(leaf, params)
+    missing = sorted(set(spread) - found)
+    if missing:
+        raise ValueError(f"spread: no parameter named {missing}")
+    return batch, factors
+
+
+def success_rate(errors: np.ndarray, tol: float) -> float:
+    """Fraction of samples whose every error is ``<= tol`` (NaN counts as failure)."""
+    e = np.nan_to_num(np.asarray(errors, dtype=float), nan=np.inf)
+    return float(np.mean(np.all(e <= tol, axis=-1)))
+
+
+__all__: Sequence[str] = ("perturbed_rollouts", "sample_parameters", "success_rate")
