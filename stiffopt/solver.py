@@ -8,15 +8,16 @@ feedback gains are recomputed at the final trajectory.
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, ProblemData, time_grids
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, ilqr_init, ilqr_loop,
-                   jit_cost_breakdown, jit_gains, jit_init, jit_step)
+from .hybrid import HybridProblem, ProblemData, time_grids, trajectory_cost
+from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, feedback_gains,
+                   ilqr_init, ilqr_loop, jit_init, jit_step)
 from .solution import Solution
 
 
@@ -98,11 +99,11 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
                   iterations: Optional[int] = None) -> Solution:
     """Build a :class:`Solution` (gains recomputed at the final trajectory)."""
     if status == Status.NON_FINITE:
-        l, L = state.l, state.L
-        breakdown = None
+        L, breakdown = state.L, None
+        xs, us, iteration = jax.device_get((state.xs, state.us, state.iteration))
     else:
-        l, L = jit_gains(problem, data, state, traced_options(options))
-        breakdown = jit_cost_breakdown(problem, data, state.xs, state.us)
+        L, breakdown, xs, us, iteration = jax.device_get(
+            _jit_finish(problem, data, state, traced_options(options)))
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
@@ -116,11 +117,19 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         cost = float(breakdown.total)
     gains = tuple(np.nan_to_num(np.asarray(a), nan=0.0, posinf=0.0, neginf=0.0) for a in L)
     return Solution(
-        x=freeze_nonfinite(state.xs), u=tuple(np.asarray(a) for a in state.us), gains=gains,
+        x=freeze_nonfinite(xs), u=tuple(np.asarray(a) for a in us), gains=gains,
         t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
         status=status, message=MESSAGES[status],
-        iterations=int(state.iteration) if iterations is None else iterations,
+        iterations=int(iteration) if iterations is None else iterations,
         history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
+
+
+@partial(jax.jit, static_argnums=0)
+def _jit_finish(problem, data, state, options):
+    """Gains at the final trajectory and the cost terms, in one compiled call."""
+    _, L = feedback_gains(problem, data, state, options)
+    return L, trajectory_cost(problem, data, state.xs, state.us), state.xs, state.us, \
+        state.iteration
 
 
 def _to_numpy(p):
@@ -164,13 +173,16 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
     try:
         while status is None:
             state = jit_step(problem, data, state, opts)
-            history.append({"iteration": int(state.iteration), "cost": float(state.cost),
-                            "expected": float(state.expected), "mu": float(state.mu),
-                            "alpha": float(state.alpha)})
+            # one device-to-host transfer per iteration
+            it, cost, expected, mu, alpha, st = jax.device_get(
+                (state.iteration, state.cost, state.expected, state.mu, state.alpha,
+                 state.status))
+            history.append({"iteration": int(it), "cost": float(cost),
+                            "expected": float(expected), "mu": float(mu), "alpha": float(alpha)})
             if verbose:
                 print(_row(state))
-            if int(state.status) != RUNNING:
-                status = Status(int(state.status))
+            if int(st) != RUNNING:
+                status = Status(int(st))
     except KeyboardInterrupt:
         status = Status.INTERRUPTED
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
