@@ -84,7 +84,15 @@ def lq_crocoddyl(N, A, B, Q, R, x0):
     z = (np.zeros((nx, nu)), np.zeros(nx), np.zeros(nx), np.zeros(nu))
     run = crocoddyl.ActionModelLQR(A, B, Q, R, *z)
     term = crocoddyl.ActionModelLQR(A, B, Q, R, *z)
-    return crocoddyl.ShootingProblem(x0, [run] * N, term)
+    return _single_thread(crocoddyl.ShootingProblem(x0, [run] * N, term))
+
+
+def _single_thread(shooting):
+    """One thread, like stiffopt's compiled loop on this CPU (and no noise from oversubscribing
+    a shared machine)."""
+    if hasattr(shooting, "nthreads"):
+        shooting.nthreads = 1
+    return shooting
 
 
 def check_lq(N, A, B, Q, R, x0, seed=2):
@@ -203,7 +211,7 @@ def pendulum_crocoddyl(N, model, bounded):
     term = crocoddyl.IntegratedActionModelEuler(dam_t, 0.0)
     if bounded:
         run.u_lb, run.u_ub = -U_LIM * np.ones(2), U_LIM * np.ones(2)
-    return crocoddyl.ShootingProblem(X0_PENDULUM.copy(), [run] * N, term), run, dam
+    return _single_thread(crocoddyl.ShootingProblem(X0_PENDULUM.copy(), [run] * N, term)), run, dam
 
 
 def check_pendulum(model, P, N=100, samples=20):
@@ -284,6 +292,17 @@ def entries(Ns=(100, 400), repeats=5):
     return out
 
 
+def state_dimension(dims=(2, 4, 8, 16, 32), N=400, repeats=5, nu=2):
+    """Time per iteration against the state dimension: LQ problems of growing n."""
+    out = []
+    for nx in dims:
+        A, B, Q, R, x0 = lq_matrices(nx, nu)
+        ours = time_stiffopt(lq_stiffopt(N, A, B, Q, R, x0), repeats)
+        peer = time_crocoddyl(lq_crocoddyl(N, A, B, Q, R, x0), "SolverDDP", repeats)
+        out.append(_entry(f"lqr_nx{nx}_nu{nu}_N{N}", "crocoddyl SolverDDP", N, ours, peer))
+    return out
+
+
 def _entry(name, peer, N, ours, theirs):
     def per(r):
         return r["s"] / max(r["iterations"], 1) / N * 1e6
@@ -312,4 +331,5 @@ if __name__ == "__main__":
     ap.add_argument("--N", type=int, nargs="+", default=[100, 400])
     ap.add_argument("--repeats", type=int, default=5)
     a = ap.parse_args()
-    print("\n".join(table(entries(tuple(a.N), a.repeats))))
+    rows = entries(tuple(a.N), a.repeats) + state_dimension(N=max(a.N), repeats=a.repeats)
+    print("\n".join(table(rows)))

@@ -105,6 +105,60 @@ def outer_methods(N):
     return out
 
 
+def batched_sweep(N=100, B=31):
+    """One temporal solve (one target) against the vmap-ed solve of the 31-target sweep."""
+    import jax.numpy as jnp
+
+    from stiffopt.experiments import swing
+    from stiffopt.hybrid import batch_data
+    targets = np.round(np.linspace(0.35, 0.65, B), 3)
+    prob = bx.swing_problem(N=N)
+    base = prob.data()
+
+    def batch(size, ts):
+        data = batch_data(base, size)
+        data.params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in ts])
+        return data, (jnp.zeros((size, N, prob.control_dim)),)
+
+    def run(size, ts):
+        data, us = batch(size, ts)
+        t0 = time.perf_counter()
+        st, _ = so.solve_spatiotemporal_batch(prob, data, us, temporal=swing.TEMPORAL,
+                                              options=bx.SOLVER_OPTIONS)
+        jax.block_until_ready(st.cost)
+        return time.perf_counter() - t0, np.asarray(st.cost)
+
+    c1 = run(1, targets[B // 2:B // 2 + 1])[0]        # includes compilation
+    cB = run(B, targets)[0]
+    one = [run(1, [d])[0] for d in (targets[B // 4], targets[B // 2], targets[(3 * B) // 4])]
+    t_batch, costs = run(B, targets)
+    t_one = float(np.median(one))
+    return {"name": f"range_sweep_batched_{B}_targets_N{N}", "peer": f"one target (median of 3)",
+            "ours_s": t_batch, "peer_s": t_one, "ratio": t_batch / t_one, "ours_J": None,
+            "peer_J": None, "compile_single_s": c1, "compile_batched_s": cB,
+            "sequential_estimate_s": B * t_one,
+            "note": "ratio = batched time / single time (target < 5)"}
+
+
+def machine_description():
+    import importlib.metadata as md
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    vers = {"python": platform.python_version()}
+    for pkg in ("jax", "jaxlib", "numpy", "casadi", "crocoddyl", "pin"):
+        try:
+            vers[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            vers[pkg] = None
+    return {"cpu": cpu, "cores": __import__("os").cpu_count(), **vers}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -136,14 +190,43 @@ def main():
             print(f"{e['name']}: stiffopt {e['ours_s']:.2f} s (J {e['ours_J']:.5f}, T "
                   f"{e['ours_T']:.4f}) vs CasADi/IPOPT {e['peer_s']:.2f} s (J {e['peer_J']:.5f}, "
                   f"T {e['peer_T']:.4f}); speed ratio peer/ours {e['ratio']:.2f}")
+    e = batched_sweep(100, 5 if a.quick else 31)
+    entries.append(e)
+    print(f"{e['name']}: batched {e['ours_s']:.2f} s vs one target {e['peer_s']:.2f} s "
+          f"(ratio {e['ratio']:.2f}; {e['sequential_estimate_s']:.1f} s one after another)")
+    try:
+        import crocoddyl  # noqa: F401
+        have_croc = True
+    except ImportError:
+        have_croc = False
+        print("crocoddyl not installed (pip install 'stiffopt[bench]'): peer comparison skipped")
+    croc_lines = []
+    if have_croc:
+        import sys
+        sys.path.insert(0, str(Path(__file__).parent))
+        import crocoddyl_peer as cp
+        rows = cp.entries((100,) if a.quick else (100, 400), repeats=2 if a.quick else 5)
+        rows += cp.state_dimension((2, 8) if a.quick else (2, 4, 8, 16, 32),
+                                   N=100 if a.quick else 400, repeats=2 if a.quick else 5)
+        croc_lines = cp.table(rows)
+        print("\n".join(croc_lines))
+        entries.extend(rows)
+    ms_entry = None
+    if have_casadi and not a.quick:
+        import sys
+        sys.path.insert(0, str(Path(__file__).parent))
+        import casadi_multiswing
+        ms_entry = casadi_multiswing.compare(0.01)
+        entries.append(ms_entry)
+        print(f"{ms_entry['name']}: stiffopt {ms_entry['ours_s']:.1f} s (J {ms_entry['ours_J']:.3f}, "
+              f"Tf {ms_entry['ours_T_f']:.3f}) vs IPOPT {ms_entry['peer_s']:.1f} s "
+              f"(J {ms_entry['peer_J']:.3f}, Tf {ms_entry['peer_T_f']:.3f})")
     if not a.quick:
         for e in outer_methods(100):
             entries.append(e)
             print(f"{e['name']}: {e['ours_s']:.1f} s, J {e['ours_J']:.5f}, T {e['T']:.4f}, "
                   f"{e['outer_iterations']} outer / {e['inner_iterations']} inner, {e['status']}")
-    machine = {"processor": platform.processor() or platform.machine(),
-               "cores": __import__("os").cpu_count(), "jax": jax.__version__,
-               "python": platform.python_version()}
+    machine = machine_description()
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps({"machine": machine, "entries": entries}, indent=2))
@@ -151,15 +234,35 @@ def main():
         md = ["# Benchmark results", "", f"Machine: {machine}", "",
               "One iLQR iteration (derivatives + backward pass + one forward pass) of the "
               "single-swing brachiation problem (n = 8, m = 2, RK4), median of 5:", "",
-              "```", head, *lines, "```", "", "Peers and internal comparisons:", "",
+              "```", head, *lines, "```", "",
+              "Crocoddyl (C++ models only) against the same problems in stiffopt; iterations, "
+              "final cost, solve time and time per iteration per node:", "",
+              "```", *croc_lines, "```", "", "Peers and internal comparisons:", "",
               "| name | peer | ours [s] | peer [s] | peer/ours | ours J | peer J |",
               "|---|---|---|---|---|---|---|"]
         for e in entries:
-            if e["name"].startswith("ilqr_iteration"):
+            if e["name"].startswith("ilqr_iteration") or (e["peer"] or "").startswith("crocoddyl"):
                 continue
             f = lambda v: "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
             md.append(f"| {e['name']} | {f(e['peer'])} | {f(e['ours_s'])} | {f(e['peer_s'])} | "
                       f"{f(e['ratio'])} | {f(e['ours_J'])} | {f(e['peer_J'])} |")
+        for e in entries:
+            if e["name"].startswith("multiswing"):
+                md += ["", f"Multi-phase brachiation, free T1, T2, Tf ({e['name']}): stiffopt "
+                       f"T1 {e['ours_T_switch'][0]:.3f} s, Tf {e['ours_T_f']:.3f} s, J {e['ours_J']:.3f} "
+                       f"({e['ours_outer_iterations']} outer / {e['ours_inner_iterations']} inner "
+                       f"iterations, {e['ours_status']}); IPOPT T1 {e['peer_T_switch'][0]:.3f} s, "
+                       f"Tf {e['peer_T_f']:.3f} s, J {e['peer_J']:.3f} ({e['peer_iterations']} "
+                       f"iterations, {e['peer_status']}). Grasp errors stiffopt "
+                       + ", ".join(f"{v:.4f}" for v in e["ours_grasp_errors_m"]) + " m, IPOPT "
+                       + ", ".join(f"{v:.4f}" for v in e["peer_grasp_errors_m"]) + " m."]
+            if e["name"].startswith("range_sweep"):
+                md += ["", f"Reachable-range sweep ({e['name']}): batched {e['ours_s']:.2f} s, one "
+                       f"target {e['peer_s']:.2f} s, ratio {e['ratio']:.2f} (one after another: "
+                       f"about {e['sequential_estimate_s']:.0f} s); compile {e['compile_single_s']:.1f}"
+                       f" s single, {e['compile_batched_s']:.1f} s batched (first calls)."]
+        md += ["", "Produced by `python benchmarks/run.py` (or `stiffopt bench`); see "
+               "docs/findings.md for what limits the ratios."]
         (Path(__file__).parent / "RESULTS.md").write_text("\n".join(md) + "\n")
 
 

@@ -44,10 +44,38 @@ def test_pumping_law_brings_the_energy_of_a_grasp():
     assert E.max() > E_grasp - 0.5  # pumped to (about) the energy of the grasp posture
 
 
-@pytest.mark.slow
-def test_multiphase_beats_sequential_at_fixed_times():
+@pytest.fixture(scope="module")
+def chain():
+    """The quick (dt = 10 ms) initialization chain: pumping law, swing-up, multi-phase."""
+    return ms.solve_chain(dt=0.01)
+
+
+def test_multiphase_beats_sequential_at_fixed_times(chain):
     import stiffopt as so
-    mp, u_init, multi = ms.solve_chain(dt=0.01)
+    mp, u_init, multi = chain
     seq, _ = so.solve_sequential(mp, u_init, options=ms.SOLVER_OPTIONS)
-    assert multi.cost < seq.cost
+    assert multi.cost < 0.8 * seq.cost
     assert ms.grasp_errors(multi, mp)[-1] < 0.01 < ms.grasp_errors(seq, mp)[-1]
+
+
+def test_mismatch_study_on_the_multiphase_plan(chain):
+    mp, _, multi = chain
+    rob, raw = ms.robustness_study(mp, multi, samples=16, spreads=(0.01,), timings_ms=(10.0,))
+    nominal = raw[("nominal", 0.0, "feedback")]
+    # no mismatch: the batched rollout (2 RK4 sub-steps) lands where the plan does
+    np.testing.assert_allclose(nominal[0], ms.grasp_errors(multi, mp), atol=2e-3)
+    fb = raw[("parameters", 0.01, "feedback")].max(axis=1)
+    ol = raw[("parameters", 0.01, "open loop")].max(axis=1)
+    assert np.median(fb) < 0.5 * np.median(ol)     # the feedback law earns its keep
+    names = {(r["perturbation"], r["controller"]) for r in rob["rows"]}
+    assert ("parameters", "feedback, state-triggered") in names
+    assert ("timing", "feedback, state-triggered") not in names
+
+
+def test_state_triggered_grasp_simulation_runs_the_phases_in_order(chain):
+    mp, _, multi = chain
+    ev = ms.event_grasp_simulation(mp, multi, radius=0.03)
+    first = ev["grasps"][0]
+    assert first["grasped"] and abs(first["t"] - first["t_planned"]) < 0.1
+    for g in ev["grasps"]:
+        assert g["t"] is None or g["t"] <= g["t_planned"] + 0.2 * mp.durations[-1] + 1e-9
