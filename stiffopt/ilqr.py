@@ -312,23 +312,30 @@ def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROption
 
 
 def _regularized_backward(problem, data, d, state, options):
-    """Backward pass, increasing mu until every H is positive definite (or mu > mu_max)."""
+    """Backward pass, increasing mu until every H is positive definite (or mu > mu_max).
+
+    The pass is traced once, inside the loop (the first trip uses the current mu).
+    """
 
     def run(mu):
         return backward_pass(problem, data, d, state.us, state.l, mu,
                              (options.reg_control, options.reg_state))
 
     def cond(c):
-        return c[0][4] & (c[1] <= options.mu_max)
+        return c[3] | (c[0][4] & (c[1] <= options.mu_max))
 
     def body(c):
-        _, mu, delta = c
-        delta = jnp.maximum(options.mu_factor, delta * options.mu_factor)
-        mu = jnp.maximum(options.mu_min, mu * delta)
-        return run(mu), mu, delta
+        _, mu, delta, first = c
+        grow = jnp.maximum(options.mu_factor, delta * options.mu_factor)
+        delta = jnp.where(first, delta, grow)
+        mu = jnp.where(first, mu, jnp.maximum(options.mu_min, mu * grow))
+        return run(mu), mu, delta, jnp.asarray(False)
 
-    out = run(state.mu)
-    return jax.lax.while_loop(cond, body, (out, state.mu, state.delta))
+    out = jax.eval_shape(run, state.mu)
+    dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, state.mu, state.delta,
+                                                        jnp.asarray(True)))
+    return out, mu, delta
 
 
 def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
