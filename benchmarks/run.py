@@ -9,6 +9,7 @@ to assert anything in tests.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import time
@@ -105,6 +106,31 @@ def outer_methods(N):
     return out
 
 
+def compile_times():
+    """First-call overhead (compilation) of each paper experiment's temporal solve: the time
+    of a one-iteration solve the first time minus the same solve again (cache warm)."""
+    from stiffopt.experiments import hopping, multiswing
+    cases = {"single swing, free T (N 400)": (bx.swing_problem(N=400), None),
+             "fixed stiffness, free T and u2 (N 400)": (
+                 bx.swing_problem(N=400, fixed_stiffness=True),
+                 so.TemporalOptions(free_params=("u2",), param_bounds={"u2": (0.0, np.pi / 2)})),
+             "multi-swing, free T1 T2 Tf (dt 5 ms)": (multiswing.multiswing_problem(0.005), None),
+             "hopping cycle, free T1 Tf": (hopping.cycle_problem(), None)}
+    one = so.ILQROptions(max_iter=1)
+    out = []
+    for name, (prob, t) in cases.items():
+        t = dataclasses.replace(t or so.TemporalOptions(), max_outer=1)
+        times = []
+        for _ in range(2):
+            t0 = time.perf_counter()
+            so.solve_spatiotemporal(prob, None, temporal=t, options=one)
+            times.append(time.perf_counter() - t0)
+        out.append({"name": f"compile: {name}", "peer": None, "ours_s": times[0] - times[1],
+                    "peer_s": None, "ratio": None, "ours_J": None, "peer_J": None,
+                    "first_call_s": times[0], "second_call_s": times[1]})
+    return out
+
+
 def batched_sweep(N=100, B=31):
     """One temporal solve (one target) against the vmap-ed solve of the 31-target sweep."""
     import jax.numpy as jnp
@@ -164,6 +190,10 @@ def main():
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="bench")
     a = ap.parse_args()
+    comp = [] if a.quick else compile_times()
+    for e in comp:
+        print(f"{e['name']}: {e['ours_s']:.1f} s (first call {e['first_call_s']:.1f} s, "
+              f"second {e['second_call_s']:.2f} s)")
     Ns = [100, 200] if a.quick else [100, 200, 400, 800, 1600, 3200]
     rows = [time_iteration(N, repeats=2 if a.quick else 5) for N in Ns]
     head = f"{'N':>6} {'iteration [ms]':>15} {'per node [us]':>14} {'compile [s]':>12} recompiled"
@@ -174,7 +204,7 @@ def main():
                 f"{r['compile_s']:12.1f} {r['recompiled_on_new_numbers']}")
         print(line)
         lines.append(line)
-    entries = [{"name": f"ilqr_iteration_N{r['N']}", "peer": None, "ours_s": r["iteration_s"],
+    entries = comp + [{"name": f"ilqr_iteration_N{r['N']}", "peer": None, "ours_s": r["iteration_s"],
                 "peer_s": None, "ratio": None, "ours_J": None, "peer_J": None, **r} for r in rows]
     try:
         import casadi  # noqa: F401

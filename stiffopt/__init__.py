@@ -3,9 +3,29 @@
 Implements Nakanishi, Radulescu, Braun & Vijayakumar, "Spatio-temporal stiffness
 optimization with switching dynamics", Autonomous Robots 41 (2017).
 """
+import os as _os
+
 import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
+
+
+def _configure_compilation_cache():
+    """Keep compiled solvers on disk between runs (JAX's persistent compilation cache), so
+    that a problem compiled once loads in about a second the next time. Off with
+    ``STIFFOPT_COMPILATION_CACHE=0``; the folder is ``STIFFOPT_CACHE_DIR`` (default
+    ``~/.cache/stiffopt/jax``); a cache folder the user configured for JAX is left alone."""
+    if _os.environ.get("STIFFOPT_COMPILATION_CACHE", "1").lower() in ("0", "off", "false", ""):
+        return
+    if _jax.config.jax_compilation_cache_dir:
+        return
+    d = _os.environ.get("STIFFOPT_CACHE_DIR") or _os.path.join(
+        _os.path.expanduser("~"), ".cache", "stiffopt", "jax")
+    _jax.config.update("jax_compilation_cache_dir", d)
+    _jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+_configure_compilation_cache()
 
 from .hybrid import (CostBreakdown, HybridProblem, Phase, ProblemData, Transition,  # noqa: E402
                      rollout, switching_times, total_cost, trajectory_cost)

@@ -88,7 +88,7 @@ class ILQROptions(NamedTuple):
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
-UNROLL = 4  # lax.scan unrolling: fewer loop iterations, more fusion (measured faster on CPU)
+UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran 20 % slower (benchmarks, CPU)
 
 
 class Derivatives(NamedTuple):
