@@ -28,6 +28,9 @@ def parser() -> argparse.ArgumentParser:
     rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping", "all"])
     rp.add_argument("--out", required=True, help="output directory")
     rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
+    rp.add_argument("--reanalyze", action="store_true",
+                    help="multiswing: no optimization, re-run the simulations and the mismatch "
+                         "study on the solutions saved in --out")
     _add_verbosity(rp)
 
     sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
@@ -75,7 +78,7 @@ def _fail(msg):
 def _cmd_reproduce(a):
     from .report import reproduce
     reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
-              echo=(lambda *x: None) if a.quiet else print)
+              echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze)
     return 0
 
 

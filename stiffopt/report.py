@@ -132,9 +132,21 @@ RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": 
            "hopping": reproduce_hopping, "multiswing": None}
 
 
-def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print):
-    """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``."""
+def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False):
+    """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``.
+
+    ``reanalyze`` (multiswing only): no optimization; re-run the simulations and the
+    mismatch study on the solutions already saved in ``out_dir``.
+    """
     out = Path(out_dir)
+    if reanalyze:
+        if name != "multiswing":
+            raise ValueError(f"--reanalyze: only for multiswing, received {name!r}")
+        t0 = time.perf_counter()
+        res, rows = reanalyze_multiswing(out)
+        echo(f"\n== multiswing, re-analyzed ({time.perf_counter() - t0:.0f} s, results in "
+             f"{out}) ==\n{table(rows)}")
+        return [("multiswing", out, table(rows), time.perf_counter() - t0)]
     names = EXPERIMENTS if name == "all" else (name,)
     sections = []
     for nm in names:
@@ -164,6 +176,27 @@ def reproduce_multiswing(out: Path, quick=False, verbose=False):
     return res, rows_multiswing(res)
 
 
+def reanalyze_multiswing(out: Path):
+    """Simulations and mismatch study again, on the solutions saved by a multiswing run."""
+    import json
+
+    from .experiments import multiswing as ms
+    from .io import load
+    f = out / "results.json"
+    if not f.exists():
+        raise FileNotFoundError(f"{f}: run `stiffopt reproduce multiswing --out {out}` first")
+    res = json.loads(f.read_text())
+    quick = res["dt"] > 0.0075
+    mp = ms.multiswing_problem(dt=res["dt"], w_q=res["w_q"])
+    full = load(out, "full")
+    full.params = mp.params
+    res["state_triggered"], res["robustness"], raw = ms.analyze(mp, full, quick)
+    res["reanalyzed_with"] = versions()
+    write_json(f, res)
+    plots.save(plots.mismatch_figure(res["robustness"], raw), out / "multiswing_mismatch.png")
+    return res, rows_multiswing(res)
+
+
 def rows_multiswing(res):
     pp, ft = res["paper"], res["fixed_times"]
     e = res["grasp_errors_m"]
@@ -183,12 +216,13 @@ def rows_multiswing(res):
              f"{ft['multiphase']['final_error_m']:.4f} / {ft['multiphase']['max_error_m']:.4f}", ""),
             ("replayed grasp errors, feedback [m]", "-",
              ", ".join(f"{v:.4f}" for v in res["replay_feedback_errors_m"]), "")]
-    st = res.get("state_triggered")
-    if st:
-        rows.append(("state-triggered grasps (hand closes within 1 cm)", "-",
-                     "; ".join(f"bar {g['bar']}: " + (f"t {g['t']:.3f} s (plan {g['t_planned']:.3f})"
-                                                      if g["grasped"] else "missed")
-                               for g in st["grasps"]), ""))
+    what = {"closest": "hand closes at the closest approach within 1 cm",
+            "reach": "hand closes as soon as the bar is within 1 cm"}
+    for mode, st in res.get("state_triggered", {}).items():
+        rows.append((f"state-triggered grasps, feedback law ({what.get(mode, mode)})", "-",
+                     "; ".join(f"bar {g['bar']}: " + (
+                         f"t {g['t']:.3f} s (plan {g['t_planned']:.3f}), {1e3 * g['error_m']:.1f} mm"
+                         if g["grasped"] else "missed") for g in st["grasps"]), ""))
     for r in res.get("robustness", {}).get("rows", []):
         if r["perturbation"] == "nominal" or r["controller"] == "open loop" and r["size"] not in (0.01, 10.0):
             continue

@@ -164,7 +164,6 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     from ..simulate import replay
     from ..temporal import TemporalOptions, solve_spatiotemporal
     dt = 0.01 if quick else 0.005
-    samples = (20 if quick else 200) if samples is None else samples
     mp, u_init, multi = solve_chain(dt, W_Q, verbose)
     seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
     temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 15)
@@ -193,11 +192,7 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
                "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
                "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
            "dt": dt, "w_q": W_Q, "paper": PAPER}
-    res["state_triggered"] = event_grasp_simulation(mp, full)
-    rob, rob_raw = robustness_study(mp, full, samples=samples,
-                                    spreads=(0.01, 0.05) if quick else (0.005, 0.01, 0.02, 0.05, 0.1),
-                                    timings_ms=(10.0,) if quick else (5.0, 10.0, 20.0))
-    res["robustness"] = rob
+    res["state_triggered"], res["robustness"], rob_raw = analyze(mp, full, quick, samples)
     if not quick:
         wq = []
         for w in weights:
@@ -224,37 +219,59 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
             "robustness_raw": rob_raw}
 
 
-def _grasp_guard(robot_key, j, radius):
-    """Guard of phase ``j``: ``radius^2 - |gripper - bar j|^2``; it crosses zero upwards when
-    the bar comes within the hand's reach ``radius`` (the hand closes there)."""
+def analyze(mp, full, quick=False, samples=None):
+    """Simulations of an optimized movement: state-triggered grasps (both grasp models)
+    and the model-mismatch study. Returns ``(state_triggered, robustness, raw errors)``."""
+    samples = (20 if quick else 200) if samples is None else samples
+    st = {m: event_grasp_simulation(mp, full, mode=m) for m in GRASP_MODES}
+    rob, raw = robustness_study(mp, full, samples=samples,
+                                spreads=(0.01, 0.05) if quick else (0.005, 0.01, 0.02, 0.05, 0.1),
+                                timings_ms=(10.0,) if quick else (5.0, 10.0, 20.0))
+    return st, rob, raw
+
+
+def _grasp_guard(robot_key, j, radius, mode):
+    """Guard of phase ``j`` (crosses zero upwards at the grasp).
+
+    ``"closest"``: the gripper's radial velocity ``e . de/dt`` relative to bar ``j`` while
+    the bar is within ``radius`` (-1 outside): the hand closes at the closest approach.
+    ``"reach"``: ``radius^2 - |e|^2``: the hand closes as soon as the bar is within reach.
+    """
     def guard(x, p):
-        e = br.gripper(x, p[robot_key])[:2] - jnp.array([p["d"][j], 0.0])
-        return radius ** 2 - e @ e
+        y = br.gripper(x, p[robot_key])
+        e = y[:2] - jnp.array([p["d"][j], 0.0])
+        if mode == "reach":
+            return radius ** 2 - e @ e
+        return jnp.where(e @ e < radius ** 2, e @ y[2:], -1.0)
     return guard
 
 
 ROBOT_OF_PHASE = ("robot", "robot_flipped", "robot")
 GRASP_RADIUS = 0.01
+GRASP_MODES = ("closest", "reach")
 
 
 @lru_cache(maxsize=None)
-def grasp_guards(radius=GRASP_RADIUS):
+def grasp_guards(radius=GRASP_RADIUS, mode="closest"):
     """The three phases' grasp guards (cached: the batched rollout compiles once per radius)."""
-    return tuple(_grasp_guard(ROBOT_OF_PHASE[j], j, radius) for j in range(3))
+    if mode not in GRASP_MODES:
+        raise ValueError(f"mode: expected one of {GRASP_MODES}, received {mode!r}")
+    return tuple(_grasp_guard(ROBOT_OF_PHASE[j], j, radius, mode) for j in range(3))
 
 
-def event_grasp_simulation(problem, sol, radius=GRASP_RADIUS):
+def event_grasp_simulation(problem, sol, radius=GRASP_RADIUS, mode="closest"):
     """State-triggered grasps: the feedback law on the continuous model (DOP853), each
-    hand closing when its bar comes within ``radius`` of the gripper (no earlier than half
-    the planned phase), not at the planned instant; the next phase's law is re-indexed
-    from that event and sampled at the plan's control rate.
+    hand closing by the state (``mode`` of :func:`grasp_guards`: at the gripper's closest
+    approach to its bar within ``radius``, or as soon as the bar is within ``radius``; no
+    earlier than half the planned phase), not at the planned instant; the next phase's law
+    is re-indexed from that event and sampled at the plan's control rate.
 
     Returns per grasp whether it happened, its time, the planned time and the gripper's
     speed there; success when all three happen.
     """
     from ..simulate import EventPhase, simulate_events
     p = sol.params if sol.params is not None else problem.params
-    guards = grasp_guards(radius)
+    guards = grasp_guards(radius, mode)
     phases = [EventPhase(problem.phases[j].dynamics, guards[j], 1.0, handhold if j < 2 else None)
               for j in range(3)]
     dts = sol.durations / np.asarray(problem.num_steps)
@@ -266,12 +283,14 @@ def event_grasp_simulation(problem, sol, radius=GRASP_RADIUS):
     for j in range(3):
         if j >= len(sim["events"]):
             grasps.append({"bar": j + 1, "grasped": False, "t": None,
-                           "t_planned": float(planned[j]), "speed_m_s": None})
+                           "t_planned": float(planned[j]), "speed_m_s": None,
+                           "error_m": None})
             break
         y = np.asarray(br.gripper(jnp.asarray(sim["event_states"][j]), p[ROBOT_OF_PHASE[j]]))
         grasps.append({"bar": j + 1, "grasped": True, "t": float(sim["events"][j][0]),
-                       "t_planned": float(planned[j]), "speed_m_s": float(np.hypot(*y[2:]))})
-    return {"radius_m": radius, "grasps": grasps,
+                       "t_planned": float(planned[j]), "speed_m_s": float(np.hypot(*y[2:])),
+                       "error_m": float(np.hypot(y[0] - float(p["d"][j]), y[1]))})
+    return {"radius_m": radius, "mode": mode, "grasps": grasps,
             "success": bool(len(grasps) == 3 and all(g["grasped"] for g in grasps))}
 
 
@@ -289,10 +308,10 @@ def robustness_study(problem, sol, samples=200, spreads=(0.005, 0.01, 0.02, 0.05
     instant moved by a whole number of control steps drawn uniformly within ``+-t`` ms.
     Open-loop commands and the feedback law run on every sample (RK4, two sub-steps per
     control interval, time-based switching), and for parameter mismatch also the feedback
-    law with state-triggered grasps (each hand closes when its bar comes within ``tol``, as in
-    :func:`event_grasp_simulation`); a sample succeeds when all three grasps are within
-    ``tol`` of their bars (for state-triggered grasps: when all three happen). Returns the summary rows and the raw ``(samples, 3)``
-    grasp errors of each case.
+    law with state-triggered grasps (each hand closes at the gripper's closest approach
+    within ``tol``, as in :func:`event_grasp_simulation`); a sample succeeds when all three
+    grasps are within ``tol`` of their bars (for state-triggered grasps: when all three
+    happen). Returns the summary rows and the raw ``(samples, 3)`` grasp errors of each case.
     """
     from ..montecarlo import perturbed_rollouts, sample_parameters, success_rate
     p = problem.params
@@ -322,7 +341,7 @@ def robustness_study(problem, sol, samples=200, spreads=(0.005, 0.01, 0.02, 0.05
     for kind, size, params_b, shifts in cases:
         modes = [("open loop", False, None), ("feedback", True, None)]
         if kind != "timing":
-            modes.append(("feedback, state-triggered", True, grasp_guards(tol)))
+            modes.append(("feedback, state-triggered", True, grasp_guards(tol, "closest")))
         for mode, fb, guards in modes:
             ends, _, fired = perturbed_rollouts(problem, sol, params_b, feedback=fb,
                                                 shifts=shifts, guards=guards, max_extra=extra,
