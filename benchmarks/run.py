@@ -107,8 +107,12 @@ def outer_methods(N):
 
 
 def compile_times():
-    """First-call overhead (compilation) of each paper experiment's temporal solve: the time
-    of a one-iteration solve the first time minus the same solve again (cache warm)."""
+    """Compilation of each paper experiment's temporal solve, cold and from the persistent
+    cache: the first one-iteration solve (in a fresh cache folder) minus the same solve
+    again (in-memory cache warm), then the same after ``jax.clear_caches()`` (compiled code
+    loaded from disk, as in a second run of a script)."""
+    import tempfile
+
     from stiffopt.experiments import hopping, multiswing
     cases = {"single swing, free T (N 400)": (bx.swing_problem(N=400), None),
              "fixed stiffness, free T and u2 (N 400)": (
@@ -117,17 +121,26 @@ def compile_times():
              "multi-swing, free T1 T2 Tf (dt 5 ms)": (multiswing.multiswing_problem(0.005), None),
              "hopping cycle, free T1 Tf": (hopping.cycle_problem(), None)}
     one = so.ILQROptions(max_iter=1)
+    previous = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", tempfile.mkdtemp(prefix="stiffopt-cache-"))
     out = []
-    for name, (prob, t) in cases.items():
-        t = dataclasses.replace(t or so.TemporalOptions(), max_outer=1)
-        times = []
-        for _ in range(2):
-            t0 = time.perf_counter()
-            so.solve_spatiotemporal(prob, None, temporal=t, options=one)
-            times.append(time.perf_counter() - t0)
-        out.append({"name": f"compile: {name}", "peer": None, "ours_s": times[0] - times[1],
-                    "peer_s": None, "ratio": None, "ours_J": None, "peer_J": None,
-                    "first_call_s": times[0], "second_call_s": times[1]})
+    try:
+        for name, (prob, t) in cases.items():
+            t = dataclasses.replace(t or so.TemporalOptions(), max_outer=1)
+
+            def call():
+                t0 = time.perf_counter()
+                so.solve_spatiotemporal(prob, None, temporal=t, options=one)
+                return time.perf_counter() - t0
+            first, second = call(), call()
+            jax.clear_caches()
+            from_disk = call()
+            out.append({"name": f"compile: {name}", "peer": None, "ours_s": first - second,
+                        "peer_s": None, "ratio": None, "ours_J": None, "peer_J": None,
+                        "first_call_s": first, "second_call_s": second,
+                        "cached_compile_s": from_disk - second})
+    finally:
+        jax.config.update("jax_compilation_cache_dir", previous)
     return out
 
 
@@ -192,8 +205,9 @@ def main():
     a = ap.parse_args()
     comp = [] if a.quick else compile_times()
     for e in comp:
-        print(f"{e['name']}: {e['ours_s']:.1f} s (first call {e['first_call_s']:.1f} s, "
-              f"second {e['second_call_s']:.2f} s)")
+        print(f"{e['name']}: {e['ours_s']:.1f} s cold, {e['cached_compile_s']:.1f} s from the "
+              f"persistent cache (first call {e['first_call_s']:.1f} s, second "
+              f"{e['second_call_s']:.2f} s)")
     Ns = [100, 200] if a.quick else [100, 200, 400, 800, 1600, 3200]
     rows = [time_iteration(N, repeats=2 if a.quick else 5) for N in Ns]
     head = f"{'N':>6} {'iteration [ms]':>15} {'per node [us]':>14} {'compile [s]':>12} recompiled"
@@ -262,6 +276,11 @@ def main():
     (out / "bench.json").write_text(json.dumps({"machine": machine, "entries": entries}, indent=2))
     if not a.quick:
         md = ["# Benchmark results", "", f"Machine: {machine}", "",
+              "Compilation of each experiment's temporal solve (first call minus second; "
+              "'cached': a new process loading the persistent compilation cache):", "",
+              "| experiment | cold [s] | cached [s] |", "|---|---|---|",
+              *[f"| {e['name'][9:]} | {e['ours_s']:.1f} | {e['cached_compile_s']:.1f} |"
+                for e in comp], "",
               "One iLQR iteration (derivatives + backward pass + one forward pass) of the "
               "single-swing brachiation problem (n = 8, m = 2, RK4), median of 5:", "",
               "```", head, *lines, "```", "",
@@ -271,7 +290,8 @@ def main():
               "| name | peer | ours [s] | peer [s] | peer/ours | ours J | peer J |",
               "|---|---|---|---|---|---|---|"]
         for e in entries:
-            if e["name"].startswith("ilqr_iteration") or (e["peer"] or "").startswith("crocoddyl"):
+            if e["name"].startswith(("ilqr_iteration", "compile")) or \
+                    (e["peer"] or "").startswith("crocoddyl"):
                 continue
             f = lambda v: "-" if v is None else (f"{v:.4g}" if isinstance(v, float) else str(v))  # noqa: E731
             md.append(f"| {e['name']} | {f(e['peer'])} | {f(e['ours_s'])} | {f(e['peer_s'])} | "
