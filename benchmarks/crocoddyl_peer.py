@@ -52,8 +52,10 @@ def _median_time(fn, repeats):
 # --------------------------------------------------------------------------- (a) LQR
 
 def lq_matrices(nx=8, nu=2, seed=0):
+    """A stable random LQ problem: ``A`` = 0.99 x a random rotation (so that N = 400 steps
+    of the zero-control rollout stay bounded for every nx), random ``B``, diagonal ``Q``."""
     rng = np.random.default_rng(seed)
-    A = np.eye(nx) + 0.05 * rng.normal(size=(nx, nx))
+    A = 0.99 * np.linalg.qr(rng.normal(size=(nx, nx)))[0]
     B = 0.1 * rng.normal(size=(nx, nu))
     Q = np.diag(rng.uniform(0.5, 2.0, nx))
     R = 0.1 * np.eye(nu)

@@ -144,8 +144,9 @@ def compile_times():
     return out
 
 
-def batched_sweep(N=100, B=31):
-    """One temporal solve (one target) against the vmap-ed solve of the 31-target sweep."""
+def batched_sweep(N=100, B=31, sequential=False):
+    """One temporal solve (one target) against the vmap-ed solve of the 31-target sweep
+    (and, with ``sequential``, against solving all targets one after another)."""
     import jax.numpy as jnp
 
     from stiffopt.experiments import swing
@@ -172,7 +173,13 @@ def batched_sweep(N=100, B=31):
     one = [run(1, [d])[0] for d in (targets[B // 4], targets[B // 2], targets[(3 * B) // 4])]
     t_batch, costs = run(B, targets)
     t_one = float(np.median(one))
-    return {"name": f"range_sweep_batched_{B}_targets_N{N}", "peer": f"one target (median of 3)",
+    seq_all = None
+    if sequential:
+        t0 = time.perf_counter()
+        for d in targets:
+            run(1, [d])
+        seq_all = time.perf_counter() - t0
+    return {"sequential_all_s": seq_all, "name": f"range_sweep_batched_{B}_targets_N{N}", "peer": f"one target (median of 3)",
             "ours_s": t_batch, "peer_s": t_one, "ratio": t_batch / t_one, "ours_J": None,
             "peer_J": None, "compile_single_s": c1, "compile_batched_s": cB,
             "sequential_estimate_s": B * t_one,
@@ -208,9 +215,9 @@ def main():
         print(f"{e['name']}: {e['ours_s']:.1f} s cold, {e['cached_compile_s']:.1f} s from the "
               f"persistent cache (first call {e['first_call_s']:.1f} s, second "
               f"{e['second_call_s']:.2f} s)")
-    Ns = [100, 200] if a.quick else [100, 200, 400, 800, 1600, 3200]
+    Ns = [50, 100] if a.quick else [100, 200, 400, 800, 1600, 3200]
     rows = [time_iteration(N, repeats=2 if a.quick else 5) for N in Ns]
-    head = f"{'N':>6} {'iteration [ms]':>15} {'per node [us]':>14} {'compile [s]':>12} recompiled"
+    head = f"{'N':>6} {'iteration [ms]':>15} {'per node [us]':>14} {'first call [s]':>12} recompiled"
     print(head)
     lines = []
     for r in rows:
@@ -234,10 +241,12 @@ def main():
             print(f"{e['name']}: stiffopt {e['ours_s']:.2f} s (J {e['ours_J']:.5f}, T "
                   f"{e['ours_T']:.4f}) vs CasADi/IPOPT {e['peer_s']:.2f} s (J {e['peer_J']:.5f}, "
                   f"T {e['peer_T']:.4f}); speed ratio peer/ours {e['ratio']:.2f}")
-    e = batched_sweep(100, 5 if a.quick else 31)
+    e = batched_sweep(50 if a.quick else 100, 3 if a.quick else 31, sequential=not a.quick)
     entries.append(e)
     print(f"{e['name']}: batched {e['ours_s']:.2f} s vs one target {e['peer_s']:.2f} s "
-          f"(ratio {e['ratio']:.2f}; {e['sequential_estimate_s']:.1f} s one after another)")
+          f"(ratio {e['ratio']:.2f}; 31 x one: {e['sequential_estimate_s']:.1f} s"
+          + (f"; all targets one after another: {e['sequential_all_s']:.1f} s)"
+             if e["sequential_all_s"] else ")"))
     try:
         import crocoddyl  # noqa: F401
         have_croc = True
@@ -277,7 +286,8 @@ def main():
     if not a.quick:
         md = ["# Benchmark results", "", f"Machine: {machine}", "",
               "Compilation of each experiment's temporal solve (first call minus second; "
-              "'cached': a new process loading the persistent compilation cache):", "",
+              "'cached': the same after jax.clear_caches(), loading the persistent compilation cache "
+              "as a second run of a script does):", "",
               "| experiment | cold [s] | cached [s] |", "|---|---|---|",
               *[f"| {e['name'][9:]} | {e['ours_s']:.1f} | {e['cached_compile_s']:.1f} |"
                 for e in comp], "",
@@ -308,9 +318,11 @@ def main():
                        + ", ".join(f"{v:.4f}" for v in e["peer_grasp_errors_m"]) + " m."]
             if e["name"].startswith("range_sweep"):
                 md += ["", f"Reachable-range sweep ({e['name']}): batched {e['ours_s']:.2f} s, one "
-                       f"target {e['peer_s']:.2f} s, ratio {e['ratio']:.2f} (one after another: "
-                       f"about {e['sequential_estimate_s']:.0f} s); compile {e['compile_single_s']:.1f}"
-                       f" s single, {e['compile_batched_s']:.1f} s batched (first calls)."]
+                       f"target {e['peer_s']:.2f} s, ratio {e['ratio']:.2f}"
+                       + (f"; all 31 targets one after another {e['sequential_all_s']:.1f} s"
+                          if e["sequential_all_s"] else "")
+                       + f"; first calls (compilation) {e['compile_single_s']:.1f} s single, "
+                       f"{e['compile_batched_s']:.1f} s batched."]
         md += ["", "Produced by `python benchmarks/run.py` (or `stiffopt bench`); see "
                "docs/findings.md for what limits the ratios."]
         (Path(__file__).parent / "RESULTS.md").write_text("\n".join(md) + "\n")

@@ -88,7 +88,7 @@ class ILQROptions(NamedTuple):
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
-UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran 20 % slower (benchmarks, CPU)
+UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran no faster (benchmarks, CPU)
 
 
 class Derivatives(NamedTuple):
