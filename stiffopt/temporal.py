@@ -150,10 +150,7 @@ def _inner(problem, layout, v, data, us, opts):
     return st, outer_gradient(problem, layout, v, data, st.us)
 
 
-def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
-    """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
-    v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, opts)
+def _first_state(layout, v, st, g, nums: OuterNumbers) -> OuterState:
     nv = v.shape[0]
     gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
     r0 = nums.radius_max
@@ -162,13 +159,20 @@ def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterStat
                                        int(Status.NON_FINITE), RUNNING), jnp.inf))
 
 
+def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
+    """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
+    v = _pack(layout, data)
+    st, g = _inner(problem, layout, v, data, us, opts)
+    return _first_state(layout, v, st, g, nums)
+
+
 def _beta_of(layout, v, nums):
     nf = len(layout.free_idx)
     return nums.nominal[jnp.asarray(layout.free_idx)] / jnp.exp(v[:nf]) if nf else v[:0]
 
 
-def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers) -> OuterState:
-    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
+def _propose(layout, state: OuterState, nums: OuterNumbers):
+    """Algorithm 1, line 7: the next durations (and free parameters), packed."""
     nf = len(layout.free_idx)
     v, g = state.v, state.grad
     if layout.method == "gradient":
@@ -185,8 +189,12 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
         dv = -state.Hinv @ g
         dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
         v_new = v + dv
-    v_new = jnp.clip(v_new, nums.lo, nums.hi)
-    st, g_new = _inner(problem, layout, v_new, data, state.inner.us, opts)
+    return jnp.clip(v_new, nums.lo, nums.hi)
+
+
+def _accept(layout, state: OuterState, v_new, st, g_new, nums: OuterNumbers) -> OuterState:
+    """Accept or reject the inner solve at ``v_new``; BFGS and trust-region update."""
+    v, g = state.v, state.grad
     s = v_new - v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
     finite = jnp.isfinite(st.cost)
@@ -217,14 +225,39 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
                              state.inner_iterations + st.iteration, status, step))
 
 
+def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers) -> OuterState:
+    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
+    v_new = _propose(layout, state, nums)
+    st, g_new = _inner(problem, layout, v_new, data, state.inner.us, opts)
+    return _accept(layout, state, v_new, st, g_new, nums)
+
+
 def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:
     st = outer_init(problem, layout, data, us, opts, nums)
     return jax.lax.while_loop(lambda s: s.status == RUNNING,
                               lambda s: outer_step(problem, layout, data, s, opts, nums), st)
 
 
-_jit_outer_init = jax.jit(outer_init, static_argnums=(0, 1))
-_jit_outer_step = jax.jit(outer_step, static_argnums=(0, 1))
+# The unbatched solve runs the outer loop from Python with the inner solve compiled once,
+# shared by the first solve and every outer step (compiling it into both an init and a
+# step function doubled the compile time).
+_jit_inner = jax.jit(_inner, static_argnums=(0, 1))
+_jit_pack = jax.jit(_pack, static_argnums=0)
+_jit_first_state = jax.jit(_first_state, static_argnums=0)
+_jit_propose = jax.jit(_propose, static_argnums=0)
+_jit_accept = jax.jit(_accept, static_argnums=0)
+
+
+def _run_init(problem, layout, data, us, opts, nums):
+    v = _jit_pack(layout, data)
+    st, g = _jit_inner(problem, layout, v, data, us, opts)
+    return _jit_first_state(layout, v, st, g, nums)
+
+
+def _run_step(problem, layout, data, state, opts, nums):
+    v_new = _jit_propose(layout, state, nums)
+    st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us, opts)
+    return _jit_accept(layout, state, v_new, st, g_new, nums)
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -313,7 +346,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
     opts = traced_options(options)
     us = initial_controls(problem, u_init)
     t0 = time.perf_counter()
-    st = _jit_outer_init(problem, layout, data, us, opts, nums)
+    st = _run_init(problem, layout, data, us, opts, nums)
     history = [_hist(layout, st, data)]
     if verbose:
         print(f"{'outer':>5} {'cost':>14} {'step':>9} {'inner':>6}  durations [s]"
@@ -327,7 +360,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
         bar = tqdm(total=t.max_outer, desc="temporal optimization", unit="outer", leave=False)
     try:
         while status is None:
-            st = _jit_outer_step(problem, layout, data, st, opts, nums)
+            st = _run_step(problem, layout, data, st, opts, nums)
             history.append(_hist(layout, st, data))
             if verbose:
                 _print_row(layout, st, data)

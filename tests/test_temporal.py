@@ -151,12 +151,14 @@ def test_temporal_options_are_validated():
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
     prob = one_phase(N=30)  # a structure no other test compiles
-    before = temporal._jit_outer_step._cache_size()
+    jits = (temporal._jit_inner, temporal._jit_accept)
+    before = [f._cache_size() for f in jits]
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))
-    n = temporal._jit_outer_step._cache_size()
-    assert n == before + 1  # several outer steps, one compilation
+    n = [f._cache_size() for f in jits]
+    # several outer steps; the inner solve compiled once for the first solve and all steps
+    assert n == [b + 1 for b in before]
     p2 = dict(prob.params, w=2.0, D=jnp.array([1.3]))
     sol = solve_spatiotemporal(prob.replace(params=p2, x0=np.array([0.1, 0.0])), durations=[1.5],
                                temporal=TemporalOptions(tol=1e-6, trust_radius=0.2))
-    assert temporal._jit_outer_step._cache_size() == n
+    assert [f._cache_size() for f in jits] == n
     assert sol.final_time == pytest.approx((36 * 1.2 ** 2 / 2.0) ** 0.25, rel=5e-3)
