@@ -323,8 +323,12 @@ def main():
                           if e["sequential_all_s"] else "")
                        + f"; first calls (compilation) {e['compile_single_s']:.1f} s single, "
                        f"{e['compile_batched_s']:.1f} s batched."]
-        md += ["", "Produced by `python benchmarks/run.py` (or `stiffopt bench`); see "
-               "docs/findings.md for what limits the ratios."]
+        md += ["", "The `first call` column of the iteration table includes loading from the "
+               "persistent compilation cache where earlier runs on the machine filled it; the "
+               "cold compilation times are in the compilation table. Multi-swing: one run each "
+               "(ours includes the first call of its temporal step). Produced by "
+               "`python benchmarks/run.py` (or `stiffopt bench`); see docs/findings.md for what "
+               "limits the ratios."]
         (Path(__file__).parent / "RESULTS.md").write_text("\n".join(md) + "\n")
 
 
