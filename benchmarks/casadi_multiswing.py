@@ -28,7 +28,7 @@ def solve(mp, u_guess, x_guess, verbose=False, max_iter=3000):
     import casadi as ca
     import jax.numpy as jnp
 
-    from casadi_swing import casadi_dynamics
+    from casadi_swing import casadi_dynamics, run_ipopt
     from stiffopt.experiments import multiswing as ms
     from stiffopt.models import brachiator as br
     p = mp.params
@@ -95,17 +95,8 @@ def solve(mp, u_guess, x_guess, verbose=False, max_iter=3000):
     opti.subject_to(opti.bounded(nominal / 4, tau, 4 * nominal))
     opti.set_initial(tau, nominal)
     opti.minimize(J)
-    opti.solver("ipopt", {"ipopt.print_level": 5 if verbose else 0, "print_time": False,
-                          "ipopt.max_iter": max_iter, "ipopt.tol": 1e-8})
     t_setup = time.perf_counter() - t_setup
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        status = "Solve_Succeeded"
-    except RuntimeError:
-        sol = opti.debug
-        status = opti.stats().get("return_status", "failed")
-    elapsed = time.perf_counter() - t0
+    sol, status, elapsed = run_ipopt(opti, verbose, max_iter)
     durations = np.asarray(sol.value(tau), dtype=float).ravel()
     xs = [np.asarray(sol.value(X)).T for X in Xs]
     errors = ms.grasp_errors(type("S", (), {"x": xs})(), mp)

@@ -41,6 +41,20 @@ def casadi_dynamics(ca, robot, act):
     return f, Ffun
 
 
+def run_ipopt(opti, verbose=False, max_iter=3000):
+    """Solve ``opti`` with IPOPT; returns ``(solution or last iterate, status, seconds)``."""
+    opti.solver("ipopt", {"ipopt.print_level": 5 if verbose else 0, "print_time": False,
+                          "ipopt.max_iter": max_iter, "ipopt.tol": 1e-8})
+    t0 = time.perf_counter()
+    try:
+        sol = opti.solve()
+        status = "Solve_Succeeded"
+    except RuntimeError:
+        sol = opti.debug
+        status = opti.stats().get("return_status", "failed")
+    return sol, status, time.perf_counter() - t0
+
+
 def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose=False):
     import casadi as ca
     import jax.numpy as jnp
@@ -100,18 +114,8 @@ def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose
     opti.set_initial(U1, 0.0)
     if not fixed_stiffness:
         opti.set_initial(U2, 0.0)
-    opts = {"ipopt.print_level": 5 if verbose else 0, "print_time": False,
-            "ipopt.max_iter": 3000, "ipopt.tol": 1e-8}
-    opti.solver("ipopt", opts)
     t_setup = time.perf_counter() - t_setup
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        status = "Solve_Succeeded"
-    except RuntimeError:
-        sol = opti.debug
-        status = opti.stats().get("return_status", "failed")
-    elapsed = time.perf_counter() - t0
+    sol, status, elapsed = run_ipopt(opti, verbose)
     return {"J": float(sol.value(J)), "T": float(sol.value(T)), "solve_s": elapsed,
             "setup_s": t_setup, "status": status, "iterations": int(opti.stats()["iter_count"]),
             "u2": float(sol.value(u2c)) if fixed_stiffness else None, "model_max_diff": err}
