@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import stiffopt as so
+from stiffopt.linalg import mm, solve_spd
 
 T_PENDULUM = 1.0
 W_X, W_U, W_XT = 1e-2, 1e-3, 1e3      # running state, running control, terminal state weights
@@ -63,7 +64,7 @@ def lq_matrices(nx=8, nu=2, seed=0):
 
 
 def lq_dynamics(x, u, p):
-    return (p["A"] - jnp.eye(p["A"].shape[0])) @ x + p["B"] @ u
+    return mm(p["A"] - jnp.eye(p["A"].shape[0]), x) + mm(p["B"], u)
 
 
 def lq_running(x, u, p):
@@ -141,9 +142,9 @@ def _rx(a):
 
 def _com_positions(q, P):
     R1 = _rx(q[0])
-    R12 = R1 @ _rx(q[1])
-    c1 = P["p"][0] + R1 @ P["c"][0]
-    c2 = P["p"][0] + R1 @ P["p"][1] + R12 @ P["c"][1]
+    R12 = mm(R1, _rx(q[1]))
+    c1 = P["p"][0] + mm(R1, P["c"][0])
+    c2 = P["p"][0] + mm(R1, P["p"][1]) + mm(R12, P["c"][1])
     return c1, c2
 
 
@@ -161,8 +162,8 @@ def acceleration(q, dq, tau, P):
     dL_ddq = jax.grad(lagrangian, 1)
     M = jax.jacfwd(dL_ddq, 1)(q, dq, P)
     C = jax.jacfwd(dL_ddq, 0)(q, dq, P)
-    rhs = tau - C @ dq + jax.grad(lagrangian, 0)(q, dq, P)
-    return jnp.linalg.solve(M, rhs)
+    rhs = tau - mm(C, dq) + jax.grad(lagrangian, 0)(q, dq, P)
+    return solve_spd(M, rhs)
 
 
 def pendulum_dynamics(x, u, p):

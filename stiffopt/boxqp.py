@@ -17,6 +17,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .linalg import cholesky, cholesky_solve, mm
+
 _STEPS = 0.5 ** jnp.arange(12)  # line-search ladder along the projection arc
 
 
@@ -28,38 +30,6 @@ class BoxQPSolution(NamedTuple):
 
     x: jnp.ndarray
     free: jnp.ndarray
-
-
-def cholesky(H):
-    """Cholesky factor of a small ``(m, m)`` matrix, unrolled (NaN if not positive definite).
-
-    For the control dimensions of robots (m <= ~10) this is much faster inside
-    ``lax.scan`` on CPU than a LAPACK call per step.
-    """
-    m = H.shape[0]
-    Lc = [[None] * m for _ in range(m)]
-    for i in range(m):
-        for j in range(i + 1):
-            s = H[i, j] - sum((Lc[i][k] * Lc[j][k] for k in range(j)), start=0.0)
-            if i == j:
-                Lc[i][j] = jnp.sqrt(jnp.where(s > 0, s, jnp.nan))
-            else:
-                Lc[i][j] = s / Lc[j][j]
-    zero = jnp.zeros((), H.dtype)
-    return jnp.stack([jnp.stack([Lc[i][j] if j <= i else zero for j in range(m)])
-                      for i in range(m)])
-
-
-def cholesky_solve(Lc, rhs):
-    """Solve ``(Lc Lc^T) z = rhs`` by unrolled substitutions; rhs ``(m,)`` or ``(m, k)``."""
-    m = Lc.shape[0]
-    y = [None] * m
-    for i in range(m):
-        y[i] = (rhs[i] - sum((Lc[i, k] * y[k] for k in range(i)), start=0.0)) / Lc[i, i]
-    z = [None] * m
-    for i in reversed(range(m)):
-        z[i] = (y[i] - sum((Lc[k, i] * z[k] for k in range(i + 1, m)), start=0.0)) / Lc[i, i]
-    return jnp.stack(z)
 
 
 def masked_inverse_apply(H, free, rhs):
@@ -87,14 +57,14 @@ def box_qp(H, g, lo, hi, x0, iterations: int = 20) -> BoxQPSolution:
         x0: ``(m,)`` warm start (clamped into the box first).
     """
     def f(x):
-        return 0.5 * x @ H @ x + g @ x
+        return 0.5 * mm(x, mm(H, x)) + mm(g, x)
 
     def clamped_set(x, grad):
         return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
 
     def body(c):
         i, x, _ = c
-        grad = g + H @ x
+        grad = g + mm(H, x)
         free = ~clamped_set(x, grad)
         dx = -masked_inverse_apply(H, free, grad)
         cands = jnp.clip(x[None, :] + _STEPS[:, None] * dx[None, :], lo, hi)
@@ -112,5 +82,5 @@ def box_qp(H, g, lo, hi, x0, iterations: int = 20) -> BoxQPSolution:
     x_free = -cholesky_solve(cholesky(H), g)
     inside = jnp.all((x_free >= lo) & (x_free <= hi))
     x = jax.lax.cond(inside, lambda _: x_free, constrained, None)
-    free = ~clamped_set(x, g + H @ x)
+    free = ~clamped_set(x, g + mm(H, x))
     return BoxQPSolution(x, free)

@@ -30,7 +30,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .boxqp import box_qp, cholesky, masked_inverse_apply
+from .boxqp import box_qp, masked_inverse_apply
+from .linalg import cholesky, cholesky_solve, mm
 from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
                      rollout, time_steps, trajectory_cost)
 
@@ -223,25 +224,37 @@ def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us,
     def step(carry, inp):
         Vx, Vxx, dV1, dV2, failed = carry
         A, B, lx, lu, lxx, luu, lux, u, lp = inp
-        Qx = lx + A.T @ Vx
-        Qu = lu + B.T @ Vx
-        Qxx = lxx + A.T @ Vxx @ A
-        Quu = luu + B.T @ Vxx @ B
-        Qux = lux + B.T @ Vxx @ A
+        At, Bt = A.T, B.T
+        VA, VB = mm(Vxx, A), mm(Vxx, B)
+        Qx = lx + mm(At, Vx)
+        Qu = lu + mm(Bt, Vx)
+        Qxx = lxx + mm(At, VA)
+        Quu = luu + mm(Bt, VB)
+        Qux = lux + mm(Bt, VA)
         # Regularization (Tassa et al. 2012): control-space mu*I and/or state-space
         # mu*B'B in H with mu*B'A in G (equivalent to V_xx + mu*I in the Q terms).
-        H = 0.5 * (Quu + Quu.T) + mu * (options_reg[0] * eye + options_reg[1] * B.T @ B)
-        Qux_r = Qux + mu * options_reg[1] * B.T @ A
+        H = 0.5 * (Quu + Quu.T) + mu * (options_reg[0] * eye + options_reg[1] * mm(Bt, B))
+        Qux_r = Qux + mu * options_reg[1] * mm(Bt, A)
+        # Unconstrained step and gains from one factorization, H [k K] = -[Qu Qux];
+        # the box QP runs only where k leaves the control box.
         chol = cholesky(H)
-        bad = ~jnp.all(jnp.isfinite(chol))
+        bad = ~jnp.all(jnp.isfinite(jnp.diagonal(chol)))
         H = jnp.where(bad, eye, H)
-        sol = box_qp(H, Qu, data.u_min - u, data.u_max - u, lp)
-        k = sol.x
-        K = -masked_inverse_apply(H, sol.free, Qux_r)
-        Vx = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k          # eq. 21
-        Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K       # eq. 20
+        chol = jnp.where(bad, eye, chol)
+        z = -cholesky_solve(chol, jnp.concatenate([Qu[:, None], Qux_r], axis=1))
+        lo, hi = data.u_min - u, data.u_max - u
+        inside = jnp.all((z[:, 0] >= lo) & (z[:, 0] <= hi))
+
+        def clamped(_):
+            sol = box_qp(H, Qu, lo, hi, lp)
+            return sol.x, -masked_inverse_apply(H, sol.free, Qux_r)
+
+        k, K = jax.lax.cond(inside, lambda _: (z[:, 0], z[:, 1:]), clamped, None)
+        Kt, Quu_k = K.T, mm(Quu, k)
+        Vx = Qx + mm(Kt, Quu_k) + mm(Kt, Qu) + mm(Qux.T, k)          # eq. 21
+        Vxx = Qxx + mm(Kt, mm(Quu, K)) + mm(Kt, Qux) + mm(Qux.T, K)   # eq. 20
         Vxx = 0.5 * (Vxx + Vxx.T)
-        return (Vx, Vxx, dV1 + k @ Qu, dV2 + 0.5 * k @ Quu @ k, failed | bad), (k, K)
+        return (Vx, Vxx, dV1 + mm(k, Qu), dV2 + 0.5 * mm(k, Quu_k), failed | bad), (k, K)
 
     carry = (d.phi_x, d.phi_xx, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(False))
     ls, Ls = [None] * problem.num_phases, [None] * problem.num_phases

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import maccepa
+from ..linalg import solve_spd
 
 
 class BrachiatorParams(NamedTuple):
@@ -99,7 +100,7 @@ def dynamics(x, u, p: BrachiatorParams, a: maccepa.MaccepaParams):
     q, dq, qm, dqm = x[:2], x[2:4], x[4:6], x[6:8]
     tau = jnp.array([0.0, elbow_torque(x, a)])
     rhs = tau - coriolis_times_qdot(q, dq, p) - gravity(q, p) - jnp.array([p.d1, p.d2]) * dq
-    ddq = jnp.linalg.solve(mass_matrix(q, p), rhs)
+    ddq = solve_spd(mass_matrix(q, p), rhs)
     return jnp.concatenate([dq, ddq, dqm, maccepa.servo_acceleration(qm, dqm, u, a)])
 
 
