@@ -90,6 +90,9 @@ class ILQROptions(NamedTuple):
 
 _ALPHAS = 0.5 ** jnp.arange(16)
 UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran no faster (benchmarks, CPU)
+LINE_SEARCH_WIDTH = 4
+"""Step sizes tried together per line-search round (must divide 16). On CPU the rollout of a
+small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
 
 
 class Derivatives(NamedTuple):
@@ -209,14 +212,15 @@ def derivatives(problem: HybridProblem, data: ProblemData, xs, us) -> Derivative
 
 # ------------------------------------------------------------------------ backward pass
 def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us, l_prev, mu,
-                  options_reg=(1.0, 0.0)):
+                  options_reg=(1.0, 0.0), return_value: bool = False):
     """Riccati recursion with jumps (eqs. 20-26) and the box-QP control step.
 
     Returns:
         ``(l, L, dV1, dV2, failed)``: per-phase feedforward ``(N_j, m)`` and gains
         ``(N_j, m, n)``, the linear and quadratic terms of the expected cost change
         :math:`\\Delta J(\\alpha) = \\alpha\\, dV_1 + \\alpha^2 dV_2`, and whether some
-        :math:`Q_{uu} + \\mu I` was not positive definite.
+        :math:`Q_{uu} + \\mu I` was not positive definite. With ``return_value`` also the
+        value function's gradient and Hessian at the first node, ``(Vx, Vxx)``.
     """
     m = problem.control_dim
     eye = jnp.eye(m)
@@ -267,7 +271,9 @@ def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us,
             Vx = d.psi_x[j - 1] + G.T @ Vx
             Vxx = d.psi_xx[j - 1] + G.T @ Vxx @ G
             carry = (Vx, 0.5 * (Vxx + Vxx.T), dV1, dV2, failed)
-    _, _, dV1, dV2, failed = carry
+    Vx, Vxx, dV1, dV2, failed = carry
+    if return_value:
+        return tuple(ls), tuple(Ls), dV1, dV2, failed, Vx, Vxx
     return tuple(ls), tuple(Ls), dV1, dV2, failed
 
 
@@ -360,18 +366,27 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
     small_expected = (~failed) & (expected_full <= options.tol * scale)
 
+    # Backtracking over alpha = 1, 1/2, 1/4, ... in rounds of LINE_SEARCH_WIDTH step sizes
+    # whose rollouts run together (vmap); the largest accepted alpha of a round is taken,
+    # which is the step sequential backtracking would take.
+    W = LINE_SEARCH_WIDTH
+
     def ls_cond(c):
-        i, accepted = c[0], c[1]
-        return (~accepted) & (i < _ALPHAS.shape[0]) & (_ALPHAS[jnp.minimum(i, 15)] >= options.min_alpha)
+        r, accepted = c[0], c[1]
+        return (~accepted) & (r * W < _ALPHAS.shape[0]) & \
+            (_ALPHAS[jnp.minimum(r * W, _ALPHAS.shape[0] - 1)] >= options.min_alpha)
 
     def ls_body(c):
-        i, _, xs, us, cost, alpha, expd = c
-        a = _ALPHAS[i]
-        xn, un, cn = forward_pass(problem, data, state.xs, state.us, l, L, a)
+        r = c[0]
+        a = jax.lax.dynamic_slice(_ALPHAS, (r * W,), (W,))
+        xn, un, cn = jax.vmap(lambda al: forward_pass(problem, data, state.xs, state.us, l, L,
+                                                      al))(a)
         expected = -(a * dV1 + a * a * dV2)
         ok = jnp.isfinite(cn) & (state.cost - cn > options.c1 * jnp.maximum(expected, 0.0)) \
-            & (cn < state.cost)
-        return (i + 1, ok, xn, un, cn, a, expected)
+            & (cn < state.cost) & (a >= options.min_alpha)
+        i = jnp.argmax(ok)
+        pick = lambda t: jax.tree_util.tree_map(lambda z: z[i], t)  # noqa: E731
+        return (r + 1, jnp.any(ok), pick(xn), pick(un), cn[i], a[i], expected[i])
 
     init = (jnp.asarray(0), jnp.asarray(False), state.xs, state.us, state.cost,
             jnp.asarray(0.0), jnp.asarray(0.0))

@@ -39,8 +39,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, ProblemData, total_cost
-from .ilqr import ILQROptions, ILQRState, RUNNING, Status, ilqr_init, ilqr_loop
+from .hybrid import (HybridProblem, ProblemData, discrete_step, initial_state, time_steps,
+                     total_cost)
+from .ilqr import (Derivatives, ILQROptions, ILQRState, RUNNING, Status, backward_pass,
+                   forward_pass, ilqr_init, ilqr_loop)
 from .solver import (check_options, initial_controls, make_solution, traced_options)
 
 METHODS = ("quasi-newton", "gradient")
@@ -144,17 +146,194 @@ def outer_gradient(problem, layout, v, data, us):
     return jax.grad(lambda vv: total_cost(problem, _unpack(layout, vv, data), us))(v)
 
 
-def _inner(problem, layout, v, data, us, opts):
+def _inner(problem, layout, v, data, us, opts, xs, L):
+    """Inner solve at ``v``, warm-started from the closed-loop rollout of the previous
+    feedback law ``u = us + L (x - xs)`` at the new durations (the controls keep their step
+    index while the grid stretches). With ``L = 0`` that is the open-loop rollout of ``us``;
+    tracking the previous trajectory instead saves about a fifth of the inner iterations of
+    the swing (benchmarks)."""
     d = _unpack(layout, v, data)
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    _, us, _ = forward_pass(problem, d, xs, us, zeros, L, 0.0)
     st = ilqr_loop(problem, d, ilqr_init(problem, d, us, opts), opts)
     return st, outer_gradient(problem, layout, v, data, st.us)
 
 
-def _first_state(layout, v, st, g, nums: OuterNumbers) -> OuterState:
+def _augmented_derivatives(problem, layout, v, data, xs, us,
+                           second_order: bool = True) -> Derivatives:
+    r"""Local models of the problem with the outer variables as constant extra states,
+    :math:`z = (x, v)`, :math:`v_{k+1} = v_k`: every step, cost, reset and via point
+    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters.
+
+    With ``second_order`` the cost Hessians also get the dynamics' and resets' curvature
+    weighted by the costates, :math:`\lambda_{k+1}^T F_{zz}` etc. (full DDP instead of
+    iLQR's Gauss-Newton model), the costates coming from the adjoint recursion of the
+    fixed-control rollout.
+    """
+    n, nv = problem.state_dim, v.shape[0]
+    eye_v = jnp.eye(nv)
+    K1 = problem.num_phases
+
+    def at(vv):
+        d = _unpack(layout, vv, data)
+        return time_steps(problem, d.durations), d.params
+
+    def block(Jx, Jv):  # [[Jx, Jv], [0, I]] for one node
+        top = jnp.concatenate([Jx, Jv], axis=1)
+        return jnp.concatenate([top, jnp.concatenate([jnp.zeros((nv, n)), eye_v], axis=1)])
+
+    steps, costs, zs = [], [], []
+    A, B, lx, lu, lxx, luu, lux = [], [], [], [], [], [], []
+    for j, ph in enumerate(problem.phases):
+        F = discrete_step(ph.dynamics, problem.integrator)
+
+        def step(z, u, j=j, F=F):
+            dts, p = at(z[n:])
+            return F(z[:n], u, dts[j], p)
+
+        def cost(z, u, j=j, h=ph.running_cost):
+            dts, p = at(z[n:])
+            return h(z[:n], u, p) * dts[j]
+
+        z = jnp.concatenate([xs[j][:-1], jnp.broadcast_to(v, (xs[j].shape[0] - 1, nv))], axis=1)
+        Fz, Fu = jax.vmap(jax.jacfwd(step, argnums=(0, 1)))(z, us[j])
+        A.append(jax.vmap(block)(Fz[:, :, :n], Fz[:, :, n:]))
+        B.append(jnp.concatenate([Fu, jnp.zeros((Fu.shape[0], nv, Fu.shape[2]))], axis=1))
+        gz, gu = jax.vmap(jax.grad(cost, argnums=(0, 1)))(z, us[j])
+        (Hzz, _), (Huz, Huu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)))(z, us[j])
+        lx.append(gz)
+        lu.append(gu)
+        lxx.append(Hzz)
+        luu.append(Huu)
+        lux.append(Huz)
+        steps.append(step)
+        zs.append(z)
+    zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
+    resets, Gamma, psi_x, psi_xx = [], [], [], []
+    for j, tr in enumerate(problem.transitions):
+        reset = tr.reset or (lambda x, p: x)
+        rz = lambda z, reset=reset: reset(z[:n], at(z[n:])[1])  # noqa: E731
+        ze = jnp.concatenate([xs[j][-1], v])
+        Gz = jax.jacfwd(rz)(ze)
+        Gamma.append(block(Gz[:, :n], Gz[:, n:]))
+        psi = tr.via_cost or zero
+        pz = lambda z, psi=psi: psi(z[:n], at(z[n:])[1])  # noqa: E731
+        psi_x.append(jax.grad(pz)(ze))
+        psi_xx.append(jax.hessian(pz)(ze))
+        resets.append((rz, ze))
+
+    def terminal(z):
+        d = _unpack(layout, z[n:], data)
+        dur = 0.0 if problem.duration_cost is None else problem.duration_cost(d.durations,
+                                                                              d.params)
+        return problem.terminal_cost(z[:n], d.params) + dur
+
+    zT = jnp.concatenate([xs[-1][-1], v])
+    phi_x, phi_xx = jax.grad(terminal)(zT), jax.hessian(terminal)(zT)
+    if second_order:
+        lam = phi_x                       # costate of z at the end of the last phase
+        for j in reversed(range(K1)):
+            def adj(lam_next, inp):
+                Aj, lxj = inp
+                return lxj + Aj.T @ lam_next, lam_next
+
+            lam0, lam_next = jax.lax.scan(adj, lam, (A[j], lx[j]), reverse=True)
+            # forward-over-forward: compiles ~35 % faster than jax.hessian's fwd-over-rev
+            # for an RK4 step (benchmarks), and runs once per solve
+            wf = lambda z, u, w, f=steps[j]: w[:n] @ f(z, u)  # noqa: E731
+            curv = jax.vmap(jax.jacfwd(jax.jacfwd(wf, argnums=(0, 1)), argnums=(0, 1)))
+            (Czz, _), (Cuz, Cuu) = curv(zs[j], us[j], lam_next)
+            lxx[j] = lxx[j] + Czz
+            lux[j] = lux[j] + Cuz
+            luu[j] = luu[j] + Cuu
+            if j > 0:                     # jump into phase j: lam0 is the post-reset costate
+                rz, ze = resets[j - 1]
+                psi_xx[j - 1] = psi_xx[j - 1] + jax.hessian(lambda z: lam0[:n] @ rz(z))(ze)
+                lam = psi_x[j - 1] + Gamma[j - 1].T @ lam0
+    return Derivatives(tuple(A), tuple(B), tuple(lx), tuple(lu), tuple(lxx), tuple(luu),
+                       tuple(lux), tuple(Gamma), tuple(psi_x), tuple(psi_xx), phi_x, phi_xx)
+
+
+def optimal_cost_derivatives(problem, layout, v, data, st: ILQRState, mu=0.0,
+                             second_order: bool = True):
+    r"""Gradient and Hessian of the optimal cost :math:`J^*(v)` in the outer variables (log
+    durations, free parameters), by one backward pass of the augmented system of
+    :func:`_augmented_derivatives` at the solved trajectory.
+
+    The Riccati recursion re-optimizes the controls (with the box QP's clamping) for a
+    change of ``v``, so the ``vv`` block of the value Hessian at the first node is the
+    second-order sensitivity of the optimal cost: with ``second_order`` the exact Newton
+    matrix of Algorithm 1's outer problem at a converged solve (the tests check it against
+    an analytic :math:`J^*(T)`), otherwise its Gauss-Newton approximation. The gradient
+    equals the envelope gradient (:func:`outer_gradient`) at a converged solve.
+
+    Returns:
+        ``(g, H, failed)``; ``failed``: some regularized :math:`Q_{uu}` was not positive
+        definite (increase ``mu``).
+    """
+    n = problem.state_dim
+    d = _augmented_derivatives(problem, layout, v, data, st.xs, st.us, second_order)
+    zeros = tuple(jnp.zeros_like(u) for u in st.us)
+    *_, failed, Vz, Vzz = backward_pass(problem, _unpack(layout, v, data), d, st.us, zeros, mu,
+                                        return_value=True)
+
+    def x0(vv):
+        return initial_state(problem, _unpack(layout, vv, data))
+
+    X = jax.jacfwd(x0)(v)                              # (n, nv) initial-state sensitivity
+    S = jnp.concatenate([X, jnp.eye(v.shape[0])])      # dz0/dv
+    g = S.T @ Vz[:, None]
+    H = S.T @ Vzz @ S + jax.hessian(lambda vv: Vz[:n] @ x0(vv))(v)
+    return g[:, 0], 0.5 * (H + H.T), failed
+
+
+def closed_loop_hessian(problem, layout, v, data, st: ILQRState):
+    r"""Hessian in ``v`` of the closed-loop cost :math:`J_{cl}(v)`: the cost of the rollout
+    of the solved feedback law :math:`u = u^* + L (x - x^*)` at other durations.
+
+    :math:`J_{cl} \ge J^*` (re-optimizing can only lower it) with equality and the same
+    gradient at ``v`` (the envelope gradient), so its Newton step is a conservative
+    step on :math:`J^*(\tau)`. It starts the quasi-Newton matrix of the outer loop.
+    """
+    zeros = tuple(jnp.zeros_like(u) for u in st.us)
+
+    def j_cl(vv):
+        d = _unpack(layout, vv, data)
+        return forward_pass(problem, d, st.xs, st.us, zeros, st.L, 0.0)[2]
+
+    return jax.hessian(j_cl)(v)
+
+
+def newton_matrix(problem, layout, v, data, st: ILQRState, opts: ILQROptions):
+    """``(H, ok)``: the exact Hessian of :math:`J^*(v)` (:func:`optimal_cost_derivatives`,
+    regularized with the inner solve's final mu) and whether it is usable (finite, every
+    :math:`Q_{uu}` positive definite, H positive definite)."""
+    nv = v.shape[0]
+    if not nv:
+        return jnp.zeros((0, 0)), jnp.asarray(False)
+    _, H, failed = optimal_cost_derivatives(problem, layout, v, data, st,
+                                            jnp.maximum(st.mu, opts.mu_min))
+    finite = jnp.all(jnp.isfinite(H))
+    Hs = jnp.where(finite, H, jnp.eye(nv))
+    ok = (~failed) & finite & (jnp.min(jnp.linalg.eigvalsh(Hs)) > 0)
+    return Hs, ok
+
+
+def _safe_inv(H, ok, fallback):
+    return jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(H.shape[0]))), fallback)
+
+
+def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
+    """Outer state after the first inner solve; the quasi-Newton matrix starts as the inverse
+    exact Hessian ``Hn`` (:func:`newton_matrix`) where ``ok``, else as a scaled identity whose
+    first step is the trust radius."""
     nv = v.shape[0]
     gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
     r0 = nums.radius_max
-    return _typed(OuterState(v, st.cost, g, jnp.eye(nv) * (r0 / gmax), r0, st, 0, st.iteration,
+    Hinv = jnp.eye(nv) * (r0 / gmax)
+    if layout.method != "gradient":
+        Hinv = _safe_inv(Hn, ok, Hinv)
+    return _typed(OuterState(v, st.cost, g, Hinv, r0, st, 0, st.iteration,
                              jnp.where(st.status == int(Status.NON_FINITE),
                                        int(Status.NON_FINITE), RUNNING), jnp.inf))
 
@@ -162,8 +341,33 @@ def _first_state(layout, v, st, g, nums: OuterNumbers) -> OuterState:
 def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
     v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, opts)
-    return _first_state(layout, v, st, g, nums)
+    st, g = _inner(problem, layout, v, data, us, _inexact(opts, jnp.full(v.shape, jnp.inf)),
+                   *_open_loop(problem, us))
+    return _first_state(layout, v, st, g, *newton_matrix(problem, layout, v, data, st, opts),
+                        nums)
+
+
+INEXACT_TOL = 1e-4
+"""Loosest inner tolerance of the outer loop (``None``: every inner solve uses ``tol``)."""
+
+
+def _inexact(opts: ILQROptions, s) -> ILQROptions:
+    """Inner options for a solve reached by the outer step ``s``: tolerance
+    ``max(tol, min(INEXACT_TOL, |s|^2))``. Far from the optimal timing the inner solve need
+    not be exact (its controls are a warm start); as the steps shrink the tolerance tightens
+    to ``tol``, and the outer loop stops only after a step below its own ``tol``, whose inner
+    solve ran at the full precision (``|s|^2 <= tol`` for the defaults)."""
+    if INEXACT_TOL is None:
+        return opts
+    step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
+    return opts._replace(tol=jnp.maximum(opts.tol, jnp.minimum(INEXACT_TOL, step ** 2)))
+
+
+def _open_loop(problem, us):
+    """``(xs, L)`` that make :func:`_inner`'s warm start the open-loop rollout of ``us``."""
+    n = problem.state_dim
+    xs = tuple(jnp.zeros((u.shape[0] + 1, n)) for u in us)
+    return xs, tuple(jnp.zeros(u.shape + (n,)) for u in us)
 
 
 def _beta_of(layout, v, nums):
@@ -193,7 +397,11 @@ def _propose(layout, state: OuterState, nums: OuterNumbers):
 
 
 def _accept(layout, state: OuterState, v_new, st, g_new, nums: OuterNumbers) -> OuterState:
-    """Accept or reject the inner solve at ``v_new``; BFGS and trust-region update."""
+    """Accept or reject the inner solve at ``v_new``; BFGS and trust-region update.
+
+    (Recomputing the exact Hessian at every outer step instead of updating BFGS took as many
+    inner iterations and more time on the swing: the inexact inner solves far from the optimum
+    blur it, and J*(tau) is far from quadratic there.)"""
     v, g = state.v, state.grad
     s = v_new - v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
@@ -211,7 +419,7 @@ def _accept(layout, state: OuterState, v_new, st, g_new, nums: OuterNumbers) -> 
             + rho * jnp.outer(s, s)
         Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
         radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, nums.radius_max),
-                           0.25 * state.radius)
+                           0.25 * jnp.minimum(state.radius, step))
     keep = lambda a, b: jax.tree_util.tree_map(  # noqa: E731
         lambda x, y: jnp.where(accept, x, y), a, b)
     it = state.iteration + 1
@@ -228,7 +436,8 @@ def _accept(layout, state: OuterState, v_new, st, g_new, nums: OuterNumbers) -> 
 def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers) -> OuterState:
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
     v_new = _propose(layout, state, nums)
-    st, g_new = _inner(problem, layout, v_new, data, state.inner.us, opts)
+    st, g_new = _inner(problem, layout, v_new, data, state.inner.us,
+                          _inexact(opts, v_new - state.v), state.inner.xs, state.inner.L)
     return _accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -244,19 +453,23 @@ def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:
 _jit_inner = jax.jit(_inner, static_argnums=(0, 1))
 _jit_pack = jax.jit(_pack, static_argnums=0)
 _jit_first_state = jax.jit(_first_state, static_argnums=0)
+_jit_newton = jax.jit(newton_matrix, static_argnums=(0, 1))
 _jit_propose = jax.jit(_propose, static_argnums=0)
 _jit_accept = jax.jit(_accept, static_argnums=0)
 
 
 def _run_init(problem, layout, data, us, opts, nums):
     v = _jit_pack(layout, data)
-    st, g = _jit_inner(problem, layout, v, data, us, opts)
-    return _jit_first_state(layout, v, st, g, nums)
+    st, g = _jit_inner(problem, layout, v, data, us,
+                       _inexact(opts, jnp.full(v.shape, jnp.inf)), *_open_loop(problem, us))
+    return _jit_first_state(layout, v, st, g, *_jit_newton(problem, layout, v, data, st, opts),
+                            nums)
 
 
 def _run_step(problem, layout, data, state, opts, nums):
     v_new = _jit_propose(layout, state, nums)
-    st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us, opts)
+    st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us,
+                              _inexact(opts, v_new - state.v), state.inner.xs, state.inner.L)
     return _jit_accept(layout, state, v_new, st, g_new, nums)
 
 

@@ -151,7 +151,7 @@ def test_temporal_options_are_validated():
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
     prob = one_phase(N=30)  # a structure no other test compiles
-    jits = (temporal._jit_inner, temporal._jit_accept)
+    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_newton)
     before = [f._cache_size() for f in jits]
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))
     n = [f._cache_size() for f in jits]

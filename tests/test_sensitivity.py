@@ -1,0 +1,99 @@
+"""Second-order sensitivity of the optimal cost to the timing (exact outer Newton matrix),
+the inexact inner solves of the outer loop and the batched line search."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import ilqr, temporal
+from stiffopt.solver import initial_controls, traced_options
+from test_temporal import two_phase
+
+
+def integrator_problem(w=4.0, c=0.3, T=1.0, N=50):
+    """x' = u, J = int u^2 + w (x(T) - 1)^2 + c T. With Euler steps the discrete optimum is
+    u = w / (1 + w T) on every step, so J*(T) = w / (1 + w T) + c T exactly."""
+    return so.HybridProblem(
+        [so.Phase(lambda x, u, p: u, lambda x, u, p: p["r"] * u @ u, N, T)], [],
+        lambda x, p: p["w"] * (x[0] - 1.0) ** 2, 1, 1, x0=np.zeros(1),
+        params={"w": w, "c": c, "r": 1.0}, duration_cost=lambda d, p: p["c"] * jnp.sum(d),
+        integrator="euler")
+
+
+def solved(prob, v=None, us=None, tol=1e-14, temporal_options=None):
+    data = prob.data()
+    _, layout, _ = temporal._setup(prob, temporal_options or so.TemporalOptions(), data)
+    v = temporal._jit_pack(layout, data) if v is None else v
+    us = initial_controls(prob, None) if us is None else us
+    opts = traced_options(so.ILQROptions(tol=tol, max_iter=500))
+    st, g = temporal._jit_inner(prob, layout, v, data, us, opts, *temporal._open_loop(prob, us))
+    return layout, data, v, st, g
+
+
+def test_exact_hessian_matches_the_analytic_optimal_cost():
+    w, c, T = 4.0, 0.3, 1.0
+    prob = integrator_problem(w, c, T)
+    layout, data, v, st, g = solved(prob)
+    assert float(st.cost) == pytest.approx(w / (1 + w * T) + c * T, rel=1e-12)
+    dJ = -w ** 2 / (1 + w * T) ** 2 + c                 # dJ*/dT
+    d2J = 2 * w ** 3 / (1 + w * T) ** 3                 # d2J*/dT2
+    grad, H, failed = temporal.optimal_cost_derivatives(prob, layout, v, data, st)
+    assert not bool(failed)
+    # v = log T: dJ/dv = T J', d2J/dv2 = T^2 J'' + T J'
+    assert float(g[0]) == pytest.approx(T * dJ, rel=1e-10)        # envelope gradient
+    assert float(grad[0]) == pytest.approx(T * dJ, rel=1e-10)     # augmented backward pass
+    assert float(H[0, 0]) == pytest.approx(T ** 2 * d2J + T * dJ, rel=1e-8)
+    # iLQR's Gauss-Newton model misses the u*dt curvature of the step: here it even has the
+    # wrong sign, which is why the outer Newton matrix keeps the second-order terms
+    _, H_gn, _ = temporal.optimal_cost_derivatives(prob, layout, v, data, st, second_order=False)
+    assert float(H_gn[0, 0]) < 0 < float(H[0, 0])
+
+
+def test_exact_hessian_matches_differences_of_the_envelope_gradient_across_a_switch():
+    prob = two_phase(N=(40, 40))
+    layout, data, v, st, g = solved(prob, tol=1e-13)
+    grad, H, failed = temporal.optimal_cost_derivatives(prob, layout, v, data, st)
+    np.testing.assert_allclose(np.asarray(grad), np.asarray(g), rtol=1e-6, atol=1e-8)
+    h = 1e-4
+    cols = []
+    for i in range(2):
+        e = jnp.zeros(2).at[i].set(h)
+        gp = solved(prob, v + e, st.us, tol=1e-13)[4]
+        gm = solved(prob, v - e, st.us, tol=1e-13)[4]
+        cols.append((np.asarray(gp) - np.asarray(gm)) / (2 * h))
+    H_fd = np.stack(cols, axis=1)
+    np.testing.assert_allclose(np.asarray(H), 0.5 * (H_fd + H_fd.T), rtol=2e-3,
+                               atol=2e-3 * np.max(np.abs(H_fd)))
+
+
+def test_inexact_inner_solves_reach_the_exact_outer_optimum(monkeypatch):
+    prob = two_phase(N=(60, 60))
+    t = so.TemporalOptions(tol=1e-7)
+    loose = so.solve_spatiotemporal(prob, temporal=t)
+    monkeypatch.setattr(temporal, "INEXACT_TOL", None)
+    exact = so.solve_spatiotemporal(prob, temporal=t)
+    np.testing.assert_allclose(loose.durations, exact.durations, rtol=1e-4)
+    assert loose.cost == pytest.approx(exact.cost, rel=1e-6)
+    assert loose.status == exact.status == so.Status.CONVERGED
+    assert loose.iterations <= exact.iterations   # far fewer on the swing (benchmarks)
+
+
+def test_batched_line_search_takes_the_steps_of_sequential_backtracking(monkeypatch):
+    from stiffopt.experiments import brachiation as bx
+    prob = bx.swing_problem(N=40)
+    data = prob.data()
+    opts = traced_options(bx.SOLVER_OPTIONS)
+    runs = []
+    for width in (1, 4):
+        monkeypatch.setattr(ilqr, "LINE_SEARCH_WIDTH", width)
+        step = jax.jit(ilqr.ilqr_step, static_argnums=0)      # traced afresh for this width
+        st = ilqr.jit_init(prob, data, initial_controls(prob, None), opts)
+        alphas = []
+        for _ in range(12):
+            st = step(prob, data, st, opts)
+            alphas.append(float(st.alpha))
+        runs.append((alphas, float(st.cost)))
+    assert runs[0][0] == runs[1][0]
+    assert any(0 < a < 1 for a in runs[0][0])         # some steps did backtrack
+    assert runs[0][1] == pytest.approx(runs[1][1], rel=1e-12)
