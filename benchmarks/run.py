@@ -92,24 +92,18 @@ def peer_casadi(N, fixed=False):
 def outer_methods(N):
     """The paper's gradient descent on beta (eq. 30) against the quasi-Newton outer update,
     with the default inexact inner solves and with every inner solve run to ``tol``."""
-    from stiffopt import temporal
     prob = bx.swing_problem(N=N)
     out = []
-    default_tol = temporal.INEXACT_TOL
-    for label, method, kw, inexact in (
-            ("quasi-newton", "quasi-newton", {}, default_tol),
-            ("quasi-newton_exact_inner", "quasi-newton", {}, None),
-            ("gradient", "gradient", {"learning_rate": 0.002}, default_tol)):
-        temporal.INEXACT_TOL = inexact
-        try:
-            t = so.TemporalOptions(method=method, tol=1e-5, trust_radius=0.05, max_outer=60, **kw)
-            so.solve_spatiotemporal(prob, np.zeros(2), temporal=t,
-                                    options=bx.SOLVER_OPTIONS._replace(max_iter=1))
-            t0 = time.perf_counter()
-            sol = so.solve_spatiotemporal(prob, np.zeros(2), temporal=t, options=bx.SOLVER_OPTIONS)
-            wall = time.perf_counter() - t0
-        finally:
-            temporal.INEXACT_TOL = default_tol
+    for label, method, kw in (
+            ("quasi-newton", "quasi-newton", {}),
+            ("quasi-newton_exact_inner", "quasi-newton", {"inexact_tol": None}),
+            ("gradient", "gradient", {"learning_rate": 0.002})):
+        t = so.TemporalOptions(method=method, tol=1e-5, trust_radius=0.05, max_outer=60, **kw)
+        so.solve_spatiotemporal(prob, np.zeros(2), temporal=t,
+                                options=bx.SOLVER_OPTIONS._replace(max_iter=1))
+        t0 = time.perf_counter()
+        sol = so.solve_spatiotemporal(prob, np.zeros(2), temporal=t, options=bx.SOLVER_OPTIONS)
+        wall = time.perf_counter() - t0
         out.append({"name": f"outer_{label}_N{N}", "peer": None, "ours_s": wall,
                     "peer_s": None, "ratio": None, "ours_J": sol.cost, "peer_J": None,
                     "T": sol.final_time, "outer_iterations": sol.info["outer_iterations"],

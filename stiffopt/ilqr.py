@@ -14,7 +14,13 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
 4. :func:`forward_pass`: the closed-loop rollout
    :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
    backtracking line search on the true cost, accepted when the actual reduction is at
-   least ``c1`` times the expected one.
+   least ``c1`` times the expected one. The step sizes are tried in rounds of
+   ``LINE_SEARCH_WIDTH`` rollouts run together (``vmap``); the largest accepted one is
+   taken, the same step as one-at-a-time backtracking.
+
+The small matrices of one node (products, the factorization of :math:`Q_{uu}`) are written
+with :mod:`stiffopt.linalg`, which XLA fuses into a few loops instead of a library call per
+product; the box QP runs only at nodes where the unconstrained step leaves the box.
 
 Convergence: relative cost change below ``tol`` after an accepted step, or an expected
 reduction below ``tol * |J|``. The output is Algorithm 1's feedback law

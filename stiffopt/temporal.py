@@ -17,19 +17,37 @@ fixed instead gives the same value at convergence but costs an extra closed-loop
 differentiation. The same argument gives exact gradients for optimized static parameters
 (e.g. the constant pre-tension command of Sect. 4.4).
 
+Second derivatives: :func:`optimal_cost_derivatives` gives the exact Hessian of
+:math:`J^*(v)` (beyond the paper): the outer variables become constant extra states,
+:math:`z = (x, v)`, and one Riccati pass of this augmented system, with the dynamics' and
+resets' curvature weighted by the costates (full DDP rather than iLQR's Gauss-Newton model),
+re-optimizes the controls for a change of ``v``; the ``vv`` block of the value Hessian at
+the first node is :math:`d^2J^*/dv^2` (the Schur complement of the whole Newton system).
+The tests check it against an analytic :math:`J^*(T)` and against differences of the
+envelope gradient across a switch.
+
 Outer updates (``method``):
     * ``"gradient"`` -- the paper's eq. 30, :math:`\beta \leftarrow \beta - \eta\nabla_\beta J`,
       with :math:`\beta` kept in the box implied by the duration bounds (so it stays > 0).
     * ``"quasi-newton"`` (default, beyond the paper) -- BFGS in :math:`s = \log\tau` with a
       trust region on the step; a step is kept only if the re-optimized cost decreases.
       Working in :math:`\log\tau` keeps durations positive and makes the problem
-      scale-free.
+      scale-free. The BFGS matrix starts as the inverse exact Hessian at the first solve, so
+      the first step is a Newton step.
+
+Inner solves of the outer loop (beyond the paper): each is warm-started from the closed-loop
+rollout of the previous feedback law at the new durations, and solved to the tolerance
+``max(tol, min(inexact_tol, |step|^2))`` -- loosely while the timing still moves, to the
+full ``tol`` once the steps are small (the loop stops only after a step below its ``tol``).
+On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same optimum
+(benchmarks/RESULTS.md).
 
 Everything is a pure JAX function (``lax.while_loop``), so a whole spatio-temporal solve
 can be ``vmap``-ed over a batch of problem data (:func:`solve_spatiotemporal_batch`).
 """
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 from functools import partial
@@ -67,6 +85,9 @@ class TemporalOptions:
         tol: stop when the outer step (in log-duration / parameter units) is below it.
         learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
         trust_radius: initial and maximum step of ``"quasi-newton"``.
+        inexact_tol: loosest tolerance of the inner solves while the timing still moves
+            (an inner solve reached by step ``s`` runs to ``max(tol, min(inexact_tol,
+            |s|^2))``); ``None`` solves every inner problem to the iLQR ``tol``.
     """
 
     method: str = "quasi-newton"
@@ -78,6 +99,7 @@ class TemporalOptions:
     tol: float = 1e-5
     learning_rate: float = 0.01
     trust_radius: float = 0.1
+    inexact_tol: Optional[float] = 1e-4
 
 
 class _Layout(NamedTuple):
@@ -96,6 +118,7 @@ class OuterNumbers(NamedTuple):
     eta: jnp.ndarray
     radius_max: jnp.ndarray
     max_outer: jnp.ndarray
+    inexact: jnp.ndarray  # loosest inner tolerance (0: every inner solve at tol)
 
 
 class OuterState(NamedTuple):
@@ -287,23 +310,6 @@ def optimal_cost_derivatives(problem, layout, v, data, st: ILQRState, mu=0.0,
     return g[:, 0], 0.5 * (H + H.T), failed
 
 
-def closed_loop_hessian(problem, layout, v, data, st: ILQRState):
-    r"""Hessian in ``v`` of the closed-loop cost :math:`J_{cl}(v)`: the cost of the rollout
-    of the solved feedback law :math:`u = u^* + L (x - x^*)` at other durations.
-
-    :math:`J_{cl} \ge J^*` (re-optimizing can only lower it) with equality and the same
-    gradient at ``v`` (the envelope gradient), so its Newton step is a conservative
-    step on :math:`J^*(\tau)`. It starts the quasi-Newton matrix of the outer loop.
-    """
-    zeros = tuple(jnp.zeros_like(u) for u in st.us)
-
-    def j_cl(vv):
-        d = _unpack(layout, vv, data)
-        return forward_pass(problem, d, st.xs, st.us, zeros, st.L, 0.0)[2]
-
-    return jax.hessian(j_cl)(v)
-
-
 def newton_matrix(problem, layout, v, data, st: ILQRState, opts: ILQROptions):
     """``(H, ok)``: the exact Hessian of :math:`J^*(v)` (:func:`optimal_cost_derivatives`,
     regularized with the inner solve's final mu) and whether it is usable (finite, every
@@ -341,26 +347,21 @@ def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
 def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
     v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, _inexact(opts, jnp.full(v.shape, jnp.inf)),
+    st, g = _inner(problem, layout, v, data, us, _inexact(opts, jnp.full(v.shape, jnp.inf), nums),
                    *_open_loop(problem, us))
     return _first_state(layout, v, st, g, *newton_matrix(problem, layout, v, data, st, opts),
                         nums)
 
 
-INEXACT_TOL = 1e-4
-"""Loosest inner tolerance of the outer loop (``None``: every inner solve uses ``tol``)."""
-
-
-def _inexact(opts: ILQROptions, s) -> ILQROptions:
+def _inexact(opts: ILQROptions, s, nums: OuterNumbers) -> ILQROptions:
     """Inner options for a solve reached by the outer step ``s``: tolerance
-    ``max(tol, min(INEXACT_TOL, |s|^2))``. Far from the optimal timing the inner solve need
-    not be exact (its controls are a warm start); as the steps shrink the tolerance tightens
-    to ``tol``, and the outer loop stops only after a step below its own ``tol``, whose inner
-    solve ran at the full precision (``|s|^2 <= tol`` for the defaults)."""
-    if INEXACT_TOL is None:
-        return opts
+    ``max(tol, min(inexact_tol, |s|^2))`` (:class:`TemporalOptions`). Far from the optimal
+    timing the inner solve need not be exact (its controls are a warm start); as the steps
+    shrink the tolerance tightens to ``tol``, and the outer loop stops only after a step below
+    its own ``tol``, whose inner solve ran at the full precision (``|s|^2 <= tol`` for the
+    defaults)."""
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
-    return opts._replace(tol=jnp.maximum(opts.tol, jnp.minimum(INEXACT_TOL, step ** 2)))
+    return opts._replace(tol=jnp.maximum(opts.tol, jnp.minimum(nums.inexact, step ** 2)))
 
 
 def _open_loop(problem, us):
@@ -437,7 +438,7 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
     v_new = _propose(layout, state, nums)
     st, g_new = _inner(problem, layout, v_new, data, state.inner.us,
-                          _inexact(opts, v_new - state.v), state.inner.xs, state.inner.L)
+                          _inexact(opts, v_new - state.v, nums), state.inner.xs, state.inner.L)
     return _accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -458,10 +459,40 @@ _jit_propose = jax.jit(_propose, static_argnums=0)
 _jit_accept = jax.jit(_accept, static_argnums=0)
 
 
+def _compile_newton_in_background(problem, layout, v, data, us, opts):
+    """Start compiling :func:`newton_matrix` in a thread, to overlap the inner solve's
+    compilation (XLA compiles without holding the GIL). Returns the thread, or ``None`` when
+    this structure was compiled before in this process. A failure here only means the
+    function compiles at its first call instead."""
+    key = (problem, layout, tuple(u.shape for u in us))
+    if not PARALLEL_COMPILE or key in _STARTED:
+        return None
+    _STARTED.add(key)
+    st_shape = jax.eval_shape(lambda d, u, o: ilqr_init(problem, d, u, o), data, us, opts)
+
+    def work():
+        try:
+            _jit_newton.lower(problem, layout, v, data, st_shape, opts).compile()
+        except Exception:  # noqa: BLE001 - the foreground call compiles it then
+            pass
+
+    th = threading.Thread(target=work, daemon=True)
+    th.start()
+    return th
+
+
+PARALLEL_COMPILE = True
+"""Compile the exact-Hessian function beside the inner solve (two compilations at once)."""
+_STARTED: set = set()
+
+
 def _run_init(problem, layout, data, us, opts, nums):
     v = _jit_pack(layout, data)
+    th = _compile_newton_in_background(problem, layout, v, data, us, opts)
     st, g = _jit_inner(problem, layout, v, data, us,
-                       _inexact(opts, jnp.full(v.shape, jnp.inf)), *_open_loop(problem, us))
+                       _inexact(opts, jnp.full(v.shape, jnp.inf), nums), *_open_loop(problem, us))
+    if th is not None:
+        th.join()
     return _jit_first_state(layout, v, st, g, *_jit_newton(problem, layout, v, data, st, opts),
                             nums)
 
@@ -469,7 +500,7 @@ def _run_init(problem, layout, data, us, opts, nums):
 def _run_step(problem, layout, data, state, opts, nums):
     v_new = _jit_propose(layout, state, nums)
     st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us,
-                              _inexact(opts, v_new - state.v), state.inner.xs, state.inner.L)
+                              _inexact(opts, v_new - state.v, nums), state.inner.xs, state.inner.L)
     return _jit_accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -521,13 +552,18 @@ def _setup(problem: HybridProblem, temporal: Optional[TemporalOptions], data: Pr
         v = float(getattr(t, nm))
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"temporal.{nm}: expected a finite number > 0, received {v}")
+    if t.inexact_tol is not None and not (np.isfinite(float(t.inexact_tol))
+                                          and float(t.inexact_tol) >= 0):
+        raise ValueError(f"temporal.inexact_tol: expected None or a finite number >= 0, "
+                         f"received {t.inexact_tol}")
     layout = _Layout(idx, names, t.method)
     nums = OuterNumbers(
         nominal=jnp.asarray(nominal),
         lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),
         hi=jnp.asarray(np.concatenate([np.log(hi[list(idx)]), phi])),
         tol=jnp.asarray(t.tol), eta=jnp.asarray(t.learning_rate),
-        radius_max=jnp.asarray(t.trust_radius), max_outer=jnp.asarray(t.max_outer))
+        radius_max=jnp.asarray(t.trust_radius), max_outer=jnp.asarray(t.max_outer),
+        inexact=jnp.asarray(0.0 if t.inexact_tol is None else float(t.inexact_tol)))
     return t, layout, nums
 
 
@@ -640,7 +676,8 @@ def _temporal_dict(t: TemporalOptions) -> dict:
             "duration_bounds": None if t.duration_bounds is None else
             [np.asarray(b).tolist() for b in t.duration_bounds],
             "free_params": list(t.free_params), "max_outer": t.max_outer, "tol": t.tol,
-            "learning_rate": t.learning_rate, "trust_radius": t.trust_radius}
+            "learning_rate": t.learning_rate, "trust_radius": t.trust_radius,
+            "inexact_tol": t.inexact_tol}
 
 
 def _hist(layout, st: OuterState, data) -> dict:

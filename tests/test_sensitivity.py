@@ -67,12 +67,11 @@ def test_exact_hessian_matches_differences_of_the_envelope_gradient_across_a_swi
                                atol=2e-3 * np.max(np.abs(H_fd)))
 
 
-def test_inexact_inner_solves_reach_the_exact_outer_optimum(monkeypatch):
+def test_inexact_inner_solves_reach_the_exact_outer_optimum():
     prob = two_phase(N=(60, 60))
-    t = so.TemporalOptions(tol=1e-7)
-    loose = so.solve_spatiotemporal(prob, temporal=t)
-    monkeypatch.setattr(temporal, "INEXACT_TOL", None)
-    exact = so.solve_spatiotemporal(prob, temporal=t)
+    loose = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7))
+    exact = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7,
+                                                                       inexact_tol=None))
     np.testing.assert_allclose(loose.durations, exact.durations, rtol=1e-4)
     assert loose.cost == pytest.approx(exact.cost, rel=1e-6)
     assert loose.status == exact.status == so.Status.CONVERGED

@@ -143,7 +143,8 @@ def test_temporal_options_are_validated():
                      (TemporalOptions(duration_bounds=(-1.0, 3.0)), "duration_bounds"),
                      (TemporalOptions(duration_bounds=(3.0, 4.0)), "durations"),
                      (TemporalOptions(free_params=("nope",)), "free_params"),
-                     (TemporalOptions(tol=-1.0), "tol")]:
+                     (TemporalOptions(tol=-1.0), "tol"),
+                     (TemporalOptions(inexact_tol=float("nan")), "inexact_tol")]:
         with pytest.raises(ValueError, match=match):
             solve_spatiotemporal(prob, temporal=t)
 
