@@ -80,6 +80,11 @@ class ILQROptions(NamedTuple):
         reg_control: weight of the control-space regularization :math:`\mu I`.
         reg_state: weight of the state-space regularization :math:`\mu B^T B`,
             :math:`\mu B^T A` (Tassa et al. 2012), which also damps the feedback gains.
+        early_tol: a looser tolerance (0: off) that ends the solve as soon as the cost is
+            also below ``early_below``; the outer loop of Algorithm 1 uses it to stop an
+            inner solve early once it beats the current timing's cost (see
+            :mod:`stiffopt.temporal`).
+        early_below: the cost threshold of ``early_tol``.
     """
 
     max_iter: int = 200
@@ -92,6 +97,8 @@ class ILQROptions(NamedTuple):
     min_alpha: float = 1e-4
     reg_control: float = 1.0
     reg_state: float = 0.0
+    early_tol: float = 0.0
+    early_below: float = 0.0
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
@@ -411,7 +418,11 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
 
     dcost = jnp.where(accepted, state.cost - cost, 0.0)
     it = state.iteration + 1
-    converged = small_expected | (accepted & (dcost <= options.tol * scale))
+    new_cost = jnp.where(accepted, cost, state.cost)
+    early = (options.early_tol > 0) & (new_cost < options.early_below) & (
+        ((~failed) & (expected_full <= options.early_tol * scale))
+        | (accepted & (dcost <= options.early_tol * scale)))
+    converged = small_expected | (accepted & (dcost <= options.tol * scale)) | early
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
              jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))

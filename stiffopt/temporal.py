@@ -37,8 +37,9 @@ Outer updates (``method``):
 
 Inner solves of the outer loop (beyond the paper): each is warm-started from the closed-loop
 rollout of the previous feedback law at the new durations, and solved to the tolerance
-``max(tol, min(inexact_tol, |step|^2))`` -- loosely while the timing still moves, to the
-full ``tol`` once the steps are small (the loop stops only after a step below its ``tol``).
+``min(inexact_tol, |step|^2)`` as soon as its cost is below the current timing's (so the
+step is accepted), and to the full ``tol`` otherwise (so a rejection is decided on a
+converged solve); the loop stops only after a step below its ``tol``, solved to full precision.
 On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same optimum
 (benchmarks/RESULTS.md).
 
@@ -86,8 +87,9 @@ class TemporalOptions:
         learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
         trust_radius: initial and maximum step of ``"quasi-newton"``.
         inexact_tol: loosest tolerance of the inner solves while the timing still moves
-            (an inner solve reached by step ``s`` runs to ``max(tol, min(inexact_tol,
-            |s|^2))``); ``None`` solves every inner problem to the iLQR ``tol``.
+            (an inner solve reached by step ``s`` may stop at ``min(inexact_tol, |s|^2)``
+            once its cost is below the current one); ``None`` solves every inner problem to
+            the iLQR ``tol``.
     """
 
     method: str = "quasi-newton"
@@ -347,21 +349,29 @@ def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
 def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
     v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, _inexact(opts, jnp.full(v.shape, jnp.inf), nums),
+    st, g = _inner(problem, layout, v, data, us, _first_options(opts, v, nums),
                    *_open_loop(problem, us))
     return _first_state(layout, v, st, g, *newton_matrix(problem, layout, v, data, st, opts),
                         nums)
 
 
-def _inexact(opts: ILQROptions, s, nums: OuterNumbers) -> ILQROptions:
-    """Inner options for a solve reached by the outer step ``s``: tolerance
-    ``max(tol, min(inexact_tol, |s|^2))`` (:class:`TemporalOptions`). Far from the optimal
-    timing the inner solve need not be exact (its controls are a warm start); as the steps
-    shrink the tolerance tightens to ``tol``, and the outer loop stops only after a step below
-    its own ``tol``, whose inner solve ran at the full precision (``|s|^2 <= tol`` for the
-    defaults)."""
+def _inexact(opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQROptions:
+    """Inner options for a solve reached by the outer step ``s`` from a timing of cost
+    ``cost_ref``: the solve may stop at the looser tolerance ``min(inexact_tol, |s|^2)`` once
+    its cost is below ``cost_ref`` (the step will be accepted: the inner solve only lowers
+    the cost further); otherwise it runs to the full ``tol``, so that a rejection is decided
+    on a converged solve. Far from the optimal timing the controls are only a warm start; as
+    the steps shrink the loose tolerance reaches ``tol``, and the outer loop stops only after
+    a step below its own ``tol``, whose inner solve ran at the full precision."""
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
-    return opts._replace(tol=jnp.maximum(opts.tol, jnp.minimum(nums.inexact, step ** 2)))
+    loose = jnp.minimum(nums.inexact, step ** 2)
+    return opts._replace(early_tol=jnp.where(loose > opts.tol, loose, 0.0),
+                         early_below=jnp.asarray(cost_ref, jnp.float64))
+
+
+def _first_options(opts, v, nums):
+    """The first inner solve has no cost to beat: it stops at ``inexact_tol``."""
+    return _inexact(opts, jnp.full(v.shape, jnp.inf), nums, jnp.inf)
 
 
 def _open_loop(problem, us):
@@ -438,7 +448,8 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
     v_new = _propose(layout, state, nums)
     st, g_new = _inner(problem, layout, v_new, data, state.inner.us,
-                          _inexact(opts, v_new - state.v, nums), state.inner.xs, state.inner.L)
+                          _inexact(opts, v_new - state.v, nums, state.cost), state.inner.xs,
+                          state.inner.L)
     return _accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -490,7 +501,7 @@ def _run_init(problem, layout, data, us, opts, nums):
     v = _jit_pack(layout, data)
     th = _compile_newton_in_background(problem, layout, v, data, us, opts)
     st, g = _jit_inner(problem, layout, v, data, us,
-                       _inexact(opts, jnp.full(v.shape, jnp.inf), nums), *_open_loop(problem, us))
+                       _first_options(opts, v, nums), *_open_loop(problem, us))
     if th is not None:
         th.join()
     return _jit_first_state(layout, v, st, g, *_jit_newton(problem, layout, v, data, st, opts),
@@ -500,7 +511,8 @@ def _run_init(problem, layout, data, us, opts, nums):
 def _run_step(problem, layout, data, state, opts, nums):
     v_new = _jit_propose(layout, state, nums)
     st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us,
-                              _inexact(opts, v_new - state.v, nums), state.inner.xs, state.inner.L)
+                              _inexact(opts, v_new - state.v, nums, state.cost), state.inner.xs,
+                          state.inner.L)
     return _jit_accept(layout, state, v_new, st, g_new, nums)
 
 
