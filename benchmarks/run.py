@@ -97,6 +97,7 @@ def outer_methods(N):
     for label, method, kw in (
             ("quasi-newton", "quasi-newton", {}),
             ("quasi-newton_exact_inner", "quasi-newton", {"inexact_tol": None}),
+            ("quasi-newton_identity_start", "quasi-newton", {"exact_hessian": False}),
             ("gradient", "gradient", {"learning_rate": 0.002})):
         t = so.TemporalOptions(method=method, tol=1e-5, trust_radius=0.05, max_outer=60, **kw)
         so.solve_spatiotemporal(prob, np.zeros(2), temporal=t,

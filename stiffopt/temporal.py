@@ -90,6 +90,10 @@ class TemporalOptions:
             (an inner solve reached by step ``s`` may stop at ``min(inexact_tol, |s|^2)``
             once its cost is below the current one); ``None`` solves every inner problem to
             the iLQR ``tol``.
+        exact_hessian: start the quasi-Newton matrix from the exact Hessian of
+            :math:`J^*` (:func:`optimal_cost_derivatives`); ``False`` starts it from a
+            scaled identity, which skips compiling the second-order derivatives (about half
+            of the cold compilation time of the swing) at the price of more inner iterations.
     """
 
     method: str = "quasi-newton"
@@ -102,6 +106,7 @@ class TemporalOptions:
     learning_rate: float = 0.01
     trust_radius: float = 0.1
     inexact_tol: Optional[float] = 1e-4
+    exact_hessian: bool = True
 
 
 class _Layout(NamedTuple):
@@ -110,6 +115,7 @@ class _Layout(NamedTuple):
     free_idx: tuple
     param_names: tuple
     method: str
+    exact_hessian: bool = True
 
 
 class OuterNumbers(NamedTuple):
@@ -317,8 +323,8 @@ def newton_matrix(problem, layout, v, data, st: ILQRState, opts: ILQROptions):
     regularized with the inner solve's final mu) and whether it is usable (finite, every
     :math:`Q_{uu}` positive definite, H positive definite)."""
     nv = v.shape[0]
-    if not nv:
-        return jnp.zeros((0, 0)), jnp.asarray(False)
+    if not nv or not layout.exact_hessian or layout.method == "gradient":
+        return jnp.eye(nv), jnp.asarray(False)
     _, H, failed = optimal_cost_derivatives(problem, layout, v, data, st,
                                             jnp.maximum(st.mu, opts.mu_min))
     finite = jnp.all(jnp.isfinite(H))
@@ -349,29 +355,35 @@ def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
 def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
     v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, _first_options(opts, v, nums),
+    st, g = _inner(problem, layout, v, data, us, _first_options(layout, opts, v, nums),
                    *_open_loop(problem, us))
     return _first_state(layout, v, st, g, *newton_matrix(problem, layout, v, data, st, opts),
                         nums)
 
 
-def _inexact(opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQROptions:
+def _inexact(layout, opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQROptions:
     """Inner options for a solve reached by the outer step ``s`` from a timing of cost
     ``cost_ref``: the solve may stop at the looser tolerance ``min(inexact_tol, |s|^2)`` once
     its cost is below ``cost_ref`` (the step will be accepted: the inner solve only lowers
     the cost further); otherwise it runs to the full ``tol``, so that a rejection is decided
     on a converged solve. Far from the optimal timing the controls are only a warm start; as
     the steps shrink the loose tolerance reaches ``tol``, and the outer loop stops only after
-    a step below its own ``tol``, whose inner solve ran at the full precision."""
+    a step below its own ``tol``, whose inner solve ran at the full precision.
+
+    The paper's gradient method keeps exact inner solves: it accepts every step, so an
+    inexact gradient is not caught by a cost test (with loose solves it ran to the duration
+    bound on the swing)."""
+    if layout.method == "gradient":
+        return opts
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
     loose = jnp.minimum(nums.inexact, step ** 2)
     return opts._replace(early_tol=jnp.where(loose > opts.tol, loose, 0.0),
                          early_below=jnp.asarray(cost_ref, jnp.float64))
 
 
-def _first_options(opts, v, nums):
+def _first_options(layout, opts, v, nums):
     """The first inner solve has no cost to beat: it stops at ``inexact_tol``."""
-    return _inexact(opts, jnp.full(v.shape, jnp.inf), nums, jnp.inf)
+    return _inexact(layout, opts, jnp.full(v.shape, jnp.inf), nums, jnp.inf)
 
 
 def _open_loop(problem, us):
@@ -448,8 +460,8 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
     v_new = _propose(layout, state, nums)
     st, g_new = _inner(problem, layout, v_new, data, state.inner.us,
-                          _inexact(opts, v_new - state.v, nums, state.cost), state.inner.xs,
-                          state.inner.L)
+                          _inexact(layout, opts, v_new - state.v, nums, state.cost),
+                          state.inner.xs, state.inner.L)
     return _accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -476,7 +488,7 @@ def _compile_newton_in_background(problem, layout, v, data, us, opts):
     this structure was compiled before in this process. A failure here only means the
     function compiles at its first call instead."""
     key = (problem, layout, tuple(u.shape for u in us))
-    if not PARALLEL_COMPILE or key in _STARTED:
+    if not PARALLEL_COMPILE or key in _STARTED or not layout.exact_hessian:
         return None
     _STARTED.add(key)
     st_shape = jax.eval_shape(lambda d, u, o: ilqr_init(problem, d, u, o), data, us, opts)
@@ -501,7 +513,7 @@ def _run_init(problem, layout, data, us, opts, nums):
     v = _jit_pack(layout, data)
     th = _compile_newton_in_background(problem, layout, v, data, us, opts)
     st, g = _jit_inner(problem, layout, v, data, us,
-                       _first_options(opts, v, nums), *_open_loop(problem, us))
+                       _first_options(layout, opts, v, nums), *_open_loop(problem, us))
     if th is not None:
         th.join()
     return _jit_first_state(layout, v, st, g, *_jit_newton(problem, layout, v, data, st, opts),
@@ -511,8 +523,8 @@ def _run_init(problem, layout, data, us, opts, nums):
 def _run_step(problem, layout, data, state, opts, nums):
     v_new = _jit_propose(layout, state, nums)
     st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us,
-                              _inexact(opts, v_new - state.v, nums, state.cost), state.inner.xs,
-                          state.inner.L)
+                              _inexact(layout, opts, v_new - state.v, nums, state.cost),
+                          state.inner.xs, state.inner.L)
     return _jit_accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -568,7 +580,7 @@ def _setup(problem: HybridProblem, temporal: Optional[TemporalOptions], data: Pr
                                           and float(t.inexact_tol) >= 0):
         raise ValueError(f"temporal.inexact_tol: expected None or a finite number >= 0, "
                          f"received {t.inexact_tol}")
-    layout = _Layout(idx, names, t.method)
+    layout = _Layout(idx, names, t.method, bool(t.exact_hessian))
     nums = OuterNumbers(
         nominal=jnp.asarray(nominal),
         lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),
@@ -689,7 +701,7 @@ def _temporal_dict(t: TemporalOptions) -> dict:
             [np.asarray(b).tolist() for b in t.duration_bounds],
             "free_params": list(t.free_params), "max_outer": t.max_outer, "tol": t.tol,
             "learning_rate": t.learning_rate, "trust_radius": t.trust_radius,
-            "inexact_tol": t.inexact_tol}
+            "inexact_tol": t.inexact_tol, "exact_hessian": t.exact_hessian}
 
 
 def _hist(layout, st: OuterState, data) -> dict:

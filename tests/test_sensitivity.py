@@ -96,3 +96,14 @@ def test_batched_line_search_takes_the_steps_of_sequential_backtracking(monkeypa
     assert runs[0][0] == runs[1][0]
     assert any(0 < a < 1 for a in runs[0][0])         # some steps did backtrack
     assert runs[0][1] == pytest.approx(runs[1][1], rel=1e-12)
+
+
+def test_identity_start_of_the_outer_loop_reaches_the_same_optimum():
+    prob = two_phase(N=(60, 60))
+    newton = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7))
+    plain = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7,
+                                                                       exact_hessian=False))
+    np.testing.assert_allclose(newton.durations, plain.durations, rtol=1e-4)
+    assert newton.info["temporal"]["exact_hessian"] and not plain.info["temporal"]["exact_hessian"]
+    # the Newton start needs fewer outer iterations on this (nearly quadratic) problem
+    assert newton.info["outer_iterations"] < plain.info["outer_iterations"]
