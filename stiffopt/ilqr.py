@@ -332,12 +332,17 @@ def _zeros_like_policy(problem, us):
 def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROptions) -> ILQRState:
     """Initial state: open-loop rollout of ``us`` (clipped to the bounds)."""
     us = tuple(jnp.clip(u, data.u_min, data.u_max) for u in us)
-    l, L = _zeros_like_policy(problem, us)
     xs = rollout(problem, data, us)
     cost = trajectory_cost(problem, data, xs, us).total
     finite = jnp.isfinite(cost) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in xs]))
-    cost = jnp.where(finite, cost, jnp.inf)
-    status = jnp.where(finite, RUNNING, int(Status.NON_FINITE))
+    return init_from_rollout(problem, xs, us, jnp.where(finite, cost, jnp.inf), options)
+
+
+def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions) -> ILQRState:
+    """Initial state from a rollout already made (e.g. by :func:`forward_pass`, whose cost is
+    ``inf`` where the rollout is not finite)."""
+    l, L = _zeros_like_policy(problem, us)
+    status = jnp.where(jnp.isfinite(cost), RUNNING, int(Status.NON_FINITE))
     f = jnp.asarray
     return _typed(ILQRState(xs, us, l, L, cost, f(options.mu_init), f(1.0), f(0), f(status),
                             f(0.0), f(0.0), f(0.0)))

@@ -61,7 +61,7 @@ import numpy as np
 from .hybrid import (HybridProblem, ProblemData, discrete_step, initial_state, time_steps,
                      total_cost)
 from .ilqr import (Derivatives, ILQROptions, ILQRState, RUNNING, Status, backward_pass,
-                   forward_pass, ilqr_init, ilqr_loop)
+                   forward_pass, ilqr_init, ilqr_loop, init_from_rollout)
 from .solver import (check_options, initial_controls, make_solution, traced_options)
 
 METHODS = ("quasi-newton", "gradient")
@@ -185,8 +185,8 @@ def _inner(problem, layout, v, data, us, opts, xs, L):
     the swing (benchmarks)."""
     d = _unpack(layout, v, data)
     zeros = tuple(jnp.zeros_like(u) for u in us)
-    _, us, _ = forward_pass(problem, d, xs, us, zeros, L, 0.0)
-    st = ilqr_loop(problem, d, ilqr_init(problem, d, us, opts), opts)
+    start = init_from_rollout(problem, *forward_pass(problem, d, xs, us, zeros, L, 0.0), opts)
+    st = ilqr_loop(problem, d, start, opts)
     return st, outer_gradient(problem, layout, v, data, st.us)
 
 
@@ -213,7 +213,7 @@ def _augmented_derivatives(problem, layout, v, data, xs, us,
         top = jnp.concatenate([Jx, Jv], axis=1)
         return jnp.concatenate([top, jnp.concatenate([jnp.zeros((nv, n)), eye_v], axis=1)])
 
-    steps, costs, zs = [], [], []
+    steps, zs = [], []
     A, B, lx, lu, lxx, luu, lux = [], [], [], [], [], [], []
     for j, ph in enumerate(problem.phases):
         F = discrete_step(ph.dynamics, problem.integrator)
@@ -344,21 +344,32 @@ def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
     nv = v.shape[0]
     gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
     r0 = nums.radius_max
-    Hinv = jnp.eye(nv) * (r0 / gmax)
-    if layout.method != "gradient":
-        Hinv = _safe_inv(Hn, ok, Hinv)
+    Hinv = _safe_inv(Hn, ok, jnp.eye(nv) * (r0 / gmax))   # ok is False for "gradient"
     return _typed(OuterState(v, st.cost, g, Hinv, r0, st, 0, st.iteration,
                              jnp.where(st.status == int(Status.NON_FINITE),
                                        int(Status.NON_FINITE), RUNNING), jnp.inf))
 
 
-def outer_init(problem, layout, data, us, opts, nums: OuterNumbers) -> OuterState:
+class _Ops(NamedTuple):
+    """The pieces of Algorithm 1's outer loop: pure (traced into the batched loop) or
+    compiled one by one (the unbatched solve, which runs the loop from Python)."""
+
+    pack: object
+    inner: object
+    newton: object
+    first_state: object
+    propose: object
+    accept: object
+
+
+def outer_init(problem, layout, data, us, opts, nums: OuterNumbers, ops=None) -> OuterState:
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
-    v = _pack(layout, data)
-    st, g = _inner(problem, layout, v, data, us, _first_options(layout, opts, v, nums),
-                   *_open_loop(problem, us))
-    return _first_state(layout, v, st, g, *newton_matrix(problem, layout, v, data, st, opts),
-                        nums)
+    ops = ops or _PURE
+    v = ops.pack(layout, data)
+    st, g = ops.inner(problem, layout, v, data, us, _first_options(layout, opts, v, nums),
+                      *_open_loop(problem, us))
+    return ops.first_state(layout, v, st, g, *ops.newton(problem, layout, v, data, st, opts),
+                           nums)
 
 
 def _inexact(layout, opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQROptions:
@@ -456,13 +467,15 @@ def _accept(layout, state: OuterState, v_new, st, g_new, nums: OuterNumbers) -> 
                              state.inner_iterations + st.iteration, status, step))
 
 
-def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers) -> OuterState:
+def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumbers,
+               ops=None) -> OuterState:
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
-    v_new = _propose(layout, state, nums)
-    st, g_new = _inner(problem, layout, v_new, data, state.inner.us,
+    ops = ops or _PURE
+    v_new = ops.propose(layout, state, nums)
+    st, g_new = ops.inner(problem, layout, v_new, data, state.inner.us,
                           _inexact(layout, opts, v_new - state.v, nums, state.cost),
                           state.inner.xs, state.inner.L)
-    return _accept(layout, state, v_new, st, g_new, nums)
+    return ops.accept(layout, state, v_new, st, g_new, nums)
 
 
 def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:
@@ -480,6 +493,8 @@ _jit_first_state = jax.jit(_first_state, static_argnums=0)
 _jit_newton = jax.jit(newton_matrix, static_argnums=(0, 1))
 _jit_propose = jax.jit(_propose, static_argnums=0)
 _jit_accept = jax.jit(_accept, static_argnums=0)
+_PURE = _Ops(_pack, _inner, newton_matrix, _first_state, _propose, _accept)
+_JITTED = _Ops(_jit_pack, _jit_inner, _jit_newton, _jit_first_state, _jit_propose, _jit_accept)
 
 
 def _compile_newton_in_background(problem, layout, v, data, us, opts):
@@ -510,22 +525,18 @@ _STARTED: set = set()
 
 
 def _run_init(problem, layout, data, us, opts, nums):
-    v = _jit_pack(layout, data)
-    th = _compile_newton_in_background(problem, layout, v, data, us, opts)
-    st, g = _jit_inner(problem, layout, v, data, us,
-                       _first_options(layout, opts, v, nums), *_open_loop(problem, us))
-    if th is not None:
-        th.join()
-    return _jit_first_state(layout, v, st, g, *_jit_newton(problem, layout, v, data, st, opts),
-                            nums)
+    th = _compile_newton_in_background(problem, layout, _jit_pack(layout, data), data, us, opts)
+
+    def newton(*args):          # wait for the background compilation, then use it
+        if th is not None:
+            th.join()
+        return _jit_newton(*args)
+
+    return outer_init(problem, layout, data, us, opts, nums, _JITTED._replace(newton=newton))
 
 
 def _run_step(problem, layout, data, state, opts, nums):
-    v_new = _jit_propose(layout, state, nums)
-    st, g_new = _jit_inner(problem, layout, v_new, data, state.inner.us,
-                              _inexact(layout, opts, v_new - state.v, nums, state.cost),
-                          state.inner.xs, state.inner.L)
-    return _jit_accept(layout, state, v_new, st, g_new, nums)
+    return outer_step(problem, layout, data, state, opts, nums, _JITTED)
 
 
 @partial(jax.jit, static_argnums=(0, 1))

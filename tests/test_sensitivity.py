@@ -67,11 +67,15 @@ def test_exact_hessian_matches_differences_of_the_envelope_gradient_across_a_swi
                                atol=2e-3 * np.max(np.abs(H_fd)))
 
 
-def test_inexact_inner_solves_reach_the_exact_outer_optimum():
+def two_phase_solves(**variant):
+    """The two-phase problem solved with the default outer loop and with ``variant``."""
     prob = two_phase(N=(60, 60))
-    loose = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7))
-    exact = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7,
-                                                                       inexact_tol=None))
+    return (so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7)),
+            so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7, **variant)))
+
+
+def test_inexact_inner_solves_reach_the_exact_outer_optimum():
+    loose, exact = two_phase_solves(inexact_tol=None)
     np.testing.assert_allclose(loose.durations, exact.durations, rtol=1e-4)
     assert loose.cost == pytest.approx(exact.cost, rel=1e-6)
     assert loose.status == exact.status == so.Status.CONVERGED
@@ -99,10 +103,7 @@ def test_batched_line_search_takes_the_steps_of_sequential_backtracking(monkeypa
 
 
 def test_identity_start_of_the_outer_loop_reaches_the_same_optimum():
-    prob = two_phase(N=(60, 60))
-    newton = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7))
-    plain = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-7,
-                                                                       exact_hessian=False))
+    newton, plain = two_phase_solves(exact_hessian=False)
     np.testing.assert_allclose(newton.durations, plain.durations, rtol=1e-4)
     assert newton.info["temporal"]["exact_hessian"] and not plain.info["temporal"]["exact_hessian"]
     # the Newton start needs fewer outer iterations on this (nearly quadratic) problem
