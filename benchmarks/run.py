@@ -150,9 +150,11 @@ def compile_times():
     return out
 
 
-def batched_sweep(N=100, B=31, sequential=False):
-    """One temporal solve (one target) against the vmap-ed solve of the 31-target sweep
-    (and, with ``sequential``, against solving all targets one after another)."""
+def batched_sweep(N=100, B=31, with_vmap=True):
+    """The 31-target reachable-range sweep with ``solve_spatiotemporal_batch`` against one
+    unbatched temporal solve (median of 3 targets): in the default mode of this machine
+    (``auto``: a loop over the unbatched solver on a CPU) and, with ``with_vmap``, as one
+    ``vmap``-ed program (the accelerator path)."""
     import jax.numpy as jnp
 
     from stiffopt.experiments import swing
@@ -166,30 +168,35 @@ def batched_sweep(N=100, B=31, sequential=False):
         data.params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in ts])
         return data, (jnp.zeros((size, N, prob.control_dim)),)
 
-    def run(size, ts):
-        data, us = batch(size, ts)
+    def run(mode, ts):
+        data, us = batch(len(ts), ts)
         t0 = time.perf_counter()
         st, _ = so.solve_spatiotemporal_batch(prob, data, us, temporal=swing.TEMPORAL,
-                                              options=bx.SOLVER_OPTIONS)
+                                              options=bx.SOLVER_OPTIONS, mode=mode)
         jax.block_until_ready(st.cost)
         return time.perf_counter() - t0, np.asarray(st.cost)
 
-    c1 = run(1, targets[B // 2:B // 2 + 1])[0]        # includes compilation
-    cB = run(B, targets)[0]
-    one = [run(1, [d])[0] for d in (targets[B // 4], targets[B // 2], targets[(3 * B) // 4])]
-    t_batch, costs = run(B, targets)
-    t_one = float(np.median(one))
-    seq_all = None
-    if sequential:
+    def single(d):
+        p = prob.replace(params=dict(base.params, target=jnp.array([d, 0.0, 0.0, 0.0])))
         t0 = time.perf_counter()
-        for d in targets:
-            run(1, [d])
-        seq_all = time.perf_counter() - t0
-    return {"sequential_all_s": seq_all, "name": f"range_sweep_batched_{B}_targets_N{N}", "peer": f"one target (median of 3)",
-            "ours_s": t_batch, "peer_s": t_one, "ratio": t_batch / t_one, "ours_J": None,
-            "peer_J": None, "compile_single_s": c1, "compile_batched_s": cB,
-            "sequential_estimate_s": B * t_one,
-            "note": "ratio = batched time / single time (target < 5)"}
+        so.solve_spatiotemporal(p, temporal=swing.TEMPORAL, options=bx.SOLVER_OPTIONS)
+        return time.perf_counter() - t0
+
+    c1 = single(targets[B // 2])                      # includes compilation
+    t_one = float(np.median([single(targets[i]) for i in (B // 4, B // 2, (3 * B) // 4)]))
+    mode = "loop" if jax.default_backend() == "cpu" else "vmap"
+    t_auto, costs = run("auto", targets)
+    out = {"name": f"range_sweep_batched_{B}_targets_N{N}", "peer": "one target (median of 3)",
+           "ours_s": t_auto, "peer_s": t_one, "ratio": t_auto / t_one, "ours_J": None,
+           "peer_J": None, "auto_mode": mode, "first_single_s": c1,
+           "sequential_estimate_s": B * t_one, "vmap_s": None, "vmap_first_s": None,
+           "note": "ratio = batched time / single time (target < 5)"}
+    if with_vmap:
+        out["vmap_first_s"] = run("vmap", targets)[0]    # includes compilation
+        t_vmap, costs_v = run("vmap", targets)
+        out["vmap_s"] = t_vmap
+        out["vmap_max_rel_cost_diff"] = float(np.max(np.abs(costs_v - costs) / np.abs(costs)))
+    return out
 
 
 def machine_description():
@@ -247,12 +254,12 @@ def main():
             print(f"{e['name']}: stiffopt {e['ours_s']:.2f} s (J {e['ours_J']:.5f}, T "
                   f"{e['ours_T']:.4f}) vs CasADi/IPOPT {e['peer_s']:.2f} s (J {e['peer_J']:.5f}, "
                   f"T {e['peer_T']:.4f}); speed ratio peer/ours {e['ratio']:.2f}")
-    e = batched_sweep(50 if a.quick else 100, 3 if a.quick else 31, sequential=not a.quick)
+    e = batched_sweep(50 if a.quick else 100, 3 if a.quick else 31, with_vmap=not a.quick)
     entries.append(e)
-    print(f"{e['name']}: batched {e['ours_s']:.2f} s vs one target {e['peer_s']:.2f} s "
-          f"(ratio {e['ratio']:.2f}; 31 x one: {e['sequential_estimate_s']:.1f} s"
-          + (f"; all targets one after another: {e['sequential_all_s']:.1f} s)"
-             if e["sequential_all_s"] else ")"))
+    print(f"{e['name']}: batched ({e['auto_mode']}) {e['ours_s']:.2f} s vs one target "
+          f"{e['peer_s']:.2f} s (ratio {e['ratio']:.2f}; batch size x one: "
+          f"{e['sequential_estimate_s']:.1f} s"
+          + (f"; as one vmap-ed program: {e['vmap_s']:.1f} s)" if e["vmap_s"] else ")"))
     try:
         import crocoddyl  # noqa: F401
         have_croc = True
@@ -323,12 +330,13 @@ def main():
                        + ", ".join(f"{v:.4f}" for v in e["ours_grasp_errors_m"]) + " m, IPOPT "
                        + ", ".join(f"{v:.4f}" for v in e["peer_grasp_errors_m"]) + " m."]
             if e["name"].startswith("range_sweep"):
-                md += ["", f"Reachable-range sweep ({e['name']}): batched {e['ours_s']:.2f} s, one "
-                       f"target {e['peer_s']:.2f} s, ratio {e['ratio']:.2f}"
-                       + (f"; all 31 targets one after another {e['sequential_all_s']:.1f} s"
-                          if e["sequential_all_s"] else "")
-                       + f"; first calls (compilation) {e['compile_single_s']:.1f} s single, "
-                       f"{e['compile_batched_s']:.1f} s batched."]
+                md += ["", f"Reachable-range sweep ({e['name']}): `solve_spatiotemporal_batch` "
+                       f"in its default mode here ({e['auto_mode']}) {e['ours_s']:.2f} s, one "
+                       f"unbatched target {e['peer_s']:.2f} s, ratio {e['ratio']:.2f}"
+                       + (f"; as one vmap-ed program {e['vmap_s']:.1f} s (first call, with "
+                          f"compilation, {e['vmap_first_s']:.1f} s; costs equal to "
+                          f"{e['vmap_max_rel_cost_diff']:.1e} relative)" if e["vmap_s"] else "")
+                       + f"; first single solve (compilation) {e['first_single_s']:.1f} s."]
         md += ["", "The `first call` column of the iteration table includes loading from the "
                "persistent compilation cache where earlier runs on the machine filled it; the "
                "cold compilation times are in the compilation table. Multi-swing: one run each "

@@ -320,13 +320,25 @@ def discrete_step(f: Callable, integrator: str) -> Callable:
         def F(x, u, dt, p):
             return x + dt * f(x, u, p)
     else:
+        # The four stages run as one loop (``lax.scan``) over a single traced copy of ``f``:
+        # the step's compiled graph and every derivative of it (Jacobians in the local
+        # models, the second derivatives of the exact outer Hessian) hold ``f`` once
+        # instead of four times. The swing's first solve compiles in 20 s instead of 34 s
+        # and runs 6 % slower (benchmarks, 2-core CPU).
         def F(x, u, dt, p):
-            k1 = f(x, u, p)
-            k2 = f(x + 0.5 * dt * k1, u, p)
-            k3 = f(x + 0.5 * dt * k2, u, p)
-            k4 = f(x + dt * k3, u, p)
-            return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+            def stage(carry, cb):
+                k, acc = carry
+                k = f(x + (cb[0] * dt) * k, u, p)
+                return (k, acc + cb[1] * k), None
+
+            zero = jnp.zeros_like(x)
+            (_, acc), _ = jax.lax.scan(stage, (zero, zero), _RK4_TABLEAU)
+            return x + dt * acc
     return F
+
+
+# RK4's nodes c_i and weights b_i, one row per stage (k_i = f(x + c_i dt k_{i-1}, u)).
+_RK4_TABLEAU = (np.array([0.0, 0.5, 0.5, 1.0]), np.array([1.0, 2.0, 2.0, 1.0]) / 6.0)
 
 
 def time_steps(problem: HybridProblem, durations: Array) -> Array:

@@ -85,6 +85,10 @@ class ILQROptions(NamedTuple):
             inner solve early once it beats the current timing's cost (see
             :mod:`stiffopt.temporal`).
         early_below: the cost threshold of ``early_tol``.
+        final_gains: end the solve with one more local model and backward pass at the final
+            trajectory, so that ``state.L`` is the feedback law there (Algorithm 1's
+            output). The outer loop's inner solves skip it; with ``max_iter = 0`` (internal
+            use) the solve only evaluates the gains at its initial trajectory.
     """
 
     max_iter: int = 200
@@ -99,6 +103,7 @@ class ILQROptions(NamedTuple):
     reg_state: float = 0.0
     early_tol: float = 0.0
     early_below: float = 0.0
+    final_gains: bool = True
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
@@ -342,7 +347,9 @@ def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions
     """Initial state from a rollout already made (e.g. by :func:`forward_pass`, whose cost is
     ``inf`` where the rollout is not finite)."""
     l, L = _zeros_like_policy(problem, us)
-    status = jnp.where(jnp.isfinite(cost), RUNNING, int(Status.NON_FINITE))
+    status = jnp.where(jnp.isfinite(cost),
+                       jnp.where(options.max_iter > 0, RUNNING, int(Status.MAX_ITERATIONS)),
+                       int(Status.NON_FINITE))
     f = jnp.asarray
     return _typed(ILQRState(xs, us, l, L, cost, f(options.mu_init), f(1.0), f(0), f(status),
                             f(0.0), f(0.0), f(0.0)))
@@ -377,9 +384,23 @@ def _regularized_backward(problem, data, d, state, options):
 
 def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
               options: ILQROptions) -> ILQRState:
-    """One iLQR iteration (Algorithm 1, lines 5): local models, backward pass, line search."""
+    """One iLQR iteration (Algorithm 1, lines 5): local models, backward pass, line search.
+
+    On a state whose status is already final the step only recomputes the gains ``l, L`` at
+    its trajectory (the end of a solve, :data:`ILQROptions.final_gains`): the local models
+    and the backward pass are the iteration's own, so the gains cost no extra compiled code.
+    """
     d = derivatives(problem, data, state.xs, state.us)
     (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(problem, data, d, state, options)
+    return jax.lax.cond(
+        state.status == RUNNING,
+        lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
+                                    delta),
+        lambda: _typed(state._replace(l=l, L=L)))
+
+
+def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
+    """Line search on the new policy, regularization schedule and convergence test."""
     expected_full = -(dV1 + dV2)
     scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
     small_expected = (~failed) & (expected_full <= options.tol * scale)
@@ -441,7 +462,9 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
 
 def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
                    options: ILQROptions):
-    """Gains :math:`L_{opt}` and feedforward at the current trajectory (Algorithm 1 output)."""
+    """Gains :math:`L_{opt}` and feedforward at the current trajectory (Algorithm 1 output),
+    as a function of its own (a solve gets them from its last step instead, see
+    :func:`ilqr_step`)."""
     d = derivatives(problem, data, state.xs, state.us)
     (l, L, _, _, _), _, _ = _regularized_backward(problem, data, d, state._replace(
         mu=jnp.maximum(state.mu, 0.0)), options)
@@ -450,12 +473,18 @@ def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
 
 def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
               options: ILQROptions) -> ILQRState:
-    """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final."""
-    state = state._replace(status=jnp.where(state.status == int(Status.CONVERGED), RUNNING,
-                                            state.status),
-                           iteration=jnp.asarray(0, jnp.int32))
-    return jax.lax.while_loop(lambda s: s.status == RUNNING,
-                              lambda s: ilqr_step(problem, data, s, options), state)
+    """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final, then
+    (with ``options.final_gains``) once more for the gains at the final trajectory."""
+    want = jnp.asarray(options.final_gains, bool)
+    final = lambda s: s.status != RUNNING  # noqa: E731
+    done = (state.status == int(Status.NON_FINITE)) | (final(state) & ~want)
+
+    def body(c):
+        s, _ = c
+        s2 = ilqr_step(problem, data, s, options)
+        return s2, final(s) | (final(s2) & ~want)
+
+    return jax.lax.while_loop(lambda c: ~c[1], body, (state, done))[0]
 
 
 jit_init = jax.jit(ilqr_init, static_argnums=0)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .hybrid import HybridProblem, Phase, apply_reset, initial_state
 from .ilqr import ILQROptions, Status, jit_init
-from .solver import initial_controls, make_solution, solve, traced_options
+from .solver import finish, initial_controls, make_solution, solve, traced_options
 from .temporal import TemporalOptions, solve_spatiotemporal
 
 
@@ -84,6 +84,7 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
     st = jit_init(problem, data, tuple(jnp.asarray(s.u[0]) for s in parts), traced_options(opts))
     status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
         max((s.status for s in parts), key=int)
+    st = finish(problem, data, st, traced_options(opts), status)
     sol = make_solution(problem, data, st, opts, status,
                         history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
                         info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},

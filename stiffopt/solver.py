@@ -8,16 +8,15 @@ feedback gains are recomputed at the final trajectory.
 from __future__ import annotations
 
 import time
-from functools import partial
 from typing import Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, ProblemData, time_grids, trajectory_cost
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, feedback_gains,
-                   ilqr_init, ilqr_loop, jit_init, jit_step)
+from .hybrid import HybridProblem, ProblemData, time_grids
+from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, ilqr_init, ilqr_loop,
+                   jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
 
 
@@ -75,8 +74,9 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
 
 
 def traced_options(options: ILQROptions) -> ILQROptions:
-    """Options as arrays, so that changing them never recompiles."""
-    return ILQROptions(*(jnp.asarray(v) for v in options))
+    """Options as arrays, so that changing them never recompiles (strongly typed, so that
+    options derived from them inside the outer loop share their signature)."""
+    return ILQROptions(*(jnp.asarray(np.asarray(v)) for v in options))
 
 
 def freeze_nonfinite(xs):
@@ -97,13 +97,13 @@ def freeze_nonfinite(xs):
 def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, options,
                   status: Status, history: list, beta=None, info=None,
                   iterations: Optional[int] = None) -> Solution:
-    """Build a :class:`Solution` (gains recomputed at the final trajectory)."""
-    if status == Status.NON_FINITE:
-        L, breakdown = state.L, None
-        xs, us, iteration = jax.device_get((state.xs, state.us, state.iteration))
-    else:
-        L, breakdown, xs, us, iteration = jax.device_get(
-            _jit_finish(problem, data, state, traced_options(options)))
+    """Build a :class:`Solution` from a finished state, whose ``L`` are the gains at its own
+    trajectory (the end of :func:`~stiffopt.ilqr.ilqr_loop` with ``final_gains``, or
+    :func:`finish`)."""
+    breakdown = None if status == Status.NON_FINITE else \
+        jit_cost_breakdown(problem, data, state.xs, state.us)
+    L, breakdown, xs, us, iteration = jax.device_get(
+        (state.L, breakdown, state.xs, state.us, state.iteration))
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
@@ -124,12 +124,15 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
 
 
-@partial(jax.jit, static_argnums=0)
-def _jit_finish(problem, data, state, options):
-    """Gains at the final trajectory and the cost terms, in one compiled call."""
-    _, L = feedback_gains(problem, data, state, options)
-    return L, trajectory_cost(problem, data, state.xs, state.us), state.xs, state.us, \
-        state.iteration
+def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
+           status: Status) -> ILQRState:
+    """``state`` with the final ``status`` and the gains at its trajectory: one more call of
+    the compiled iLQR step, which on a finished state only recomputes the gains (no code of
+    its own to compile)."""
+    if status == Status.NON_FINITE:
+        return state
+    return jit_step(problem, data, state._replace(status=jnp.asarray(int(status), jnp.int32)),
+                    opts)
 
 
 def _to_numpy(p):
@@ -185,6 +188,7 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
                 status = Status(int(st))
     except KeyboardInterrupt:
         status = Status.INTERRUPTED
+    state = finish(problem, data, state, opts, status)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
     sol = make_solution(problem, data, state, options, status, history, info=info)

@@ -7,8 +7,11 @@ controls at fixed :math:`\beta` (run to convergence, warm-started from the previ
 controls, which keep their step index while the grid stretches) with an update of
 :math:`\beta`.
 
-Gradient: :math:`\nabla_\beta J` is computed exactly by autodiff of the discretized rollout
-cost with respect to the durations, **holding the control sequence fixed** (open loop).
+Gradient: :math:`\nabla_\beta J` is the exact derivative of the discretized rollout cost
+with respect to the durations, **holding the control sequence fixed** (open loop), computed
+by the adjoint recursion of the augmented model below (autodiff Jacobians of every step,
+cost and reset with respect to state and outer variables; :func:`outer_gradient`, reverse
+mode through the rollout, is the independent check in the tests).
 Why: at a converged inner solution :math:`U^*(\tau)`, :math:`\partial J/\partial U = 0`
 (or satisfies the KKT conditions of the control box), so by the envelope theorem
 :math:`dJ^*/d\tau = \partial J(U^*, \tau)/\partial\tau`: the open-loop partial derivative
@@ -42,6 +45,12 @@ step is accepted), and to the full ``tol`` otherwise (so a rejection is decided 
 converged solve); the loop stops only after a step below its ``tol``, solved to full precision.
 On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same optimum
 (benchmarks/RESULTS.md).
+
+Compiled code: one inner solve (local models, backward pass, line search and, on a finished
+state, the gains only) serves the first solve, every outer step and the final feedback law;
+one function gives the outer gradient and, at the first solve only, the exact Hessian; the
+RK4 stages are one loop over a single copy of the dynamics. The swing's first solve compiles
+in 14 s (35 s before these, 2-core CPU; benchmarks/RESULTS.md).
 
 Everything is a pure JAX function (``lax.while_loop``), so a whole spatio-temporal solve
 can be ``vmap``-ed over a batch of problem data (:func:`solve_spatiotemporal_batch`).
@@ -182,28 +191,32 @@ def _inner(problem, layout, v, data, us, opts, xs, L):
     feedback law ``u = us + L (x - xs)`` at the new durations (the controls keep their step
     index while the grid stretches). With ``L = 0`` that is the open-loop rollout of ``us``;
     tracking the previous trajectory instead saves about a fifth of the inner iterations of
-    the swing (benchmarks)."""
+    the swing (benchmarks). With ``opts.max_iter = 0`` it only evaluates the feedback gains
+    at that rollout (the end of :func:`solve_spatiotemporal`)."""
     d = _unpack(layout, v, data)
     zeros = tuple(jnp.zeros_like(u) for u in us)
     start = init_from_rollout(problem, *forward_pass(problem, d, xs, us, zeros, L, 0.0), opts)
-    st = ilqr_loop(problem, d, start, opts)
-    return st, outer_gradient(problem, layout, v, data, st.us)
+    return ilqr_loop(problem, d, start, opts)
 
 
-def _augmented_derivatives(problem, layout, v, data, xs, us,
-                           second_order: bool = True) -> Derivatives:
+class _AugmentedModel(NamedTuple):
+    """First-order local model of the augmented system ``z = (x, v)`` and the functions its
+    second-order terms are taken of (see :func:`_augmented_model`)."""
+
+    first: Derivatives   # A, B, lx, lu, Gamma, psi_x, phi_x; the Hessian fields are None
+    steps: tuple         # per phase: (step(z, u), cost(z, u), z nodes, controls)
+    resets: tuple        # per transition: (reset(z), via(z), z at the switch)
+    terminal: object     # terminal(z), with the duration cost
+    zT: jnp.ndarray
+    n: int               # state dimension (the first n entries of z)
+
+
+def _augmented_model(problem, layout, v, data, xs, us) -> _AugmentedModel:
     r"""Local models of the problem with the outer variables as constant extra states,
     :math:`z = (x, v)`, :math:`v_{k+1} = v_k`: every step, cost, reset and via point
-    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters.
-
-    With ``second_order`` the cost Hessians also get the dynamics' and resets' curvature
-    weighted by the costates, :math:`\lambda_{k+1}^T F_{zz}` etc. (full DDP instead of
-    iLQR's Gauss-Newton model), the costates coming from the adjoint recursion of the
-    fixed-control rollout.
-    """
+    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters."""
     n, nv = problem.state_dim, v.shape[0]
     eye_v = jnp.eye(nv)
-    K1 = problem.num_phases
 
     def at(vv):
         d = _unpack(layout, vv, data)
@@ -213,8 +226,7 @@ def _augmented_derivatives(problem, layout, v, data, xs, us,
         top = jnp.concatenate([Jx, Jv], axis=1)
         return jnp.concatenate([top, jnp.concatenate([jnp.zeros((nv, n)), eye_v], axis=1)])
 
-    steps, zs = [], []
-    A, B, lx, lu, lxx, luu, lux = [], [], [], [], [], [], []
+    steps, A, B, lx, lu = [], [], [], [], []
     for j, ph in enumerate(problem.phases):
         F = discrete_step(ph.dynamics, problem.integrator)
 
@@ -231,16 +243,11 @@ def _augmented_derivatives(problem, layout, v, data, xs, us,
         A.append(jax.vmap(block)(Fz[:, :, :n], Fz[:, :, n:]))
         B.append(jnp.concatenate([Fu, jnp.zeros((Fu.shape[0], nv, Fu.shape[2]))], axis=1))
         gz, gu = jax.vmap(jax.grad(cost, argnums=(0, 1)))(z, us[j])
-        (Hzz, _), (Huz, Huu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)))(z, us[j])
         lx.append(gz)
         lu.append(gu)
-        lxx.append(Hzz)
-        luu.append(Huu)
-        lux.append(Huz)
-        steps.append(step)
-        zs.append(z)
+        steps.append((step, cost, z, us[j]))
     zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
-    resets, Gamma, psi_x, psi_xx = [], [], [], []
+    resets, Gamma, psi_x = [], [], []
     for j, tr in enumerate(problem.transitions):
         reset = tr.reset or (lambda x, p: x)
         rz = lambda z, reset=reset: reset(z[:n], at(z[n:])[1])  # noqa: E731
@@ -250,8 +257,7 @@ def _augmented_derivatives(problem, layout, v, data, xs, us,
         psi = tr.via_cost or zero
         pz = lambda z, psi=psi: psi(z[:n], at(z[n:])[1])  # noqa: E731
         psi_x.append(jax.grad(pz)(ze))
-        psi_xx.append(jax.hessian(pz)(ze))
-        resets.append((rz, ze))
+        resets.append((rz, pz, ze))
 
     def terminal(z):
         d = _unpack(layout, z[n:], data)
@@ -260,77 +266,138 @@ def _augmented_derivatives(problem, layout, v, data, xs, us,
         return problem.terminal_cost(z[:n], d.params) + dur
 
     zT = jnp.concatenate([xs[-1][-1], v])
-    phi_x, phi_xx = jax.grad(terminal)(zT), jax.hessian(terminal)(zT)
-    if second_order:
-        lam = phi_x                       # costate of z at the end of the last phase
-        for j in reversed(range(K1)):
-            def adj(lam_next, inp):
-                Aj, lxj = inp
-                return lxj + Aj.T @ lam_next, lam_next
+    first = Derivatives(tuple(A), tuple(B), tuple(lx), tuple(lu), None, None, None,
+                        tuple(Gamma), tuple(psi_x), None, jax.grad(terminal)(zT), None)
+    return _AugmentedModel(first, tuple(steps), tuple(resets), terminal, zT, n)
 
-            lam0, lam_next = jax.lax.scan(adj, lam, (A[j], lx[j]), reverse=True)
+
+def _costates(m: _AugmentedModel):
+    r"""Adjoint recursion of the fixed-control rollout, :math:`\lambda_k = l_{z,k} +
+    A_k^T \lambda_{k+1}`, with :math:`\lambda^- = \psi_z + \Gamma^T \lambda^+` at a switch.
+
+    Returns ``(lam0, nexts, posts)``: the costate at the first node (its reverse-mode
+    derivative of the cost), per phase the costates :math:`\lambda_{k+1}` of its steps, and
+    per phase the costate at its first node (after the reset into it)."""
+    d = m.first
+    K1 = len(d.A)
+
+    def adj(lam_next, inp):
+        Aj, lxj = inp
+        return lxj + Aj.T @ lam_next, lam_next
+
+    lam, nexts, posts = d.phi_x, [None] * K1, [None] * K1
+    for j in reversed(range(K1)):
+        posts[j], nexts[j] = jax.lax.scan(adj, lam, (d.A[j], d.lx[j]), reverse=True)
+        lam = d.psi_x[j - 1] + d.Gamma[j - 1].T @ posts[j] if j > 0 else posts[j]
+    return lam, tuple(nexts), tuple(posts)
+
+
+def _second_order(m: _AugmentedModel, costates, curvature: bool) -> Derivatives:
+    r"""The augmented model with its cost Hessians; with ``curvature`` these also get the
+    dynamics' and resets' curvature weighted by the costates, :math:`\lambda_{k+1}^T
+    F_{zz}` etc. (full DDP instead of iLQR's Gauss-Newton model)."""
+    n = m.n
+    _, nexts, posts = costates
+    lxx, luu, lux = [], [], []
+    for j, (step, cost, z, u) in enumerate(m.steps):
+        (Hzz, _), (Huz, Huu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)))(z, u)
+        if curvature:
             # forward-over-forward: compiles ~35 % faster than jax.hessian's fwd-over-rev
             # for an RK4 step (benchmarks), and runs once per solve
-            wf = lambda z, u, w, f=steps[j]: w[:n] @ f(z, u)  # noqa: E731
+            wf = lambda z, u, w, f=step: w[:n] @ f(z, u)  # noqa: E731
             curv = jax.vmap(jax.jacfwd(jax.jacfwd(wf, argnums=(0, 1)), argnums=(0, 1)))
-            (Czz, _), (Cuz, Cuu) = curv(zs[j], us[j], lam_next)
-            lxx[j] = lxx[j] + Czz
-            lux[j] = lux[j] + Cuz
-            luu[j] = luu[j] + Cuu
-            if j > 0:                     # jump into phase j: lam0 is the post-reset costate
-                rz, ze = resets[j - 1]
-                psi_xx[j - 1] = psi_xx[j - 1] + jax.hessian(lambda z: lam0[:n] @ rz(z))(ze)
-                lam = psi_x[j - 1] + Gamma[j - 1].T @ lam0
-    return Derivatives(tuple(A), tuple(B), tuple(lx), tuple(lu), tuple(lxx), tuple(luu),
-                       tuple(lux), tuple(Gamma), tuple(psi_x), tuple(psi_xx), phi_x, phi_xx)
+            (Czz, _), (Cuz, Cuu) = curv(z, u, nexts[j])
+            Hzz, Huz, Huu = Hzz + Czz, Huz + Cuz, Huu + Cuu
+        lxx.append(Hzz)
+        luu.append(Huu)
+        lux.append(Huz)
+    psi_xx = []
+    for j, (rz, pz, ze) in enumerate(m.resets):
+        H = jax.hessian(pz)(ze)
+        if curvature:                      # posts[j + 1]: the costate just after this jump
+            H = H + jax.hessian(lambda z, w=posts[j + 1]: w[:n] @ rz(z))(ze)
+        psi_xx.append(H)
+    return m.first._replace(lxx=tuple(lxx), luu=tuple(luu), lux=tuple(lux),
+                            psi_xx=tuple(psi_xx), phi_xx=jax.hessian(m.terminal)(m.zT))
+
+
+def _initial_sensitivity(problem, layout, v, data):
+    """``(S, x0)``: :math:`dz_0/dv` and the initial state as a function of ``v``."""
+    def x0(vv):
+        return initial_state(problem, _unpack(layout, vv, data))
+
+    return jnp.concatenate([jax.jacfwd(x0)(v), jnp.eye(v.shape[0])]), x0
+
+
+def _value_hessian(problem, layout, v, data, m, costates, us, mu, curvature: bool):
+    """``(H, failed)``: the ``vv`` block of the augmented value Hessian at the first node,
+    i.e. the Hessian of :math:`J^*(v)` (see :func:`optimal_cost_derivatives`)."""
+    n = problem.state_dim
+    d = _second_order(m, costates, curvature)
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    *_, failed, Vz, Vzz = backward_pass(problem, _unpack(layout, v, data), d, us, zeros, mu,
+                                        return_value=True)
+    S, x0 = _initial_sensitivity(problem, layout, v, data)
+    H = S.T @ Vzz @ S + jax.hessian(lambda vv: Vz[:n] @ x0(vv))(v)
+    return 0.5 * (H + H.T), failed
 
 
 def optimal_cost_derivatives(problem, layout, v, data, st: ILQRState, mu=0.0,
                              second_order: bool = True):
     r"""Gradient and Hessian of the optimal cost :math:`J^*(v)` in the outer variables (log
     durations, free parameters), by one backward pass of the augmented system of
-    :func:`_augmented_derivatives` at the solved trajectory.
+    :func:`_augmented_model` at the solved trajectory.
 
     The Riccati recursion re-optimizes the controls (with the box QP's clamping) for a
     change of ``v``, so the ``vv`` block of the value Hessian at the first node is the
     second-order sensitivity of the optimal cost: with ``second_order`` the exact Newton
     matrix of Algorithm 1's outer problem at a converged solve (the tests check it against
-    an analytic :math:`J^*(T)`), otherwise its Gauss-Newton approximation. The gradient
-    equals the envelope gradient (:func:`outer_gradient`) at a converged solve.
+    an analytic :math:`J^*(T)`), otherwise its Gauss-Newton approximation. The gradient is
+    the envelope gradient (the adjoint of the fixed-control rollout, equal to
+    :func:`outer_gradient`).
 
     Returns:
         ``(g, H, failed)``; ``failed``: some regularized :math:`Q_{uu}` was not positive
         definite (increase ``mu``).
     """
-    n = problem.state_dim
-    d = _augmented_derivatives(problem, layout, v, data, st.xs, st.us, second_order)
-    zeros = tuple(jnp.zeros_like(u) for u in st.us)
-    *_, failed, Vz, Vzz = backward_pass(problem, _unpack(layout, v, data), d, st.us, zeros, mu,
-                                        return_value=True)
-
-    def x0(vv):
-        return initial_state(problem, _unpack(layout, vv, data))
-
-    X = jax.jacfwd(x0)(v)                              # (n, nv) initial-state sensitivity
-    S = jnp.concatenate([X, jnp.eye(v.shape[0])])      # dz0/dv
-    g = S.T @ Vz[:, None]
-    H = S.T @ Vzz @ S + jax.hessian(lambda vv: Vz[:n] @ x0(vv))(v)
-    return g[:, 0], 0.5 * (H + H.T), failed
+    m = _augmented_model(problem, layout, v, data, st.xs, st.us)
+    cs = _costates(m)
+    S, _ = _initial_sensitivity(problem, layout, v, data)
+    H, failed = _value_hessian(problem, layout, v, data, m, cs, st.us, mu, second_order)
+    return S.T @ cs[0], H, failed
 
 
-def newton_matrix(problem, layout, v, data, st: ILQRState, opts: ILQROptions):
-    """``(H, ok)``: the exact Hessian of :math:`J^*(v)` (:func:`optimal_cost_derivatives`,
-    regularized with the inner solve's final mu) and whether it is usable (finite, every
-    :math:`Q_{uu}` positive definite, H positive definite)."""
+def outer_derivatives(problem, layout, v, data, st: ILQRState, opts: ILQROptions, hessian):
+    r"""``(g, H, ok)`` for Algorithm 1's outer step at a solved inner state: the exact
+    gradient :math:`dJ^*/dv` (the adjoint of the fixed-control rollout through the
+    augmented model) and, where ``hessian`` (a traced bool: one compiled function serves
+    both uses) and the layout asks for it, the exact Hessian (regularized with the inner
+    solve's final mu) and whether it is usable (finite, every :math:`Q_{uu}` positive
+    definite, H positive definite); otherwise ``(g, I, False)``.
+
+    The gradient and the Hessian share one augmented model; the Hessian's terms are computed
+    only at the first solve, where they start the BFGS matrix."""
     nv = v.shape[0]
-    if not nv or not layout.exact_hessian or layout.method == "gradient":
-        return jnp.eye(nv), jnp.asarray(False)
-    _, H, failed = optimal_cost_derivatives(problem, layout, v, data, st,
-                                            jnp.maximum(st.mu, opts.mu_min))
-    finite = jnp.all(jnp.isfinite(H))
-    Hs = jnp.where(finite, H, jnp.eye(nv))
-    ok = (~failed) & finite & (jnp.min(jnp.linalg.eigvalsh(Hs)) > 0)
-    return Hs, ok
+    eye = jnp.eye(nv)
+    if not nv:
+        return jnp.zeros((0,)), eye, jnp.asarray(False)
+    m = _augmented_model(problem, layout, v, data, st.xs, st.us)
+    cs = _costates(m)
+    S, _ = _initial_sensitivity(problem, layout, v, data)
+    g = S.T @ cs[0]
+    if not layout.exact_hessian or layout.method == "gradient":
+        return g, eye, jnp.asarray(False)
+
+    def exact(_):
+        H, failed = _value_hessian(problem, layout, v, data, m, cs, st.us,
+                                   jnp.maximum(st.mu, opts.mu_min), True)
+        finite = jnp.all(jnp.isfinite(H))
+        Hs = jnp.where(finite, H, eye)
+        return Hs, (~failed) & finite & (jnp.min(jnp.linalg.eigvalsh(Hs)) > 0)
+
+    H, ok = jax.lax.cond(jnp.asarray(hessian, bool), exact, lambda _: (eye, jnp.asarray(False)),
+                         None)
+    return g, H, ok
 
 
 def _safe_inv(H, ok, fallback):
@@ -339,7 +406,7 @@ def _safe_inv(H, ok, fallback):
 
 def _first_state(layout, v, st, g, Hn, ok, nums: OuterNumbers) -> OuterState:
     """Outer state after the first inner solve; the quasi-Newton matrix starts as the inverse
-    exact Hessian ``Hn`` (:func:`newton_matrix`) where ``ok``, else as a scaled identity whose
+    exact Hessian ``Hn`` (:func:`outer_derivatives`) where ``ok``, else as a scaled identity whose
     first step is the trust radius."""
     nv = v.shape[0]
     gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
@@ -356,7 +423,7 @@ class _Ops(NamedTuple):
 
     pack: object
     inner: object
-    newton: object
+    derivatives: object
     first_state: object
     propose: object
     accept: object
@@ -366,10 +433,10 @@ def outer_init(problem, layout, data, us, opts, nums: OuterNumbers, ops=None) ->
     """Algorithm 1, line 2 and the first inner solve at the nominal durations."""
     ops = ops or _PURE
     v = ops.pack(layout, data)
-    st, g = ops.inner(problem, layout, v, data, us, _first_options(layout, opts, v, nums),
-                      *_open_loop(problem, us))
-    return ops.first_state(layout, v, st, g, *ops.newton(problem, layout, v, data, st, opts),
-                           nums)
+    st = ops.inner(problem, layout, v, data, us, _first_options(layout, opts, v, nums),
+                   *_open_loop(problem, us))
+    g, H, ok = ops.derivatives(problem, layout, v, data, st, opts, jnp.asarray(True))
+    return ops.first_state(layout, v, st, g, H, ok, nums)
 
 
 def _inexact(layout, opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQROptions:
@@ -384,6 +451,7 @@ def _inexact(layout, opts: ILQROptions, s, nums: OuterNumbers, cost_ref) -> ILQR
     The paper's gradient method keeps exact inner solves: it accepts every step, so an
     inexact gradient is not caught by a cost test (with loose solves it ran to the duration
     bound on the swing)."""
+    opts = opts._replace(final_gains=jnp.asarray(False))   # the outer loop needs no gains
     if layout.method == "gradient":
         return opts
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
@@ -472,9 +540,10 @@ def outer_step(problem, layout, data, state: OuterState, opts, nums: OuterNumber
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new durations)."""
     ops = ops or _PURE
     v_new = ops.propose(layout, state, nums)
-    st, g_new = ops.inner(problem, layout, v_new, data, state.inner.us,
-                          _inexact(layout, opts, v_new - state.v, nums, state.cost),
-                          state.inner.xs, state.inner.L)
+    st = ops.inner(problem, layout, v_new, data, state.inner.us,
+                   _inexact(layout, opts, v_new - state.v, nums, state.cost),
+                   state.inner.xs, state.inner.L)
+    g_new, _, _ = ops.derivatives(problem, layout, v_new, data, st, opts, jnp.asarray(False))
     return ops.accept(layout, state, v_new, st, g_new, nums)
 
 
@@ -490,27 +559,29 @@ def outer_loop(problem, layout, data, us, opts, nums) -> OuterState:
 _jit_inner = jax.jit(_inner, static_argnums=(0, 1))
 _jit_pack = jax.jit(_pack, static_argnums=0)
 _jit_first_state = jax.jit(_first_state, static_argnums=0)
-_jit_newton = jax.jit(newton_matrix, static_argnums=(0, 1))
+_jit_derivatives = jax.jit(outer_derivatives, static_argnums=(0, 1))
 _jit_propose = jax.jit(_propose, static_argnums=0)
 _jit_accept = jax.jit(_accept, static_argnums=0)
-_PURE = _Ops(_pack, _inner, newton_matrix, _first_state, _propose, _accept)
-_JITTED = _Ops(_jit_pack, _jit_inner, _jit_newton, _jit_first_state, _jit_propose, _jit_accept)
+_PURE = _Ops(_pack, _inner, outer_derivatives, _first_state, _propose, _accept)
+_JITTED = _Ops(_jit_pack, _jit_inner, _jit_derivatives, _jit_first_state, _jit_propose,
+               _jit_accept)
 
 
-def _compile_newton_in_background(problem, layout, v, data, us, opts):
-    """Start compiling :func:`newton_matrix` in a thread, to overlap the inner solve's
+def _compile_derivatives_in_background(problem, layout, v, data, us, opts):
+    """Start compiling :func:`outer_derivatives` in a thread, to overlap the inner solve's
     compilation (XLA compiles without holding the GIL). Returns the thread, or ``None`` when
     this structure was compiled before in this process. A failure here only means the
     function compiles at its first call instead."""
     key = (problem, layout, tuple(u.shape for u in us))
-    if not PARALLEL_COMPILE or key in _STARTED or not layout.exact_hessian:
+    if not PARALLEL_COMPILE or key in _STARTED:
         return None
     _STARTED.add(key)
     st_shape = jax.eval_shape(lambda d, u, o: ilqr_init(problem, d, u, o), data, us, opts)
 
     def work():
         try:
-            _jit_newton.lower(problem, layout, v, data, st_shape, opts).compile()
+            _jit_derivatives.lower(problem, layout, v, data, st_shape, opts,
+                                   jnp.asarray(True)).compile()
         except Exception:  # noqa: BLE001 - the foreground call compiles it then
             pass
 
@@ -520,19 +591,21 @@ def _compile_newton_in_background(problem, layout, v, data, us, opts):
 
 
 PARALLEL_COMPILE = True
-"""Compile the exact-Hessian function beside the inner solve (two compilations at once)."""
+"""Compile the outer derivatives beside the inner solve (two compilations at once)."""
 _STARTED: set = set()
 
 
 def _run_init(problem, layout, data, us, opts, nums):
-    th = _compile_newton_in_background(problem, layout, _jit_pack(layout, data), data, us, opts)
+    th = _compile_derivatives_in_background(problem, layout, _jit_pack(layout, data), data, us,
+                                            opts)
 
-    def newton(*args):          # wait for the background compilation, then use it
+    def derivatives(*args):     # wait for the background compilation, then use it
         if th is not None:
             th.join()
-        return _jit_newton(*args)
+        return _jit_derivatives(*args)
 
-    return outer_init(problem, layout, data, us, opts, nums, _JITTED._replace(newton=newton))
+    return outer_init(problem, layout, data, us, opts, nums,
+                      _JITTED._replace(derivatives=derivatives))
 
 
 def _run_step(problem, layout, data, state, opts, nums):
@@ -630,33 +703,30 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
     opts = traced_options(options)
     us = initial_controls(problem, u_init)
     t0 = time.perf_counter()
-    st = _run_init(problem, layout, data, us, opts, nums)
-    history = [_hist(layout, st, data)]
+    history = []
     if verbose:
         print(f"{'outer':>5} {'cost':>14} {'step':>9} {'inner':>6}  durations [s]"
               + ("  params" if layout.param_names else ""))
-        _print_row(layout, st, data)
-    status = None if int(st.status) == RUNNING else Status(int(st.status))
     progress = SHOW_PROGRESS if progress is None else progress
     bar = None
     if progress is True and not verbose:
         from tqdm.auto import tqdm
         bar = tqdm(total=t.max_outer, desc="temporal optimization", unit="outer", leave=False)
+
+    def report(st):
+        history.append(_hist(layout, st, data))
+        if verbose:
+            _print_row(layout, st, data)
+        if len(history) == 1:
+            return
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(J=f"{float(st.cost):.5g}", inner=int(st.inner_iterations))
+        elif callable(progress):
+            progress(st)
+
     try:
-        while status is None:
-            st = _run_step(problem, layout, data, st, opts, nums)
-            history.append(_hist(layout, st, data))
-            if verbose:
-                _print_row(layout, st, data)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(J=f"{float(st.cost):.5g}", inner=int(st.inner_iterations))
-            elif callable(progress):
-                progress(st)
-            if int(st.status) != RUNNING:
-                status = Status(int(st.status))
-    except KeyboardInterrupt:
-        status = Status.INTERRUPTED
+        st, status = _drive(problem, layout, data, us, opts, nums, report)
     finally:
         if bar is not None:
             bar.close()
@@ -671,28 +741,87 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
             "inner_status": inner_status.name, "integrator": problem.integrator,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist()}
-    return make_solution(problem, final, st.inner, options, status, history, beta=beta,
-                         info=info, iterations=int(st.inner_iterations))
+    return make_solution(problem, final, _final_gains(problem, layout, data, st, opts), options,
+                         status, history, beta=beta, info=info,
+                         iterations=int(st.inner_iterations))
+
+
+def _final_gains(problem, layout, data, st: OuterState, opts) -> ILQRState:
+    """The kept inner state with the feedback gains at its own trajectory: the compiled inner
+    solve with ``max_iter = 0`` and ``final_gains`` (no code of its own to compile)."""
+    if int(st.inner.status) == int(Status.NON_FINITE):
+        return st.inner
+    gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
+                               final_gains=jnp.asarray(True))
+    us = st.inner.us
+    fin = _jit_inner(problem, layout, st.v, data, us, gains_only, *_open_loop(problem, us))
+    return st.inner._replace(l=fin.l, L=fin.L)
+
+
+def _drive(problem, layout, data, us, opts, nums, report=None):
+    """Algorithm 1's outer loop run from Python over the compiled pieces; ``report(state)``
+    after the first solve and each outer step. Returns the final :class:`OuterState` and
+    its status (``INTERRUPTED`` on Ctrl-C, with the best state so far)."""
+    st = _run_init(problem, layout, data, us, opts, nums)
+    if report is not None:
+        report(st)
+    status = None if int(st.status) == RUNNING else Status(int(st.status))
+    try:
+        while status is None:
+            st = _run_step(problem, layout, data, st, opts, nums)
+            if report is not None:
+                report(st)
+            if int(st.status) != RUNNING:
+                status = Status(int(st.status))
+    except KeyboardInterrupt:
+        status = Status.INTERRUPTED
+    return st, status
+
+
+BATCH_MODES = ("auto", "vmap", "loop")
 
 
 def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch,
                                *, temporal: Optional[TemporalOptions] = None,
-                               options: Optional[ILQROptions] = None):
-    """``vmap`` of the whole Algorithm 1 over a batch of :class:`~stiffopt.ProblemData`.
+                               options: Optional[ILQROptions] = None, mode: str = "auto"):
+    """Algorithm 1 over a batch of :class:`~stiffopt.ProblemData` (e.g. a sweep of targets).
 
     Args:
         data_batch: ProblemData whose leaves have a leading batch axis ``B``.
         u_init_batch: per phase ``(B, N_j, m)`` initial controls.
+        mode: ``"vmap"`` runs the whole algorithm ``vmap``-ed, one compiled program for the
+            batch (for accelerators); ``"loop"`` solves the elements one after another with
+            the unbatched solver's compiled code; ``"auto"`` (default) is ``"vmap"`` on an
+            accelerator and ``"loop"`` on a CPU. On a CPU the batched program is slower than
+            the loop: every element runs until the slowest one has finished, and the box QP
+            and line-search branches run for all elements (31 swing targets on 2 cores:
+            benchmarks/RESULTS.md).
 
     Returns:
         the batched final :class:`OuterState` (``.v``, ``.cost``, ``.inner.xs``, ...) and
-        a function ``durations(state)`` giving ``(B, K+1)`` durations.
+        the ``(B, K+1)`` durations.
     """
     options = check_options(options)
+    if mode not in BATCH_MODES:
+        raise ValueError(f"mode: expected one of {BATCH_MODES}, received {mode!r}")
+    if mode == "auto":
+        mode = "loop" if jax.default_backend() == "cpu" else "vmap"
     first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
     t, layout, nums = _setup(problem, temporal, first)
-    st = _batched_outer(problem, layout, data_batch, tuple(u_init_batch),
-                        traced_options(options), nums)
+    opts = traced_options(options)
+    if mode == "vmap":
+        st = _batched_outer(problem, layout, data_batch, tuple(u_init_batch), opts, nums)
+    else:
+        B = jax.tree_util.tree_leaves(data_batch)[0].shape[0]
+        one = []
+        for b in range(B):
+            pick = lambda t, b=b: jax.tree_util.tree_map(lambda a: a[b], t)  # noqa: E731
+            st_b, status = _drive(problem, layout, pick(data_batch),
+                                  tuple(pick(u) for u in u_init_batch), opts, nums)
+            if status == Status.INTERRUPTED:
+                raise KeyboardInterrupt
+            one.append(st_b)
+        st = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *one)
     durs = jax.vmap(lambda v, d: _unpack(layout, v, d).durations)(st.v, data_batch)
     return st, np.asarray(durs)
 

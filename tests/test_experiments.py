@@ -50,9 +50,20 @@ def test_batched_range_sweep_separates_reachable_from_unreachable():
     targets = np.array([0.46, 0.65])
     data = batch_data(base, 2)
     data.params["target"] = jnp.stack([jnp.array([d, 0.0, 0.0, 0.0]) for d in targets])
-    st, durs = solve_spatiotemporal_batch(prob, data, (jnp.zeros((2, 100, 2)),),
-                                          temporal=swing.TEMPORAL, options=bx.SOLVER_OPTIONS)
-    err = [float(np.hypot(*(np.asarray(br.gripper(st.inner.xs[0][i, -1], base.params["robot"]))[:2]
-                           - [targets[i], 0.0]))) for i in range(2)]
-    assert err[0] < 0.01 < err[1]          # paper: 0.46 m reachable, 0.65 m not
-    assert durs[0, 0] == pytest.approx(0.806, rel=0.03)
+    runs = {mode: solve_spatiotemporal_batch(prob, data, (jnp.zeros((2, 100, 2)),),
+                                             temporal=swing.TEMPORAL, options=bx.SOLVER_OPTIONS,
+                                             mode=mode) for mode in ("vmap", "loop")}
+    for st, durs in runs.values():
+        err = [float(np.hypot(*(np.asarray(br.gripper(st.inner.xs[0][i, -1],
+                                                      base.params["robot"]))[:2]
+                               - [targets[i], 0.0]))) for i in range(2)]
+        assert err[0] < 0.01 < err[1]          # paper: 0.46 m reachable, 0.65 m not
+        assert durs[0, 0] == pytest.approx(0.806, rel=0.03)
+    # the batched program and the loop over the unbatched solver are the same algorithm; they
+    # round differently, so their final steps differ within the outer tolerance (1e-5 in
+    # log duration; measured 2.5e-5 relative on the unreachable target's flat optimum)
+    (sv, dv), (sl, dl) = runs["vmap"], runs["loop"]
+    np.testing.assert_allclose(dv, dl, rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(sv.cost), np.asarray(sl.cost), rtol=1e-5)
+    with pytest.raises(ValueError, match="mode"):
+        solve_spatiotemporal_batch(prob, data, (jnp.zeros((2, 100, 2)),), mode="threads")

@@ -27,8 +27,10 @@ def solved(prob, v=None, us=None, tol=1e-14, temporal_options=None):
     v = temporal._jit_pack(layout, data) if v is None else v
     us = initial_controls(prob, None) if us is None else us
     opts = traced_options(so.ILQROptions(tol=tol, max_iter=500))
-    st, g = temporal._jit_inner(prob, layout, v, data, us, opts, *temporal._open_loop(prob, us))
-    return layout, data, v, st, g
+    st = temporal._jit_inner(prob, layout, v, data, us, opts, *temporal._open_loop(prob, us))
+    # the envelope gradient by reverse mode through the rollout, independent of the adjoint
+    # recursion of the augmented model that the outer loop uses
+    return layout, data, v, st, temporal.outer_gradient(prob, layout, v, data, st.us)
 
 
 def test_exact_hessian_matches_the_analytic_optimal_cost():
@@ -108,3 +110,47 @@ def test_identity_start_of_the_outer_loop_reaches_the_same_optimum():
     assert newton.info["temporal"]["exact_hessian"] and not plain.info["temporal"]["exact_hessian"]
     # the Newton start needs fewer outer iterations on this (nearly quadratic) problem
     assert newton.info["outer_iterations"] < plain.info["outer_iterations"]
+
+
+def test_adjoint_gradient_matches_reverse_mode_with_resets_and_free_params():
+    """The outer loop's gradient (adjoint recursion of the augmented model) against reverse
+    mode through the rollout, at a non-converged trajectory (random controls): the two
+    agree for any controls, not only at an optimum."""
+    from stiffopt.experiments import brachiation as bx
+    cases = [(two_phase(N=(30, 20)), so.TemporalOptions()),
+             (bx.swing_problem(N=40, fixed_stiffness=True),
+              so.TemporalOptions(free_params=("u2",), param_bounds={"u2": (0.0, 1.5)}))]
+    rng = np.random.default_rng(3)
+    for prob, t in cases:
+        data = prob.data()
+        _, layout, _ = temporal._setup(prob, t, data)
+        data = data._replace(params=temporal._floatify(data.params, layout.param_names))
+        v = temporal._jit_pack(layout, data) + 0.05
+        us = tuple(jnp.asarray(rng.uniform(0.1, 0.5, size=(n, prob.control_dim)))
+                   for n in prob.num_steps)
+        st = ilqr.jit_init(prob, temporal._unpack(layout, v, data), us,
+                           traced_options(so.ILQROptions()))
+        g, H, ok = temporal._jit_derivatives(prob, layout, v, data, st,
+                                             traced_options(so.ILQROptions()),
+                                             jnp.asarray(False))
+        ref = temporal.outer_gradient(prob, layout, v, data, st.us)
+        assert g.shape == (len(layout.free_idx) + len(layout.param_names),)
+        np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-9,
+                                   atol=1e-12 * float(jnp.max(jnp.abs(ref))))
+        assert not bool(ok) and np.array_equal(np.asarray(H), np.eye(g.shape[0]))
+
+
+def test_solutions_carry_the_gains_of_their_final_trajectory():
+    """The gains of the last (gains-only) iLQR step equal a separate recomputation at the
+    final trajectory, for fixed and free timing."""
+    prob = two_phase(N=(30, 20))
+    for sol in (so.solve(prob), so.solve_spatiotemporal(prob)):
+        data = prob.data(durations=sol.durations)
+        st = ilqr.jit_init(prob, data, tuple(jnp.asarray(u) for u in sol.u),
+                           traced_options(so.ILQROptions()))
+        np.testing.assert_allclose(np.concatenate([a.ravel() for a in st.xs]),
+                                   np.concatenate([a.ravel() for a in sol.x]), atol=1e-12)
+        _, L = ilqr.jit_gains(prob, data, st, traced_options(so.ILQROptions()))  # mu = 0
+        for a, b in zip(L, sol.gains):
+            assert np.max(np.abs(b)) > 0
+            np.testing.assert_allclose(b, np.asarray(a), rtol=1e-6, atol=1e-9)

@@ -152,11 +152,12 @@ def test_temporal_options_are_validated():
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
     prob = one_phase(N=30)  # a structure no other test compiles
-    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_newton)
+    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_derivatives)
     before = [f._cache_size() for f in jits]
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))
     n = [f._cache_size() for f in jits]
-    # several outer steps; the inner solve compiled once for the first solve and all steps
+    # several outer steps; the inner solve compiled once for the first solve, all steps and
+    # the final gains, the outer derivatives once for the first (Hessian) and later steps
     assert n == [b + 1 for b in before]
     p2 = dict(prob.params, w=2.0, D=jnp.array([1.3]))
     sol = solve_spatiotemporal(prob.replace(params=p2, x0=np.array([0.1, 0.0])), durations=[1.5],
