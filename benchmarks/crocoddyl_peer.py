@@ -9,10 +9,14 @@ comparison measures C++ against JAX:
 (b) the double pendulum of ``example-robot-data``: ``ActuationModelFull``,
     ``DifferentialActionModelFreeFwdDynamics``, ``IntegratedActionModelEuler`` and
     ``ResidualModelState`` / ``ResidualModelControl`` costs (C++), a swing-up from hanging
-    to upright in T = 1 s. In stiffopt the dynamics are derived by autodiff from the
-    pendulum's Lagrangian, built from the numbers of the pinocchio model (masses, centres of
-    mass, inertias, joint placements), and checked against pinocchio's ABA and against
-    Crocoddyl's own differential model at random states before anything is timed.
+    to upright in T = 1 s. In stiffopt the dynamics are written in closed form (mass
+    matrix, Coriolis and gravity terms of the planar two-link, as in stiffopt's brachiator),
+    built from the numbers of the pinocchio model (masses, centres of mass, inertias, joint
+    placements), and checked against pinocchio's ABA and against Crocoddyl's own
+    differential model at random states before anything is timed. The rows
+    ``double_pendulum_lagrangian_*`` use the same dynamics derived by autodiff from the
+    Lagrangian instead (also checked against ABA): the local models then take third
+    derivatives of it, which costs most of an iteration.
     Crocoddyl's Euler step is semi-implicit (``v+ = v + a dt``, ``q+ = q + v+ dt``); stiffopt
     uses the same step, written as the explicit Euler step of ``f = [v + a dt, a]``.
 
@@ -166,9 +170,46 @@ def acceleration(q, dq, tau, P):
     return solve_spd(M, rhs)
 
 
+def _yz(v):
+    return v[..., 1], v[..., 2]
+
+
+def closed_form_acceleration(q, dq, tau, P):
+    """The same planar two-link dynamics in closed form (how a two-link model is written in
+    stiffopt's brachiator): ``M(q) ddq + C(q, dq) dq + G(q) = tau`` with the joint
+    placement ``p1`` of joint 2 and the centres of mass ``c1, c2`` in their link frames
+    (their y-z components: the joints rotate about x), inertias about the centres of mass."""
+    m1, m2 = P["m"][0], P["m"][1]
+    I1, I2 = P["Ixx"][0], P["Ixx"][1]
+    c1y, c1z = _yz(P["c"][0])
+    ay, az = _yz(P["p"][1])
+    by, bz = _yz(P["c"][1])
+    s2, co2 = jnp.sin(q[1]), jnp.cos(q[1])
+    alpha, gamma = ay * by + az * bz, az * by - ay * bz
+    h = alpha * co2 + gamma * s2             # p1 . R(q2) c2
+    D = m2 * (-alpha * s2 + gamma * co2)     # dM12/dq2
+    cc1, cc2, pp = c1y ** 2 + c1z ** 2, by ** 2 + bz ** 2, ay ** 2 + az ** 2
+    M22 = m2 * cc2 + I2
+    M12 = M22 + m2 * h
+    M11 = m1 * cc1 + I1 + m2 * (pp + cc2 + 2 * h) + I2
+    Cdq = jnp.array([D * (2 * dq[0] * dq[1] + dq[1] ** 2), -D * dq[0] ** 2])
+    s1, co1 = jnp.sin(q[0]), jnp.cos(q[0])
+    s12, co12 = jnp.sin(q[0] + q[1]), jnp.cos(q[0] + q[1])
+    g2 = P["g"] * m2 * (co12 * by - s12 * bz)
+    g1 = P["g"] * (m1 * (co1 * c1y - s1 * c1z) + m2 * (co1 * ay - s1 * az)) + g2
+    return solve_spd(jnp.array([[M11, M12], [M12, M22]]), tau - Cdq - jnp.array([g1, g2]))
+
+
 def pendulum_dynamics(x, u, p):
-    a = acceleration(x[:2], x[2:], u, p["P"])
+    a = closed_form_acceleration(x[:2], x[2:], u, p["P"])
     return jnp.concatenate([x[2:] + p["dt"] * a, a])     # semi-implicit Euler via explicit
+
+
+def pendulum_dynamics_lagrangian(x, u, p):
+    """The same dynamics derived by autodiff from the Lagrangian (third derivatives of it in
+    the local models): the slower way of writing them."""
+    a = acceleration(x[:2], x[2:], u, p["P"])
+    return jnp.concatenate([x[2:] + p["dt"] * a, a])
 
 
 def pendulum_running(x, u, p):
@@ -182,10 +223,11 @@ def pendulum_terminal(x, p):
 X0_PENDULUM = np.array([np.pi, 0.0, 0.0, 0.0])
 
 
-def pendulum_stiffopt(N, P, bounded):
+def pendulum_stiffopt(N, P, bounded, lagrangian=False):
     lim = U_LIM if bounded else None
+    f = pendulum_dynamics_lagrangian if lagrangian else pendulum_dynamics
     return so.HybridProblem(
-        [so.Phase(pendulum_dynamics, pendulum_running, N, T_PENDULUM)], [], pendulum_terminal,
+        [so.Phase(f, pendulum_running, N, T_PENDULUM)], [], pendulum_terminal,
         4, 2, x0=X0_PENDULUM, integrator="euler",
         u_min=None if lim is None else -lim, u_max=lim,
         params={"P": {k: jnp.asarray(v) for k, v in P.items()}, "dt": T_PENDULUM / N,
@@ -227,10 +269,13 @@ def check_pendulum(model, P, N=100, samples=20):
     p = pendulum_stiffopt(N, P, False).data().params
     F = jax.jit(so.hybrid.discrete_step(pendulum_dynamics, "euler"))
     rng = np.random.default_rng(1)
-    e_aba = e_croc = e_step = 0.0
+    e_aba = e_croc = e_step = e_lag = 0.0
     for _ in range(samples):
         q, v, tau = rng.uniform(-3, 3, 2), rng.normal(size=2), rng.normal(size=2)
-        a = np.asarray(acceleration(jnp.asarray(q), jnp.asarray(v), jnp.asarray(tau), p["P"]))
+        args = (jnp.asarray(q), jnp.asarray(v), jnp.asarray(tau), p["P"])
+        a = np.asarray(closed_form_acceleration(*args))
+        e_lag = max(e_lag, np.max(np.abs(np.asarray(acceleration(*args))
+                                         - pinocchio.aba(model, data, q, v, tau))))
         e_aba = max(e_aba, np.max(np.abs(a - pinocchio.aba(model, data, q, v, tau))))
         x = np.concatenate([q, v])
         dam.calc(dd, x, tau)
@@ -238,7 +283,8 @@ def check_pendulum(model, P, N=100, samples=20):
         run.calc(rd, x, tau)
         xn = np.asarray(F(jnp.asarray(x), jnp.asarray(tau), T_PENDULUM / N, p))
         e_step = max(e_step, np.max(np.abs(xn - rd.xnext)))
-    return {"aba": float(e_aba), "crocoddyl_xout": float(e_croc), "euler_step": float(e_step)}
+    return {"aba": float(e_aba), "crocoddyl_xout": float(e_croc), "euler_step": float(e_step),
+            "lagrangian_aba": float(e_lag)}
 
 
 # ------------------------------------------------------------------------- timing
@@ -292,6 +338,10 @@ def entries(Ns=(100, 400), repeats=5):
             nm = f"double_pendulum{'_bounded' if bounded else ''}_N{N}"
             out.append({**_entry(nm, f"crocoddyl {solver}", N, ours, peer),
                         "model_check": check})
+        ours = time_stiffopt(pendulum_stiffopt(N, P, False, lagrangian=True), repeats)
+        peer = time_crocoddyl(pendulum_crocoddyl(N, model, False)[0], "SolverFDDP", repeats)
+        out.append({**_entry(f"double_pendulum_lagrangian_N{N}", "crocoddyl SolverFDDP", N, ours,
+                             peer), "model_check": check})
     return out
 
 

@@ -396,7 +396,7 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
         state.status == RUNNING,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
                                     delta),
-        lambda: _typed(state._replace(l=l, L=L)))
+        lambda: _typed(state._replace(l=l, L=L, alpha=jnp.asarray(0.0))))
 
 
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
@@ -460,6 +460,12 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
                             jnp.where(accepted, alpha, 0.0), dcost))
 
 
+def gains_are_current(state: ILQRState):
+    """Whether ``state.l, state.L`` were computed at ``state``'s trajectory: its last step
+    took no step (``alpha = 0``), or was itself the gains-only step of a finished state."""
+    return state.alpha == 0.0
+
+
 def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
                    options: ILQROptions):
     """Gains :math:`L_{opt}` and feedforward at the current trajectory (Algorithm 1 output),
@@ -482,7 +488,9 @@ def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
     def body(c):
         s, _ = c
         s2 = ilqr_step(problem, data, s, options)
-        return s2, final(s) | (final(s2) & ~want)
+        # a last step that moved nothing (converged on the expected reduction, or rejected)
+        # computed its gains at the final trajectory already
+        return s2, final(s) | (final(s2) & (~want | gains_are_current(s2)))
 
     return jax.lax.while_loop(lambda c: ~c[1], body, (state, done))[0]
 

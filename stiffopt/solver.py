@@ -128,9 +128,11 @@ def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
            status: Status) -> ILQRState:
     """``state`` with the final ``status`` and the gains at its trajectory: one more call of
     the compiled iLQR step, which on a finished state only recomputes the gains (no code of
-    its own to compile)."""
+    its own to compile). A state whose last step took no step has them already."""
     if status == Status.NON_FINITE:
         return state
+    if int(state.iteration) > 0 and float(state.alpha) == 0.0:   # its last step moved nothing
+        return state._replace(status=jnp.asarray(int(status), jnp.int32))
     return jit_step(problem, data, state._replace(status=jnp.asarray(int(status), jnp.int32)),
                     opts)
 
