@@ -22,7 +22,9 @@ comparison measures C++ against JAX:
 
 Both start from zero controls and the rolled-out states. Reported: iterations, final
 cost, total solve time (median of repeats, after a warm-up that compiles stiffopt's
-step) and time per iteration per node. Crocoddyl's FDDP / BoxFDDP stop on their own
+step) and time per iteration per node. An iteration is one pass of the solver's loop (local
+models, backward pass, line search); Crocoddyl's ``iter`` counts one fewer on convergence
+(it stops inside the pass after its last step), so its passes are ``iter + 1`` there. Crocoddyl's FDDP / BoxFDDP stop on their own
 criterion (``th_stop``), stiffopt on the relative cost change: the iteration counts are
 each solver's own, the costs show whether they reached the same optimum.
 
@@ -310,8 +312,13 @@ def time_crocoddyl(shooting, solver_name, repeats, max_iter=500):
         return s
 
     t, s = _median_time(run, repeats)
-    return {"s": t, "iterations": int(s.iter), "J": float(s.cost), "status":
-            "converged" if s.stop < s.th_stop else f"stop {s.stop:.2e}"}
+    converged = s.stop < s.th_stop
+    # Crocoddyl's solve returns from inside iteration ``iter`` once converged (its stopping
+    # test comes after that iteration's backward pass and line search): iter + 1 passes of
+    # its loop ran, the count that matches stiffopt's iterations (one backward pass each)
+    return {"s": t, "iterations": int(s.iter), "J": float(s.cost),
+            "passes": int(s.iter) + 1 if converged else int(s.iter),
+            "status": "converged" if converged else f"stop {s.stop:.2e}"}
 
 
 def entries(Ns=(100, 400), repeats=5):
@@ -357,22 +364,23 @@ def state_dimension(dims=(2, 4, 8, 16, 32), N=400, repeats=5, nu=2):
 
 
 def _entry(name, peer, N, ours, theirs):
-    def per(r):
-        return r["s"] / max(r["iterations"], 1) / N * 1e6
+    def per(r):   # per pass of the solver's loop (one backward pass each), per node
+        return r["s"] / max(r.get("passes", r["iterations"]), 1) / N * 1e6
     return {"name": name, "peer": peer, "ours_s": ours["s"], "peer_s": theirs["s"],
             "ratio": theirs["s"] / ours["s"], "ours_J": ours["J"], "peer_J": theirs["J"],
             "ours_iterations": ours["iterations"], "peer_iterations": theirs["iterations"],
+            "peer_loop_passes": theirs["passes"],
             "ours_per_iter_node_us": per(ours), "peer_per_iter_node_us": per(theirs),
             "per_iter_node_ratio": per(theirs) / per(ours),
             "ours_status": ours["status"], "peer_status": theirs["status"]}
 
 
 def table(rows):
-    head = (f"{'problem':<28} {'peer':<24} {'iters ours/peer':>15} {'J ours':>12} {'J peer':>12} "
+    head = (f"{'problem':<32} {'peer':<24} {'passes ours/peer':>16} {'J ours':>12} {'J peer':>12} "
             f"{'solve ours/peer [ms]':>21} {'us/iter/node ours/peer':>23}")
     lines = [head]
     for e in rows:
-        lines.append(f"{e['name']:<28} {e['peer']:<24} {e['ours_iterations']:>7d}/{e['peer_iterations']:<7d} "
+        lines.append(f"{e['name']:<32} {e['peer']:<24} {e['ours_iterations']:>7d}/{e['peer_loop_passes']:<7d} "
                      f"{e['ours_J']:12.6g} {e['peer_J']:12.6g} "
                      f"{1e3 * e['ours_s']:10.2f}/{1e3 * e['peer_s']:<10.2f} "
                      f"{e['ours_per_iter_node_us']:11.2f}/{e['peer_per_iter_node_us']:<11.2f}")

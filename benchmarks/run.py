@@ -307,8 +307,11 @@ def main():
               "One iLQR iteration (derivatives + backward pass + one forward pass) of the "
               "single-swing brachiation problem (n = 8, m = 2, RK4), median of 5:", "",
               "```", head, *lines, "```", "",
-              "Crocoddyl (C++ models only) against the same problems in stiffopt; iterations, "
-              "final cost, solve time and time per iteration per node:", "",
+              "Crocoddyl (C++ models only) against the same problems in stiffopt; passes of "
+              "each solver's loop (local models, backward pass, line search; Crocoddyl's "
+              "`iter` + 1 where it converged), final cost, solve time and time per pass per "
+              "node. `double_pendulum_*`: the pendulum written in closed form; "
+              "`double_pendulum_lagrangian_*`: derived by autodiff from its Lagrangian:", "",
               "```", *croc_lines, "```", "", "Peers and internal comparisons:", "",
               "| name | peer | ours [s] | peer [s] | peer/ours | ours J | peer J |",
               "|---|---|---|---|---|---|---|"]
