@@ -101,8 +101,9 @@ class TemporalOptions:
             the iLQR ``tol``.
         exact_hessian: start the quasi-Newton matrix from the exact Hessian of
             :math:`J^*` (:func:`optimal_cost_derivatives`); ``False`` starts it from a
-            scaled identity, which skips compiling the second-order derivatives (about half
-            of the cold compilation time of the swing) at the price of more inner iterations.
+            scaled identity, which skips compiling the second-order derivatives (the swing's
+            first solve compiles in 10.5 instead of 15 s) at the price of more inner
+            iterations.
     """
 
     method: str = "quasi-newton"
