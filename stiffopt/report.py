@@ -234,6 +234,12 @@ def rows_multiswing(res):
     for w in res.get("penalty_weights", []):
         rows.append((f"fixed times, w_q = {w['w_q']:g}: J multi-phase", "-",
                      f"{w['J_fixed_times']:.3f}", ""))
+    if "start" in res:
+        rows.append(("temporal result: start of the better solve", "-", res["start"], ""))
+    for name, t in res.get("temporal_starts", {}).items():
+        rows.append((f"temporal, start {name}: T1, Tf, J (outer iterations, status)", "-",
+                     f"{t['T_switch'][0]:.3f}, {t['T_f']:.3f}, {t['J']:.3f} "
+                     f"({t['outer_iterations']}, {t['status']})", ""))
     for s in res.get("other_starts", []):
         rows.append((f"temporal from T1 = {s['T1_start']} s (dt {1e3 * s['dt']:g} ms): T1, Tf, J",
                      "-", f"{s['T_switch'][0]:.3f}, {s['T_f']:.3f}, {s['J']:.3f}", ""))

@@ -79,3 +79,24 @@ def test_state_triggered_grasp_simulation_runs_the_phases_in_order(chain):
     assert first["grasped"] and abs(first["t"] - first["t_planned"]) < 0.1
     for g in ev["grasps"]:
         assert g["t"] is None or g["t"] <= g["t_planned"] + 0.2 * mp.durations[-1] + 1e-9
+
+
+def test_refined_controls_reproduce_the_coarse_motion():
+    """Coarse to fine: the dt = 10 ms controls held over two 5 ms steps drive the dt = 5 ms
+    model through nearly the same motion (RK4 at both step sizes, same zero-order hold)."""
+    from stiffopt import hybrid
+    coarse, fine = ms.multiswing_problem(dt=0.02), ms.multiswing_problem(dt=0.01)
+    u = ms.pumping_controls(coarse.num_steps[0], ms.T_NOMINAL[0])
+    us = [u[:, :], np.zeros((coarse.num_steps[1], 2)), np.zeros((coarse.num_steps[2], 2))]
+    uf = ms.refine_controls(us, coarse, fine)
+    assert [a.shape[0] for a in uf] == list(fine.num_steps)
+    np.testing.assert_array_equal(uf[0][::2], us[0])
+    np.testing.assert_array_equal(uf[0][1::2], us[0])
+    xc = hybrid.rollout(coarse, coarse.data(), tuple(jnp.asarray(a) for a in us))
+    xf = hybrid.rollout(fine, fine.data(), tuple(jnp.asarray(a) for a in uf))
+    # the same swing-up at every coarse node (the fine grid has every other node extra);
+    # measured: 1.2e-3 largest difference of angles and rates whose largest value is 16
+    np.testing.assert_allclose(np.asarray(xf[0][::2][:, :4]), np.asarray(xc[0][:, :4]),
+                               atol=5e-3)
+    with pytest.raises(ValueError, match="divide"):
+        ms.refine_controls(us, fine, ms.multiswing_problem(dt=0.015))

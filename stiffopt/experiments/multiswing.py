@@ -19,6 +19,13 @@ solution, with zero controls for the two swings, starts the multi-phase optimiza
 
 Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2, 0.7,
 0.8 s); ``--quick`` uses dt = 10 ms.
+
+Temporal optimization (full run): two starts at dt = 5 ms, the better one is the result and
+both are reported: from the nominal times with the fixed-time multi-phase solution, and
+coarse to fine, from the dt = 10 ms temporal optimum (its durations, and its controls held
+over two 5 ms steps each). J*(T1, T2, Tf) is rugged at dt = 5 ms: from the nominal times the
+outer loop has crept to poor local minima that changed between code versions (J 48.5, 64.0,
+80.7 in three sessions), while at dt = 10 ms it finds J ~ 45 (docs/findings.md).
 """
 from __future__ import annotations
 
@@ -167,8 +174,22 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     mp, u_init, multi = solve_chain(dt, W_Q, verbose)
     seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
     temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 15)
-    full = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
-                                options=SOLVER_OPTIONS, verbose=verbose)
+    direct = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
+                                  options=SOLVER_OPTIONS, verbose=verbose)
+    full, coarse_run = direct, None
+    if not quick:
+        # coarse to fine: the dt = 10 ms temporal optimum (from the nominal times), its
+        # controls held over two 5 ms steps each, starts a second temporal solve at dt = 5 ms;
+        # the better of the two solves is the result (both are reported)
+        mq, _, mq_multi = solve_chain(0.01, W_Q)
+        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
+        coarse_run = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u],
+                                          temporal=t_s, options=SOLVER_OPTIONS)
+        fine = solve_spatiotemporal(mp, refine_controls(coarse_run.u, mq, mp),
+                                    temporal=temporal, options=SOLVER_OPTIONS,
+                                    durations=coarse_run.durations, verbose=verbose)
+        if fine.cost < direct.cost:
+            full = fine
     rep_ol = replay(mp, full)
     rep_fb = replay(mp, full, feedback=True)
 
@@ -191,7 +212,18 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
            "grasp_servo_state": {
                "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
                "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
-           "dt": dt, "w_q": W_Q, "paper": PAPER}
+           "dt": dt, "w_q": W_Q, "paper": PAPER,
+           "start": "nominal times" if full is direct else "coarse to fine (dt 10 ms optimum)"}
+
+    def summary(sol, prob):
+        return {"T_switch": sol.switching_times.tolist(), "T_f": sol.final_time, "J": sol.cost,
+                "errors_m": grasp_errors(sol, prob), "status": sol.status.name,
+                "outer_iterations": sol.info.get("outer_iterations"),
+                "inner_iterations": sol.iterations}
+    res["temporal_starts"] = {"nominal times": summary(direct, mp)}
+    if coarse_run is not None:
+        res["temporal_starts"]["coarse to fine"] = summary(fine, mp)
+        res["temporal_starts"]["coarse (dt 10 ms)"] = summary(coarse_run, mq)
     res["state_triggered"], res["robustness"], rob_raw = analyze(mp, full, quick, samples)
     if not quick:
         wq = []
@@ -204,19 +236,29 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
             wq.append({"w_q": w, "J_fixed_times": m2.cost, "errors_m": grasp_errors(m2, p2)})
         res["penalty_weights"] = wq
         dt_s = 0.01
-        mq, _, mq_multi = solve_chain(dt_s, W_Q)
-        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
         alt = []
         for T1 in starts:
             d = (T1,) + T_NOMINAL[1:]
-            s = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s,
-                                     options=SOLVER_OPTIONS, durations=d)
+            s = coarse_run if d == T_NOMINAL else solve_spatiotemporal(
+                mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
+                durations=d)
             alt.append({"T1_start": T1, "dt": dt_s, "T_switch": s.switching_times.tolist(),
                         "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mq),
                         "status": s.status.name})
         res["other_starts"] = alt
     return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp,
             "robustness_raw": rob_raw}
+
+
+def refine_controls(us, coarse: HybridProblem, fine: HybridProblem):
+    """Controls of ``coarse`` on the grid of ``fine`` (zero-order hold: each coarse step's
+    control over the fine steps it covers); the step counts must divide."""
+    out = []
+    for u, nc, nf in zip(us, coarse.num_steps, fine.num_steps):
+        if nf % nc:
+            raise ValueError(f"refine_controls: {nf} fine steps do not divide into {nc}")
+        out.append(np.repeat(np.asarray(u), nf // nc, axis=0))
+    return out
 
 
 def analyze(mp, full, quick=False, samples=None):
