@@ -30,6 +30,10 @@ from .hybrid import HybridProblem, apply_reset, discrete_step, initial_state, ti
 from .solution import Solution
 
 
+BISECTIONS = 40
+"""Bisection steps that locate a state-triggered switch inside its control interval."""
+
+
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
 def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, data, plan,
               params_b, shifts_b, feedback):
@@ -47,32 +51,52 @@ def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, dat
             h = dts[j] / substeps
             g = None if guards is None else guards[j]
 
-            def body(carry, k, F=F, N=N, j=j, h=h, g=g):
-                x, done, n_done = carry
+            def flow(x0, u, theta, F=F, h=h):
+                """The state a fraction ``theta`` into a control interval from ``x0``."""
+                return jax.lax.fori_loop(0, substeps, lambda _, z: F(z, u, h * theta, params),
+                                         x0)
+
+            def body(carry, k, F=F, N=N, j=j, g=g, flow=flow):
+                x, done, n_done, x_pre, u_pre = carry
                 i = jnp.minimum(k, N - 1)
                 u = us[j][i] + feedback * (Ls[j][i] @ (x - xs[j][jnp.minimum(k, N)]))
                 u = jnp.clip(u, data.u_min, data.u_max)
-                xn = jax.lax.fori_loop(0, substeps, lambda _, z: F(z, u, h, params), x)
+                xn = flow(x, u, 1.0)
                 if g is None:       # time-based switching, possibly shifted
                     stop = k >= N + shifts[j]
-                    x_end = xn
+                    done_now = jnp.zeros((), bool)
                 else:               # state-triggered: the guard crosses zero upwards
-                    g0, g1 = g(x, params), g(xn, params)
-                    hit = (k >= N // 2) & (g0 < 0) & (g1 >= 0)
-                    theta = jnp.clip(-g0 / jnp.where(hit, g1 - g0, 1.0), 0.0, 1.0)
-                    x_end = jnp.where(hit, x + theta * (xn - x), xn)
+                    hit = (k >= N // 2) & (g(x, params) < 0) & (g(xn, params) >= 0)
                     stop = jnp.zeros((), bool)
                     done_now = hit
-                if g is None:
-                    done_now = jnp.zeros((), bool)
                 active = ~done & ~stop
-                x_new = jnp.where(active, x_end, x)
-                done = done | (active & done_now)
+                first = active & done_now           # the step in which the guard fires
+                x_pre = jnp.where(first, x, x_pre)
+                u_pre = jnp.where(first, u, u_pre)
+                x_new = jnp.where(active, xn, x)
+                done = done | first
                 n_done = n_done + active
-                return (x_new, done, n_done), None
+                return (x_new, done, n_done, x_pre, u_pre), None
 
-            (x, hit, n), _ = jax.lax.scan(body, (x, jnp.zeros((), bool), jnp.zeros((), int)),
-                                          jnp.arange(N + max_shift))
+            m = problem.control_dim
+            (x, hit, n, x_pre, u_pre), _ = jax.lax.scan(
+                body, (x, jnp.zeros((), bool), jnp.zeros((), int), x, jnp.zeros(m)),
+                jnp.arange(N + max_shift))
+            if g is not None:
+                # the crossing inside its step, by bisection on the fraction of the step
+                # (re-integrated from its start with the same held command) to 2^-40 of a
+                # control interval; linear interpolation of the state, used before, could put
+                # the switch most of an interval off for a guard that jumps (the "closest
+                # approach" grasp guard is -1 outside the hand's reach)
+                def bisect(_, lohi, x_pre=x_pre, u_pre=u_pre, g=g, flow=flow):
+                    lo, hi = lohi
+                    mid = 0.5 * (lo + hi)
+                    up = g(flow(x_pre, u_pre, mid), params) >= 0
+                    return jnp.where(up, lo, mid), jnp.where(up, mid, hi)
+
+                _, th = jax.lax.fori_loop(0, BISECTIONS, bisect, (jnp.asarray(0.0),
+                                                                    jnp.asarray(1.0)))
+                x = jnp.where(hit, flow(x_pre, u_pre, th), x)
             ends.append(x)
             steps.append(n)
             hits.append(hit)
@@ -95,7 +119,7 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
         substeps: RK4 sub-steps per control interval.
         guards: optional per-phase ``g(x, params) -> ()`` (hashable callables): switch
             state-triggered instead, when ``g`` crosses zero upwards (no earlier than half
-            the planned phase; the crossing state is interpolated linearly within the step),
+            the planned phase; the crossing is located inside its step by bisection),
             or after ``N_j + max_extra`` steps if it never does.
         max_extra: steps a state-triggered phase may run past its plan.
         return_events: also return the ``(B, K+1)`` number of steps each phase ran and
