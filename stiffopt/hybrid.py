@@ -323,8 +323,8 @@ def discrete_step(f: Callable, integrator: str) -> Callable:
         # The four stages run as one loop (``lax.scan``) over a single traced copy of ``f``:
         # the step's compiled graph and every derivative of it (Jacobians in the local
         # models, the second derivatives of the exact outer Hessian) hold ``f`` once
-        # instead of four times. The swing's first solve compiles in 20 s instead of 34 s
-        # and runs 6 % slower (benchmarks, 2-core CPU).
+        # instead of four times. With this change alone the swing's first temporal solve
+        # compiled in 20 s instead of 34 s and ran 6 % slower (2-core CPU).
         def F(x, u, dt, p):
             def stage(carry, cb):
                 k, acc = carry

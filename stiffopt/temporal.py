@@ -50,7 +50,7 @@ Compiled code: one inner solve (local models, backward pass, line search and, on
 state, the gains only) serves the first solve, every outer step and the final feedback law;
 one function gives the outer gradient and, at the first solve only, the exact Hessian; the
 RK4 stages are one loop over a single copy of the dynamics. The swing's first solve compiles
-in 14 s (35 s before these, 2-core CPU; benchmarks/RESULTS.md).
+in 14-16 s (35 s before these, 2-core CPU; benchmarks/RESULTS.md).
 
 Everything is a pure JAX function (``lax.while_loop``), so a whole spatio-temporal solve
 can be ``vmap``-ed over a batch of problem data (:func:`solve_spatiotemporal_batch`).
