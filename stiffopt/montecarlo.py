@@ -59,7 +59,9 @@ def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, dat
             def body(carry, k, F=F, N=N, j=j, g=g, flow=flow):
                 x, done, n_done, x_pre, u_pre = carry
                 i = jnp.minimum(k, N - 1)
-                u = us[j][i] + feedback * (Ls[j][i] @ (x - xs[j][jnp.minimum(k, N)]))
+                # past the planned end the last step's law is held: its command, gain and
+                # reference state (as Solution.policy does)
+                u = us[j][i] + feedback * (Ls[j][i] @ (x - xs[j][i]))
                 u = jnp.clip(u, data.u_min, data.u_max)
                 xn = flow(x, u, 1.0)
                 if g is None:       # time-based switching, possibly shifted
