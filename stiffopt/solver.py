@@ -15,8 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, ProblemData, time_grids
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, ilqr_init, ilqr_loop,
-                   jit_cost_breakdown, jit_init, jit_step)
+from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, gains_are_current,
+                   ilqr_init, ilqr_loop, jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
 
 
@@ -131,10 +131,10 @@ def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
     its own to compile). A state whose last step took no step has them already."""
     if status == Status.NON_FINITE:
         return state
-    if int(state.iteration) > 0 and float(state.alpha) == 0.0:   # its last step moved nothing
-        return state._replace(status=jnp.asarray(int(status), jnp.int32))
-    return jit_step(problem, data, state._replace(status=jnp.asarray(int(status), jnp.int32)),
-                    opts)
+    state = state._replace(status=jnp.asarray(int(status), jnp.int32))
+    if int(state.iteration) > 0 and bool(gains_are_current(state)):   # last step moved nothing
+        return state
+    return jit_step(problem, data, state, opts)
 
 
 def _to_numpy(p):

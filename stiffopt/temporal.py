@@ -330,16 +330,34 @@ def _initial_sensitivity(problem, layout, v, data):
     return jnp.concatenate([jax.jacfwd(x0)(v), jnp.eye(v.shape[0])]), x0
 
 
-def _value_hessian(problem, layout, v, data, m, costates, us, mu, curvature: bool):
+class _OuterGradient(NamedTuple):
+    """The envelope gradient ``g`` and what the exact Hessian reuses of its computation."""
+
+    g: jnp.ndarray
+    model: _AugmentedModel
+    costates: tuple
+    S: jnp.ndarray
+    x0: object
+
+
+def _outer_gradient(problem, layout, v, data, st: ILQRState) -> _OuterGradient:
+    """:math:`dJ/dv` with the controls held fixed: the costate at the first node of the
+    augmented model, mapped by :math:`dz_0/dv`."""
+    m = _augmented_model(problem, layout, v, data, st.xs, st.us)
+    cs = _costates(m)
+    S, x0 = _initial_sensitivity(problem, layout, v, data)
+    return _OuterGradient(S.T @ cs[0], m, cs, S, x0)
+
+
+def _value_hessian(problem, layout, v, data, og: _OuterGradient, us, mu, curvature: bool):
     """``(H, failed)``: the ``vv`` block of the augmented value Hessian at the first node,
     i.e. the Hessian of :math:`J^*(v)` (see :func:`optimal_cost_derivatives`)."""
     n = problem.state_dim
-    d = _second_order(m, costates, curvature)
+    d = _second_order(og.model, og.costates, curvature)
     zeros = tuple(jnp.zeros_like(u) for u in us)
     *_, failed, Vz, Vzz = backward_pass(problem, _unpack(layout, v, data), d, us, zeros, mu,
                                         return_value=True)
-    S, x0 = _initial_sensitivity(problem, layout, v, data)
-    H = S.T @ Vzz @ S + jax.hessian(lambda vv: Vz[:n] @ x0(vv))(v)
+    H = og.S.T @ Vzz @ og.S + jax.hessian(lambda vv: Vz[:n] @ og.x0(vv))(v)
     return 0.5 * (H + H.T), failed
 
 
@@ -361,11 +379,9 @@ def optimal_cost_derivatives(problem, layout, v, data, st: ILQRState, mu=0.0,
         ``(g, H, failed)``; ``failed``: some regularized :math:`Q_{uu}` was not positive
         definite (increase ``mu``).
     """
-    m = _augmented_model(problem, layout, v, data, st.xs, st.us)
-    cs = _costates(m)
-    S, _ = _initial_sensitivity(problem, layout, v, data)
-    H, failed = _value_hessian(problem, layout, v, data, m, cs, st.us, mu, second_order)
-    return S.T @ cs[0], H, failed
+    og = _outer_gradient(problem, layout, v, data, st)
+    H, failed = _value_hessian(problem, layout, v, data, og, st.us, mu, second_order)
+    return og.g, H, failed
 
 
 def outer_derivatives(problem, layout, v, data, st: ILQRState, opts: ILQROptions, hessian):
@@ -382,15 +398,12 @@ def outer_derivatives(problem, layout, v, data, st: ILQRState, opts: ILQROptions
     eye = jnp.eye(nv)
     if not nv:
         return jnp.zeros((0,)), eye, jnp.asarray(False)
-    m = _augmented_model(problem, layout, v, data, st.xs, st.us)
-    cs = _costates(m)
-    S, _ = _initial_sensitivity(problem, layout, v, data)
-    g = S.T @ cs[0]
+    og = _outer_gradient(problem, layout, v, data, st)
     if not layout.exact_hessian or layout.method == "gradient":
-        return g, eye, jnp.asarray(False)
+        return og.g, eye, jnp.asarray(False)
 
     def exact(_):
-        H, failed = _value_hessian(problem, layout, v, data, m, cs, st.us,
+        H, failed = _value_hessian(problem, layout, v, data, og, st.us,
                                    jnp.maximum(st.mu, opts.mu_min), True)
         finite = jnp.all(jnp.isfinite(H))
         Hs = jnp.where(finite, H, eye)
@@ -398,7 +411,7 @@ def outer_derivatives(problem, layout, v, data, st: ILQRState, opts: ILQROptions
 
     H, ok = jax.lax.cond(jnp.asarray(hessian, bool), exact, lambda _: (eye, jnp.asarray(False)),
                          None)
-    return g, H, ok
+    return og.g, H, ok
 
 
 def _safe_inv(H, ok, fallback):
