@@ -289,7 +289,8 @@ def write_report(out: Path, sections, quick, missing=(), note=""):
     if missing:
         lines += ["## Not run for this report", "", ", ".join(missing), ""]
     (out / "report.md").write_text("\n".join(lines))
-    _html(out, "\n".join(lines))
+    from .htmlreport import write as write_html
+    write_html(out, "\n".join(lines))
 
 
 def _html(out: Path, md: str):
