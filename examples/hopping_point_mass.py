@@ -32,6 +32,7 @@ import numpy as np
 
 import stiffopt as so
 
+# --8<-- [start:model]
 PARAMS = {"m": 1.0, "g": 9.81, "e": 0.7, "H1": 0.6, "r": 0.01, "Q": 1e5}
 H0 = 0.5            # drop height [m] (the initial state, not a parameter of the callables)
 VX = 0.5            # horizontal speed [m/s]
@@ -71,8 +72,10 @@ def make_problem(num_steps=(40, 100, 40), durations=(0.25, 0.4, 0.3)):
                      so.Transition(via_cost=on_ground)],
         terminal_cost=apex, state_dim=4, control_dim=1,
         x0=np.array([0.0, H0, VX, 0.0]), params=PARAMS, integrator="rk4")
+# --8<-- [end:model]
 
 
+# --8<-- [start:analytic]
 def analytic(p=PARAMS, h0=H0):
     """Closed-form optimal durations ``(3,)`` and cost (see the module docstring)."""
     g, m = p["g"], p["m"]
@@ -80,15 +83,18 @@ def analytic(p=PARAMS, h0=H0):
     tau = 2 * np.sqrt(a * a - a * b + b * b) / g
     durations = np.array([np.sqrt(2 * h0 / g), tau, np.sqrt(2 * p["H1"] / g)])
     return durations, p["r"] * m ** 2 * (2 * g * g * tau + 2 * g * (a + b))
+# --8<-- [end:analytic]
 
 
 def solve(quick=False):
     """The optimal hop: a :class:`stiffopt.Solution` and its problem."""
     problem = make_problem(num_steps=(20, 40, 20) if quick else (40, 100, 40))
+    # --8<-- [start:solve]
     m, g = PARAMS["m"], PARAMS["g"]
     # initial guess: the leg holds the weight (u = m g) throughout
     sol = so.solve_spatiotemporal(problem, u_init=np.array([m * g]),
                                   temporal=so.TemporalOptions(inexact_tol=None))
+    # --8<-- [end:solve]
     return problem, sol
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 import stiffopt as so
 
+# --8<-- [start:robot]
 # -- the robot: a damped pendulum, state x = (theta, theta_dot), control u = (torque,)
 PARAMS = {"m": 1.0, "l": 1.0, "g": 9.81, "b": 0.1,   # mass [kg], length [m], damping
           "r": 0.1, "w": 1.0, "Q": 1e4}              # torque weight, cost per second, goal
@@ -45,6 +46,7 @@ def make_problem(num_steps=200, T=3.0, u_max=4.0):
         transitions=[], terminal_cost=terminal_cost, state_dim=2, control_dim=1,
         x0=np.zeros(2), params=PARAMS, u_min=[-u_max], u_max=[u_max],
         duration_cost=duration_cost, integrator="rk4")
+# --8<-- [end:robot]
 
 
 def main(argv=None):
@@ -55,6 +57,7 @@ def main(argv=None):
     N = 60 if a.quick else 200
     problem = make_problem(num_steps=N)
     t0 = time.perf_counter()
+    # --8<-- [start:solve]
     # a small torque as the initial guess: u = 0 is a stationary point of the hanging
     # pendulum (no gradient leaves it), so start off it
     # every inner solve to full precision (inexact_tol=None): with the default inexact
@@ -62,6 +65,7 @@ def main(argv=None):
     # tutorial page)
     sol = so.solve_spatiotemporal(problem, u_init=np.array([0.5]),
                                   temporal=so.TemporalOptions(inexact_tol=None))
+    # --8<-- [end:solve]
     elapsed = time.perf_counter() - t0
     print(sol)
     T = sol.final_time

@@ -31,22 +31,7 @@ SPREAD = {"e": 0.1, "m": 0.1}
 TOL = 0.02          # apex height tolerance [m]
 
 
-# guards of perturbed_rollouts: the phase ends when g crosses zero upwards
-def _falls_below_ground(x, p):
-    return -x[1]
-
-
-def _rises_above_ground(x, p):
-    return x[1]
-
-
-def _at_apex(x, p):
-    return -x[3]
-
-
-GUARDS = (_falls_below_ground, _rises_above_ground, _at_apex)
-
-
+# --8<-- [start:events]
 def event_based(problem, sol, feedback=True, params=None):
     """One state-triggered hop on the continuous model (``solve_ivp`` events), with the
     problem's parameters or ``params``."""
@@ -64,6 +49,24 @@ def event_based(problem, sol, feedback=True, params=None):
     return simulate_events(phases, problem.x0, policy, params or problem.params, max_events=3,
                            t_end=2 * sol.final_time, control_dt=dts,
                            arm_after=[0.0, 0.5 * sol.durations[1], 0.0])
+# --8<-- [end:events]
+
+
+# --8<-- [start:mismatch]
+# guards of perturbed_rollouts: the phase ends when g crosses zero upwards
+def _falls_below_ground(x, p):
+    return -x[1]
+
+
+def _rises_above_ground(x, p):
+    return x[1]
+
+
+def _at_apex(x, p):
+    return -x[3]
+
+
+GUARDS = (_falls_below_ground, _rises_above_ground, _at_apex)
 
 
 def mismatch(problem, sol, samples, seed=0):
@@ -79,6 +82,7 @@ def mismatch(problem, sol, samples, seed=0):
             name = f"{'feedback' if fb else 'open loop'}, {switching}"
             rates[name], errors[name] = success_rate(err[:, None], TOL), err
     return rates, errors
+# --8<-- [end:mismatch]
 
 
 def main(argv=None):

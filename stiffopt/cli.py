@@ -67,6 +67,9 @@ def parser() -> argparse.ArgumentParser:
     bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py)")
     bp.add_argument("--quick", action="store_true")
     bp.add_argument("--out", default="bench")
+
+    dp = sub.add_parser("docs", help="build the documentation site to static HTML (mkdocs)")
+    dp.add_argument("--out", default="site", help="output directory (default: site)")
     return ap
 
 
@@ -258,8 +261,39 @@ def _cmd_bench(a):
     return 0
 
 
+def _cmd_docs(a):
+    """``mkdocs build --strict`` of the source tree's mkdocs.yml into ``--out``."""
+    import importlib.util
+    import os
+    import subprocess
+    root = Path(__file__).resolve().parent.parent
+    if not (root / "mkdocs.yml").exists():
+        raise FileNotFoundError(f"{root / 'mkdocs.yml'}: the documentation ships with the "
+                                f"source tree (build it from a clone)")
+    for mod in ("mkdocs", "material", "mkdocstrings_handlers.python"):
+        try:
+            found = importlib.util.find_spec(mod) is not None
+        except ModuleNotFoundError:
+            found = False
+        if not found:
+            raise ValueError(f"docs: the package {mod.split('.')[0]} is not installed: run "
+                             f"pip install \".[docs]\"")
+    out = Path(a.out).resolve()
+    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "--clean",
+                        "--config-file", str(root / "mkdocs.yml"), "--site-dir", str(out)],
+                       cwd=root, capture_output=True, text=True,
+                       env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    if r.returncode != 0:
+        lines = [ln for ln in (r.stdout + r.stderr).splitlines()
+                 if "WARNING" in ln or "ERROR" in ln or "Error" in ln]
+        raise ValueError(f"docs: mkdocs build --strict failed: "
+                         f"{(lines or ['exit status ' + str(r.returncode)])[0].strip()}")
+    print(f"wrote {out / 'index.html'}")
+    return 0
+
+
 COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_export,
-            "simulate": _cmd_simulate, "bench": _cmd_bench}
+            "simulate": _cmd_simulate, "bench": _cmd_bench, "docs": _cmd_docs}
 
 
 def main(argv=None) -> int:

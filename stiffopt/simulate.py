@@ -36,10 +36,13 @@ class Replay:
     """A replayed motion.
 
     Attributes:
-        t: per phase ``(N_j+1,)`` sample times; x: per phase ``(N_j+1, n)`` states at them;
-        u: per phase ``(N_j, m)`` applied controls; cost: total cost of the continuous
-        motion; terminal: its terminal cost; via: ``(K,)`` via-point costs; running:
-        ``(K+1,)`` running costs (integrated by the ODE solver).
+        t: per phase ``(N_j+1,)`` sample times.
+        x: per phase ``(N_j+1, n)`` states at them.
+        u: per phase ``(N_j, m)`` applied controls.
+        cost: total cost of the continuous motion.
+        terminal: its terminal cost.
+        via: ``(K,)`` via-point costs.
+        running: ``(K+1,)`` running costs (integrated by the ODE solver).
     """
 
     t: tuple
@@ -109,8 +112,10 @@ class EventPhase:
     """A phase of a state-triggered simulation.
 
     Attributes:
-        dynamics: ``f(x, u, params)``; guard: ``g(x, params) -> ()``, the phase ends when
-        it crosses zero in ``direction``; reset: map applied at that event (or ``None``).
+        dynamics: ``f(x, u, params)``.
+        guard: ``g(x, params) -> ()``; the phase ends when it crosses zero in ``direction``.
+        direction: ``-1`` (downwards), ``+1`` (upwards) or ``0`` (either way).
+        reset: map applied at that event (or ``None``).
     """
 
     dynamics: Callable

@@ -1,0 +1,79 @@
+"""The tutorials' scripts under examples/, in their --quick versions (the docs cannot rot).
+
+Each test runs a script's ``main`` in this process and checks what its tutorial page
+claims: the pendulum ends upright at a stationary final time, the hop's optimal phase
+durations are the closed-form ones, the validation finds the feedback law robust where the
+open-loop commands are not.
+"""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _examples_on_path():
+    sys.path.insert(0, str(EXAMPLES))
+    yield
+    sys.path.remove(str(EXAMPLES))
+
+
+def _png(path: Path):
+    assert path.exists() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_pendulum_swingup_ends_upright_at_a_stationary_final_time(tmp_path):
+    import pendulum_swingup as ex
+    r = ex.main(["--quick", "--out", str(tmp_path)])
+    assert r["status"] == "CONVERGED"
+    assert r["theta_T"] == pytest.approx(np.pi, abs=1e-2)
+    assert abs(r["omega_T"]) < 1e-2
+    # the solver's gradient dJ/dlog T ~ 0 ...
+    assert abs(r["dJ_dlogT"]) < 1e-3 * r["J"]
+    # ... and, independently, fixed-time optima on either side of T* cost more
+    assert r["J_at_0.97T"] > r["J"] and r["J_at_1.03T"] > r["J"]
+    _png(tmp_path / "pendulum_swingup.png")
+
+
+def test_hopping_point_mass_durations_match_the_closed_form(tmp_path):
+    import hopping_point_mass as ex
+    r = ex.main(["--quick", "--out", str(tmp_path)])
+    assert r["status"] == "CONVERGED"
+    np.testing.assert_allclose(r["durations"], r["analytic_durations"], rtol=2e-3)
+    assert r["J"] == pytest.approx(r["J_analytic"], rel=2e-3)
+    assert r["apex_height"] == pytest.approx(ex.PARAMS["H1"], abs=1e-3)
+    _png(tmp_path / "hopping_point_mass.png")
+
+
+def test_closed_form_is_the_minimum_of_the_stance_cost():
+    """The analytic stance duration minimizes the stance cost formula (independent of the
+    solver: a check of the tutorial's algebra)."""
+    import hopping_point_mass as ex
+    p = ex.PARAMS
+    g = p["g"]
+    a, b = p["e"] * np.sqrt(2 * g * ex.H0), np.sqrt(2 * g * p["H1"])
+    taus = np.linspace(0.3, 1.0, 7001)
+    cost = p["r"] * p["m"] ** 2 * (4 * (a * a - a * b + b * b) / taus + 2 * g * (a + b)
+                                   + g * g * taus)
+    d, J = ex.analytic()
+    assert taus[np.argmin(cost)] == pytest.approx(d[1], abs=2e-4)
+    assert cost.min() == pytest.approx(J, rel=1e-6)
+
+
+def test_validation_feedback_is_robust_open_loop_is_not(tmp_path):
+    import validate_hop as ex
+    r = ex.main(["--quick", "--out", str(tmp_path)])
+    H1 = 0.6
+    for k in ("planned_apex", "replay_apex_open_loop", "replay_apex_feedback", "event_apex"):
+        assert r[k] == pytest.approx(H1, abs=2e-3), k
+    np.testing.assert_allclose(r["event_times"], r["planned_times"], atol=5e-3)
+    assert abs(r["mismatched_event_apex_feedback"] - H1) < ex.TOL
+    assert abs(r["mismatched_event_apex_open_loop"] - H1) > ex.TOL
+    rates = r["success_rates"]
+    assert rates["feedback, time-based"] == 1.0
+    assert rates["feedback, state-triggered"] == 1.0
+    assert rates["open loop, time-based"] < 0.5
+    _png(tmp_path / "validate_hop.png")
