@@ -92,8 +92,7 @@ def solve(quick=False):
     # --8<-- [start:solve]
     m, g = PARAMS["m"], PARAMS["g"]
     # initial guess: the leg holds the weight (u = m g) throughout
-    sol = so.solve_spatiotemporal(problem, u_init=np.array([m * g]),
-                                  temporal=so.TemporalOptions(inexact_tol=None))
+    sol = so.solve_spatiotemporal(problem, u_init=np.array([m * g]))
     # --8<-- [end:solve]
     return problem, sol
 
