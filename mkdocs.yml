@@ -1,6 +1,5 @@
 site_name: stiffopt
 site_description: Spatio-temporal optimal control of hybrid robots with variable stiffness actuation, in JAX
-repo_url: https://github.com/stiffopt/stiffopt
 docs_dir: docs
 site_dir: site
 strict: true
@@ -13,6 +12,9 @@ theme:
     - content.code.copy
   palette:
     primary: indigo
+
+extra_css:
+  - stylesheets/extra.css
 
 markdown_extensions:
   - admonition
