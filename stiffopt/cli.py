@@ -64,6 +64,20 @@ def parser() -> argparse.ArgumentParser:
                     help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
     _add_verbosity(mp)
 
+    wp = sub.add_parser("sweep", help="solve a grid or zip of tasks (TOML) on Dask, into a "
+                                      "results table (see stiffopt.sweep)")
+    wp.add_argument("tasks", help="TASKS.toml: task tables + a [sweep] table")
+    wp.add_argument("--out", required=True, help="result directory (re-run to resume)")
+    g = wp.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local worker processes (default: one per "
+                                               "core; 0: in this process, no Dask)")
+    g.add_argument("--scheduler", help="address of a running Dask scheduler (tcp://host:8786)")
+    wp.add_argument("--chunk", type=int, help="tasks per Dask task (default: automatic)")
+    wp.add_argument("--replay", action="store_true",
+                    help="also replay each solution on the continuous model")
+    wp.add_argument("--retry-failed", action="store_true", help="solve the ERROR rows again")
+    wp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py)")
     bp.add_argument("--quick", action="store_true")
     bp.add_argument("--out", default="bench")
@@ -248,6 +262,14 @@ def _simulate_event_based(a, prob, sol, dist, d):
     return 0
 
 
+def _cmd_sweep(a):
+    from .sweep import run
+    run(a.tasks, a.out, workers=a.workers, scheduler=a.scheduler, chunk=a.chunk,
+        replay=a.replay, retry_failed=a.retry_failed, progress=not a.quiet,
+        echo=(lambda *x: None) if a.quiet else print)
+    return 0
+
+
 def _cmd_bench(a):
     import runpy
     script = Path(__file__).resolve().parent.parent / "benchmarks" / "run.py"
@@ -259,7 +281,7 @@ def _cmd_bench(a):
 
 
 COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_export,
-            "simulate": _cmd_simulate, "bench": _cmd_bench}
+            "simulate": _cmd_simulate, "sweep": _cmd_sweep, "bench": _cmd_bench}
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,363 @@
+"""Design studies: many independent solves of one task family, on Dask (``stiffopt sweep``).
+
+``TASKS.toml`` is a task file of ``stiffopt solve --config`` (the ``[task]``, ``[robot]``,
+``[actuator]``, ``[cost]``, ``[temporal]``, ``[solver]`` tables of :mod:`stiffopt.config`)
+plus a ``[sweep]`` table. Each ``[sweep]`` key names a parameter of those tables, by its
+name where that is unique (``kappa``, ``d_target``, ``QT``) or as ``section.key``
+(``temporal.tol``), and gives its values: a list (``d_target = [0.40, 0.45]``), a range
+``{start, stop, num}`` (``numpy.linspace``, both ends included) or, for the nominal
+duration, the starts of a multi-start (``T = [0.7, 0.8, 0.9]``: with ``temporal.optimize``
+each start is optimized). ``mode = "grid"`` (default) takes every combination, the first
+key varying slowest; ``mode = "zip"`` takes the i-th value of every key (equal lengths).
+Every task is validated (:func:`stiffopt.config.validate`) before anything runs; a bad key
+or value raises :class:`~stiffopt.config.ConfigError` naming it.
+
+Example::
+
+    [task]
+    N = 100
+    [sweep]
+    kappa = {start = 500, stop = 1000, num = 6}
+    d_target = [0.40, 0.45, 0.50]
+
+Results: one row per task in ``DIR/results.parquet`` and ``DIR/results.csv`` (columns in
+:mod:`stiffopt.sweep_tasks`; lists as JSON text in the CSV), rewritten atomically (a
+temporary file renamed over the old one) as rows arrive, at most every
+:data:`FLUSH_SECONDS` and at the end, so an interrupted sweep keeps its finished rows.
+A task is keyed by a hash of its whole validated configuration; a re-run with the same
+``--out`` skips the keys already there (``retry_failed`` re-runs the ``ERROR`` rows).
+
+Execution: ``workers = 0`` solves in this process; otherwise the tasks, ordered by problem
+structure (:data:`STRUCTURE_KEYS`, so a chunk shares one compiled solver), go in chunks to
+a Dask cluster: a ``LocalCluster`` of ``workers`` processes with one thread each (default:
+one per core), started and stopped here, or the cluster at ``scheduler``. The workers must
+import the same stiffopt (installed, or on ``PYTHONPATH``).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from . import sweep_tasks
+from .config import SCHEMA, ConfigError, validate
+
+MODES = ("grid", "zip")
+RANGE_KEYS = ("start", "stop", "num")
+STRUCTURE_KEYS = (("task", "kind"), ("task", "N"), ("task", "integrator"),
+                  ("task", "fixed_stiffness"), ("temporal", "optimize"), ("temporal", "method"))
+"""Configuration entries that change the compiled problem (the rest are traced numbers)."""
+FLUSH_SECONDS = 2.0
+
+
+# ---------------------------------------------------------------------- the sweep table
+def _owners() -> dict:
+    own = {}
+    for sec, keys in SCHEMA.items():
+        for k in keys:
+            own.setdefault(k, []).append(sec)
+    return own
+
+
+def _resolve(name: str) -> tuple:
+    """``(section, key)`` of a sweep key (``kappa`` or ``actuator.kappa``)."""
+    if "." in name:
+        sec, k = name.split(".", 1)
+        if sec in SCHEMA and k in SCHEMA[sec]:
+            return sec, k
+    else:
+        own = _owners().get(name, [])
+        if len(own) == 1:
+            return own[0], name
+        if len(own) > 1:
+            raise ConfigError(f"sweep.{name}: ambiguous key: write one of "
+                              f"{', '.join(f'{s}.{name}' for s in own)}")
+    allowed = sorted(k for k, s in _owners().items() if len(s) == 1)
+    raise ConfigError(f"sweep.{name}: unknown key; sweepable: {', '.join(allowed)} "
+                      f"(or section.key)")
+
+
+def _flatten(table: dict, prefix: str = "") -> list:
+    """``[(column, values)]`` of a ``[sweep]`` table (dotted TOML keys arrive nested)."""
+    out = []
+    for k, v in table.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, dict) and not prefix and k in SCHEMA:   # [sweep] actuator.kappa = ...
+            out.extend(_flatten(v, f"{k}."))
+        else:
+            out.append((name, v))
+    return out
+
+
+def _range(name: str, rule, r: dict) -> list:
+    missing = [k for k in RANGE_KEYS if k not in r]
+    if missing:
+        raise ConfigError(f"sweep.{name}: value {r!r} is not allowed: a range needs "
+                          f"start, stop and num (missing {', '.join(missing)})")
+    if rule[0] not in ("float", "int"):
+        raise ConfigError(f"sweep.{name}: value {r!r} is not allowed: a range needs a numeric "
+                          f"key; give a list of values")
+    for k in ("start", "stop"):
+        v = r[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ConfigError(f"sweep.{name}.{k}: value {v!r} is not allowed: expected a "
+                              f"finite number")
+    num = r["num"]
+    if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+        raise ConfigError(f"sweep.{name}.num: value {num!r} is not allowed: expected an "
+                          f"integer >= 1")
+    vals = np.linspace(float(r["start"]), float(r["stop"]), num).tolist()
+    if rule[0] == "int":
+        if any(abs(v - round(v)) > 1e-9 for v in vals):
+            raise ConfigError(f"sweep.{name}: value {r!r} is not allowed: the range of an "
+                              f"integer key must give integers, got {vals}")
+        vals = [int(round(v)) for v in vals]
+    return vals
+
+
+def parse_sweep(table) -> tuple:
+    """``(mode, [(column, section, key, values)])`` of a ``[sweep]`` table."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"sweep: value {table!r} is not allowed: expected a table")
+    table = dict(table)
+    mode = table.pop("mode", "grid")
+    if mode not in MODES:
+        raise ConfigError(f"sweep.mode: value {mode!r} is not allowed: expected one of "
+                          f"{list(MODES)}")
+    axes = []
+    for name, v in _flatten(table):
+        sec, k = _resolve(name)
+        if isinstance(v, dict):
+            vals = _range(name, SCHEMA[sec][k], v)
+        elif isinstance(v, list):
+            vals = v
+        else:
+            raise ConfigError(f"sweep.{name}: value {v!r} is not allowed: expected a list of "
+                              f"values or a range {{start, stop, num}}")
+        if not vals:
+            raise ConfigError(f"sweep.{name}: value [] is not allowed: expected at least one "
+                              f"value")
+        axes.append((name, sec, k, vals))
+    if mode == "zip" and len({len(a[3]) for a in axes}) > 1:
+        raise ConfigError("sweep.mode: value 'zip' is not allowed: the lists have different "
+                          "lengths (" + ", ".join(f"{a[0]}: {len(a[3])}" for a in axes) + ")")
+    return mode, axes
+
+
+def combinations(mode: str, axes: list) -> list:
+    """The value tuples of the sweep: the grid (first axis slowest) or the zip."""
+    lists = [a[3] for a in axes]
+    if mode == "zip":
+        return list(zip(*lists))
+    return list(itertools.product(*lists))
+
+
+def task_key(cfg: dict) -> str:
+    """Hash of a validated configuration (16 hex digits): the task's identity on resume."""
+    text = json.dumps(cfg, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def expand(spec: dict) -> list:
+    """The tasks of a parsed ``TASKS.toml`` dict (base tables + ``[sweep]``), each
+    ``{"task", "key", "inputs", "config"}``; every configuration validated.
+
+    Raises:
+        ConfigError: an unknown key, a bad value (naming the task) or repeated tasks.
+    """
+    if not isinstance(spec, dict) or "sweep" not in spec:
+        raise ConfigError("sweep: the tasks file needs a [sweep] table of parameters and "
+                          "their values")
+    base = {k: v for k, v in spec.items() if k != "sweep"}
+    validate(base)
+    mode, axes = parse_sweep(spec["sweep"])
+    tasks, seen = [], {}
+    combos = combinations(mode, axes)
+    for i, values in enumerate(combos):
+        raw = copy.deepcopy(base)
+        for (name, sec, k, _), v in zip(axes, values):
+            raw.setdefault(sec, {})[k] = v
+        try:
+            cfg = validate(raw)
+        except ConfigError as exc:
+            raise ConfigError(f"sweep: {exc} (task {i + 1} of {len(combos)})") from None
+        key = task_key(cfg)
+        if key in seen:
+            raise ConfigError(f"sweep: task {i + 1} repeats task {seen[key] + 1} (same inputs)")
+        seen[key] = i
+        inputs = {name: cfg[sec][k] for name, sec, k, _ in axes}
+        tasks.append({"task": i, "key": key, "inputs": inputs, "config": cfg})
+    return tasks
+
+
+def load_tasks(path) -> list:
+    """Read, expand and validate ``TASKS.toml`` (:func:`expand`)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"sweep: file {str(p)!r} does not exist")
+    try:
+        spec = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"sweep: {str(p)!r} is not valid TOML: {exc}") from None
+    return expand(spec)
+
+
+def structure(cfg: dict) -> tuple:
+    return tuple(str(cfg.get(sec, {}).get(k, "")) for sec, k in STRUCTURE_KEYS)
+
+
+def chunks(tasks: list, size: int) -> list:
+    """Tasks ordered by structure, cut into chunks of ``size`` that share one structure."""
+    out = []
+    by = sorted(tasks, key=lambda t: (structure(t["config"]), t["task"]))
+    for _, group in itertools.groupby(by, key=lambda t: structure(t["config"])):
+        group = list(group)
+        out.extend(group[i:i + size] for i in range(0, len(group), size))
+    return out
+
+
+# ---------------------------------------------------------------------- running
+def _check_run_args(workers, scheduler, chunk):
+    if workers is not None and scheduler is not None:
+        raise ConfigError("--workers and --scheduler: give one of them, not both")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 0):
+        raise ConfigError(f"--workers: value {workers!r} is not allowed: expected an integer "
+                          f">= 0 (0: in this process)")
+    if scheduler is not None and "://" not in str(scheduler):
+        raise ConfigError(f"--scheduler: value {scheduler!r} is not allowed: expected a Dask "
+                          f"scheduler address such as tcp://host:8786")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ConfigError(f"--chunk: value {chunk!r} is not allowed: expected an integer >= 1")
+
+
+def default_workers() -> int:
+    """One worker per core available to this process."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def _error_rows(chunk, exc) -> list:
+    msg = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+    return [{"task": t["task"], "key": t["key"], **t["inputs"], "status": sweep_tasks.ERROR,
+             "error": msg, "worker": "?"} for t in chunk]
+
+
+def _client(workers, scheduler):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise ImportError("stiffopt sweep on Dask needs dask[distributed]: "
+                          "pip install 'stiffopt[dask]' (or --workers 0)") from None
+    if scheduler is not None:
+        try:
+            return Client(scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ConfigError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
+    import logging
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR)
+    return Client(cluster), cluster
+
+
+def _run_dask(todo, store, bar, workers, scheduler, chunk, replay):
+    from dask.distributed import as_completed
+    client, cluster = _client(workers, scheduler)
+    futures = []
+    try:
+        n = len(client.scheduler_info()["workers"]) or 1
+        size = chunk or max(1, min(16, math.ceil(len(todo) / (4 * n))))
+        parts = chunks(todo, size)
+        futures = client.map(sweep_tasks.run_chunk, parts, replay=replay, pure=False)
+        part_of = {f.key: p for f, p in zip(futures, parts)}
+        for f in as_completed(futures):
+            try:
+                rows = f.result()
+            except Exception as exc:  # noqa: BLE001 - e.g. a worker died: rows say so
+                rows = _error_rows(part_of[f.key], exc)
+            store.add(rows)
+            bar(rows)
+    finally:
+        if futures:
+            client.cancel(futures)
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=False,
+        retry_failed=False, progress=True, echo=print) -> dict:
+    """Run (or resume) a sweep: every task of ``tasks_path`` without a row in ``out``.
+
+    Args:
+        tasks_path: ``TASKS.toml`` (module doc).
+        out: result directory (``results.parquet``, ``results.csv``, ``tasks.toml``).
+        workers: ``0`` in this process; ``N`` a LocalCluster of ``N`` single-thread worker
+            processes; ``None`` one per core (unless ``scheduler``).
+        scheduler: address of an existing Dask scheduler (``tcp://host:8786``).
+        chunk: tasks per Dask task (default: about four chunks per worker, at most 16).
+        replay: also replay each solution on the continuous model (``replay_error_m``).
+        retry_failed: solve the tasks whose row is an ``ERROR`` again.
+        progress: show a tqdm bar (done, failed, rate).
+        echo: where the closing line goes.
+
+    Returns:
+        ``{"tasks", "skipped", "solved", "failed", "seconds", "out"}`` of this run.
+
+    Raises:
+        ConfigError: bad tasks file or arguments (before anything runs).
+        KeyboardInterrupt: after writing the rows finished so far.
+    """
+    from tqdm.auto import tqdm
+
+    from .sweep_results import ResultStore
+    _check_run_args(workers, scheduler, chunk)
+    tasks = load_tasks(tasks_path)
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out: {str(out)!r} is not a directory")
+    store = ResultStore(out, FLUSH_SECONDS)
+    done = store.finished(retry_failed)
+    todo = [t for t in tasks if t["key"] not in done]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tasks.toml").write_text(Path(tasks_path).read_text())
+    count = {"done": 0, "failed": 0}
+    pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
+
+    def bar(rows):
+        count["done"] += len(rows)
+        count["failed"] += sum(r.get("status") == sweep_tasks.ERROR for r in rows)
+        pbar.update(len(rows))
+        pbar.set_postfix(failed=count["failed"], refresh=False)
+
+    t0 = time.perf_counter()
+    try:
+        if todo and workers == 0:
+            for t in todo:
+                rows = [sweep_tasks.run_task(t, replay)]
+                store.add(rows)
+                bar(rows)
+        elif todo:
+            n = default_workers() if workers is None and scheduler is None else workers
+            _run_dask(todo, store, bar, n, scheduler, chunk, replay)
+    finally:
+        pbar.close()
+        store.flush()
+    seconds = time.perf_counter() - t0
+    n, failed = count["done"], count["failed"]
+    res = {"tasks": len(tasks), "skipped": len(tasks) - len(todo), "solved": n - failed,
+           "failed": failed, "seconds": seconds, "out": str(out)}
+    echo(f"{res['solved']} solved, {failed} failed, {res['skipped']} already in {out}"
+         + (f"; {n / seconds:.3g} tasks/s" if n else "")
+         + f"; results in {out / 'results.parquet'} and results.csv")
+    return res
