@@ -255,7 +255,7 @@ def _error_rows(chunk, exc) -> list:
 
 def _client(workers, scheduler):
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
     except ImportError:
         raise ImportError("stiffopt sweep on Dask needs dask[distributed]: "
                           "pip install 'stiffopt[dask]' (or --workers 0)") from None
@@ -264,10 +264,18 @@ def _client(workers, scheduler):
             return Client(scheduler, timeout="20s"), None
         except (OSError, TimeoutError) as exc:
             raise ConfigError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
-    import logging
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.ERROR)
+    cluster = local_cluster(workers)
     return Client(cluster), cluster
+
+
+def local_cluster(workers: int):
+    """A Dask ``LocalCluster`` of ``workers`` single-thread worker processes (its dashboard
+    on a free port of this machine only)."""
+    import logging
+
+    from dask.distributed import LocalCluster
+    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
 
 
 def _run_dask(todo, store, bar, workers, scheduler, chunk, replay):

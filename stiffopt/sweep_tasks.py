@@ -5,7 +5,8 @@ A task is a validated configuration (:func:`stiffopt.config.validate`), built by
 (:func:`~stiffopt.solve_spatiotemporal`, or :func:`~stiffopt.solve` when
 ``temporal.optimize = false``), exactly as ``stiffopt solve --config`` does; its row holds
 the cost, the durations, the optimized parameter ``u2`` (fixed stiffness), the status, the
-iterations, the final gripper error and the timings.
+iterations, the final gripper error and the timings (``task_time_s`` wall, ``cpu_time_s`` this
+process's CPU time, all threads).
 
 Compiled code: a worker process (a Dask worker, or the command's own process with
 ``--workers 0``) lives for the whole sweep, and JAX keeps every compiled program keyed by
@@ -140,14 +141,15 @@ def run_task(task: dict, replay: bool = False) -> dict:
     """
     _listen()
     n0, s0, h0 = _counts()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         out, error = _solve(task["config"], replay), ""
     except Exception as exc:  # noqa: BLE001 - a failed task is a row, the sweep goes on
         out, error = {"status": ERROR}, f"{type(exc).__name__}: {exc}".replace("\n", " ")
     n1, s1, h1 = _counts()
     row = {"task": task["task"], "key": task["key"], **task["inputs"], **out}
-    row.update(task_time_s=time.perf_counter() - t0, compiles=n1 - n0, compile_time_s=s1 - s0,
+    row.update(task_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
+               compiles=n1 - n0, compile_time_s=s1 - s0,
                cache_hits=h1 - h0, worker=worker_name(), pid=os.getpid(), error=error)
     return row
 
