@@ -84,7 +84,9 @@ def measure(args, work: Path) -> dict:
     path = _tasks_file(work, args.tasks, args.N)
     tasks = sweep.load_tasks(path)
     n = len(tasks)
-    res = {"tasks": n, "N": args.N, "cores": os.cpu_count(), "runs": [], "compile": {}}
+    auto = Path("/proc/sys/kernel/sched_autogroup_enabled")
+    res = {"tasks": n, "N": args.N, "cores": os.cpu_count(), "runs": [], "compile": {},
+           "autogroup": auto.exists() and auto.read_text().strip() == "1"}
     t_cold, _, _ = _timed(lambda: _loop(tasks[:1]))            # compiles (cold disk cache)
     res["compile"]["in_process_cold_first_task_s"] = t_cold
     clusters = {}
@@ -155,32 +157,42 @@ def summarize(res: dict) -> dict:
 
 
 def cluster_estimate(res, s, tasks=10_000) -> list:
+    """A study of ``tasks`` tasks on W workers: compile once per worker (in parallel), then
+    the tasks at the measured CPU cost, ideal and with the measured 2-worker CPU inflation."""
+    import math
     per = min(v["cpu_per_task_loop_s"] for v in s.values())
     comp = res["compile"]
     cold = comp["in_process_cold_first_task_s"]
     warm = max(comp["dask_2w"]["first_task_s"])
     mem = max(max(v) for v in res["worker_rss_mib"].values())
-    eff = max(v["speedup_2w_over_1w"] for v in s.values()) / 2
+    infl = 1 + max(max(v["cpu_overhead_dask_2w_vs_loop"], 0.0) for v in s.values())
     lines = [f"Per task (CPU seconds, steady, best repeat): {per:.2f} s; first task of a worker "
              f"{cold:.0f} s with a cold compilation cache, {warm:.0f} s loading it from disk; "
-             f"worker memory {mem:.0f} MiB; 2-worker efficiency here {eff:.2f}.",
-             "", "| workers | chunks (4 per worker) | time, ideal | time at the measured "
-             "efficiency | memory |", "|---|---|---|---|---|"]
+             f"worker memory {mem:.0f} MiB; CPU per task with 2 workers at once: x{infl:.2f}.",
+             "", "| workers | chunks (default) | time, ideal | time with the 2-worker CPU "
+             "inflation | memory |", "|---|---|---|---|---|"]
     for w in (16, 64, 256):
-        ideal = warm + tasks * per / w
-        lines.append(f"| {w} | {tasks // (4 * w)} x {4 * w} | {ideal / 60:.1f} min | "
-                     f"{(warm + tasks * per / (w * eff)) / 60:.1f} min | "
+        size = max(1, min(16, math.ceil(tasks / (4 * w))))
+        lines.append(f"| {w} | {math.ceil(tasks / size)} of {size} | "
+                     f"{(warm + tasks * per / w) / 60:.1f} min | "
+                     f"{(warm + tasks * per * infl / w) / 60:.1f} min | "
                      f"{w * mem / 1024:.1f} GiB |")
+    over = max(max(v["cpu_overhead_dask_1w_vs_loop"], 0.0) for v in s.values())
     lines += ["", f"The first worker to compile pays {cold:.0f} s, the rest load from a shared "
               "cache folder (STIFFOPT_CACHE_DIR on a shared disk) or compile in parallel; "
-              f"at {per:.2f} s per task the scheduler's overhead (about 1 ms per Dask task) is "
-              "negligible, and one result row is about 300 bytes (3 MB for 10^4 tasks)."]
+              f"the sweep's measured overhead is {100 * over:.1f} % of the CPU time per task "
+              f"({1000 * over * per:.0f} ms), and one CSV row is about 250 bytes."]
     return lines
 
 
 def report(res, s) -> str:
     lines = [f"# Sweep scaling ({res['tasks']} tasks, N = {res['N']} RK4, duration optimized; "
              f"{res['cores']} cores shared with other jobs: see the load column)", "",
+             *(["The kernel groups processes by session (sched_autogroup): where other "
+                "sessions keep the cores busy, the workers of this one share one session's CPU "
+                "share and the 2-worker wall-clock speedup measures that share, not the "
+                "sweep; the CPU time per task does not depend on it.", ""]
+               if res.get("autogroup") else []),
              "| repeat | mode | wall [s] | tasks/s | CPU s/task (all processes) | load avg |",
              "|---|---|---|---|---|---|"]
     for r in res["runs"]:

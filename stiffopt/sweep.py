@@ -257,8 +257,8 @@ def _client(workers, scheduler):
     try:
         from dask.distributed import Client
     except ImportError:
-        raise ImportError("stiffopt sweep on Dask needs dask[distributed]: "
-                          "pip install 'stiffopt[dask]' (or --workers 0)") from None
+        raise ConfigError("--workers/--scheduler: Dask is not installed: pip install "
+                          "'stiffopt[dask]' (or --workers 0 to solve in this process)") from None
     if scheduler is not None:
         try:
             return Client(scheduler, timeout="20s"), None

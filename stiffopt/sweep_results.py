@@ -24,7 +24,9 @@ def _pa():
         import pyarrow.csv  # noqa: F401
         import pyarrow.parquet  # noqa: F401
     except ImportError:
-        raise ImportError("stiffopt sweep needs pyarrow: pip install 'stiffopt[dask]'") from None
+        from .config import ConfigError
+        raise ConfigError("sweep: pyarrow is not installed (it writes the result table): "
+                          "pip install 'stiffopt[dask]'") from None
     return pa
 
 
@@ -46,6 +48,7 @@ class ResultStore:
     """
 
     def __init__(self, out, flush_seconds: float = 2.0):
+        _pa()                                   # fail before any task runs, not at the first write
         self.out = Path(out)
         self.flush_seconds = flush_seconds
         self.rows = {r["key"]: r for r in read_rows(self.out / PARQUET)}
