@@ -2,7 +2,6 @@
 
 The tasks use N = 100 RK4 steps, the quick swing's structure (tests/test_experiments.py
 compiles it in the same session; the Dask workers load it from the persistent cache)."""
-import json
 import os
 
 import numpy as np
@@ -187,4 +186,6 @@ def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path):
     assert _run(path, out, workers=0)["skipped"] == 2
     again = _run(path, out, workers=0, retry_failed=True)
     assert (again["skipped"], again["failed"]) == (1, 1)
-    assert json.loads(json.dumps(_by_key(out)[bad["key"]]["error"])) == bad["error"]
+    rows = _by_key(out)
+    assert len(rows) == 2 and rows[bad["key"]]["status"] == sweep_tasks.ERROR
+    assert rows[bad["key"]]["task_time_s"] != bad["task_time_s"]     # the row was replaced
