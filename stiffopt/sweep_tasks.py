@@ -103,9 +103,8 @@ def worker_name() -> str:
 
 
 def _solve(cfg: dict, replay: bool) -> dict:
+    from . import solve, solve_spatiotemporal      # the public API (stable across refactors)
     from .simulate import replay as replay_fn
-    from .solver import solve
-    from .temporal import solve_spatiotemporal
     bx = brachiation_module()
     prob, temporal, u0 = build(cfg)
     entry = _STRUCTURES.setdefault(prob, [prob, 0])
