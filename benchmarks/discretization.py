@@ -2,10 +2,12 @@
 
 For each setting: temporal optimization (as `stiffopt reproduce swing`), then the open-loop
 commands replayed on the continuous robot (DOP853, rtol 1e-10). Prints a table and writes
-``docs/discretization.md``.
+``OUT/discretization.md``; the committed ``docs/discretization.md`` is refreshed only with
+``--update-docs``.
 
-    python benchmarks/discretization.py
+    python benchmarks/discretization.py [--out DIR] [--update-docs]
 """
+import argparse
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +15,7 @@ import numpy as np
 import stiffopt as so
 from stiffopt.experiments import brachiation as bx
 from stiffopt.experiments import swing
+from stiffopt.io import write_outputs
 from stiffopt.simulate import replay
 
 SETTINGS = [("euler", 200), ("euler", 400), ("euler", 800), ("rk4", 100), ("rk4", 200),
@@ -20,6 +23,11 @@ SETTINGS = [("euler", 200), ("euler", 400), ("euler", 800), ("rk4", 100), ("rk4"
 
 
 def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="bench")
+    ap.add_argument("--update-docs", action="store_true",
+                    help="also refresh the committed docs/discretization.md")
+    a = ap.parse_args()
     rows = []
     for integ, N in SETTINGS:
         prob = bx.swing_problem(N=N, integrator=integ)
@@ -39,9 +47,11 @@ def main():
             "Temporal optimization at each setting, then the open-loop commands replayed on the "
             "continuous-time robot with DOP853 (rtol = atol = 1e-10), zero-order hold. Produced by "
             "`python benchmarks/discretization.py`.\n\n" + "\n".join(lines) + "\n")
-    out = Path(__file__).resolve().parent.parent / "docs" / "discretization.md"
-    out.write_text(text)
     print(text)
+    for path in write_outputs(text, Path(a.out) / "discretization.md",
+                              Path(__file__).resolve().parent.parent / "docs" / "discretization.md",
+                              a.update_docs):
+        print(f"wrote {path}")
 
 
 if __name__ == "__main__":

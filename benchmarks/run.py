@@ -1,10 +1,11 @@
 """stiffopt benchmarks: time per iLQR iteration against N, and the no-recompile check.
 
-Prints a table and writes ``OUT/bench.json`` and ``benchmarks/RESULTS.md``. Times are
+Prints a table and writes ``OUT/bench.json`` and ``OUT/RESULTS.md``; the committed
+``benchmarks/RESULTS.md`` is refreshed only with ``--update-docs``. Times are
 medians of repeated runs after compilation (compile time reported separately). Never used
 to assert anything in tests.
 
-    python benchmarks/run.py [--quick] [--out DIR]
+    python benchmarks/run.py [--quick] [--out DIR] [--update-docs]
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ import numpy as np
 import stiffopt as so
 from stiffopt import ilqr
 from stiffopt.experiments import brachiation as bx
+from stiffopt.io import atomic_write, write_outputs
 from stiffopt.solver import initial_controls, traced_options
 
 
@@ -222,6 +224,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", default="bench")
+    ap.add_argument("--update-docs", action="store_true",
+                    help="also refresh the committed benchmarks/RESULTS.md (default: only "
+                         "OUT/RESULTS.md)")
     a = ap.parse_args()
     comp = [] if a.quick else compile_times()
     for e in comp:
@@ -294,8 +299,8 @@ def main():
                   f"{e['outer_iterations']} outer / {e['inner_iterations']} inner, {e['status']}")
     machine = machine_description()
     out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps({"machine": machine, "entries": entries}, indent=2))
+    atomic_write(out / "bench.json", json.dumps({"machine": machine, "entries": entries},
+                                                indent=2))
     if not a.quick:
         md = ["# Benchmark results", "", f"Machine: {machine}", "",
               "Compilation of each experiment's temporal solve (first call minus second; "
@@ -346,7 +351,8 @@ def main():
                "(ours includes the first call of its temporal step). Produced by "
                "`python benchmarks/run.py` (or `stiffopt bench`); see docs/findings.md for what "
                "limits the ratios."]
-        (Path(__file__).parent / "RESULTS.md").write_text("\n".join(md) + "\n")
+        write_outputs("\n".join(md) + "\n", out / "RESULTS.md",
+                      Path(__file__).parent / "RESULTS.md", a.update_docs)
 
 
 if __name__ == "__main__":

@@ -1,15 +1,23 @@
 """The ``stiffopt`` command: reproduce the paper, solve a task, export, simulate, bench.
 
-Bad input (unknown key, wrong type, non-physical value, missing directory) prints one
-line ``stiffopt: error: ...`` and exits with status 2, without a traceback.
+Bad input (unknown key, wrong type, non-physical value, missing or corrupt results folder,
+an output folder that cannot be written) prints one line ``stiffopt: error: ...`` and exits
+with status 2, without a traceback; the output folder is checked before any solve. Only
+:class:`stiffopt.errors.InputError` (and its subclass ``ConfigError``) counts as bad input:
+any other exception is a fault of the program, which exits with status 1, a short message
+and the traceback written to ``stiffopt-error.log`` in the output folder (path printed).
 """
 from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+import traceback
 from pathlib import Path
 
 import numpy as np
+
+from .errors import InputError
 
 
 def _add_verbosity(p):
@@ -64,9 +72,14 @@ def parser() -> argparse.ArgumentParser:
                     help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
     _add_verbosity(mp)
 
-    bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py)")
+    bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py of a source "
+                                      "checkout)")
     bp.add_argument("--quick", action="store_true")
     bp.add_argument("--out", default="bench")
+    bp.add_argument("--repo", help="stiffopt source checkout holding benchmarks/ (default: the "
+                                   "current folder or one above it)")
+    bp.add_argument("--update-docs", action="store_true",
+                    help="also refresh the committed benchmarks/RESULTS.md")
     return ap
 
 
@@ -76,7 +89,9 @@ def _fail(msg):
 
 
 def _cmd_reproduce(a):
+    from .io import check_writable
     from .report import reproduce
+    check_writable(a.out)
     reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
               echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze)
     return 0
@@ -98,26 +113,24 @@ def _solve_config(a) -> dict:
 
 
 def _cmd_solve(a):
-    import tomli_w
-
-    from .config import build
+    from .config import build, write_task
     from .experiments import brachiation as bx
-    from .io import save_solution, write_json
+    from .io import check_writable, save_solution, write_json
     from .simulate import replay
     from .solver import solve
     from .temporal import solve_spatiotemporal
     if a.kind is None and not a.config:
-        raise ValueError("solve: give a task kind ('brachiation') or --config FILE")
+        raise InputError("solve: give a task kind ('brachiation') or --config FILE")
     cfg = _solve_config(a)
+    out = check_writable(a.out)
     prob, temporal, u0 = build(cfg)
     if temporal is None:
         sol = solve(prob, u0, options=bx.SOLVER_OPTIONS, verbose=a.verbose)
     else:
         sol = solve_spatiotemporal(prob, u0, temporal=temporal, options=bx.SOLVER_OPTIONS,
                                    verbose=a.verbose)
-    out = Path(a.out)
     save_solution(out, sol)
-    (out / "task.toml").write_text(tomli_w.dumps(cfg))
+    write_task(out / "task.toml", cfg)
     rep = replay(prob, sol)
     res = {"J": sol.cost, "T_f": sol.final_time, "status": sol.status.name,
            "final_error_m": bx.gripper_error(sol.x[-1][-1], prob),
@@ -136,7 +149,9 @@ def _load_task(d: Path):
     sol = load(d)
     task = d / "task.toml"
     if not task.exists():
-        raise FileNotFoundError(f"{task}: no task description (written by 'stiffopt solve')")
+        raise InputError(f"{task}: no task description: folders written by 'stiffopt solve' "
+                         f"or 'stiffopt reproduce swing' have one; write one (see "
+                         f"stiffopt.config) to re-simulate this solution")
     prob, _, _ = build(load_toml(task))
     params = dict(prob.params)
     if "u2" in params and isinstance(sol.params, dict) and "u2" in sol.params:
@@ -147,10 +162,12 @@ def _load_task(d: Path):
 def _cmd_export(a):
     from .export import export_csv
     from .io import load
+    from .io import check_writable
     if a.rate <= 0 or not np.isfinite(a.rate):
-        raise ValueError(f"--rate: value {a.rate} is not allowed: expected a rate > 0 Hz")
+        raise InputError(f"--rate: value {a.rate} is not allowed: expected a rate > 0 Hz")
     sol = load(a.dir)
     path = Path(a.output) if a.output else Path(a.dir) / f"commands_{a.rate:g}Hz.csv"
+    check_writable(path.parent, "--output" if a.output else "DIR")
     export_csv(sol, path, a.rate, gains=a.gains)
     print(f"wrote {path}")
     return 0
@@ -161,21 +178,22 @@ def _parse_push(s):
         t0, dur, idx, val = s.split(":")
         return float(t0), float(dur), int(idx), float(val)
     except ValueError:
-        raise ValueError(f"--push: value {s!r} is not allowed: expected T0:DUR:INDEX:VALUE") \
+        raise InputError(f"--push: value {s!r} is not allowed: expected T0:DUR:INDEX:VALUE") \
             from None
 
 
 def _cmd_simulate(a):
     from . import plots
     from .experiments import brachiation as bx
-    from .io import write_json
+    from .io import check_writable, write_json
     from .simulate import replay
     d = Path(a.dir)
     prob, sol = _load_task(d)
+    check_writable(d, "DIR")
     pushes = [_parse_push(s) for s in a.push]
     for _, _, idx, _ in pushes:
         if not 0 <= idx < prob.state_dim:
-            raise ValueError(f"--push: state index {idx} is not allowed: expected 0..{prob.state_dim - 1}")
+            raise InputError(f"--push: state index {idx} is not allowed: expected 0..{prob.state_dim - 1}")
 
     def dist(t, x):
         dx = np.zeros(prob.state_dim)
@@ -215,7 +233,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
     from .models import brachiator as br
     from .simulate import EventPhase, simulate_events
     if not (0 < a.grasp_radius < 0.2):
-        raise ValueError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
+        raise InputError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
                          f"0 < r < 0.2 m")
     p = prob.params
 
@@ -248,18 +266,69 @@ def _simulate_event_based(a, prob, sol, dist, d):
     return 0
 
 
+def find_repo(start=None) -> Path:
+    """The stiffopt source checkout at or above ``start`` (default: the current folder):
+    the first folder holding ``benchmarks/run.py`` beside a ``pyproject.toml`` of stiffopt.
+
+    Raises:
+        InputError: when there is none.
+    """
+    here = Path(start or Path.cwd()).resolve()
+    for d in (here, *here.parents):
+        proj = d / "pyproject.toml"
+        if (d / "benchmarks" / "run.py").is_file() and proj.is_file() and \
+                'name = "stiffopt"' in proj.read_text(errors="replace"):
+            return d
+    raise InputError(f"bench: no stiffopt source checkout at or above {str(here)!r} (expected "
+                     f"benchmarks/run.py beside stiffopt's pyproject.toml): run it in a clone "
+                     f"of the repository or pass --repo DIR")
+
+
 def _cmd_bench(a):
     import runpy
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "run.py"
-    if not script.exists():
-        raise FileNotFoundError(f"{script}: the benchmark suite ships with the source tree")
-    sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out]
-    runpy.run_path(str(script), run_name="__main__")
+
+    from .io import check_writable
+    if a.repo is not None:
+        repo = Path(a.repo)
+        if not (repo / "benchmarks" / "run.py").is_file():
+            raise InputError(f"--repo: {str(repo)!r} is not allowed: expected a stiffopt "
+                             f"checkout holding benchmarks/run.py")
+    else:
+        repo = find_repo()
+    check_writable(a.out)
+    script = repo / "benchmarks" / "run.py"
+    argv = sys.argv
+    sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out] + (
+        ["--update-docs"] if a.update_docs else [])
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    finally:
+        sys.argv = argv
     return 0
 
 
 COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_export,
             "simulate": _cmd_simulate, "bench": _cmd_bench}
+
+
+def _internal_error(a, exc) -> int:
+    """Exit status 1: a short message, the traceback in a log file (path printed)."""
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    log = None
+    for folder in (getattr(a, "out", None), getattr(a, "dir", None), tempfile.gettempdir()):
+        if folder is None:
+            continue
+        try:
+            from .io import atomic_write
+            log = atomic_write(Path(folder) / "stiffopt-error.log", text)
+            break
+        except Exception:  # noqa: BLE001  (try the next folder)
+            continue
+    where = f"traceback in {log}" if log else "no folder could take the traceback"
+    msg = " ".join(str(exc).split())[:200]
+    print(f"stiffopt: internal error: {type(exc).__name__}: {msg} ({where}; this is a fault of "
+          f"stiffopt, not of the input: please report it)", file=sys.stderr)
+    return 1
 
 
 def main(argv=None) -> int:
@@ -268,10 +337,12 @@ def main(argv=None) -> int:
     temporal.SHOW_PROGRESS = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
     try:
         return COMMANDS[a.command](a)
-    except (ValueError, FileNotFoundError) as exc:
-        return _fail(str(exc))
+    except InputError as exc:
+        return _fail(" ".join(str(exc).split()))
     except KeyboardInterrupt:
         return _fail("interrupted")
+    except Exception as exc:  # noqa: BLE001  (a fault: exit 1 with the traceback logged)
+        return _internal_error(a, exc)
 
 
 if __name__ == "__main__":

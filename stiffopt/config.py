@@ -21,8 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 
-class ConfigError(ValueError):
+
+class ConfigError(InputError):
     """A configuration value is not allowed (message names key, value, rule)."""
 
 
@@ -136,6 +138,15 @@ def load_toml(path) -> dict:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config: {str(p)!r} is not valid TOML: {exc}") from None
     return validate(cfg)
+
+
+def write_task(path, cfg: dict):
+    """Validate ``cfg`` and write it atomically as a TOML task file (read by
+    :func:`load_toml`; ``stiffopt simulate DIR`` rebuilds the problem from it)."""
+    import tomli_w
+
+    from .io import atomic_write
+    return atomic_write(path, tomli_w.dumps(validate(cfg)))
 
 
 def build(cfg: dict):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import _atomic_write
+from .io import atomic_write
 from .solution import Solution
 
 
@@ -52,5 +52,5 @@ def export_csv(sol: Solution, path, rate: float, gains: bool = False, units=None
 
     def write(fh):
         np.savetxt(fh, arr, delimiter=",", header=header, comments="# ", fmt="%.9g")
-    _atomic_write(Path(path), write)
+    atomic_write(Path(path), write)
     return Path(path)

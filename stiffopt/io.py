@@ -5,6 +5,7 @@ then renamed, so an interrupted run never leaves a half-written result.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
@@ -13,22 +14,91 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .ilqr import MESSAGES, Status
 from .solution import Solution
 
 
-def _atomic_write(path: Path, write):
+@contextlib.contextmanager
+def atomic_path(path):
+    """Context manager yielding a temporary file name next to ``path``; on a clean exit
+    the file is renamed to ``path`` (atomic on POSIX), on an exception it is removed.
+
+    For writers that need a file name (``savefig``, animation writers)::
+
+        with atomic_path("fig.png") as tmp:
+            fig.savefig(tmp, format="png")
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
+        yield Path(tmp)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def atomic_write(path, data):
+    """Write ``data`` to ``path`` atomically: a temporary file in the same directory,
+    then a rename, so that an interrupted run never leaves a half-written file.
+
+    Args:
+        path: the file to write (its folder is created).
+        data: ``str`` (written as UTF-8), ``bytes``, or a callable ``write(fh)`` given the
+            open binary file.
+
+    Returns:
+        The path written.
+    """
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            if callable(data):
+                data(fh)
+            else:
+                fh.write(data.encode() if isinstance(data, str) else data)
+    return path
+
+
+_atomic_write = atomic_write  # the former private name
+
+
+def write_outputs(text: str, out_path, committed_path=None, update: bool = False):
+    """Write a generated document to ``out_path``; also refresh its committed copy
+    ``committed_path`` (e.g. ``benchmarks/RESULTS.md``) only when ``update`` is set.
+
+    Returns:
+        The list of paths written.
+    """
+    paths = [atomic_write(out_path, text)]
+    if update and committed_path is not None:
+        paths.append(atomic_write(committed_path, text))
+    return paths
+
+
+def check_writable(directory, what: str = "--out"):
+    """Create ``directory`` if needed and check that a file can be written in it, before
+    any long computation.
+
+    Raises:
+        InputError: naming ``what``, the folder and the reason.
+    """
+    d = Path(directory)
+    try:
+        if d.exists() and not d.is_dir():
+            raise InputError(f"{what}: {str(d)!r} is not allowed: it exists and is not a folder")
+        d.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=d, prefix=".stiffopt-write-test.")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as exc:
+        raise InputError(f"{what}: cannot write to folder {str(d)!r}: "
+                         f"{exc.strerror or exc}") from None
+    return d
 
 
 def _jsonable(v):
@@ -64,8 +134,7 @@ def versions() -> dict:
 
 def write_json(path, obj):
     """Atomically write ``obj`` as JSON (NumPy types converted)."""
-    text = json.dumps(_jsonable(obj), indent=2)
-    _atomic_write(Path(path), lambda fh: fh.write(text.encode()))
+    atomic_write(path, json.dumps(_jsonable(obj), indent=2))
 
 
 def save_solution(directory, sol: Solution, name: str = "solution", extra: dict = None):
@@ -83,7 +152,7 @@ def save_solution(directory, sol: Solution, name: str = "solution", extra: dict 
 
     def write(fh):
         np.savez(fh, **arrays)
-    _atomic_write(directory / f"{name}.npz", write)
+    atomic_write(directory / f"{name}.npz", write)
     meta = {"cost": sol.cost, "cost_terms": sol.cost_terms, "durations": sol.durations,
             "switching_times": sol.switching_times, "final_time": sol.final_time,
             "status": sol.status.name, "message": sol.message, "iterations": sol.iterations,
@@ -97,29 +166,63 @@ def load(directory, name: str = "solution") -> Solution:
     """Load a :class:`~stiffopt.Solution` saved by :func:`save_solution`.
 
     Raises:
-        FileNotFoundError: when ``DIR/{name}.npz`` or ``DIR/{name}.json`` is missing.
+        InputError: when ``DIR/{name}.npz`` or ``DIR/{name}.json`` is missing, unreadable
+            or inconsistent (the message names the file and what is wrong).
     """
     directory = Path(directory)
     npz, js = directory / f"{name}.npz", directory / f"{name}.json"
     for f in (npz, js):
         if not f.exists():
-            raise FileNotFoundError(f"{f}: no saved solution here (expected {name}.npz and "
-                                    f"{name}.json written by a stiffopt run)")
-    meta = json.loads(js.read_text())
-    with np.load(npz) as z:
+            raise InputError(f"{f}: no saved solution here (expected {name}.npz and "
+                             f"{name}.json written by a stiffopt run)")
+    try:
+        meta = json.loads(js.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{js}: not a readable solution file: {_reason(exc)}") from None
+    if not isinstance(meta, dict):
+        raise InputError(f"{js}: not a solution file: expected a JSON object, received "
+                         f"{type(meta).__name__}")
+    try:
         P = int(meta["num_phases"])
-        x = tuple(z[f"x_{j}"] for j in range(P))
-        u = tuple(z[f"u_{j}"] for j in range(P))
-        gains = tuple(z[f"gains_{j}"] for j in range(P))
-        t = tuple(z[f"t_{j}"] for j in range(P))
-        durations = z["durations"]
-        beta = z["beta"] if "beta" in z else None
-    status = Status[meta["status"]]
-    return Solution(x=x, u=u, gains=gains, t=t, durations=durations, cost=float(meta["cost"]),
-                    cost_terms=meta["cost_terms"], status=status, message=MESSAGES[status],
-                    iterations=int(meta["iterations"]), history=meta.get("history", []),
+        status = Status[meta["status"]]
+        cost, iterations = float(meta["cost"]), int(meta["iterations"])
+        if P < 1:
+            raise ValueError(f"num_phases = {P}, expected >= 1")
+    except KeyError as exc:
+        raise InputError(f"{js}: not a solution file: missing or unknown entry {exc}") from None
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{js}: not a solution file: {_reason(exc)}") from None
+    try:
+        with np.load(npz, allow_pickle=False) as z:
+            x = tuple(z[f"x_{j}"] for j in range(P))
+            u = tuple(z[f"u_{j}"] for j in range(P))
+            gains = tuple(z[f"gains_{j}"] for j in range(P))
+            t = tuple(z[f"t_{j}"] for j in range(P))
+            durations = z["durations"]
+            beta = z["beta"] if "beta" in z else None
+    except KeyError as exc:
+        raise InputError(f"{npz}: does not match {js} ({P} phases): missing "
+                         f"{_reason(exc)}") from None
+    except Exception as exc:  # zipfile.BadZipFile, OSError, ValueError, EOFError, ...
+        raise InputError(f"{npz}: not a readable solution archive: {_reason(exc)}") from None
+    for j in range(P):
+        N = len(u[j])
+        if (x[j].ndim != 2 or u[j].ndim != 2 or x[j].shape[0] != N + 1 or t[j].shape != (N + 1,)
+                or gains[j].shape != (N, u[j].shape[1], x[j].shape[1])):
+            raise InputError(f"{npz}: phase {j}: inconsistent shapes x {x[j].shape}, "
+                             f"u {u[j].shape}, gains {gains[j].shape}, t {t[j].shape}")
+    if durations.shape != (P,):
+        raise InputError(f"{npz}: durations of shape {durations.shape}, expected ({P},)")
+    return Solution(x=x, u=u, gains=gains, t=t, durations=durations, cost=cost,
+                    cost_terms=meta.get("cost_terms"), status=status, message=MESSAGES[status],
+                    iterations=iterations, history=meta.get("history", []),
                     beta=beta, params=_params_from_json(meta.get("params")),
                     info=meta.get("info", {}))
+
+
+def _reason(exc) -> str:
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) < 160 else text[:157] + "..."
 
 
 def _params_from_json(p):

@@ -15,13 +15,28 @@ import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from .experiments import brachiation as bx  # noqa: E402
+from .io import atomic_path  # noqa: E402
 
 
 def save(fig, path):
+    """Write ``fig`` to ``path`` atomically (format from the suffix) and close it."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format=path.suffix[1:] or "png")
+    finally:
+        plt.close(fig)
+    return path
+
+
+def _save_animation(anim, fig, path, fps):
+    """Write an animation as GIF atomically and close its figure."""
+    path = Path(path)
+    try:
+        with atomic_path(path) as tmp:
+            anim.save(tmp, writer=PillowWriter(fps=fps))
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -182,10 +197,7 @@ def swing_animation(xs, robot, bars, path, fps=25, seconds=None, title=""):
         line.set_data([p[i, 0], e[i, 0], g[i, 0]], [p[i, 1], e[i, 1], g[i, 1]])
         return (line,)
 
-    anim = FuncAnimation(fig, update, frames=len(idx), blit=True)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=True), fig, path, fps)
 
 
 # ---------------------------------------------------------------------------- hopping
@@ -280,10 +292,8 @@ def hopping_animation(sim, path, fps=25, t_end=4.0):
         ax.set_title(f"t = {ts[i]:.2f} s")
         return leg, body
 
-    anim = FuncAnimation(fig, update, frames=len(idx), blit=False)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=False), fig, path,
+                           fps)
 
 
 # ------------------------------------------------------------------------ multi-swing
@@ -349,10 +359,8 @@ def multiswing_animation(data: dict, d_bars, path, fps=20):
         line.set_data([pv[0], e[0], g[0]], [pv[1], e[1], g[1]])
         return (line,)
 
-    FuncAnimation(fig, update, frames=len(frames), blit=True).save(
-        Path(path), writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return Path(path)
+    return _save_animation(FuncAnimation(fig, update, frames=len(frames), blit=True), fig, path,
+                           fps)
 
 
 def mismatch_figure(rob: dict, raw: dict):

@@ -9,8 +9,10 @@ import time
 from pathlib import Path
 
 from . import plots
+from .config import write_task
+from .errors import InputError
 from .experiments import swing
-from .io import save_solution, versions, write_json
+from .io import atomic_write, check_writable, save_solution, versions, write_json
 
 EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping")
 
@@ -30,6 +32,7 @@ def reproduce_swing(out: Path, quick=False, verbose=False):
     data = swing.run_swing(quick=quick, verbose=verbose)
     res = data["results"]
     save_solution(out, data["solution"])
+    write_task(out / "task.toml", swing_task(res["settings"]))
     write_json(out / "results.json", {**res, "versions": versions()})
     plots.save(plots.swing_figure(data), out / "fig3_swing.png")
     plots.save(plots.cost_curve_figure(res), out / "cost_vs_T.png")
@@ -37,6 +40,17 @@ def reproduce_swing(out: Path, quick=False, verbose=False):
     plots.swing_animation(data["solution"].x[0], p["robot"], [-0.42, 0.0, 0.46],
                           out / "swing.gif", title=f"optimal swing, T = {res['T_opt']:.3f} s")
     return res, rows_swing(res)
+
+
+def swing_task(settings: dict) -> dict:
+    """The ``task.toml`` content (see :mod:`stiffopt.config`) that rebuilds the swing
+    experiment's problem, so that ``stiffopt simulate DIR`` can replay its solution."""
+    cfg = {"task": {"kind": "brachiation", "d_start": float(settings["d_start"]),
+                    "d_target": float(settings["d_target"]), "T": float(settings["T_nominal"]),
+                    "N": int(settings["N"]), "integrator": settings["integrator"]},
+           "cost": {"QT": [float(v) for v in settings["QT"]],
+                    "R1": [float(v) for v in settings["R1"]], "R2": float(settings["R2"])}}
+    return cfg
 
 
 def rows_swing(res):
@@ -138,10 +152,10 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     ``reanalyze`` (multiswing only): no optimization; re-run the simulations and the
     mismatch study on the solutions already saved in ``out_dir``.
     """
-    out = Path(out_dir)
+    out = check_writable(out_dir)
     if reanalyze:
         if name != "multiswing":
-            raise ValueError(f"--reanalyze: only for multiswing, received {name!r}")
+            raise InputError(f"--reanalyze: only for multiswing, received {name!r}")
         t0 = time.perf_counter()
         res, rows = reanalyze_multiswing(out)
         echo(f"\n== multiswing, re-analyzed ({time.perf_counter() - t0:.0f} s, results in "
@@ -184,7 +198,8 @@ def reanalyze_multiswing(out: Path):
     from .io import load
     f = out / "results.json"
     if not f.exists():
-        raise FileNotFoundError(f"{f}: run `stiffopt reproduce multiswing --out {out}` first")
+        raise InputError(f"{f}: no multiswing results here: run `stiffopt reproduce multiswing "
+                         f"--out {out}` first")
     res = json.loads(f.read_text())
     quick = res["dt"] > 0.0075
     mp = ms.multiswing_problem(dt=res["dt"], w_q=res["w_q"])
@@ -288,7 +303,7 @@ def write_report(out: Path, sections, quick, missing=(), note=""):
             lines += [f"![{png.stem}]({png.relative_to(out)})", ""]
     if missing:
         lines += ["## Not run for this report", "", ", ".join(missing), ""]
-    (out / "report.md").write_text("\n".join(lines))
+    atomic_write(out / "report.md", "\n".join(lines))
     _html(out, "\n".join(lines))
 
 
@@ -314,7 +329,7 @@ def _html(out: Path, md: str):
             body.append(f"<p>{html.escape(line)}</p>")
     text = "\n".join(body).replace("</p>\n<tr>", "</p>\n<table border=1>\n<tr>")
     text = text.replace("</tr>\n<p>", "</tr>\n</table>\n<p>")
-    (out / "report.html").write_text(f"<html><body>{text}</body></html>")
+    atomic_write(out / "report.html", f"<html><body>{text}</body></html>")
 
 
 __all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]

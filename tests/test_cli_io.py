@@ -7,6 +7,7 @@ import pytest
 import stiffopt as so
 from stiffopt import cli
 from stiffopt.config import ConfigError, validate
+from stiffopt.errors import InputError
 from stiffopt.export import resample
 from stiffopt.io import load, save_solution
 from stiffopt.simulate import replay
@@ -104,7 +105,7 @@ def test_save_load_roundtrip_and_replay_is_identical(tmp_path):
     meta = json.loads((tmp_path / "solution.json").read_text())
     assert "versions" in meta and meta["status"] == sol.status.name
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporaries
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(InputError, match="missing"):
         load(tmp_path / "missing")
 
 

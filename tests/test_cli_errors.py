@@ -1,0 +1,192 @@
+"""Issue 14, items 5-10: bad paths and files fail up front with one line (exit 2), internal
+faults exit 1 with a logged traceback, every write is atomic, benchmarks write into --out."""
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stiffopt import Status, cli, config, io, plots, report
+from stiffopt.errors import InputError
+from stiffopt.experiments import brachiation as bx
+from stiffopt.solution import Solution
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _one_line_error(capsys, *must):
+    err = capsys.readouterr().err
+    assert err.startswith("stiffopt: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    for m in must:
+        assert m in err, err
+    return err
+
+
+def _blocked(tmp_path):
+    """A path that cannot be a folder (its parent is a regular file), even for root."""
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    return f / "out"
+
+
+def _never(*a, **k):
+    raise AssertionError("the solve ran before the output folder was checked")
+
+
+def test_solve_into_unwritable_out_fails_before_solving(tmp_path, capsys, monkeypatch):
+    import stiffopt.solver
+    import stiffopt.temporal
+    monkeypatch.setattr(stiffopt.solver, "solve", _never)
+    monkeypatch.setattr(stiffopt.temporal, "solve_spatiotemporal", _never)
+    out = _blocked(tmp_path)
+    assert cli.main(["solve", "brachiation", "--N", "20", "--out", str(out)]) == 2
+    _one_line_error(capsys, "--out", str(out))
+
+
+def test_reproduce_into_impossible_out_is_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(report.RUNNERS, "swing", _never)
+    assert cli.main(["reproduce", "swing", "--quick", "--out", str(_blocked(tmp_path))]) == 2
+    _one_line_error(capsys, "--out")
+
+
+def _fake_swing_solution(N=20, T=0.8):
+    t = np.linspace(0.0, T, N + 1)
+    return Solution(x=(np.zeros((N + 1, 8)),), u=(np.zeros((N, 2)),),
+                    gains=(np.zeros((N, 2, 8)),), t=(t,), durations=np.array([T]), cost=1.0,
+                    cost_terms={}, status=Status.MAX_ITERATIONS, message="", iterations=1, history=[],
+                    beta=None, params={}, info={})
+
+
+def _saved(tmp_path):
+    d = tmp_path / "run"
+    io.save_solution(d, _fake_swing_solution())
+    return d
+
+
+@pytest.mark.parametrize("which,content,what", [
+    ("solution.npz", b"not a zip archive", "not a readable solution archive"),
+    ("solution.npz", None, "not a readable solution archive"),       # truncated to half
+    ("solution.json", b"{ broken", "not a readable solution file"),
+    ("solution.json", b"[1, 2]", "expected a JSON object"),
+    ("solution.json", b'{"num_phases": 1, "status": "NOPE", "cost": 1, "iterations": 1}',
+     "NOPE"),
+    ("solution.json", b'{"num_phases": 3, "status": "CONVERGED", "cost": 1, "iterations": 1}',
+     "missing"),
+])
+def test_corrupt_saved_files_name_the_file_and_exit_2(tmp_path, capsys, which, content, what):
+    d = _saved(tmp_path)
+    f = d / which
+    f.write_bytes(content if content is not None else f.read_bytes()[: f.stat().st_size // 2])
+    with pytest.raises(InputError, match=re.escape(what)):
+        io.load(d)
+    assert cli.main(["export", str(d)]) == 2
+    _one_line_error(capsys, str(d / which))
+
+
+def test_simulate_works_on_a_folder_written_by_reproduce_swing(tmp_path, capsys, monkeypatch):
+    """`reproduce swing` writes task.toml; `simulate DIR` rebuilds the problem from it."""
+    settings = {"N": 20, "integrator": "rk4", "d_start": bx.D_START, "d_target": bx.D_TARGET,
+                "T_nominal": bx.T_NOMINAL, "QT": list(bx.QT), "R1": list(bx.R1), "R2": bx.R2}
+    sol = _fake_swing_solution()
+    monkeypatch.setattr(report.swing, "run_swing", lambda **k: {
+        "results": {"settings": settings, "T_opt": 0.8}, "solution": sol,
+        "problem": bx.swing_problem(N=20, integrator="rk4")})
+    for name in ("save", "swing_figure", "cost_curve_figure", "swing_animation"):
+        monkeypatch.setattr(report.plots, name, lambda *a, **k: None)
+    monkeypatch.setattr(report, "rows_swing", lambda res: [])
+    d = tmp_path / "swing"
+    assert cli.main(["reproduce", "swing", "--quick", "--out", str(d)]) == 0
+    prob, _, _ = config.build(config.load_toml(d / "task.toml"))
+    ref = bx.swing_problem(N=20, integrator="rk4")
+    assert [ph.num_steps for ph in prob.phases] == [20] and prob.integrator == "rk4"
+    for k in ("QT", "R1", "R2"):
+        np.testing.assert_array_equal(prob.params[k], ref.params[k])
+    assert cli.main(["simulate", str(d), "--quiet"]) == 0
+    assert json.loads((d / "simulate.json").read_text())["final_error_m"] > 0
+    (d / "task.toml").unlink()
+    assert cli.main(["simulate", str(d)]) == 2
+    _one_line_error(capsys, "task.toml", "reproduce swing")
+
+
+def test_internal_error_exits_1_with_traceback_logged(tmp_path, capsys, monkeypatch):
+    def boom(cfg):
+        raise ValueError("internal shape mismatch (3,) vs (4,)")
+    monkeypatch.setattr(config, "build", boom)
+    out = tmp_path / "o"
+    assert cli.main(["solve", "brachiation", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    log = out / "stiffopt-error.log"
+    assert err.count("\n") == 1 and "internal error" in err and str(log) in err
+    assert "Traceback" in log.read_text() and "boom" in log.read_text()
+
+
+def test_bad_input_stays_exit_2_and_a_config_error_is_an_input_error(tmp_path, capsys):
+    assert issubclass(config.ConfigError, InputError) and issubclass(InputError, ValueError)
+    assert cli.main(["simulate", str(tmp_path), "--push", "1:2"]) == 2
+    _one_line_error(capsys)
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    f = tmp_path / "r.json"
+    io.write_json(f, {"a": 1})
+
+    def half(fh):
+        fh.write(b'{"a": ')
+        raise RuntimeError("disk full")
+    with pytest.raises(RuntimeError):
+        io.atomic_write(f, half)
+    assert json.loads(f.read_text()) == {"a": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.json"]
+
+
+def test_figure_save_is_atomic(tmp_path, monkeypatch):
+    png = tmp_path / "fig.png"
+    plots.save(plots.plt.figure(), png)
+    good = png.read_bytes()
+    assert good.startswith(b"\x89PNG")
+    fig = plots.plt.figure()
+
+    def fail(path, **k):
+        Path(path).write_bytes(b"\x89PNG half")
+        raise RuntimeError("interrupted")
+    monkeypatch.setattr(fig, "savefig", fail)
+    with pytest.raises(RuntimeError):
+        plots.save(fig, png)
+    assert png.read_bytes() == good and [p.name for p in tmp_path.iterdir()] == ["fig.png"]
+
+
+WRITES = re.compile(r"\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]|savefig\(path"
+                    r"|\.save\(path")
+
+
+@pytest.mark.parametrize("src", ["stiffopt/report.py", "stiffopt/cli.py", "stiffopt/plots.py",
+                                 "stiffopt/export.py", "benchmarks/run.py",
+                                 "benchmarks/discretization.py"])
+def test_no_direct_writes_outside_the_atomic_helper(src):
+    text = (ROOT / src).read_text()
+    assert not WRITES.findall(text), f"{src} writes a file without stiffopt.io.atomic_write"
+
+
+def test_benchmark_documents_refresh_committed_copies_only_on_request(tmp_path):
+    out, committed = tmp_path / "out" / "RESULTS.md", tmp_path / "RESULTS.md"
+    committed.write_text("old")
+    assert io.write_outputs("new", out, committed, update=False) == [out]
+    assert committed.read_text() == "old" and out.read_text() == "new"
+    io.write_outputs("newer", out, committed, update=True)
+    assert committed.read_text() == "newer"
+    for script in ("run.py", "discretization.py"):
+        text = (ROOT / "benchmarks" / script).read_text()
+        assert "--update-docs" in text and "a.update_docs" in text
+
+
+def test_bench_finds_the_checkout_or_says_how(tmp_path, capsys, monkeypatch):
+    assert cli.find_repo(ROOT / "tests") == ROOT
+    with pytest.raises(InputError, match="--repo"):
+        cli.find_repo(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["bench", "--quick", "--out", str(tmp_path / "b")]) == 2
+    _one_line_error(capsys, "--repo")
+    assert cli.main(["bench", "--repo", str(tmp_path), "--out", str(tmp_path / "b")]) == 2
+    _one_line_error(capsys, "--repo")
