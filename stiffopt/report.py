@@ -138,8 +138,11 @@ def rows_hopping(res):
              f"{res['cycles_individual_fixed_durations']}"
              f"{' (fell)' if res['individual_fixed_durations_failed'] else ''}",
              f"J = {res['J_individual_fixed_durations']:.3f}"),
-            ("push +150 N at 1 s, -250 N at 2 s", "recovered",
-             "recovered" if res["push_recovered"] else "fell", "")]
+            ("push +150 N at 1 s, -250 N at 2 s: no fall in 6 s", "recovered",
+             "no fall" if res["push_recovered"] else "fell", ""),
+            ("same: periodic gait resumed (last 3 lift-offs within "
+             f"{res.get('push_gait_tolerance', 0.02)} of the periodic one)", "-",
+             {True: "yes", False: "no", None: "not measured"}[res.get("push_gait_resumed")], "")]
 
 
 RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,

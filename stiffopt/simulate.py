@@ -11,6 +11,13 @@ Two kinds of simulation, both with SciPy's ``solve_ivp`` (DOP853 by default):
 * :func:`simulate_events` -- state-triggered switching with event detection (``events`` of
   ``solve_ivp``): each phase ends when its guard crosses zero, the reset map is applied and
   the next phase's time-indexed feedback law is re-indexed from that event.
+
+Chattering (a reset that lands on, or across, the next phase's guard, so that events pile up
+with no time between them) is a failure, not a run of many short phases: a phase that ends
+less than ``min_phase`` after it began (default 1 ms: no flight, stance or swing of the
+robots here lasts under 10 ms, and a controller at their 1 kHz rates could not act within
+it) stops the simulation with ``failed = True`` and a reason naming the phase, its length
+and the time. Reaching ``max_events`` before ``t_end`` is reported as ``capped``.
 """
 from __future__ import annotations
 
@@ -121,7 +128,7 @@ class EventPhase:
 
 def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
                     t_end: float, max_events: int = 10000, control_dt=1e-3, arm_after=0.0,
-                    failure: Optional[Callable] = None, disturbance: Optional[Callable] = None,
+                    min_phase=1e-3, failure: Optional[Callable] = None, disturbance: Optional[Callable] = None,
                     method: str = "DOP853", rtol: float = 1e-9, atol: float = 1e-9):
     """Event-based hybrid simulation with a time-indexed feedback policy.
 
@@ -133,13 +140,18 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             control rate of each phase, so that the law is sampled on its own grid).
         arm_after: time into a phase before its guard is watched, one or one per phase
             (a guard already satisfied when a phase starts must not end it at once).
+        min_phase: shortest real phase [s], one or one per phase; a phase ended sooner is
+            chattering and stops the run as a failure (``0`` turns the check off).
         failure: optional ``fail(x) -> bool`` checked at every sample; stops the run.
         disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
 
     Returns:
         dict with ``t`` ``(S,)``, ``x`` ``(S, n)``, ``u`` ``(S, m)``, ``phase`` ``(S,)``,
         ``events`` (list of ``(t, phase_ended)``), ``event_states`` ``(E, n)`` (the states
-        at the events, before their resets) and ``failed`` (bool) / ``reason``.
+        at the events, before their resets), ``phase_durations`` ``(E,)`` (the length of
+        each phase an event ended), ``failed`` (bool) / ``reason`` (``"chattering: ..."``,
+        ``"non-finite state"``, ``"failure condition"`` or ``""``) and ``capped`` (the
+        run stopped at ``max_events`` before ``t_end``).
     """
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
     gs = [jax.jit(lambda x, g=ph.guard: g(x, params)) for ph in phases]
@@ -148,11 +160,12 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
     P = len(phases)
     cdt = np.broadcast_to(np.asarray(control_dt, dtype=float), (P,))
     arm = np.broadcast_to(np.asarray(arm_after, dtype=float), (P,))
-    if np.any(cdt <= 0) or np.any(arm < 0):
-        raise ValueError(f"control_dt > 0 and arm_after >= 0 expected, received {control_dt}, "
-                         f"{arm_after}")
+    tmin = np.broadcast_to(np.asarray(min_phase, dtype=float), (P,))
+    if np.any(cdt <= 0) or np.any(arm < 0) or not np.all(tmin >= 0):
+        raise ValueError(f"control_dt > 0, arm_after >= 0 and min_phase >= 0 expected, "
+                         f"received {control_dt}, {arm_after}, {min_phase}")
     t, x, j, t_phase = 0.0, np.asarray(x0, dtype=float), 0, 0.0
-    T, X, U, PH, events, event_states = [t], [x.copy()], [], [j], [], []
+    T, X, U, PH, events, event_states, durations = [t], [x.copy()], [], [j], [], [], []
     failed, reason = False, ""
     while t < t_end and len(events) < max_events:
         u = np.asarray(policy(j, t - t_phase, x), dtype=float)
@@ -180,12 +193,18 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             if resets[j] is not None:
                 x = np.asarray(resets[j](jnp.asarray(x)), dtype=float)
             events.append((t, j))
+            durations.append(t - t_phase)
+            if t - t_phase < tmin[j]:
+                failed, reason = True, (f"chattering: phase {j} ended {t - t_phase:.2g} s after "
+                                        f"it began, at t = {t:.4f} s (minimum {tmin[j]:.2g} s)")
             j = (j + 1) % P
             t_phase = t
         T.append(t)
         X.append(x.copy())
         U.append(u)
         PH.append(j)
+        if failed:
+            break
         if not np.all(np.isfinite(x)):
             failed, reason = True, "non-finite state"
             break
@@ -195,4 +214,5 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
     U.append(U[-1] if U else np.zeros(0))
     return {"t": np.asarray(T), "x": np.asarray(X), "u": np.asarray(U), "phase": np.asarray(PH),
             "events": events, "event_states": np.asarray(event_states).reshape(-1, len(x)),
-            "failed": failed, "reason": reason}
+            "phase_durations": np.asarray(durations), "failed": failed, "reason": reason,
+            "capped": bool(not failed and len(events) >= max_events and t < t_end)}

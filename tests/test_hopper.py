@@ -41,8 +41,14 @@ def test_impact_energy_loss_momentum_and_toe_stop():
 
 
 def test_numbers_of_the_impact_map_match_hopper_md():
-    D = P.Jl + P.M * P.r0 ** 2
-    assert D == pytest.approx(5.64)
+    """hopper.md Sect. 2: D = 5.64, a = 1.365248 1/m, b = 0.044326, read off the code's
+    Lambda(theta) (not recomputed from the parameters)."""
+    L = np.asarray(hp.impact_matrix(0.0, P))
+    a, b = -L[2, 0], 1.0 - L[0, 0]
+    assert a == pytest.approx(1.365248, rel=1e-6)
+    assert b == pytest.approx(0.044326, rel=1e-4)
+    assert P.M * P.r0 / a == pytest.approx(5.64, rel=1e-6)  # D = M r0 / a
+    assert L[2, 2] == pytest.approx(1 - a * P.r0) and L[4, 1] == 1.0 and L[3, 3] == 1.0
     assert float(hp.effective_mass(P)) == pytest.approx(0.487589, rel=1e-5)
 
 
@@ -101,8 +107,34 @@ def test_passive_robot_runs_several_steps_then_falls(gait):
     x0 = np.round(gait["x0"], 4)  # a slightly inexact initial condition
     pol = lambda j, t, x: np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])  # noqa: E731
     sim = H.run_cycles(pol, x0, t_end=200.0, control_dt=0.1)
-    assert sim["failed"]
-    assert 5 <= sim["cycles"] <= 200
+    assert sim["failed"] and sim["reason"] == "failure condition"
+    # docs/findings.md: 47 hops (hopper.md, with its own failure rule and integrator: 48);
+    # the gait is unstable (multiplier 1.161 per step), so allow the round-off of 2 steps
+    assert abs(sim["cycles"] - 47) <= 2, sim["cycles"]
+    # the documented failure mode: pitch divergence, then touch-downs with the leg behind
+    td = [k for k, (_, j) in enumerate(sim["events"]) if j == 0]
+    theta_td = sim["event_states"][td, 2]
+    assert np.all(theta_td[:sim["cycles"] - 2] > 0) and theta_td[-1] <= 0
+
+
+def _random_steps(seed, amp, width=0.3, length=60.0):
+    edges = jnp.asarray(np.arange(width, length, width))
+    heights = jnp.asarray(np.random.default_rng(seed).uniform(-amp, amp, edges.shape))
+    return lambda xf: jnp.sum(jnp.where(xf > edges, heights, 0.0))
+
+
+def test_chattering_on_random_step_terrain_is_a_failure_not_hops(gait):
+    """Issue 14 item 11: over random steps, resets landed on the next guard and the old
+    simulator reported one 'hop' per zero-length phase up to its event cap."""
+    u = np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])
+    sim = H.run_cycles(lambda j, t, x: u, gait["x0"], t_end=30.0, control_dt=1e-2,
+                       ground=_random_steps(0, 0.1))
+    assert sim["failed"] and sim["reason"].startswith("chattering: phase"), sim["reason"]
+    assert sim["t"][-1] < 30.0 and not sim["capped"]
+    assert sim["phase_durations"][-1] < 1e-3 and np.all(sim["phase_durations"][:-1] >= 1e-3)
+    # a hop is a real flight then a real stance ending in a lift-off
+    assert sim["cycles"] == H.count_hops(sim) <= sum(j == 1 for _, j in sim["events"])
+    assert sim["cycles"] < 10
 
 
 def test_quick_cycle_optimization_runs_20_hops_event_based(gait):
@@ -117,3 +149,20 @@ def test_quick_cycle_optimization_runs_20_hops_event_based(gait):
     sim = H.run_cycles(H.policy_of(sol), gait["x0"], t_end=10.5)
     assert not sim["failed"], sim["reason"]
     assert sim["cycles"] >= 20
+
+
+def test_gait_resumed_compares_the_last_liftoffs_with_the_periodic_one():
+    x_ref = np.arange(10.0)
+    ev = [(0.4, 0), (0.5, 1)] * 4
+    states = np.tile(x_ref, (8, 1))
+    states[1::2][:1, 2] += 0.5                 # the first lift-off is far off the orbit
+    sim = {"events": ev, "event_states": states, "failed": False,
+           "phase_durations": np.full(8, 0.1)}
+    assert H.gait_resumed(sim, x_ref) and H.count_hops(sim) == 4
+    states[-1, 6] += 0.03                      # the last lift-off is off by 0.03 m/s
+    assert not H.gait_resumed(sim, x_ref)
+    states[-1, 0] += 100.0                     # x_com is not part of the gait
+    states[-1, 6] -= 0.03
+    assert H.gait_resumed(sim, x_ref) and not H.gait_resumed({**sim, "failed": True}, x_ref)
+    sim["phase_durations"][3] = 1e-5           # a chattering stance is not a hop
+    assert H.count_hops(sim) == 3

@@ -145,10 +145,49 @@ def fallen(x, p=hp.HopperParams()):
     return bool(x[1] < 0.2 or x[4] < 0.3 or abs(x[2]) > 1.0 or abs(x[3]) > 1.0)
 
 
-def run_cycles(policy, x0, t_end, p=hp.HopperParams(), pushes=(), control_dt=1e-3):
+def count_hops(sim, min_phase=1e-3) -> int:
+    """Hops that really happened: lift-offs ending a stance of at least ``min_phase`` that
+    followed a flight (from the start or a touch-down) of at least ``min_phase``."""
+    ev, dur = sim["events"], sim["phase_durations"]
+    return sum(1 for k, (_, j) in enumerate(ev)
+               if j == 1 and k >= 1 and ev[k - 1][1] == 0 and dur[k] >= min_phase
+               and dur[k - 1] >= min_phase)
+
+
+def liftoff_states(sim):
+    """``(H, n)`` states at the lift-off events (before the reset, which only zeroes ``dr``)."""
+    idx = [k for k, (_, j) in enumerate(sim["events"]) if j == 1]
+    return sim["event_states"][idx]
+
+
+GAIT_TOL = 0.02
+_GAIT_INDICES = np.array([1, 2, 3, 5, 6, 7, 8])  # y, theta, phi and the velocities but dr
+
+
+def gait_resumed(sim, x_ref, tol=GAIT_TOL, last=3) -> bool:
+    """Whether the periodic gait resumed: each of the last ``last`` lift-off states is within
+    ``tol`` (max abs over ``y, theta, phi, xd, yd, thetad, phid``; ``x_com`` grows, ``r``
+    and ``dr`` are set by the lift-off) of the periodic lift-off state ``x_ref``."""
+    lo = liftoff_states(sim)
+    if sim["failed"] or len(lo) < last:
+        return False
+    err = np.abs(lo[-last:, _GAIT_INDICES] - np.asarray(x_ref)[_GAIT_INDICES])
+    return bool(np.max(err) <= tol)
+
+
+def run_cycles(policy, x0, t_end, p=hp.HopperParams(), pushes=(), control_dt=1e-3,
+               min_phase=1e-3, ground=None):
     """Event-based running with ``policy(phase, t_in_phase, x)``; pushes are
-    ``(t0, duration, fx)``. Returns the simulation dict plus ``cycles`` (touch-downs with
-    the leg ahead of the hip, before any failure)."""
+    ``(t0, duration, fx)``; ``ground(x_foot) -> height`` (jax-traceable) replaces flat
+    ground in the touch-down guard.
+
+    Returns:
+        The simulation dict of :func:`~stiffopt.simulate.simulate_events` plus ``cycles``:
+        the hops that really happened (:func:`count_hops`: a flight then a stance, each of
+        at least ``min_phase``, ending in a lift-off, before any failure). Chattering
+        (a phase shorter than ``min_phase``) and a run stopped at the event cap are
+        failures with their reason.
+    """
     def dist(t, x, phase):
         z = np.zeros(10)
         for t0, dur, fx in pushes:
@@ -159,11 +198,15 @@ def run_cycles(policy, x0, t_end, p=hp.HopperParams(), pushes=(), control_dt=1e-
     def fail(x):
         return fallen(x, p)
 
-    sim = simulate_events(event_phases(p), x0, policy, {"hop": p}, t_end=t_end,
-                          control_dt=control_dt, failure=fail,
+    phases = event_phases(p)
+    if ground is not None:
+        phases[0].guard = lambda x, q: hp.foot(x)[1] - ground(hp.foot(x)[0])
+    sim = simulate_events(phases, x0, policy, {"hop": p}, t_end=t_end,
+                          control_dt=control_dt, failure=fail, min_phase=min_phase,
                           disturbance=dist if pushes else None)
-    tds = [t for t, j in sim["events"] if j == 0]
-    sim["cycles"] = len(tds)
+    if sim["capped"]:
+        sim["failed"], sim["reason"] = True, f"event cap reached at t = {sim['t'][-1]:.3f} s"
+    sim["cycles"] = count_hops(sim, min_phase)
     return sim
 
 
@@ -262,6 +305,8 @@ def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> di
         if progress:
             progress(name)
     push = run_cycles(policy_of(comp), gait["x0"], 6.0, pushes=PUSHES)
+    lo = liftoff_states(sims["complete"])
+    x_periodic = lo[-1] if len(lo) else gait["x0"]
     passive = run_cycles(lambda j, t, x: u0, np.round(gait["x0"], 4), 200.0, control_dt=0.1)
     res = {"T1": float(comp.durations[0]), "T_f": comp.final_time, "J_complete": comp.cost,
            "J_individual": ind.cost, "T1_individual": float(ind.durations[0]),
@@ -275,6 +320,8 @@ def run_hopping(quick: bool = False, verbose: bool = False, progress=None) -> di
            "individual_fixed_durations_failed":
                sims["individual at complete durations"]["failed"],
            "horizon_s": horizon, "push_recovered": not push["failed"],
+           "push_gait_resumed": gait_resumed(push, x_periodic),
+           "push_gait_tolerance": GAIT_TOL,
            "push_cycles": push["cycles"], "pushes": [list(p) for p in PUSHES],
            "passive": {"k_h": gait["k_h"], "k_l": gait["k_l"], "T1": gait["T1"],
                        "T_stance": gait["T_stance"], "residual": gait["residual"],

@@ -1,0 +1,42 @@
+"""Event-based simulation: chattering (Zeno) is a failure with its reason (issue 14 item 11)."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stiffopt.simulate import EventPhase, simulate_events
+
+G, E, H0 = 9.81, 0.5, 1.0
+
+
+def _ball():
+    return EventPhase(lambda x, u, p: jnp.array([x[1], -G]), lambda x, p: x[0], -1.0,
+                      lambda x, p: jnp.array([0.0, -E * x[1]]))
+
+
+def test_zeno_bouncing_ball_stops_at_the_first_too_short_flight():
+    """A ball with restitution e bounces at v_k = v0 e^k; flight k lasts 2 v_k / g. The
+    flights longer than min_phase are counted exactly; the next one is chattering."""
+    min_phase = 1e-3
+    sim = simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
+                          t_end=3.0, min_phase=min_phase, control_dt=1e-2)
+    v0 = np.sqrt(2 * G * H0)
+    flights = [np.sqrt(2 * H0 / G)] + [2 * v0 * E ** k / G for k in range(1, 60)]
+    n_real = int(np.argmax(np.asarray(flights) < min_phase))
+    assert sim["failed"] and sim["reason"].startswith("chattering: phase 0"), sim["reason"]
+    assert len(sim["events"]) == n_real + 1
+    np.testing.assert_allclose(sim["phase_durations"][:n_real], flights[:n_real], rtol=1e-6,
+                               atol=1e-9)
+    t_zeno = np.sqrt(2 * H0 / G) + 2 * v0 * E / (G * (1 - E))
+    assert sim["t"][-1] < t_zeno
+
+
+def test_without_the_check_the_event_cap_is_flagged():
+    sim = simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
+                          t_end=3.0, min_phase=0.0, max_events=40, control_dt=1e-2)
+    assert not sim["failed"] and sim["capped"] and len(sim["events"]) == 40
+
+
+def test_bad_min_phase_is_rejected():
+    with pytest.raises(ValueError, match="min_phase"):
+        simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
+                        t_end=1.0, min_phase=-1.0)
