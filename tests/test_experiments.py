@@ -26,8 +26,15 @@ def test_temporal_optimum_sits_at_minimum_of_fixed_T_curve(quick_swing):
     r = quick_swing["results"]
     J = {d["T"]: d["J"] for d in r["dense_T"]}
     assert all(r["J_opt"] <= j * (1 + 1e-6) for j in J.values())
-    best = min(J, key=J.get)
-    assert abs(best - r["T_opt"]) <= 0.05  # quick grid step
+    T = np.array(sorted(J))
+    Jv = np.array([J[t] for t in T])
+    i = int(np.argmin(Jv))
+    assert 0 < i < len(T) - 1, "the fixed-T minimum must be inside the grid"
+    assert T[i - 1] < r["T_opt"] < T[i + 1]          # bracketed by the grid minimum
+    # the vertex of the parabola through the three grid points around the minimum lands
+    # within a fifth of the 0.05 s grid step of the temporal optimum
+    a, b, _ = np.polyfit(T[i - 1:i + 2], Jv[i - 1:i + 2], 2)
+    assert a > 0 and abs(-b / (2 * a) - r["T_opt"]) < 0.01, (-b / (2 * a), r["T_opt"])
 
 
 def test_quick_fixed_stiffness_costs_more():

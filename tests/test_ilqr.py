@@ -1,4 +1,6 @@
 """iLQR with jumps (eqs. 12-27): exact on LQ problems, control limits, failures."""
+import re
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -115,13 +117,34 @@ def test_nan_dynamics_give_clean_status_and_finite_result():
     assert sol.status in (so.Status.CONVERGED, so.Status.LINE_SEARCH_FAILED,
                           so.Status.MAX_ITERATIONS)
     assert np.isfinite(sol.cost)
+    # (these finiteness checks can fail only once non-finite values are no longer repaired
+    # silently, issue 14 item 1; test_nonfinite_gains_are_a_status_not_zeros below)
     assert all(np.all(np.isfinite(a)) for a in sol.x + sol.u + sol.gains)
+    # no bounds: every node has a true (non-zero) feedback gain, none was zeroed
+    assert np.all(np.abs(sol.gains[0]).sum(axis=(1, 2)) > 0)
     assert np.max(sol.x[0][:-1, 0]) <= 1.0  # dynamics never evaluated in the NaN region
-    # an initial guess that already blows up: clean NON_FINITE status, no NaN returned
+    # an initial guess that already blows up: a NON_FINITE status saying so
     bad = so.solve(prob, np.full(1, 50.0))
     assert bad.status == so.Status.NON_FINITE
     assert "not finite" in bad.message
-    assert all(np.all(np.isfinite(a)) for a in bad.x + bad.u)
+
+
+def kinked(x, u, p):
+    """Finite values, NaN derivative at x[0] = 0 (d sqrt(x^2)/dx = x / |x|)."""
+    return jnp.array([x[1], u[0] + 0.0 * jnp.sqrt(x[0] ** 2)])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 14 item 1 (refactor branch): NaN gains are "
+                   "turned into zeros (nan_to_num) under a LINE_SEARCH_FAILED status")
+def test_nonfinite_gains_are_a_status_not_zeros():
+    """Rollout and cost are finite but the dynamics' Jacobian is NaN at x[0] = 0 (the
+    start): the returned law must not be a silent zero gain."""
+    prob = so.HybridProblem([so.Phase(kinked, quad, 20, 1.0)], [], far, 2, 1,
+                            x0=np.zeros(2), params={"limit": jnp.asarray(1.0)})
+    sol = so.solve(prob)
+    assert np.isfinite(sol.cost)
+    assert sol.status == so.Status.NON_FINITE, (sol.status, sol.message)
+    assert re.search(r"phase 0\b.*node \d+", sol.message), sol.message
 
 
 def _valid(**kw):
@@ -190,6 +213,19 @@ def test_python_floats_and_arrays_share_compiled_code():
     before = ilqr.jit_step._cache_size()
     p2 = {k: np.asarray(v) for k, v in p.items()}   # NumPy instead of JAX arrays
     p2["Qv"] = np.asarray(p["Qv"], dtype=np.float32) * 2.0  # and float32: normalized
-    p2["R"] = np.asarray(p["R"]).tolist() and np.asarray(p["R"])
     so.solve(prob.replace(params=p2), options=ONE_STEP)
     assert ilqr.jit_step._cache_size() == before
+    # nested Python lists are pytrees of floats, not matrices: refused before tracing
+    # with the callable named (they are not converted to arrays)
+    with pytest.raises(ValueError, match="running_cost"):
+        so.solve(prob.replace(params=dict(p2, R=np.asarray(p["R"]).tolist())),
+                 options=ONE_STEP)
+    # Python float scalars, NumPy scalars and 0-d JAX arrays share one compiled step
+    from test_temporal import one_phase
+    base = one_phase(N=10)
+    sizes = []
+    for Q in (1e6, np.float64(2e6), jnp.asarray(3e6), 4e6):
+        assert np.isfinite(so.solve(base.replace(params=dict(base.params, Q=Q)),
+                                    options=ONE_STEP).cost)
+        sizes.append(ilqr.jit_step._cache_size())
+    assert sizes[1:] == sizes[:1] * 3, sizes

@@ -33,32 +33,36 @@ def test_maccepa_torque_formula_and_linearized_stiffness():
 
 
 def test_equations_of_motion_match_the_lagrangian():
-    def lagrangian(q, dq):
-        x = jnp.concatenate([q, dq, jnp.zeros(4)])
-        kin = 0.5 * dq @ br.mass_matrix(q, P) @ dq
-        return kin - (br.energy(x, P) - kin)
+    """M(q), C(q, dq) dq and G(q) against a Lagrangian built independently of the model:
+    kinetic energy from the point masses' velocities (autodiff Jacobians of the COM
+    positions) and the links' inertias, potential from the COM heights."""
+    def coms(q):
+        c1 = P.lc1 * jnp.array([jnp.sin(q[0]), -jnp.cos(q[0])])
+        c2 = P.l1 * jnp.array([jnp.sin(q[0]), -jnp.cos(q[0])]) \
+            + P.lc2 * jnp.array([jnp.sin(q[0] + q[1]), -jnp.cos(q[0] + q[1])])
+        return c1, c2
 
-    def T(q, dq):
-        # kinetic energy from the links' COM velocities and inertias (independent of M(q))
-        c1 = jnp.array([P.lc1 * jnp.sin(q[0]), -P.lc1 * jnp.cos(q[0])])
-        e = jnp.array([P.l1 * jnp.sin(q[0]), -P.l1 * jnp.cos(q[0])])
-        c2 = e + P.lc2 * jnp.array([jnp.sin(q[0] + q[1]), -jnp.cos(q[0] + q[1])])
-        v1 = jax.jacfwd(lambda qq: jnp.array([P.lc1 * jnp.sin(qq[0]), -P.lc1 * jnp.cos(qq[0])]))(q) @ dq
-        v2 = jax.jacfwd(lambda qq: jnp.array([P.l1 * jnp.sin(qq[0]) + P.lc2 * jnp.sin(qq[0] + qq[1]),
-                                              -P.l1 * jnp.cos(qq[0]) - P.lc2 * jnp.cos(qq[0] + qq[1])]))(q) @ dq
-        del c1, c2
-        return 0.5 * (P.m1 * v1 @ v1 + P.m2 * v2 @ v2 + P.I1 * dq[0] ** 2 + P.I2 * (dq[0] + dq[1]) ** 2)
+    def lagrangian(q, dq):
+        v1, v2 = (jax.jacfwd(lambda qq, i=i: coms(qq)[i])(q) @ dq for i in (0, 1))
+        kin = 0.5 * (P.m1 * v1 @ v1 + P.m2 * v2 @ v2 + P.I1 * dq[0] ** 2
+                     + P.I2 * (dq[0] + dq[1]) ** 2)
+        c1, c2 = coms(q)
+        return kin - P.g * (P.m1 * c1[1] + P.m2 * c2[1])
 
     rng = np.random.default_rng(0)
     for _ in range(5):
         q, dq = jnp.asarray(rng.normal(size=2)), jnp.asarray(rng.normal(size=2))
-        assert float(T(q, dq)) == pytest.approx(float(0.5 * dq @ br.mass_matrix(q, P) @ dq), rel=1e-12)
         M = jax.hessian(lagrangian, argnums=1)(q, dq)
         rest = jax.jacfwd(jax.grad(lagrangian, argnums=1), argnums=0)(q, dq) @ dq \
             - jax.grad(lagrangian, argnums=0)(q, dq)
-        np.testing.assert_allclose(M, br.mass_matrix(q, P), rtol=1e-12)
-        np.testing.assert_allclose(rest, br.coriolis_times_qdot(q, dq, P) + br.gravity(q, P),
+        np.testing.assert_allclose(br.mass_matrix(q, P), M, rtol=1e-12)
+        np.testing.assert_allclose(br.coriolis_times_qdot(q, dq, P) + br.gravity(q, P), rest,
                                    rtol=1e-10, atol=1e-12)
+    # by hand, elbow straight (q2 = 0): M11 = I1 + I2 + m1 lc1^2 + m2 (l1 + lc2)^2
+    m11 = P.I1 + P.I2 + P.m1 * P.lc1 ** 2 + P.m2 * (P.l1 + P.lc2) ** 2
+    m12 = P.I2 + P.m2 * P.lc2 * (P.l1 + P.lc2)
+    np.testing.assert_allclose(br.mass_matrix(jnp.array([0.3, 0.0]), P),
+                               [[m11, m12], [m12, P.I2 + P.m2 * P.lc2 ** 2]], rtol=1e-14)
 
 
 def test_unactuated_frictionless_robot_conserves_energy():

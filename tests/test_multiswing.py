@@ -63,7 +63,8 @@ def test_mismatch_study_on_the_multiphase_plan(chain):
     rob, raw = ms.robustness_study(mp, multi, samples=16, spreads=(0.01,), timings_ms=(10.0,))
     nominal = raw[("nominal", 0.0, "feedback")]
     # no mismatch: the batched rollout (2 RK4 sub-steps) lands where the plan does
-    np.testing.assert_allclose(nominal[0], ms.grasp_errors(multi, mp), atol=2e-3)
+    # (measured: 5.2e-7 m largest difference on grasp errors of 1.8-10.8 mm)
+    np.testing.assert_allclose(nominal[0], ms.grasp_errors(multi, mp), atol=1e-5)
     fb = raw[("parameters", 0.01, "feedback")].max(axis=1)
     ol = raw[("parameters", 0.01, "open loop")].max(axis=1)
     assert np.median(fb) < 0.5 * np.median(ol)     # the feedback law earns its keep
@@ -75,10 +76,14 @@ def test_mismatch_study_on_the_multiphase_plan(chain):
 def test_state_triggered_grasp_simulation_runs_the_phases_in_order(chain):
     mp, _, multi = chain
     ev = ms.event_grasp_simulation(mp, multi, radius=0.03)
-    first = ev["grasps"][0]
-    assert first["grasped"] and abs(first["t"] - first["t_planned"]) < 0.1
+    # measured: all three bars grasped 27, 29 and 35 ms after the planned instants, with
+    # gripper errors 4.4, 2.0 and 1.3 mm
+    assert ev["success"] and [g["bar"] for g in ev["grasps"]] == [1, 2, 3]
     for g in ev["grasps"]:
-        assert g["t"] is None or g["t"] <= g["t_planned"] + 0.2 * mp.durations[-1] + 1e-9
+        assert g["grasped"] and abs(g["t"] - g["t_planned"]) < 0.1, g
+        assert g["error_m"] < ev["radius_m"], g
+    t = [g["t"] for g in ev["grasps"]]
+    assert t[0] < t[1] < t[2]
 
 
 def test_refined_controls_reproduce_the_coarse_motion():

@@ -1,6 +1,7 @@
 """Property-based checks (hypothesis) on random hybrid problems of fixed sizes (one compile)."""
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import lsq_linear
@@ -52,19 +53,42 @@ def kick(x, p):
 @SETTINGS
 @given(seed=st.integers(0, 10 ** 6))
 def test_random_nonlinear_hybrid_problems_end_cleanly(seed):
+    prob, u0 = _pendulum_problem(seed)
+    sol = so.solve(prob, u0, options=so.ILQROptions(max_iter=60))
+    assert sol.status in (so.Status.CONVERGED, so.Status.MAX_ITERATIONS,
+                          so.Status.LINE_SEARCH_FAILED)
+    assert np.isfinite(sol.cost)
+    # (can fail only once non-finite values are no longer repaired silently: issue 14 item 1)
+    assert all(np.all(np.isfinite(a)) for a in sol.x + sol.u + sol.gains)
+    assert sol.cost <= sol.history[0]["cost"] + 1e-12  # never worse than the initial guess
+    # the reported cost is the cost of the returned controls (a fresh rollout of them)
+    back = so.solve(prob, np.concatenate(sol.u), options=so.ILQROptions(max_iter=1))
+    assert back.history[0]["cost"] == pytest.approx(sol.cost, rel=1e-9, abs=1e-12)
+
+
+def _pendulum_problem(seed):
     rng = np.random.default_rng(seed)
     params = {"a": rng.uniform(1, 20), "c": rng.uniform(0, 2), "r": 10 ** rng.uniform(-4, 0),
               "q": 10 ** rng.uniform(0, 4), "e": rng.uniform(0.1, 1.0)}
     prob = so.HybridProblem([so.Phase(pend, pend_cost, 30, 1.0), so.Phase(pend, pend_cost, 20, 0.8)],
                             [so.Transition(kick, None)], pend_final, 2, 1,
                             x0=rng.normal(size=2), params=params, u_min=-5.0, u_max=5.0)
-    sol = so.solve(prob, rng.normal(size=(50, 1)) * 3,
-                   options=so.ILQROptions(max_iter=60))
-    assert sol.status in (so.Status.CONVERGED, so.Status.MAX_ITERATIONS,
-                          so.Status.LINE_SEARCH_FAILED)
-    assert np.isfinite(sol.cost)
-    assert all(np.all(np.isfinite(a)) for a in sol.x + sol.u + sol.gains)
-    assert sol.cost <= sol.history[0]["cost"] + 1e-12  # never worse than the initial guess
+    return prob, rng.normal(size=(50, 1)) * 3
+
+
+@pytest.mark.xfail(strict=True, reason="found by this test (issue 14): a CONVERGED solve "
+                   "returns zero feedback gains at every node of phase 0, free controls "
+                   "(u = -2.45, 4.99) included; no NaN is involved (final gains pass, refactor "
+                   "branch)")
+def test_free_controls_of_a_converged_solve_have_a_feedback_law():
+    """L_k = -Quu^-1 Qux on the free controls; with a terminal cost on the state it is not
+    zero (Vxx > 0 and du moves the state). Seed 1 of the property test above."""
+    prob, u0 = _pendulum_problem(1)
+    sol = so.solve(prob, u0, options=so.ILQROptions(max_iter=60))
+    assert sol.status == so.Status.CONVERGED
+    for j, (u, L) in enumerate(zip(sol.u, sol.gains)):
+        free = np.abs(u[:, 0]) < 5.0 - 1e-3
+        assert np.all(np.abs(L[free]).sum(axis=(1, 2)) > 0), (j, np.nonzero(free)[0])
 
 
 def test_results_are_deterministic():
