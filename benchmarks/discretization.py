@@ -46,7 +46,7 @@ def main():
     text = ("# Discretization study: single swing (Sect. 4.3)\n\n"
             "Temporal optimization at each setting, then the open-loop commands replayed on the "
             "continuous-time robot with DOP853 (rtol = atol = 1e-10), zero-order hold. Produced by "
-            "`python benchmarks/discretization.py`.\n\n" + "\n".join(lines) + "\n")
+            "`python benchmarks/discretization.py --update-docs`.\n\n" + "\n".join(lines) + "\n")
     print(text)
     for path in write_outputs(text, Path(a.out) / "discretization.md",
                               Path(__file__).resolve().parent.parent / "docs" / "discretization.md",

@@ -24,7 +24,13 @@ fell within 6-9 hops; with ``Q_Tf = 1000`` the runs went on. ``R`` was raised fr
 Discretization: RK4, 100 flight steps and 40 stance steps; nominal durations from the
 passive orbit. Event-based running: the time-indexed feedback law of each phase is
 re-indexed from the event that started the phase; if a phase lasts longer than planned,
-the last control and gain are held until its event occurs.
+the last control and gain are held until its event occurs. A hop is counted only for a
+flight and a stance that really happened (each longer than ``min_phase`` = 1 ms, ending in
+a lift-off); a shorter phase is chattering (a reset landing on the next guard, e.g. on a
+step of the terrain) and ends the run as a failure with its reason. After a push, the run
+reports both "no fall" (``push_recovered``) and "the periodic gait resumed"
+(``push_gait_resumed``: the last 3 lift-off states within ``GAIT_TOL`` of the undisturbed
+run's periodic lift-off state).
 """
 from __future__ import annotations
 

@@ -1,0 +1,50 @@
+"""The docs agree with the code and with the committed runs (issue 14: docs that disagree)."""
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _text(rel):
+    return " ".join((ROOT / rel).read_text().split())
+
+
+def test_readme_says_which_optima_stopped_at_their_outer_cap():
+    """Every J that docs/report.md lists with status MAX_ITERATIONS is marked in the README."""
+    readme = (ROOT / "README.md").read_text().splitlines()
+    capped = re.findall(r"([0-9]+\.[0-9]+) \(\d+, MAX_ITERATIONS\)",
+                        (ROOT / "docs" / "report.md").read_text())
+    assert capped
+    for J in capped:
+        short = f"{float(J):.1f}"
+        rows = [r for r in readme if re.search(rf"\b{re.escape(short)}\b", r)]
+        for r in rows:
+            after = r[r.index(short):]
+            assert re.match(rf"{re.escape(short)}[^|;]*\bcap\b", after), (J, r)
+
+
+def test_findings_hop_counts_match_the_report():
+    report, findings = _text("docs/report.md"), _text("docs/findings.md")
+    m = re.search(r"\| hops in (\d+) s, complete \| [^|]* \| (\d+)", report)
+    assert m, "report.md has no hop row"
+    assert f"{m.group(2)} hops in {m.group(1)} s" in findings
+    assert not re.search(r"\b(99|100) hops", findings)
+
+
+def test_findings_learning_rate_is_the_benchmarks():
+    lr = re.search(r'"gradient", "gradient", \{"learning_rate": ([0-9.e-]+)\}',
+                   (ROOT / "benchmarks" / "run.py").read_text()).group(1)
+    rates = re.findall(r"learning rate ([0-9.]+)", _text("docs/findings.md"))
+    assert rates and set(rates) == {lr}, (rates, lr)
+
+
+def test_range_sweep_is_not_called_one_vmapped_program_on_a_cpu():
+    findings = _text("docs/findings.md")
+    assert "the whole sweep is one `vmap`-ed Algorithm 1" not in findings
+    assert "loop over the targets" in findings
+
+
+def test_hopping_docstring_says_what_is_counted():
+    from stiffopt.experiments import hopping
+    doc = " ".join(hopping.run_cycles.__doc__.split())
+    assert "ahead of the hip" not in doc and "count_hops" in doc
