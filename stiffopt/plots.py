@@ -18,26 +18,25 @@ from .experiments import brachiation as bx  # noqa: E402
 from .io import atomic_path  # noqa: E402
 
 
-def save(fig, path):
-    """Write ``fig`` to ``path`` atomically (format from the suffix) and close it."""
-    path = Path(path)
+def _written(fig, path, write):
+    """Run ``write(tmp)`` on a temporary name, rename it to ``path`` and close ``fig``."""
     try:
         with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110, bbox_inches="tight", format=path.suffix[1:] or "png")
+            write(tmp)
     finally:
         plt.close(fig)
-    return path
+    return Path(path)
+
+
+def save(fig, path):
+    """Write ``fig`` to ``path`` atomically (format from the suffix) and close it."""
+    fmt = Path(path).suffix[1:] or "png"
+    return _written(fig, path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight",
+                                                       format=fmt))
 
 
 def _save_animation(anim, fig, path, fps):
-    """Write an animation as GIF atomically and close its figure."""
-    path = Path(path)
-    try:
-        with atomic_path(path) as tmp:
-            anim.save(tmp, writer=PillowWriter(fps=fps))
-    finally:
-        plt.close(fig)
-    return path
+    return _written(fig, path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)))
 
 
 def _links(x, robot, pivot=(0.0, 0.0), sign=1.0):
