@@ -28,7 +28,10 @@ def test_findings_hop_counts_match_the_report():
     m = re.search(r"\| hops in (\d+) s, complete \| [^|]* \| (\d+)", report)
     assert m, "report.md has no hop row"
     assert f"{m.group(2)} hops in {m.group(1)} s" in findings
-    assert not re.search(r"\b(99|100) hops", findings)
+    m = re.search(r"\| hops in (\d+) s, individual at the complete durations \| [^|]* \| (\d+)",
+                  report)
+    assert m and f"hops {m.group(2)} times in {m.group(1)} s" in findings
+    assert not re.search(r"\b(99|100) (hops|times)", findings)
 
 
 def test_findings_learning_rate_is_the_benchmarks():
