@@ -15,14 +15,28 @@ import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
 from .experiments import brachiation as bx  # noqa: E402
+from .io import atomic_path  # noqa: E402
+
+
+def _written(fig, path, write):
+    """Run ``write(tmp)`` on a temporary name, rename it to ``path`` and close ``fig``."""
+    try:
+        with atomic_path(path) as tmp:
+            write(tmp)
+    finally:
+        plt.close(fig)
+    return Path(path)
 
 
 def save(fig, path):
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    """Write ``fig`` to ``path`` atomically (format from the suffix) and close it."""
+    fmt = Path(path).suffix[1:] or "png"
+    return _written(fig, path, lambda tmp: fig.savefig(tmp, dpi=110, bbox_inches="tight",
+                                                       format=fmt))
+
+
+def _save_animation(anim, fig, path, fps):
+    return _written(fig, path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)))
 
 
 def _links(x, robot, pivot=(0.0, 0.0), sign=1.0):
@@ -182,10 +196,7 @@ def swing_animation(xs, robot, bars, path, fps=25, seconds=None, title=""):
         line.set_data([p[i, 0], e[i, 0], g[i, 0]], [p[i, 1], e[i, 1], g[i, 1]])
         return (line,)
 
-    anim = FuncAnimation(fig, update, frames=len(idx), blit=True)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=True), fig, path, fps)
 
 
 # ---------------------------------------------------------------------------- hopping
@@ -280,10 +291,8 @@ def hopping_animation(sim, path, fps=25, t_end=4.0):
         ax.set_title(f"t = {ts[i]:.2f} s")
         return leg, body
 
-    anim = FuncAnimation(fig, update, frames=len(idx), blit=False)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return path
+    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=False), fig, path,
+                           fps)
 
 
 # ------------------------------------------------------------------------ multi-swing
@@ -349,10 +358,8 @@ def multiswing_animation(data: dict, d_bars, path, fps=20):
         line.set_data([pv[0], e[0], g[0]], [pv[1], e[1], g[1]])
         return (line,)
 
-    FuncAnimation(fig, update, frames=len(frames), blit=True).save(
-        Path(path), writer=PillowWriter(fps=fps))
-    plt.close(fig)
-    return Path(path)
+    return _save_animation(FuncAnimation(fig, update, frames=len(frames), blit=True), fig, path,
+                           fps)
 
 
 def mismatch_figure(rob: dict, raw: dict):
