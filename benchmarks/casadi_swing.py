@@ -55,7 +55,8 @@ def run_ipopt(opti, verbose=False, max_iter=3000):
     return sol, status, time.perf_counter() - t0
 
 
-def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose=False):
+def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose=False,
+          d_start=0.42):
     import casadi as ca
     import jax.numpy as jnp
 
@@ -79,7 +80,7 @@ def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose
     u2c = opti.variable() if fixed_stiffness else None
     U2 = ca.repmat(u2c, 1, N) if fixed_stiffness else opti.variable(1, N)
     dt = T / N
-    x0 = br.initial_state(0.42, robot, act)
+    x0 = br.initial_state(d_start, robot, act)
     J = 0
     for k in range(N):
         xk, uk = X[:, k], ca.vertcat(U1[k], U2[k])
@@ -107,7 +108,8 @@ def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose
     opti.subject_to(opti.bounded(0.2, T, 3.2))
     opti.minimize(J)
     # same initial guess as stiffopt: u = 0 (u2 = u2_0 if fixed), rolled out at T0
-    prob = bx.swing_problem(N=N, T=T0, fixed_stiffness=fixed_stiffness, u2=u2_0)
+    prob = bx.swing_problem(d_start=d_start, d_target=d_target, N=N, T=T0,
+                            fixed_stiffness=fixed_stiffness, u2=u2_0)
     xs = np.asarray(stiffopt.rollout(prob, prob.data(), (jnp.zeros((N, prob.control_dim)),))[0])
     opti.set_initial(X, xs.T)
     opti.set_initial(T, T0)

@@ -67,6 +67,12 @@ def parser() -> argparse.ArgumentParser:
     bp = sub.add_parser("bench", help="run the benchmark suite (benchmarks/run.py)")
     bp.add_argument("--quick", action="store_true")
     bp.add_argument("--out", default="bench")
+    bp.add_argument("--suite", action="store_true",
+                    help="run the suite beyond the paper (benchmarks/suite/run.py) instead")
+    bp.add_argument("--trajax-src", default=None,
+                    help="with --suite: trajax source tree or git repository")
+    bp.add_argument("--update-results", action="store_true",
+                    help="with --suite: replace the suite section of benchmarks/RESULTS.md")
     return ap
 
 
@@ -250,10 +256,14 @@ def _simulate_event_based(a, prob, sol, dist, d):
 
 def _cmd_bench(a):
     import runpy
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "run.py"
+    bench = Path(__file__).resolve().parent.parent / "benchmarks"
+    script = bench / "suite" / "run.py" if a.suite else bench / "run.py"
     if not script.exists():
         raise FileNotFoundError(f"{script}: the benchmark suite ships with the source tree")
     sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out]
+    if a.suite:
+        sys.argv += (["--trajax-src", a.trajax_src] if a.trajax_src else []) + \
+            (["--update-results"] if a.update_results else [])
     runpy.run_path(str(script), run_name="__main__")
     return 0
 

@@ -1,0 +1,234 @@
+"""The benchmark suite beyond the paper: stiffopt, untuned, against its peers.
+
+Every problem (:mod:`suite.problems`, :mod:`suite.swing`) is solved by stiffopt with its
+default options (``stiffopt.solve`` for fixed times, ``stiffopt.solve_spatiotemporal`` for
+free ones) and by each peer that applies (CasADi + IPOPT always; Crocoddyl on fixed-time
+single-phase problems; trajax on those without bounds), on the same discretization, cost
+and initial guess. Per solver: status, iterations, wall time (after compilation, median of
+``--repeats``), J and durations; for stiffopt also the compile time and its time to reach
+each peer's final J within 0.5 % (from its per-iteration history: the wall time times the
+fraction of its iLQR iterations done when the cost first got there; "never" if it did not).
+
+Ratios: ``time`` = peer time / stiffopt time (> 1: stiffopt faster), ``J`` = stiffopt J /
+peer J (> 1: stiffopt worse).
+
+    python -m suite.run [--quick] [--out DIR] [--trajax-src PATH] [--update-results]
+    stiffopt bench --suite [--quick]       (the same, from the command line)
+
+Writes ``DIR/suite.json`` and ``DIR/suite.md``; ``--update-results`` also replaces the suite
+section of ``benchmarks/RESULTS.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+import stiffopt as so  # noqa: E402
+
+from suite import peers, problems, swing  # noqa: E402
+
+REACH = 0.005
+MARK_BEGIN, MARK_END = "<!-- suite:begin -->", "<!-- suite:end -->"
+
+
+def solve_stiffopt(problem, guess, free_time):
+    if free_time:
+        return so.solve_spatiotemporal(problem, guess, progress=False)
+    return so.solve(problem, guess)
+
+
+def time_to_reach(sol, wall, J_peer):
+    """stiffopt's time to first reach ``J_peer`` (within :data:`REACH`), from its history:
+    ``wall`` times the fraction of iLQR iterations done then (None: never reached)."""
+    target = J_peer + REACH * abs(J_peer)
+    total = max(sol.iterations, 1)
+    for h in sol.history:
+        done = h.get("inner_iterations", h.get("iteration"))
+        if h["cost"] <= target:
+            return wall * done / total
+    return None
+
+
+def run_ours(name, problem, guess, free_time, repeats):
+    t0 = time.perf_counter()
+    sol = solve_stiffopt(problem, guess, free_time)
+    first = time.perf_counter() - t0
+    walls = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sol = solve_stiffopt(problem, guess, free_time)
+        walls.append(time.perf_counter() - t0)
+    wall = float(np.median(walls))
+    return sol, {"problem": name, "solver": "stiffopt", "status": sol.status.name,
+                 "iterations": int(sol.iterations), "solve_s": wall,
+                 "compile_s": max(first - wall, 0.0), "J": float(sol.cost),
+                 "durations": np.asarray(sol.durations).tolist(),
+                 "outer_iterations": sol.info.get("outer_iterations")}
+
+
+def _peer_row(name, peer, r):
+    return {"problem": name, "solver": peer, **r}
+
+
+def cases(quick):
+    """``(name, stiffopt problem, guess, free_time, {peer: callable() -> dict})``."""
+    out = []
+    for sp in problems.all_problems(small=quick):
+        fns = {"ipopt": lambda sp=sp: peers_ipopt(sp)}
+        if "crocoddyl" in sp.peers():
+            fns["crocoddyl"] = lambda sp=sp: peers.solve_crocoddyl(sp, repeats=REPEATS[0])
+        if "trajax" in sp.peers():
+            fns["trajax"] = lambda sp=sp: peers.solve_trajax(sp, TRAJAX[0], repeats=REPEATS[0])
+        out.append((sp.name, sp.stiffopt_problem(), sp.guess, sp.free_time, fns))
+    N = 100 if quick else 400
+    for ds, dt in (swing.TASKS[:2] if quick else swing.TASKS):
+        out.append((swing.task_name(ds, dt, N), swing.stiffopt_problem(ds, dt, N), swing.GUESS,
+                    True, {"ipopt": lambda ds=ds, dt=dt: _median_ipopt(
+                        lambda: swing.solve_ipopt(ds, dt, N))}))
+    return out
+
+
+REPEATS = [3]
+TRAJAX = [None]
+
+
+def peers_ipopt(sp):
+    from suite import ipopt
+    return _median_ipopt(lambda: ipopt.solve(sp))
+
+
+def _median_ipopt(fn):
+    runs = [fn() for _ in range(REPEATS[0])]
+    r = dict(runs[0])
+    r["solve_s"] = float(np.median([x["solve_s"] for x in runs]))
+    return r
+
+
+def compare(ours, sol, rows):
+    """Ratios of stiffopt's row to each peer row (in place)."""
+    for r in rows:
+        r.setdefault("durations", ours["durations"])     # fixed-time peers
+        r["time_ratio"] = r["solve_s"] / ours["solve_s"]
+        r["J_ratio"] = ours["J"] / r["J"] if r["J"] else None
+        r["ours_time_to_peer_J_s"] = time_to_reach(sol, ours["solve_s"], r["J"])
+
+
+def _f(v, spec=".4g"):
+    if v is None:
+        return "-"
+    return format(v, spec) if isinstance(v, (float, int)) else str(v)
+
+
+HEAD = ("| problem | solver | status | iter | time [s] | J | durations [s] | peer/ours time "
+        "| ours/peer J | ours to peer J [s] |")
+
+
+def table(rows):
+    out = [HEAD, "|" + "---|" * 10]
+    for r in rows:
+        out.append(f"| {r['problem']} | {r['solver']} | {r['status']} | {r['iterations']} | "
+                   f"{_f(r['solve_s'], '.3g')} | {_f(r['J'], '.6g')} | "
+                   + " ".join(f"{d:.3f}" for d in r["durations"]) + " | "
+                   f"{_f(r.get('time_ratio'), '.3g')} | {_f(r.get('J_ratio'), '.4f')} | "
+                   + ("never" if r.get("solver") != "stiffopt" and r.get("time_ratio") is not None
+                      and r.get("ours_time_to_peer_J_s") is None
+                      else _f(r.get("ours_time_to_peer_J_s"), '.3g')) + " |")
+    return out
+
+
+def summary(rows):
+    """Per peer comparison, slowest (smallest time ratio) first."""
+    pr = [r for r in rows if r["solver"] != "stiffopt"]
+    pr.sort(key=lambda r: r["time_ratio"])
+    worst_J = sorted(pr, key=lambda r: -(r["J_ratio"] or 0))
+    ours = [r for r in rows if r["solver"] == "stiffopt"]
+    lines = ["Slowest first (peer time / stiffopt time):", ""]
+    lines += [f"- {r['problem']} vs {r['solver']}: {r['time_ratio']:.3g}x, J ratio "
+              f"{_f(r['J_ratio'], '.4f')}" for r in pr]
+    lines += ["", "Worst J first (stiffopt J / peer J):", ""]
+    lines += [f"- {r['problem']} vs {r['solver']}: {_f(r['J_ratio'], '.4f')}" for r in worst_J]
+    bad = [f"{r['problem']} ({r['status']}, {r['iterations']} iterations)" for r in ours
+           if r["status"] != "CONVERGED"]
+    lines += ["", "stiffopt not CONVERGED: " + (", ".join(bad) if bad else "none")]
+    return lines
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="small sizes, 2 swing tasks, 1 run")
+    ap.add_argument("--out", default="bench")
+    ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--trajax-src", default=None, help=f"trajax source (or ${peers.TRAJAX_ENV})")
+    ap.add_argument("--only", nargs="*", default=None, help="problem names to run")
+    ap.add_argument("--update-results", action="store_true",
+                    help="replace the suite section of benchmarks/RESULTS.md")
+    a = ap.parse_args(argv)
+    REPEATS[0] = a.repeats or (1 if a.quick else 3)
+    TRAJAX[0], note = peers.import_trajax(a.trajax_src)
+    notes = [note] if note else []
+    have = {}
+    for peer, mod in (("ipopt", "casadi"), ("crocoddyl", "crocoddyl")):
+        try:
+            __import__(mod)
+            have[peer] = True
+        except ImportError:
+            have[peer] = False
+            notes.append(f"{mod} not installed (pip install 'stiffopt[bench]'): {peer} skipped")
+    have["trajax"] = TRAJAX[0] is not None
+    for n in notes:
+        print(n)
+    rows = []
+    for name, prob, guess, free, fns in cases(a.quick):
+        if a.only and name not in a.only:
+            continue
+        sol, ours = run_ours(name, prob, guess, free, REPEATS[0])
+        peer_rows = [_peer_row(name, pn, fn()) for pn, fn in fns.items() if have[pn]]
+        compare(ours, sol, peer_rows)
+        rows += [ours] + peer_rows
+        for line in table([ours] + peer_rows)[2:]:
+            print(line, flush=True)
+    md = ["## Benchmark suite beyond the paper", "",
+          f"`python benchmarks/suite/run.py{' --quick' if a.quick else ''}` "
+          f"(`stiffopt bench --suite`), machine: {platform_line()}. stiffopt with default "
+          "options; times after compilation, median of "
+          f"{REPEATS[0]}; ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
+          "stiffopt worse); 'ours to peer J': stiffopt's time to first reach the peer's J "
+          "within 0.5 %.", "", *table(rows), "", *summary(rows), *[f"\nNote: {n}" for n in notes]]
+    print("\n".join(summary(rows)))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "suite.json").write_text(json.dumps({"machine": platform_line(), "quick": a.quick,
+                                                "repeats": REPEATS[0], "notes": notes,
+                                                "rows": rows}, indent=2))
+    (out / "suite.md").write_text("\n".join(md) + "\n")
+    if a.update_results:
+        update_results(md)
+    return 0
+
+
+def platform_line():
+    import platform
+    return f"{platform.processor() or platform.machine()}, {__import__('os').cpu_count()} cores"
+
+
+def update_results(md):
+    path = HERE.parent / "RESULTS.md"
+    text = path.read_text() if path.exists() else ""
+    block = "\n".join([MARK_BEGIN, *md, MARK_END])
+    if MARK_BEGIN in text and MARK_END in text:
+        text = text[:text.index(MARK_BEGIN)] + block + text[text.index(MARK_END) + len(MARK_END):]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.write_text(text)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
