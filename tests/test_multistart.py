@@ -1,0 +1,77 @@
+"""solve_multistart on a problem whose optimal cost has two known valleys in T.
+
+The problem: x' = u, x(0) = 0, running cost u^2, no terminal cost, and the duration cost
+c(T) = 1 + (s^2 - 1)^2 + 0.3 s with s = log T. The controls' optimum is u = 0 at every T,
+so J*(T) = c(T) exactly: two local minima, where 4 s (s^2 - 1) + 0.3 = 0 at s < 0 (the
+better one) and at s > 0.
+"""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import temporal
+
+
+def _dyn(x, u, p):
+    return u
+
+
+def _run(x, u, p):
+    return u @ u
+
+
+def _term(x, p):
+    return 0.0 * x[0]
+
+
+def _dur(d, p):
+    s = jnp.log(d[0])
+    return 1.0 + (s ** 2 - 1.0) ** 2 + p["tilt"] * s
+
+
+def _problem():
+    return so.HybridProblem([so.Phase(_dyn, _run, 10, 1.0)], [], _term, 1, 1, x0=np.zeros(1),
+                            params={"tilt": 0.3}, duration_cost=_dur)
+
+
+def _valleys(tilt=0.3):
+    r = np.roots([4.0, 0.0, -4.0, tilt]).real
+    s = np.sort(r)[[0, 2]]                      # the two minima (the middle root is a maximum)
+    return np.exp(s), 1.0 + (s ** 2 - 1.0) ** 2 + tilt * s
+
+
+def test_multistart_finds_both_valleys_and_returns_the_better():
+    T_opt, J_opt = _valleys()
+    res = so.solve_multistart(_problem(), starts=6, span=3.0)
+    assert len(res.optima) == 2, res.optima
+    for opt, T, J in zip(res.optima, T_opt, J_opt):       # best first
+        assert opt.durations[0] == pytest.approx(T, rel=1e-3)
+        assert opt.cost == pytest.approx(J, rel=1e-6)
+        assert opt.status == so.Status.CONVERGED
+    assert res.best.durations[0] == pytest.approx(T_opt[0], rel=1e-3)
+    assert res.best.cost == pytest.approx(J_opt[0], rel=1e-6)
+    assert res.best.status == so.Status.CONVERGED
+    # every start below the barrier (s < the middle root) ends in the better valley
+    s_mid = np.sort(np.roots([4.0, 0.0, -4.0, 0.3]).real)[1]
+    left = np.log(res.starts[:, 0]) < s_mid
+    assert set(np.flatnonzero(left)) == set(res.optima[0].starts)
+
+
+def test_multistart_other_start_values_do_not_recompile():
+    prob = _problem()
+    so.solve_multistart(prob, starts=np.array([[0.4], [2.5]]))
+    fns = (temporal._jit_inner, temporal._jit_derivatives, temporal._jit_propose,
+           temporal._jit_accept)
+    before = [f._cache_size() for f in fns]
+    res = so.solve_multistart(prob, starts=np.array([[0.5], [2.0]]),
+                              u_init=np.full(1, 0.1))
+    assert [f._cache_size() for f in fns] == before
+    assert len(res.optima) == 2
+
+
+def test_multistart_rejects_starts_outside_the_duration_box():
+    with pytest.raises(ValueError, match="starts: expected durations within"):
+        so.solve_multistart(_problem(), starts=np.array([[5.0]]))
+    with pytest.raises(ValueError, match=r"starts: expected an \(S, 1\) array"):
+        so.solve_multistart(_problem(), starts=np.ones((2, 2)))
