@@ -1,0 +1,88 @@
+"""The benchmark suite's problems, small, against peer optima computed once and committed.
+
+Each problem of ``benchmarks/suite`` (at the CI sizes of ``all_problems(small=True)`` and
+one swing task at N = 50) is solved by stiffopt with its default options, as a new user
+would (``solve`` for fixed times, ``solve_spatiotemporal`` for free ones); its status must be
+CONVERGED and its J within 0.5 % of the best J any peer reached from the same guess
+(tests/data/suite_peer_optima.json, with the command that computed it). Where stiffopt does
+not get there today the assert is a strict xfail naming the item of issue 15 that must fix
+it, so it turns into a failure (XPASS) once the solver does.
+"""
+import functools
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+import stiffopt as so
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from suite import problems, swing  # noqa: E402
+from suite.peer_optima import CI_SWING  # noqa: E402
+
+PEERS = json.loads((ROOT / "tests" / "data" / "suite_peer_optima.json").read_text())
+REACH = 0.005
+SWING = swing.task_name(*CI_SWING[0], CI_SWING[1])
+SLOW = {"bounce", "via3", SWING}
+"""Multi-phase temporal solves and the swing compile for 30-60 s each on 2 cores: slow."""
+
+
+def _marks(name, xfails):
+    m = [pytest.mark.slow] if name in SLOW else []
+    if name in xfails:
+        m.append(pytest.mark.xfail(strict=True, reason=xfails[name]))
+    return m
+
+
+STATUS_XFAIL = {
+    "cartpole_free": "issue 15 item 1: the inner solves run to the iteration cap "
+                     "(MAX_ITERATIONS) without a stationarity test",
+    "trajax_cartpole": "issue 15 item 1: stops at the 200-iteration cap (MAX_ITERATIONS) "
+                       "far from trajax's optimum, with tiny steps",
+}
+COST_XFAIL = {
+    "pendulum": "issue 15 item 3: the outer loop stops about 2 % above IPOPT's optimum "
+                "at nearly the same T",
+    "acrobot": "issue 15 items 3-4: the outer loop leaves T at its start (3.0 s); IPOPT "
+               "finds a better optimum at T = 4.7 s",
+    "cartpole_free": "issue 15 items 1, 3-4: ends at a worse J and T than IPOPT's",
+    "trajax_cartpole": "issue 15 item 1: J 1587 at the iteration cap against trajax's 101",
+}
+NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
+
+
+@functools.lru_cache(maxsize=None)
+def _solve(name):
+    if name == SWING:
+        (ds, dt), N = CI_SWING
+        return so.solve_spatiotemporal(swing.stiffopt_problem(ds, dt, N), swing.GUESS,
+                                       progress=False)
+    sp = {p.name: p for p in problems.all_problems(small=True)}[name]
+    assert [p.num_steps for p in sp.phases] == PEERS["problems"][name]["num_steps"]
+    prob = sp.stiffopt_problem()
+    if sp.free_time:
+        return so.solve_spatiotemporal(prob, sp.guess, progress=False)
+    return so.solve(prob, sp.guess)
+
+
+def test_peer_optima_file_records_its_command_and_covers_every_problem():
+    assert "peer_optima.py" in PEERS["command"]
+    assert set(NAMES) == set(PEERS["problems"])
+    for name, e in PEERS["problems"].items():
+        assert e["best_J"] is not None, name
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n, STATUS_XFAIL)) for n in NAMES])
+def test_suite_problem_converges(name):
+    sol = _solve(name)
+    assert sol.status == so.Status.CONVERGED, (sol.status.name, sol.iterations)
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=_marks(n, COST_XFAIL)) for n in NAMES])
+def test_suite_problem_reaches_the_best_peer_cost(name):
+    sol = _solve(name)
+    best = PEERS["problems"][name]["best_J"]
+    assert sol.cost <= best + REACH * abs(best), (sol.cost, best, sol.durations.tolist())
