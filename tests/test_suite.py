@@ -86,3 +86,33 @@ def test_suite_problem_reaches_the_best_peer_cost(name):
     sol = _solve(name)
     best = PEERS["problems"][name]["best_J"]
     assert sol.cost <= best + REACH * abs(best), (sol.cost, best, sol.durations.tolist())
+
+
+def test_casadi_formulation_evaluates_the_same_functions_as_stiffopt():
+    """The IPOPT peer calls each problem's callables on CasADi numbers: dynamics, running,
+    terminal, via and reset values equal the JAX ones at random points."""
+    ca = pytest.importorskip("casadi")
+    import numpy as np
+
+    from suite.spec import casadi_ops
+    M = casadi_ops()
+    rng = np.random.default_rng(0)
+
+    def same(a, b):
+        np.testing.assert_allclose(np.asarray(ca.DM(a)).ravel(), np.asarray(b).ravel(),
+                                   rtol=1e-12, atol=1e-12)
+
+    for sp in problems.all_problems(small=True):
+        jp = sp.stiffopt_problem().data().params
+        for _ in range(3):
+            x, u = rng.normal(size=sp.state_dim), rng.normal(size=sp.control_dim)
+            xd, ud = ca.DM(x), ca.DM(u)
+            for ph in sp.phases:
+                same(ph.dynamics(xd, ud, sp.params, M), ph.dynamics(x, u, jp))
+                same(ph.running(xd, ud, sp.params, M), ph.running(x, u, jp))
+            same(sp.terminal(xd, sp.params, M), sp.terminal(x, jp))
+            for reset, via in sp.transitions:
+                if reset is not None:
+                    same(reset(xd, sp.params, M), reset(x, jp))
+                if via is not None:
+                    same(via(xd, sp.params, M), via(x, jp))

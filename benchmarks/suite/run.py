@@ -121,6 +121,31 @@ def compare(ours, sol, rows):
         r["ours_time_to_peer_J_s"] = time_to_reach(sol, ours["solve_s"], r["J"])
 
 
+MULTISTARTS = 8
+
+
+def multistart_row(name, prob, guess, peer_rows):
+    """Where stiffopt's J is more than 0.5 % above a peer's: ``solve_multistart`` with
+    :data:`MULTISTARTS` log-spaced starts (one timed run; compiled code already warm), its
+    J and time against the best peer."""
+    good = [r for r in peer_rows if r["J"] is not None and np.isfinite(r["J"])]
+    if not good:
+        return []
+    best = min(good, key=lambda r: r["J"])
+    if not any((r.get("J_ratio") or 0) > 1 + REACH for r in good):
+        return []
+    t0 = time.perf_counter()
+    res = so.solve_multistart(prob, MULTISTARTS, guess)
+    wall = time.perf_counter() - t0
+    b = res.best
+    return [{"problem": name, "solver": f"stiffopt multistart {MULTISTARTS}",
+             "status": b.status.name, "iterations": int(b.iterations), "solve_s": wall,
+             "J": float(b.cost), "durations": np.asarray(b.durations).tolist(),
+             "optima": [[o.cost, o.durations.tolist(), o.status.name] for o in res.optima],
+             "vs": best["solver"], "time_ratio": best["solve_s"] / wall,
+             "J_ratio": float(b.cost) / best["J"]}]
+
+
 def _f(v, spec=".4g"):
     if v is None:
         return "-"
@@ -138,7 +163,8 @@ def table(rows):
                    f"{_f(r['solve_s'], '.3g')} | {_f(r['J'], '.6g')} | "
                    + " ".join(f"{d:.3f}" for d in r["durations"]) + " | "
                    f"{_f(r.get('time_ratio'), '.3g')} | {_f(r.get('J_ratio'), '.4f')} | "
-                   + ("never" if r.get("solver") != "stiffopt" and r.get("time_ratio") is not None
+                   + ("never" if not r["solver"].startswith("stiffopt")
+                      and r.get("time_ratio") is not None
                       and r.get("ours_time_to_peer_J_s") is None
                       else _f(r.get("ours_time_to_peer_J_s"), '.3g')) + " |")
     return out
@@ -146,7 +172,7 @@ def table(rows):
 
 def summary(rows):
     """Per peer comparison, slowest (smallest time ratio) first."""
-    pr = [r for r in rows if r["solver"] != "stiffopt"]
+    pr = [r for r in rows if not r["solver"].startswith("stiffopt")]
     pr.sort(key=lambda r: r["time_ratio"])
     worst_J = sorted(pr, key=lambda r: -(r["J_ratio"] or 0))
     ours = [r for r in rows if r["solver"] == "stiffopt"]
@@ -157,6 +183,12 @@ def summary(rows):
     lines += [f"- {r['problem']} vs {r['solver']}: {_f(r['J_ratio'], '.4f')}" for r in worst_J]
     bad = [f"{r['problem']} ({r['status']}, {r['iterations']} iterations)" for r in ours
            if r["status"] != "CONVERGED"]
+    ms = [r for r in rows if r["solver"].startswith("stiffopt multistart")]
+    lines += ["", f"Multi-start ({MULTISTARTS} starts) where a peer's J was more than 0.5 % "
+              "lower (J and time against the best peer):", ""]
+    lines += [f"- {r['problem']}: J ratio {r['J_ratio']:.4f} vs {r['vs']}, time ratio "
+              f"{r['time_ratio']:.3g}, {len(r['optima'])} distinct optima, {r['status']}"
+              for r in ms] or ["- none needed"]
     lines += ["", "stiffopt not CONVERGED: " + (", ".join(bad) if bad else "none")]
     return lines
 
@@ -167,6 +199,8 @@ def main(argv=None):
     ap.add_argument("--out", default="bench")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--trajax-src", default=None, help=f"trajax source (or ${peers.TRAJAX_ENV})")
+    ap.add_argument("--no-multistart", dest="multistart", action="store_false",
+                    help="skip the multi-start rows (free-time problems a peer beat)")
     ap.add_argument("--only", nargs="*", default=None, help="problem names to run")
     ap.add_argument("--update-results", action="store_true",
                     help="replace the suite section of benchmarks/RESULTS.md")
@@ -192,8 +226,9 @@ def main(argv=None):
         sol, ours = run_ours(name, prob, guess, free, REPEATS[0])
         peer_rows = [_peer_row(name, pn, fn()) for pn, fn in fns.items() if have[pn]]
         compare(ours, sol, peer_rows)
-        rows += [ours] + peer_rows
-        for line in table([ours] + peer_rows)[2:]:
+        extra = multistart_row(name, prob, guess, peer_rows) if free and a.multistart else []
+        rows += [ours] + peer_rows + extra
+        for line in table([ours] + peer_rows + extra)[2:]:
             print(line, flush=True)
     md = ["## Benchmark suite beyond the paper", "",
           f"`python benchmarks/suite/run.py{' --quick' if a.quick else ''}` "
