@@ -346,7 +346,12 @@ def main():
                "(ours includes the first call of its temporal step). Produced by "
                "`python benchmarks/run.py` (or `stiffopt bench`); see docs/findings.md for what "
                "limits the ratios."]
-        (Path(__file__).parent / "RESULTS.md").write_text("\n".join(md) + "\n")
+        results = Path(__file__).parent / "RESULTS.md"
+        keep = ""                       # the suite's section (benchmarks/suite/run.py) stays
+        if results.exists() and "<!-- suite:begin -->" in results.read_text():
+            text = results.read_text()
+            keep = "\n" + text[text.index("<!-- suite:begin -->"):]
+        results.write_text("\n".join(md) + "\n" + keep)
 
 
 if __name__ == "__main__":
