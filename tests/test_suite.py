@@ -44,11 +44,12 @@ STATUS_XFAIL = {
                        "far from trajax's optimum, with tiny steps",
 }
 COST_XFAIL = {
-    "pendulum": "issue 15 item 3: the outer loop stops about 2 % above IPOPT's optimum "
-                "at nearly the same T",
-    "acrobot": "issue 15 items 3-4: the outer loop leaves T at its start (3.0 s); IPOPT "
-               "finds a better optimum at T = 4.7 s",
-    "cartpole_free": "issue 15 items 1, 3-4: ends at a worse J and T than IPOPT's",
+    "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
+                "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
+    "acrobot": "issue 15 items 2, 4: a local optimum next to the start T = 3.0 s; IPOPT "
+               "reaches J 9.26 at T 4.67 s from the same guess",
+    "cartpole_free": "issue 15 items 1, 4: the iteration cap, and a worse local optimum in T "
+                     "than IPOPT's",
     "trajax_cartpole": "issue 15 item 1: J 1587 at the iteration cap against trajax's 101",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
