@@ -136,7 +136,3 @@ class SuiteProblem:
             self.state_dim, self.control_dim, x0=np.asarray(self.x0, dtype=float),
             params=self.params, u_min=self.u_min, u_max=self.u_max, integrator=self.integrator,
             duration_cost=self.duration_cost)
-
-    def temporal_options(self) -> so.TemporalOptions:
-        """stiffopt's defaults (the point of the suite: untuned)."""
-        return so.TemporalOptions()
