@@ -351,8 +351,12 @@ def main():
                "(ours includes the first call of its temporal step). Produced by "
                "`python benchmarks/run.py` (or `stiffopt bench`); see docs/findings.md for what "
                "limits the ratios."]
-        write_outputs("\n".join(md) + "\n", out / "RESULTS.md",
-                      Path(__file__).parent / "RESULTS.md", a.update_docs)
+        results = Path(__file__).parent / "RESULTS.md"
+        keep = ""                       # the suite's section (benchmarks/suite/run.py) stays
+        if results.exists() and "<!-- suite:begin -->" in results.read_text():
+            text = results.read_text()
+            keep = "\n" + text[text.index("<!-- suite:begin -->"):]
+        write_outputs("\n".join(md) + "\n" + keep, out / "RESULTS.md", results, a.update_docs)
 
 
 if __name__ == "__main__":

@@ -28,11 +28,12 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from stiffopt.io import atomic_write
 
 
 def _tasks_file(d: Path, n, N, d_target=0.46, name="tasks.toml"):
     p = d / name
-    p.write_text(f"[task]\nN = {N}\nd_target = {d_target}\n[sweep]\n"
+    atomic_write(p, f"[task]\nN = {N}\nd_target = {d_target}\n[sweep]\n"
                  f"kappa = {{start = 500, stop = 1000, num = {n}}}\n")
     return p
 
@@ -237,8 +238,8 @@ def main():
     s = summarize(res)
     md = report(res, s)
     print(md)
-    (out / "sweep_scaling.json").write_text(json.dumps({**res, "summary": s}, indent=2))
-    (out / "sweep_scaling.md").write_text(md)
+    atomic_write(out / "sweep_scaling.json", json.dumps({**res, "summary": s}, indent=2))
+    atomic_write(out / "sweep_scaling.md", md)
     print(f"wrote {out / 'sweep_scaling.json'} and {out / 'sweep_scaling.md'}")
 
 

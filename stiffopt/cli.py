@@ -95,6 +95,13 @@ def parser() -> argparse.ArgumentParser:
     bp.add_argument("--update-docs", action="store_true",
                     help="also refresh the committed benchmarks/RESULTS.md")
 
+    bp.add_argument("--suite", action="store_true",
+                    help="run the suite beyond the paper (benchmarks/suite/run.py) instead")
+    bp.add_argument("--trajax-src", default=None,
+                    help="with --suite: trajax source tree or git repository")
+    bp.add_argument("--update-results", action="store_true",
+                    help="with --suite: replace the suite section of benchmarks/RESULTS.md")
+
     dp = sub.add_parser("docs", help="build the documentation site to static HTML (mkdocs)")
     dp.add_argument("--out", default="site", help="output directory (default: site)")
     return ap
@@ -321,10 +328,14 @@ def _cmd_bench(a):
     else:
         repo = find_repo()
     check_writable(a.out)
-    script = repo / "benchmarks" / "run.py"
+    script = repo / "benchmarks" / ("suite/run.py" if a.suite else "run.py")
     argv = sys.argv
-    sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out] + (
-        ["--update-docs"] if a.update_docs else [])
+    sys.argv = [str(script)] + (["--quick"] if a.quick else []) + ["--out", a.out]
+    if a.suite:
+        sys.argv += (["--trajax-src", a.trajax_src] if a.trajax_src else []) + \
+            (["--update-results"] if a.update_results or a.update_docs else [])
+    elif a.update_docs:
+        sys.argv += ["--update-docs"]
     try:
         runpy.run_path(str(script), run_name="__main__")
     finally:

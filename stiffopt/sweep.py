@@ -49,6 +49,7 @@ import numpy as np
 
 from . import sweep_tasks
 from .config import SCHEMA, ConfigError, validate
+from .io import atomic_write
 
 MODES = ("grid", "zip")
 RANGE_KEYS = ("start", "stop", "num")
@@ -338,7 +339,7 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     done = store.finished(retry_failed)
     todo = [t for t in tasks if t["key"] not in done]
     out.mkdir(parents=True, exist_ok=True)
-    (out / "tasks.toml").write_text(Path(tasks_path).read_text())
+    atomic_write(out / "tasks.toml", Path(tasks_path).read_text())
     count = {"done": 0, "failed": 0}
     pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
 

@@ -161,9 +161,12 @@ WRITES = re.compile(r"\.write_text\(|\.write_bytes\(|open\([^)]*['\"][wa]b?['\"]
                     r"|\.save\(path")
 
 
-@pytest.mark.parametrize("src", ["stiffopt/report.py", "stiffopt/cli.py", "stiffopt/plots.py",
-                                 "stiffopt/export.py", "benchmarks/run.py",
-                                 "benchmarks/discretization.py"])
+SOURCES = sorted(str(p.relative_to(ROOT)) for p in [*ROOT.glob("stiffopt/**/*.py"),
+                                                     *ROOT.glob("benchmarks/**/*.py")]
+                 if p.name != "io.py")
+
+
+@pytest.mark.parametrize("src", SOURCES)
 def test_no_direct_writes_outside_the_atomic_helper(src):
     text = (ROOT / src).read_text()
     assert not WRITES.findall(text), f"{src} writes a file without stiffopt.io.atomic_write"
