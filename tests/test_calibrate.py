@@ -1,0 +1,117 @@
+"""Calibration (stiffopt.calibrate): weights recovered from the figures of full solves.
+
+Known-answer problem: x' = u (explicit Euler, exact for any N), x(0) = 0, cost
+w_u int u^2 dt + w_f (x(T) - 1)^2 + w_T T with T free. Then the optimal control is constant,
+J*(T) = w_u w_f / (w_u + w_f T) + w_T T, and at the optimal duration
+
+    T* = sqrt(w_u / w_T) - w_u / w_f,   J* = 2 sqrt(w_u w_T) - w_T w_u / w_f,
+    |x(T*) - 1| = sqrt(w_u w_T) / w_f.
+"""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt.calibrate import Evaluation, calibrate, cost_parameter_gradient
+
+TRUE = {"w_u": 1.0, "w_T": 0.25, "w_f": 10.0}
+
+
+def f(x, u, p):
+    return u
+
+
+def effort(x, u, p):
+    return p["w_u"] * u @ u
+
+
+def miss(x, p):
+    return p["w_f"] * (x[0] - 1.0) ** 2
+
+
+def time_cost(d, p):
+    return p["w_T"] * jnp.sum(d)
+
+
+def problem():
+    return so.HybridProblem([so.Phase(f, effort, 4, 1.5)], [], miss, 1, 1, x0=np.zeros(1),
+                            params={k: jnp.asarray(v) for k, v in TRUE.items()},
+                            duration_cost=time_cost)
+
+
+def analytic(w):
+    T = np.sqrt(w["w_u"] / w["w_T"]) - w["w_u"] / w["w_f"]
+    return {"T": T, "J": 2 * np.sqrt(w["w_u"] * w["w_T"]) - w["w_T"] * w["w_u"] / w["w_f"],
+            "error": np.sqrt(w["w_u"] * w["w_T"]) / w["w_f"]}
+
+
+TEMPORAL = so.TemporalOptions(tol=1e-9, max_outer=100, duration_bounds=(0.2, 6.0))
+
+
+def family(w, envelope=True):
+    prob = problem()
+    params = {k: jnp.asarray(float(v)) for k, v in {**TRUE, **w}.items()}
+    sol = so.solve_spatiotemporal(prob, temporal=TEMPORAL, params=params)
+    figs = {"T": sol.final_time, "J": sol.cost, "error": abs(float(sol.x[0][-1][0]) - 1.0)}
+    grads = {}
+    if envelope:
+        g = cost_parameter_gradient(prob, sol, params)
+        grads = {"J": {k: float(g[k]) for k in w}}
+    return Evaluation(figs, grads, {k: sol.status.name for k in figs})
+
+
+def test_figures_and_envelope_gradient_match_the_analytic_optimum():
+    ev = family(TRUE)
+    a = analytic(TRUE)
+    for k in a:
+        assert ev.figures[k] == pytest.approx(a[k], rel=1e-6)
+    assert set(ev.statuses.values()) == {"CONVERGED"}
+    w_u, w_T, w_f = TRUE["w_u"], TRUE["w_T"], TRUE["w_f"]
+    exact = {"w_u": np.sqrt(w_T / w_u) - w_T / w_f, "w_T": np.sqrt(w_u / w_T) - w_u / w_f,
+             "w_f": w_T * w_u / w_f ** 2}
+    for k, v in exact.items():
+        assert ev.gradients["J"][k] == pytest.approx(v, rel=1e-5)
+
+
+def test_recovers_known_weights_from_their_figures(tmp_path):
+    a = analytic(TRUE)
+    targets = {"T": (a["T"], 0.01), "J": (a["J"], 0.01), "error": (a["error"], 0.001)}
+    free = {"w_u": (0.1, 10.0, 2.0), "w_T": (0.01, 5.0, 0.1), "w_f": (1.0, 100.0, 30.0)}
+    cache = tmp_path / "cache.json"
+    res = calibrate(family, free, targets, max_nfev=30, cache=cache, xtol=1e-10, ftol=1e-12)
+    for k, v in TRUE.items():
+        assert res.weights[k] == pytest.approx(v, rel=1e-3)
+    assert res.cost < 1e-6 < res.start_cost
+    assert res.jacobian_method == {"T": "finite differences", "J": "envelope",
+                                   "error": "finite differences"}
+    assert len(res.singular_values) == 3 and res.singular_values[-1] > 0
+    assert all(np.isfinite(v) for v in res.log_std.values())
+    # a rerun continues from the cache: no new solve
+    again = calibrate(family, free, targets, max_nfev=30, cache=cache, xtol=1e-10, ftol=1e-12)
+    assert again.solves == 0 and again.weights == pytest.approx(res.weights)
+
+
+def test_singular_values_expose_a_common_scale_the_figures_cannot_see():
+    """T* and the error are invariant under scaling every weight by the same factor, so
+    with only those two figures the direction (1, 1, 1)/sqrt(3) in log-weights is free."""
+    a = analytic(TRUE)
+    targets = {"T": (a["T"], 0.01), "error": (a["error"], 0.001)}
+    free = {k: (v / 3, v * 3, v) for k, v in TRUE.items()}
+    res = calibrate(lambda w: family(w, envelope=False), free, targets, max_nfev=2,
+                    diff_step=1e-4)
+    assert res.cost < 1e-8
+    null = res.directions[-1]
+    assert np.abs(null) == pytest.approx(np.full(3, 1 / np.sqrt(3)), abs=1e-3)
+    assert res.singular_values.shape == (2,) and res.singular_values.min() > 1.0
+
+
+@pytest.mark.parametrize("free, targets, match", [
+    ({}, {"J": (1.0, 1.0)}, "free"),
+    ({"w_u": (1.0, 0.5, 1.0)}, {"J": (1.0, 1.0)}, "free\\['w_u'\\]"),
+    ({"w_u": (0.1, 10.0, 1.0)}, {"J": (1.0, 0.0)}, "targets\\['J'\\]"),
+])
+def test_bad_input_raises_before_any_solve(free, targets, match):
+    def never(w):
+        raise AssertionError("solved")
+    with pytest.raises(ValueError, match=match):
+        calibrate(never, free, targets)
