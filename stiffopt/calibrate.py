@@ -30,7 +30,8 @@ How well-determined the weights are: the singular values of the scaled Jacobian 
 (:attr:`CalibrationResult.singular_values`) and its right singular vectors (directions in
 log-weight space; a direction with a small singular value is a combination of weights the
 figures barely see), and the linearized standard deviations of the log-weights for unit
-residual scale, :math:`\sqrt{\mathrm{diag}((J^TJ)^{+})}`.
+residual scale, :math:`\sqrt{\mathrm{diag}((J^TJ)^{+})}`, and the share of each weight that lies
+in the Jacobian's null space (:attr:`CalibrationResult.null_share`).
 """
 from __future__ import annotations
 
@@ -73,8 +74,10 @@ class CalibrationResult(NamedTuple):
         jacobian: ``(n_figures, n_weights)`` scaled Jacobian in log-weights at the fit.
         singular_values: ``(min(n_figures, n_weights),)`` of ``jacobian``, descending.
         directions: ``(n_weights, n_weights)`` right singular vectors (rows), in log-weights.
-        log_std: ``{name: linearized std of log w}`` for unit residual scale (inf where
-            undetermined).
+        log_std: ``{name: linearized std of log w}`` for unit residual scale, from the
+            pseudo-inverse of :math:`J^TJ` (directions the figures do not see are held).
+        null_share: ``{name: norm of the weight's log-direction outside the row space of
+            the Jacobian}``: 1 = the figures cannot see the weight, 0 = determined.
         jacobian_method: ``{figure: "envelope" | "finite differences"}``.
         statuses: ``{figure: status}`` of the solves at the fit.
         nfev: evaluations of the family (cache hits included); ``solves``: those computed.
@@ -94,6 +97,7 @@ class CalibrationResult(NamedTuple):
     singular_values: np.ndarray
     directions: np.ndarray
     log_std: dict
+    null_share: dict
     jacobian_method: dict
     statuses: dict
     nfev: int
@@ -201,6 +205,7 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
     history, methods = [], {}
 
     def evaluate(s):
+        before = store.computed
         ev = store.get(np.clip(s, lo, hi), family)
         missing = [f for f in figs if f not in ev.figures]
         if missing:
@@ -210,7 +215,7 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
         history.append({"weights": dict(zip(names, np.exp(s).tolist())),
                         "figures": {f: float(v) for f, v in zip(figs, F)},
                         "cost": float(0.5 * r @ r)})
-        if verbose:
+        if verbose and store.computed > before:
             print("calibrate:", " ".join(f"{n}={w:.4g}" for n, w in zip(names, np.exp(s))),
                   "|", " ".join(f"{f}={v:.5g}" for f, v in zip(figs, F)),
                   f"| cost {0.5 * r @ r:.4g}", flush=True)
@@ -251,14 +256,12 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
     ev, r = evaluate(s_fit)
     Jm = jac(s_fit)
     U, sv, Vt = np.linalg.svd(Jm, full_matrices=True)
-    cov = np.linalg.pinv(Jm.T @ Jm)
-    det = np.zeros(len(names), dtype=bool)
-    det[:len(sv)] = sv > 1e-8 * max(sv.max(initial=0.0), 1e-300)
-    null = Vt[~det]
-    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    # a weight with a component along an undetermined direction is itself undetermined
-    undetermined = np.any(np.abs(null) > 1e-6, axis=0) if len(null) else np.zeros(len(names), bool)
-    std = np.where(undetermined, np.inf, std)
+    rank = int(np.sum(sv > 1e-8 * max(sv.max(initial=0.0), 1e-300)))
+    # share of each log-weight's unit vector outside the Jacobian's row space (1: the
+    # figures do not see the weight at all; 0: fully determined)
+    null_share = np.sqrt(np.sum(Vt[rank:] ** 2, axis=0))
+    # linearized std (min-norm pseudo-inverse: undetermined directions held at the fit)
+    std = np.sqrt(np.maximum(np.diag(np.linalg.pinv(Jm.T @ Jm)), 0.0))
     return CalibrationResult(
         weights=dict(zip(names, np.exp(s_fit).tolist())),
         start=dict(zip(names, np.exp(s0).tolist())),
@@ -267,12 +270,22 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
         residuals={f: float(v) for f, v in zip(figs, r)},
         cost=float(0.5 * r @ r), start_cost=float(0.5 * r0 @ r0), jacobian=Jm,
         singular_values=sv, directions=Vt, log_std=dict(zip(names, std.tolist())),
+        null_share=dict(zip(names, null_share.tolist())),
         jacobian_method={f: methods.get(f, "finite differences") for f in figs},
         statuses={f: ev.statuses.get(f, "") for f in figs}, nfev=len(history),
         solves=store.computed,
         at_bound=[n for k, n in enumerate(names)
                   if lo[k] < hi[k] and min(s_fit[k] - lo[k], hi[k] - s_fit[k]) < 1e-6],
         message=str(msg), history=history)
+
+
+def evaluate_cached(family: Callable[[dict], Evaluation], weights: Mapping[str, float],
+                    cache=None) -> Evaluation:
+    """``family(weights)``, through the same disk cache as :func:`calibrate` (a file of
+    evaluations keyed by the rounded log-weights; ``None``: no cache)."""
+    names = list(weights)
+    store = _Cache(names, None if cache is None else Path(cache))
+    return store.get(np.log([float(weights[n]) for n in names]), family)
 
 
 def _embed(z, s0, free_k):
@@ -309,4 +322,5 @@ def cost_parameter_gradient(problem, sol, params=None):
     return jax.tree_util.tree_map(np.asarray, g)
 
 
-__all__ = ["Evaluation", "CalibrationResult", "calibrate", "cost_parameter_gradient"]
+__all__ = ["Evaluation", "CalibrationResult", "calibrate", "cost_parameter_gradient",
+           "evaluate_cached"]

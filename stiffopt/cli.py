@@ -25,7 +25,8 @@ def parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     rp = sub.add_parser("reproduce", help="run a paper experiment and write results/figures")
-    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping", "all"])
+    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping",
+                                           "calibrate", "all"])
     rp.add_argument("--out", required=True, help="output directory")
     rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
     rp.add_argument("--reanalyze", action="store_true",

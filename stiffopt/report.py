@@ -12,7 +12,7 @@ from . import plots
 from .experiments import swing
 from .io import save_solution, versions, write_json
 
-EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping")
+EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping", "calibrate")
 
 
 def _rel(ours, paper):
@@ -154,7 +154,7 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
         t0 = time.perf_counter()
         res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose)
         elapsed = time.perf_counter() - t0
-        text = table(rows)
+        text = table(rows, CALIBRATE_HEADERS) if nm == "calibrate" else table(rows)
         echo(f"\n== {nm} ({elapsed:.0f} s, results in {sub}) ==\n{text}")
         sections.append((nm, sub, text, elapsed))
     if name == "all":
@@ -246,8 +246,61 @@ def rows_multiswing(res):
     return rows
 
 
+def reproduce_calibrate(out: Path, quick=False, verbose=False):
+    from .experiments.calibration import run_calibration
+    res = run_calibration(out, quick=quick, verbose=verbose)
+    write_json(out / "results.json", {**res, "versions": versions()})
+    return res, rows_calibrate(res)
+
+
+def rows_calibrate(res):
+    """Paper, ours and fitted weights side by side (issue 18); the ``difference`` column
+    holds the fitted figure and the solve status behind it."""
+    h, m = res["hopping"], res["multiswing"]
+    ho, mo = h["ours"], m["ours"]
+    f4 = lambda v: f"{v:.4f}"  # noqa: E731
+    rows = []
+    for k, lab in (("T1", "hopping T1 [s]"), ("T_f", "hopping T_f [s]"), ("J", "hopping J"),
+                   ("T1_ind", "hopping T1, individual [s]"),
+                   ("T_stance_ind", "hopping stance, individual [s]"),
+                   ("J_ind", "hopping J, individual")):
+        rows.append((lab, h["paper"][{"J": "J_complete", "J_ind": "J_individual"}.get(k, k)],
+                     f4(ho[k]), f"{f4(h[k])} ({h['statuses'][k]})"))
+    hops = lambda r, c: f"{r['cycles_' + c]}{' (fell)' if r[c + '_failed'] else ''}"  # noqa
+    rows += [(f"hops in {h['horizon_s']:.0f} s, complete", "stable", hops(ho, "complete"),
+              hops(h, "complete")),
+             (f"hops in {h['horizon_s']:.0f} s, individual", "fell after 25",
+              hops(ho, "individual"), hops(h, "individual"))]
+    rows += [(f"hopping weight {k}", "-", f"{h['weights_ours'][k]:.4g}", f"{v:.4g}")
+             for k, v in h["weights"].items()]
+    pp = m["paper"]
+    for k, paper in (("J_sequential", pp["sequential"]["J"]),
+                     ("J_multiphase", pp["multiphase"]["J"]),
+                     ("final_error_sequential_m", pp["sequential"]["final_error_m"]),
+                     ("final_error_multiphase_m", pp["multiphase"]["final_error_m"])):
+        rows.append((f"multi-swing fixed times: {k}", paper, f4(mo[k]),
+                     f"{f4(m[k])} ({m['statuses'][k]})"))
+    rows += [("multi-swing temporal: T1, T2, Tf [s]",
+              f"{pp['T_switch'][0]}, {pp['T_switch'][1]}, {pp['T_f']}", "see multiswing",
+              ", ".join(f"{v:.3f}" for v in m["T_switch"] + [m["T_f"]])),
+             ("multi-swing temporal: J", pp["J"], "see multiswing",
+              f"{m['J_temporal']:.3f} ({m['temporal_status']}, inner "
+              f"{m['temporal_inner_status']})"),
+             ("multi-swing weight w_q", "-", f"{m['weights_ours']['w_q']:g}",
+              f"{m['weights']['w_q']:.4g}")]
+    for nm, fit in (("hopping", h["fit"]), ("multi-swing", m["fit"])):
+        rows.append((f"{nm} fit: cost (start), singular values", "-",
+                     f"{fit['start_cost']:.4g}",
+                     f"{fit['cost']:.4g}; " + ", ".join(f"{v:.3g}" for v in
+                                                      fit["singular_values"])))
+    return rows
+
+
+CALIBRATE_HEADERS = ("quantity", "paper", "ours", "fitted weights")
+
+
 ROWS = {"swing": rows_swing, "stiffness": rows_stiffness, "range": rows_range,
-        "hopping": rows_hopping, "multiswing": rows_multiswing}
+        "hopping": rows_hopping, "multiswing": rows_multiswing, "calibrate": rows_calibrate}
 
 
 def collect(root, dest, names=EXPERIMENTS, note=""):
@@ -267,7 +320,8 @@ def collect(root, dest, names=EXPERIMENTS, note=""):
         fig_dir.mkdir(parents=True, exist_ok=True)
         for img in list((root / nm).glob("*.png")) + list((root / nm).glob("*.gif")):
             shutil.copy(img, fig_dir / img.name)
-        sections.append((nm, fig_dir, table(ROWS[nm](res)), None))
+        sections.append((nm, fig_dir, table(ROWS[nm](res), *(
+            (CALIBRATE_HEADERS,) if nm == "calibrate" else ())), None))
     write_report(dest, sections, quick=None, missing=missing, note=note)
 
 
@@ -320,3 +374,4 @@ def _html(out: Path, md: str):
 __all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]
 
 RUNNERS["multiswing"] = reproduce_multiswing
+RUNNERS["calibrate"] = reproduce_calibrate

@@ -86,6 +86,7 @@ def test_recovers_known_weights_from_their_figures(tmp_path):
                                    "error": "finite differences"}
     assert len(res.singular_values) == 3 and res.singular_values[-1] > 0
     assert all(np.isfinite(v) for v in res.log_std.values())
+    assert max(res.null_share.values()) < 1e-12
     # a rerun continues from the cache: no new solve
     again = calibrate(family, free, targets, max_nfev=30, cache=cache, xtol=1e-10, ftol=1e-12)
     assert again.solves == 0 and again.weights == pytest.approx(res.weights)
@@ -103,6 +104,7 @@ def test_singular_values_expose_a_common_scale_the_figures_cannot_see():
     null = res.directions[-1]
     assert np.abs(null) == pytest.approx(np.full(3, 1 / np.sqrt(3)), abs=1e-3)
     assert res.singular_values.shape == (2,) and res.singular_values.min() > 1.0
+    assert list(res.null_share.values()) == pytest.approx([1 / np.sqrt(3)] * 3, abs=1e-3)
 
 
 @pytest.mark.parametrize("free, targets, match", [
