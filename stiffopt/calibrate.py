@@ -46,6 +46,11 @@ from scipy.optimize import least_squares
 from .hybrid import total_cost
 
 
+RANK_RTOL = 1e-4
+"""Singular values below this fraction of the largest count as zero (finite-difference
+Jacobians of full solves carry errors of about this relative size)."""
+
+
 class Evaluation(NamedTuple):
     """The figures of one member of a problem family.
 
@@ -256,12 +261,14 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
     ev, r = evaluate(s_fit)
     Jm = jac(s_fit)
     U, sv, Vt = np.linalg.svd(Jm, full_matrices=True)
-    rank = int(np.sum(sv > 1e-8 * max(sv.max(initial=0.0), 1e-300)))
+    tiny = RANK_RTOL * max(sv.max(initial=0.0), 1e-300)
+    rank = int(np.sum(sv > tiny))
     # share of each log-weight's unit vector outside the Jacobian's row space (1: the
     # figures do not see the weight at all; 0: fully determined)
     null_share = np.sqrt(np.sum(Vt[rank:] ** 2, axis=0))
     # linearized std (min-norm pseudo-inverse: undetermined directions held at the fit)
-    std = np.sqrt(np.maximum(np.diag(np.linalg.pinv(Jm.T @ Jm)), 0.0))
+    std = np.sqrt(np.maximum(np.diag(np.linalg.pinv(Jm.T @ Jm, rcond=RANK_RTOL ** 2,
+                                                    hermitian=True)), 0.0))
     return CalibrationResult(
         weights=dict(zip(names, np.exp(s_fit).tolist())),
         start=dict(zip(names, np.exp(s0).tolist())),

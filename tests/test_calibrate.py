@@ -117,3 +117,20 @@ def test_bad_input_raises_before_any_solve(free, targets, match):
         raise AssertionError("solved")
     with pytest.raises(ValueError, match=match):
         calibrate(never, free, targets)
+
+
+@pytest.mark.slow
+def test_reproduce_calibrate_quick_writes_the_interface_keys(tmp_path):
+    """``stiffopt reproduce calibrate --quick`` (minutes): results.json has the issue's keys."""
+    import json
+
+    from stiffopt.cli import main
+    assert main(["reproduce", "calibrate", "--out", str(tmp_path), "--quick", "--quiet"]) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    for k in ("weights", "T1", "T_f", "J", "T1_ind", "T_stance_ind", "J_ind", "cycles_complete",
+              "cycles_individual"):
+        assert k in res["hopping"]
+    for k in ("weights", "J_sequential", "J_multiphase", "final_error_sequential_m",
+              "final_error_multiphase_m", "T_switch", "T_f", "J_temporal"):
+        assert k in res["multiswing"]
+    assert len(res["multiswing"]["T_switch"]) == 2

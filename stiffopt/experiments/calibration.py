@@ -47,6 +47,10 @@ HOP_OURS = {"w_per": 1000.0, "Q_foot": hop.Q_FOOT, "Q_mu": hop.Q_MU,
 HOP_BOUNDS = {"w_per": (10.0, 1e5), "Q_foot": (1e2, 1e6), "Q_mu": (0.1, 1e3),
               "R1": (1e-4, 1.0), "R2": (1e-4, 1.0), "R3": (1e-6, 0.1), "R4": (1e-10, 1e-5)}
 HOP_TEMPORAL = TemporalOptions(trust_radius=0.05, tol=1e-5)
+MS_OPTIONS = ms.SOLVER_OPTIONS._replace(max_iter=1500)
+"""Multi-swing inner solves: ``run_multiswing``'s settings with a higher iteration cap (at
+400, some sequential swing-ups near the fitted ``w_q`` stop at the cap)."""
+MS_GRID = (30.0, 40.0, 50.0, 60.0, 75.0, 100.0)
 
 
 def _scale(name, value):
@@ -70,8 +74,8 @@ def multiswing_figures(w_q, dt):
         "u_init"}``.
     """
     from ..sequential import solve_sequential
-    mp, u_init, multi = ms.solve_chain(dt, float(w_q))
-    seq, _ = solve_sequential(mp, u_init, options=ms.SOLVER_OPTIONS)
+    mp, u_init, multi = ms.solve_chain(dt, float(w_q), options=MS_OPTIONS)
+    seq, _ = solve_sequential(mp, u_init, options=MS_OPTIONS)
     g = cost_parameter_gradient(mp, multi)
     figs = {"J_sequential": seq.cost, "J_multiphase": multi.cost,
             "final_error_sequential_m": ms.grasp_errors(seq, mp)[-1],
@@ -84,29 +88,50 @@ def multiswing_figures(w_q, dt):
     return ev, {"problem": mp, "multi": multi, "sequential": seq, "u_init": u_init}
 
 
-def fit_multiswing(out: Path, dt=0.01, max_nfev=8, verbose=False):
-    """Least-squares fit of ``w_q`` to the four fixed-time figures (module doc)."""
-    return calibrate(lambda w: multiswing_figures(w["w_q"], dt)[0],
-                     {"w_q": (10.0, 3000.0, 100.0)}, targets_of(MS_TARGETS), diff_step=0.1,
-                     max_nfev=max_nfev, cache=Path(out) / f"multiswing_cache_dt{dt:g}.json",
-                     verbose=verbose)
+def _ms_cache(out, dt):
+    return Path(out) / f"multiswing_cache_dt{dt:g}_it{int(MS_OPTIONS.max_iter)}.json"
+
+
+def fit_multiswing(out: Path, dt=0.01, max_nfev=4, grid=MS_GRID, verbose=False):
+    """Fit of ``w_q`` to the four fixed-time figures (module doc): the figures jump between
+    local optima as ``w_q`` changes, so a grid first, then least squares from its best.
+
+    Returns:
+        ``(CalibrationResult, grid rows)``; each row ``{"w_q", "figures", "statuses",
+        "cost"}``.
+    """
+    from ..calibrate import evaluate_cached
+    fam = lambda w: multiswing_figures(w["w_q"], dt)[0]  # noqa: E731
+    tg = targets_of(MS_TARGETS)
+    rows = []
+    for w_q in grid:
+        ev = evaluate_cached(fam, {"w_q": w_q}, _ms_cache(out, dt))
+        r = np.array([(ev.figures[k] - v) / sc for k, (v, sc) in tg.items()])
+        rows.append({"w_q": w_q, "figures": ev.figures, "statuses": ev.statuses,
+                     "cost": float(0.5 * r @ r)})
+        if verbose:
+            print(f"grid w_q = {w_q:g}: cost {rows[-1]['cost']:.4g}", ev.figures, flush=True)
+    best = min(rows, key=lambda r: r["cost"])["w_q"] if rows else 100.0
+    fit = calibrate(fam, {"w_q": (10.0, 3000.0, best)}, tg, diff_step=0.05, max_nfev=max_nfev,
+                    cache=_ms_cache(out, dt), verbose=verbose)
+    return fit, rows
 
 
 def multiswing_temporal(w_q, dt_fine=0.005, quick=False):
     """Temporal optimization at ``w_q``: at dt = 10 ms from the nominal times, then (unless
     ``quick``) coarse to fine at ``dt_fine`` from that optimum (as ``run_multiswing``)."""
     from ..temporal import solve_spatiotemporal
-    mq, _, mq_multi = ms.solve_chain(0.01, float(w_q))
+    mq, _, mq_multi = ms.solve_chain(0.01, float(w_q), options=MS_OPTIONS)
     t = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
     coarse = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u], temporal=t,
-                                  options=ms.SOLVER_OPTIONS)
+                                  options=MS_OPTIONS)
     if quick:
         return coarse, mq
     mp = ms.multiswing_problem(dt_fine, float(w_q))
     fine = solve_spatiotemporal(mp, ms.refine_controls(coarse.u, mq, mp),
                                 temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
                                                          max_outer=15),
-                                options=ms.SOLVER_OPTIONS, durations=coarse.durations)
+                                options=MS_OPTIONS, durations=coarse.durations)
     return fine, mp
 
 
@@ -147,7 +172,7 @@ def hopping_figures(w: dict, N=(50, 20), gait=None):
                                              "individual": ind, "gait": gait}
 
 
-def fit_hopping(out: Path, N=(50, 20), max_nfev=10, verbose=False, start=None):
+def fit_hopping(out: Path, N=(50, 20), max_nfev=30, verbose=False, start=None):
     """Least-squares fit of the seven weights of eqs. 51-52 to the six figures, from our
     weights or from ``start`` (e.g. a fit at fewer steps)."""
     gait = hop.passive_gait()
@@ -172,7 +197,7 @@ def _ms_confirm(out: Path, w_q, dt):
     """Fixed-time figures at ``w_q`` and ``dt`` through the disk cache."""
     from ..calibrate import evaluate_cached
     return evaluate_cached(lambda w: multiswing_figures(w["w_q"], dt)[0], {"w_q": w_q},
-                           Path(out) / f"multiswing_cache_dt{dt:g}.json")
+                           _ms_cache(out, dt))
 
 
 def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
@@ -184,7 +209,8 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # multi-swing
-    msf = fit_multiswing(out, dt=0.01, max_nfev=2 if quick else 8, verbose=verbose)
+    msf, grid = fit_multiswing(out, dt=0.01, max_nfev=2 if quick else 4,
+                               grid=(50.0,) if quick else MS_GRID, verbose=verbose)
     w_q = msf.weights["w_q"]
     dt = 0.01 if quick else 0.005
     fitted, ours = _ms_confirm(out, w_q, dt), _ms_confirm(out, ms.W_Q, dt)
@@ -199,13 +225,18 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
            "temporal_outer_iterations": temp.info.get("outer_iterations"),
            "temporal_grasp_errors_m": ms.grasp_errors(temp, tprob),
            "ours": {**ours.figures, "statuses": ours.statuses}, "dt_fit": 0.01,
-           "dt_reported": dt, "fit": msf.summary(), "paper": ms.PAPER}
+           "dt_reported": dt, "fit": msf.summary(), "grid_dt_0.01": grid, "paper": ms.PAPER}
     # hopping
-    hf = fit_hopping(out, max_nfev=2 if quick else 8, verbose=verbose)
+    hf = fit_hopping(out, N=(50, 20), max_nfev=2 if quick else 30, verbose=verbose)
     N = (50, 20) if quick else (hop.N_FLIGHT, hop.N_STANCE)
+    coarse_fit = None
+    if not quick:   # coarse to fine: a few more iterations at the experiment's step counts
+        coarse_fit = hf
+        hf = fit_hopping(out, N=N, max_nfev=4, verbose=verbose, start=coarse_fit.weights)
     horizon = 10.0 if quick else 60.0
-    hr = {"weights": hf.weights, "weights_ours": HOP_OURS, "N_fit": [50, 20], "N": list(N),
-          "horizon_s": horizon, "fit": hf.summary(), "paper": hop.PAPER}
+    hr = {"weights": hf.weights, "weights_ours": HOP_OURS, "N_fit": list(N), "N": list(N),
+          "horizon_s": horizon, "fit": hf.summary(), "paper": hop.PAPER,
+          "fit_N50-20": None if coarse_fit is None else coarse_fit.summary()}
     for name, w in (("fitted", hf.weights), ("ours", HOP_OURS)):
         ev, sols = hopping_figures(w, N)
         cyc = hopping_cycles(sols, horizon)

@@ -146,14 +146,14 @@ def grasp_errors(sol, problem):
                              - [float(p["d"][j]), 0.0]))) for j in range(3)]
 
 
-def solve_chain(dt=0.005, w_q=W_Q, verbose=False):
+def solve_chain(dt=0.005, w_q=W_Q, verbose=False, options=SOLVER_OPTIONS):
     """Initialization chain (module doc): pumping law -> swing-up alone -> multi-phase."""
     from ..solver import solve
     sp = swingup_problem(dt, w_q)
-    s0 = solve(sp, pumping_controls(sp.num_steps[0], T_NOMINAL[0]), options=SOLVER_OPTIONS)
+    s0 = solve(sp, pumping_controls(sp.num_steps[0], T_NOMINAL[0]), options=options)
     mp = multiswing_problem(dt, w_q)
     u_init = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
-    multi = solve(mp, u_init, options=SOLVER_OPTIONS, verbose=verbose)
+    multi = solve(mp, u_init, options=options, verbose=verbose)
     return mp, u_init, multi
 
 
