@@ -288,12 +288,23 @@ def rows_calibrate(res):
               f"{m['temporal_inner_status']})"),
              ("multi-swing weight w_q", "-", f"{m['weights_ours']['w_q']:g}",
               f"{m['weights']['w_q']:.4g}")]
-    for nm, fit in (("hopping", h["fit"]), ("multi-swing", m["fit"])):
+    for g in m.get("grid_dt_reported", []):
+        f = g["figures"]
+        rows.append((f"multi-swing dt {1e3 * m['dt_reported']:g} ms, w_q = {g['w_q']:.4g}: J seq / "
+                     "multi, final errors seq / multi [m]", "-", "-",
+                     f"{f['J_sequential']:.2f} / {f['J_multiphase']:.2f}, "
+                     f"{f['final_error_sequential_m']:.4f} / {f['final_error_multiphase_m']:.4f}"
+                     f" (cost {g['cost']:.3g}; {_all_converged(g['statuses'])})"))
+    for nm, fit in (("hopping", h["fit"]), ("multi-swing (dt 10 ms)", m["fit"])):
         rows.append((f"{nm} fit: cost (start), singular values", "-",
                      f"{fit['start_cost']:.4g}",
                      f"{fit['cost']:.4g}; " + ", ".join(f"{v:.3g}" for v in
                                                       fit["singular_values"])))
     return rows
+
+
+def _all_converged(statuses):
+    return "CONVERGED" if set(statuses.values()) == {"CONVERGED"} else "not all converged"
 
 
 CALIBRATE_HEADERS = ("quantity", "paper", "ours", "fitted weights")

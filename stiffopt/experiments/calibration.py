@@ -8,7 +8,11 @@ Two fits with :func:`stiffopt.calibrate.calibrate`, each figure the result of a 
   fixed-time figures J sequential 101.053, J multi-phase 50.228, final errors 0.0697 and
   0.0020 m. Jacobian: J multi-phase by the envelope theorem (``dJ*/dw_q`` = the integrated
   penalty at the optimum), the others by finite differences of full solves (the
-  sequential J is not the optimum of the cost it reports, so no envelope there).
+  sequential J is not the optimum of the cost it reports, so no envelope there). The
+  figures jump between local optima of the inner solves when ``w_q`` changes by a few
+  percent, so: a grid at dt = 10 ms, least squares from its best point, then the fitted
+  weight and a grid (:data:`MS_GRID_FINE`) at the paper's dt = 5 ms; the reported weight is
+  the best of these at dt = 5 ms.
 * **Hopping** (Sect. 6.2, eqs. 51-52). No weight is stated. Free: the periodicity weight
   ``w_per`` (``Q_Tf = w_per [0, 1, 1, 1, 1, .1, .1, .1, .1, 0]`` on ``x = [x, y, theta,
   phi, r, dx, dy, dtheta, dphi, dr]``: our pattern, its scale free), the touch-down
@@ -21,10 +25,13 @@ Two fits with :func:`stiffopt.calibrate.calibrate`, each figure the result of a 
 Residual scales (a choice; the paper prints 3-4 digits): durations 5 ms, costs 5 %,
 errors 5 % (at least 0.5 mm).
 
-Solve sizes: the fitting loop uses dt = 10 ms (multi-swing) and N = (50, 20) steps
-(hopping) to keep each evaluation cheap; the fitted weights are then re-solved at the
-paper's dt = 5 ms and at the hopping experiment's N = (100, 40), and those are the figures
-reported. Every evaluation is cached in ``OUT/*_cache.json`` (a rerun continues).
+Solve sizes: the fitting loops use dt = 10 ms (multi-swing) and N = (50, 20) steps
+(hopping, then 4 more iterations at the experiment's N = (100, 40)) to keep each evaluation
+cheap; the figures reported are those at dt = 5 ms and N = (100, 40). Every evaluation is
+cached in ``OUT/*_cache.json``, the temporal re-run and the event-based runs in
+``OUT/multiswing_temporal.json`` and ``OUT/hopping_runs.json`` (a rerun continues).
+
+Event-based running: 30 s (about 60 hops; the paper's individual controller fell after 25).
 """
 from __future__ import annotations
 
@@ -51,6 +58,10 @@ MS_OPTIONS = ms.SOLVER_OPTIONS._replace(max_iter=1500)
 """Multi-swing inner solves: ``run_multiswing``'s settings with a higher iteration cap (at
 400, some sequential swing-ups near the fitted ``w_q`` stop at the cap)."""
 MS_GRID = (30.0, 40.0, 50.0, 60.0, 75.0, 100.0)
+MS_GRID_FINE = (150.0, 200.0, 300.0, 450.0, 600.0)
+"""Weights also evaluated at dt = 5 ms: the dt = 10 ms fit does not carry over to 5 ms (the
+figures jump between local optima), so the reported weight is the best of the dt = 10 ms
+fit and this grid, judged at dt = 5 ms."""
 
 
 def _scale(name, value):
@@ -193,6 +204,37 @@ def hopping_cycles(sols, horizon):
 
 
 # ------------------------------------------------------------------ the experiment
+def _stored(path: Path, key: str, compute):
+    """``compute()`` (a JSON-ready dict) through ``path``, a JSON file of results by key, so
+    that a rerun of the experiment continues where the last one stopped."""
+    import json
+    store = json.loads(path.read_text()) if path.exists() else {}
+    if key not in store:
+        from ..io import write_json
+        store[key] = compute()
+        write_json(path, store)
+        store = json.loads(path.read_text())
+    return store[key]
+
+
+def _temporal_summary(w_q, quick):
+    sol, prob = multiswing_temporal(w_q, quick=quick)
+    return {"T_switch": sol.switching_times.tolist(), "T_f": sol.final_time, "J": sol.cost,
+            "status": sol.status.name, "inner_status": sol.info.get("inner_status"),
+            "outer_iterations": sol.info.get("outer_iterations"),
+            "grasp_errors_m": ms.grasp_errors(sol, prob)}
+
+
+def _hopping_row(w, N, horizon):
+    ev, sols = hopping_figures(w, N)
+    cyc = hopping_cycles(sols, horizon)
+    return {**ev.figures, "statuses": ev.statuses,
+            "cycles_complete": cyc["complete"]["cycles"],
+            "complete_failed": cyc["complete"]["failed"],
+            "cycles_individual": cyc["individual"]["cycles"],
+            "individual_failed": cyc["individual"]["failed"]}
+
+
 def _ms_confirm(out: Path, w_q, dt):
     """Fixed-time figures at ``w_q`` and ``dt`` through the disk cache."""
     from ..calibrate import evaluate_cached
@@ -204,28 +246,36 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
     """Both fits, then every figure re-computed at the fitted weights (module doc).
 
     ``quick``: fewer least-squares iterations, no confirmation at dt = 5 ms / N = (100, 40)
-    (the fitting sizes are reported), 10 s of event-based running instead of 60 s.
+    (the fitting sizes are reported), 10 s of event-based running instead of 30 s (about 60
+    hops; the paper's individual controller fell after 25).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     # multi-swing
     msf, grid = fit_multiswing(out, dt=0.01, max_nfev=2 if quick else 4,
                                grid=(50.0,) if quick else MS_GRID, verbose=verbose)
-    w_q = msf.weights["w_q"]
     dt = 0.01 if quick else 0.005
+    fine = []
+    for w in (msf.weights["w_q"],) + (() if quick else MS_GRID_FINE):
+        ev = _ms_confirm(out, w, dt)
+        r = np.array([(ev.figures[k] - v) / sc for k, (v, sc) in targets_of(MS_TARGETS).items()])
+        fine.append({"w_q": w, "figures": ev.figures, "statuses": ev.statuses,
+                     "cost": float(0.5 * r @ r)})
+    w_q = min(fine, key=lambda r: r["cost"])["w_q"]
     fitted, ours = _ms_confirm(out, w_q, dt), _ms_confirm(out, ms.W_Q, dt)
-    temp, tprob = multiswing_temporal(w_q, quick=quick)
+    temp = _stored(out / "multiswing_temporal.json", f"w_q={w_q:.8g} quick={quick}",
+                   lambda: _temporal_summary(w_q, quick))
     msr = {"weights": {"w_q": w_q}, "weights_ours": {"w_q": ms.W_Q},
            **{k: fitted.figures[k] for k in MS_TARGETS},
            "max_error_multiphase_m": fitted.figures["max_error_multiphase_m"],
            "statuses": fitted.statuses,
-           "T_switch": temp.switching_times.tolist(), "T_f": temp.final_time,
-           "J_temporal": temp.cost, "temporal_status": temp.status.name,
-           "temporal_inner_status": temp.info.get("inner_status"),
-           "temporal_outer_iterations": temp.info.get("outer_iterations"),
-           "temporal_grasp_errors_m": ms.grasp_errors(temp, tprob),
+           "T_switch": temp["T_switch"], "T_f": temp["T_f"], "J_temporal": temp["J"],
+           "temporal_status": temp["status"], "temporal_inner_status": temp["inner_status"],
+           "temporal_outer_iterations": temp["outer_iterations"],
+           "temporal_grasp_errors_m": temp["grasp_errors_m"],
            "ours": {**ours.figures, "statuses": ours.statuses}, "dt_fit": 0.01,
-           "dt_reported": dt, "fit": msf.summary(), "grid_dt_0.01": grid, "paper": ms.PAPER}
+           "dt_reported": dt, "fit": msf.summary(), "grid_dt_0.01": grid, "grid_dt_reported": fine,
+           "w_q_fit_dt_0.01": msf.weights["w_q"], "paper": ms.PAPER}
     # hopping
     hf = fit_hopping(out, N=(50, 20), max_nfev=2 if quick else 30, verbose=verbose)
     N = (50, 20) if quick else (hop.N_FLIGHT, hop.N_STANCE)
@@ -233,18 +283,13 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
     if not quick:   # coarse to fine: a few more iterations at the experiment's step counts
         coarse_fit = hf
         hf = fit_hopping(out, N=N, max_nfev=4, verbose=verbose, start=coarse_fit.weights)
-    horizon = 10.0 if quick else 60.0
+    horizon = 10.0 if quick else 30.0
     hr = {"weights": hf.weights, "weights_ours": HOP_OURS, "N_fit": list(N), "N": list(N),
           "horizon_s": horizon, "fit": hf.summary(), "paper": hop.PAPER,
           "fit_N50-20": None if coarse_fit is None else coarse_fit.summary()}
     for name, w in (("fitted", hf.weights), ("ours", HOP_OURS)):
-        ev, sols = hopping_figures(w, N)
-        cyc = hopping_cycles(sols, horizon)
-        row = {**ev.figures, "statuses": ev.statuses,
-               "cycles_complete": cyc["complete"]["cycles"],
-               "complete_failed": cyc["complete"]["failed"],
-               "cycles_individual": cyc["individual"]["cycles"],
-               "individual_failed": cyc["individual"]["failed"]}
+        key = " ".join(f"{k}={w[k]:.8g}" for k in HOP_OURS) + f" N={N} horizon={horizon}"
+        row = _stored(out / "hopping_runs.json", key, lambda w=w: _hopping_row(w, N, horizon))
         if name == "fitted":
             hr.update(row)
         else:
