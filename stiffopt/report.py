@@ -295,7 +295,8 @@ def rows_calibrate(res):
                      f"{f['J_sequential']:.2f} / {f['J_multiphase']:.2f}, "
                      f"{f['final_error_sequential_m']:.4f} / {f['final_error_multiphase_m']:.4f}"
                      f" (cost {g['cost']:.3g}; {_all_converged(g['statuses'])})"))
-    for nm, fit in (("hopping", h["fit"]), ("multi-swing (dt 10 ms)", m["fit"])):
+    for nm, fit in (("hopping", h["fit"]),
+                    (f"multi-swing (dt {1e3 * m['dt_reported']:g} ms)", m["fit"])):
         rows.append((f"{nm} fit: cost (start), singular values", "-",
                      f"{fit['start_cost']:.4g}",
                      f"{fit['cost']:.4g}; " + ", ".join(f"{v:.3g}" for v in

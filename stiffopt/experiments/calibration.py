@@ -10,9 +10,9 @@ Two fits with :func:`stiffopt.calibrate.calibrate`, each figure the result of a 
   penalty at the optimum), the others by finite differences of full solves (the
   sequential J is not the optimum of the cost it reports, so no envelope there). The
   figures jump between local optima of the inner solves when ``w_q`` changes by a few
-  percent, so: a grid at dt = 10 ms, least squares from its best point, then the fitted
-  weight and a grid (:data:`MS_GRID_FINE`) at the paper's dt = 5 ms; the reported weight is
-  the best of these at dt = 5 ms.
+  percent, so: a grid at dt = 10 ms and least squares from its best point, then at the
+  paper's dt = 5 ms a grid (that weight and :data:`MS_GRID_FINE`) and least squares from its
+  best point; the latter is the reported fit.
 * **Hopping** (Sect. 6.2, eqs. 51-52). No weight is stated. Free: the periodicity weight
   ``w_per`` (``Q_Tf = w_per [0, 1, 1, 1, 1, .1, .1, .1, .1, 0]`` on ``x = [x, y, theta,
   phi, r, dx, dy, dtheta, dphi, dr]``: our pattern, its scale free), the touch-down
@@ -59,9 +59,8 @@ MS_OPTIONS = ms.SOLVER_OPTIONS._replace(max_iter=1500)
 400, some sequential swing-ups near the fitted ``w_q`` stop at the cap)."""
 MS_GRID = (30.0, 40.0, 50.0, 60.0, 75.0, 100.0)
 MS_GRID_FINE = (150.0, 200.0, 300.0, 450.0, 600.0)
-"""Weights also evaluated at dt = 5 ms: the dt = 10 ms fit does not carry over to 5 ms (the
-figures jump between local optima), so the reported weight is the best of the dt = 10 ms
-fit and this grid, judged at dt = 5 ms."""
+"""The grid at dt = 5 ms: the dt = 10 ms fit does not carry over to 5 ms (the figures jump
+between local optima of the inner solves)."""
 
 
 def _scale(name, value):
@@ -255,13 +254,11 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
     msf, grid = fit_multiswing(out, dt=0.01, max_nfev=2 if quick else 4,
                                grid=(50.0,) if quick else MS_GRID, verbose=verbose)
     dt = 0.01 if quick else 0.005
-    fine = []
-    for w in (msf.weights["w_q"],) + (() if quick else MS_GRID_FINE):
-        ev = _ms_confirm(out, w, dt)
-        r = np.array([(ev.figures[k] - v) / sc for k, (v, sc) in targets_of(MS_TARGETS).items()])
-        fine.append({"w_q": w, "figures": ev.figures, "statuses": ev.statuses,
-                     "cost": float(0.5 * r @ r)})
-    w_q = min(fine, key=lambda r: r["cost"])["w_q"]
+    fine, msf5 = [], None
+    if not quick:   # at the paper's dt: grid (with the dt = 10 ms fit), least squares from its best
+        msf5, fine = fit_multiswing(out, dt=dt, max_nfev=3,
+                                    grid=(msf.weights["w_q"],) + MS_GRID_FINE, verbose=verbose)
+    w_q = (msf5 or msf).weights["w_q"]
     fitted, ours = _ms_confirm(out, w_q, dt), _ms_confirm(out, ms.W_Q, dt)
     temp = _stored(out / "multiswing_temporal.json", f"w_q={w_q:.8g} quick={quick}",
                    lambda: _temporal_summary(w_q, quick))
@@ -273,8 +270,9 @@ def run_calibration(out, quick: bool = False, verbose: bool = False) -> dict:
            "temporal_status": temp["status"], "temporal_inner_status": temp["inner_status"],
            "temporal_outer_iterations": temp["outer_iterations"],
            "temporal_grasp_errors_m": temp["grasp_errors_m"],
-           "ours": {**ours.figures, "statuses": ours.statuses}, "dt_fit": 0.01,
-           "dt_reported": dt, "fit": msf.summary(), "grid_dt_0.01": grid, "grid_dt_reported": fine,
+           "ours": {**ours.figures, "statuses": ours.statuses}, "dt_fit": dt,
+           "dt_reported": dt, "fit": (msf5 or msf).summary(), "fit_dt_0.01": msf.summary(),
+           "grid_dt_0.01": grid, "grid_dt_reported": fine,
            "w_q_fit_dt_0.01": msf.weights["w_q"], "paper": ms.PAPER}
     # hopping
     hf = fit_hopping(out, N=(50, 20), max_nfev=2 if quick else 30, verbose=verbose)
