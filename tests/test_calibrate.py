@@ -134,3 +134,17 @@ def test_reproduce_calibrate_quick_writes_the_interface_keys(tmp_path):
               "final_error_multiphase_m", "T_switch", "T_f", "J_temporal"):
         assert k in res["multiswing"]
     assert len(res["multiswing"]["T_switch"]) == 2
+
+
+def test_new_weights_never_recompile():
+    """Weights are traced numbers: a second family member reuses every compiled function."""
+    from stiffopt import calibrate as cal
+    from stiffopt import temporal
+    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_derivatives,
+            cal._jit_param_gradient)
+    family(TRUE)
+    n = [f._cache_size() for f in jits]
+    ev = family({"w_u": 2.0, "w_T": 0.5, "w_f": 20.0})
+    assert [f._cache_size() for f in jits] == n
+    assert ev.figures["T"] == pytest.approx(analytic({"w_u": 2.0, "w_T": 0.5, "w_f": 20.0})["T"],
+                                            rel=1e-6)
