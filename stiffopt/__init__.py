@@ -29,7 +29,8 @@ _configure_compilation_cache()
 
 from .hybrid import (CostBreakdown, HybridProblem, Phase, ProblemData, Transition,  # noqa: E402
                      rollout, switching_times, total_cost, trajectory_cost)
-from .ilqr import ILQROptions, Status  # noqa: E402
+from .ilqr import ILQROptions  # noqa: E402
+from .status import Status  # noqa: E402
 from .solution import Solution  # noqa: E402
 from .solver import solve, solve_batch  # noqa: E402
 from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402

@@ -29,40 +29,17 @@ final trajectory.
 """
 from __future__ import annotations
 
-import enum
 from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from .status import MESSAGES, RUNNING, Status  # noqa: F401 (re-exported)
 from .boxqp import box_qp, masked_inverse_apply
 from .linalg import cholesky, cholesky_solve, mm
 from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
                      rollout, time_steps, trajectory_cost)
-
-
-class Status(enum.IntEnum):
-    """Outcome of a solve; ``MESSAGES[status]`` is the readable explanation."""
-
-    CONVERGED = 0
-    MAX_ITERATIONS = 1
-    LINE_SEARCH_FAILED = 2
-    NON_FINITE = 3
-    INTERRUPTED = 4
-
-
-RUNNING = -1
-
-MESSAGES = {
-    Status.CONVERGED: "converged: relative cost change or expected reduction below tolerance",
-    Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
-    Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
-                                "regularization; the result is the best iterate found"),
-    Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
-                        "cost); fix the initial guess or the model"),
-    Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
-}
 
 
 class ILQROptions(NamedTuple):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .ilqr import MESSAGES, Status
+from .status import MESSAGES, Status
 from .solution import Solution
 
 

@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, Phase, apply_reset, initial_state
-from .ilqr import ILQROptions, Status, jit_init
+from .ilqr import ILQROptions, jit_init
+from .status import Status
 from .solver import finish, initial_controls, make_solution, solve, traced_options
 from .temporal import TemporalOptions, solve_spatiotemporal
 

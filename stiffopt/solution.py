@@ -12,7 +12,7 @@ from typing import Any, Optional
 
 import numpy as np
 
-from .ilqr import MESSAGES, Status
+from .status import MESSAGES, Status
 
 
 @dataclass

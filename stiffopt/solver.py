@@ -15,9 +15,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, ProblemData, time_grids
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, gains_are_current,
-                   ilqr_init, ilqr_loop, jit_cost_breakdown, jit_init, jit_step)
+from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
+                   jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
+from .status import MESSAGES, RUNNING, Status
 
 
 def initial_controls(problem: HybridProblem, u_init=None) -> tuple:

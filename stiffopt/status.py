@@ -1,0 +1,33 @@
+"""Outcome of a solve: :class:`Status` and its readable messages, in one place.
+
+Inside compiled code a status is an ``int32`` (``RUNNING = -1`` while iterating, else a
+:class:`Status` value); :data:`MESSAGES` explains each final one. Every solver (fixed-time,
+temporal, sequential, batched) reports through these.
+"""
+from __future__ import annotations
+
+import enum
+
+
+class Status(enum.IntEnum):
+    """Outcome of a solve; ``MESSAGES[status]`` is the readable explanation."""
+
+    CONVERGED = 0
+    MAX_ITERATIONS = 1
+    LINE_SEARCH_FAILED = 2
+    NON_FINITE = 3
+    INTERRUPTED = 4
+
+
+RUNNING = -1
+"""Status code of a solve still iterating (never returned to the user)."""
+
+MESSAGES = {
+    Status.CONVERGED: "converged: relative cost change or expected reduction below tolerance",
+    Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
+    Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
+                                "regularization; the result is the best iterate found"),
+    Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
+                        "cost); fix the initial guess or the model"),
+    Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
+}
