@@ -264,10 +264,11 @@ COMMANDS = {"reproduce": _cmd_reproduce, "solve": _cmd_solve, "export": _cmd_exp
 
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
-    from . import temporal
-    temporal.SHOW_PROGRESS = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
+    from .driver import progress_bars
+    bars = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
     try:
-        return COMMANDS[a.command](a)
+        with progress_bars(bars):
+            return COMMANDS[a.command](a)
     except (ValueError, FileNotFoundError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:

@@ -1,9 +1,10 @@
 """Fixed-time solve of a hybrid problem: iLQR with jumps (Algorithm 1, lines 4-6).
 
-:func:`solve` is the Python driver around the compiled :func:`stiffopt.ilqr.ilqr_step`: it
-validates the initial guess, prints an iteration table when ``verbose``, stops cleanly on
-Ctrl-C with the best iterate so far, and returns a :class:`~stiffopt.Solution` whose
-feedback gains are recomputed at the final trajectory.
+:func:`solve` validates the initial guess, runs the compiled
+:func:`stiffopt.ilqr.ilqr_step` through :func:`stiffopt.driver.drive` (iteration table with
+``verbose``, a clean stop on Ctrl-C with the best iterate so far) and returns a
+:class:`~stiffopt.Solution` whose feedback gains are recomputed at the final trajectory
+(:func:`finish`).
 """
 from __future__ import annotations
 
@@ -14,11 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .driver import History, IterationTable, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
                    jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
-from .status import MESSAGES, RUNNING, Status
+from .status import MESSAGES, Status
 
 
 def initial_controls(problem: HybridProblem, u_init=None) -> tuple:
@@ -150,8 +152,19 @@ def _row(s: ILQRState) -> str:
             f"{float(s.dcost):11.3e} {float(s.mu):9.2e} {float(s.alpha):8.4f}")
 
 
+def _summary(state: ILQRState) -> dict:
+    """The history row of an iteration (the first has only its cost)."""
+    return {"iteration": state.iteration, "cost": state.cost, "expected": state.expected,
+            "mu": state.mu, "alpha": state.alpha}
+
+
+class _FixedTimeHistory(History):
+    def first(self, state, row):
+        self.append({"iteration": row["iteration"], "cost": row["cost"]})
+
+
 def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions] = None,
-          durations=None, params=None, verbose: bool = False) -> Solution:
+          durations=None, params=None, verbose: bool = False, callbacks=()) -> Solution:
     """Optimize the controls of a hybrid problem for fixed phase durations (eqs. 12-27).
 
     Args:
@@ -160,7 +173,10 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
         options: :class:`~stiffopt.ILQROptions`.
         durations: ``(K+1,)`` phase durations overriding the nominal ones.
         params: parameters overriding ``problem.params``.
-        verbose: print an iteration table.
+        verbose: print an iteration table (installs the
+            :class:`~stiffopt.driver.IterationTable` callback) and the solution.
+        callbacks: further :class:`~stiffopt.driver.Callback` objects, called with
+            ``(state, row)`` after every iteration.
 
     Returns:
         :class:`~stiffopt.Solution` with the feedback law ``u_opt + L_opt (x - x_opt)``.
@@ -170,31 +186,15 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
     us0 = initial_controls(problem, u_init)
     opts = traced_options(options)
     t0 = time.perf_counter()
-    state = jit_init(problem, data, us0, opts)
-    history = [{"iteration": 0, "cost": float(state.cost)}]
-    if verbose:
-        print(HEADER)
-        print(_row(state))
-    status = Status(int(state.status)) if int(state.status) != RUNNING else None
-    try:
-        while status is None:
-            state = jit_step(problem, data, state, opts)
-            # one device-to-host transfer per iteration
-            it, cost, expected, mu, alpha, st = jax.device_get(
-                (state.iteration, state.cost, state.expected, state.mu, state.alpha,
-                 state.status))
-            history.append({"iteration": int(it), "cost": float(cost),
-                            "expected": float(expected), "mu": float(mu), "alpha": float(alpha)})
-            if verbose:
-                print(_row(state))
-            if int(st) != RUNNING:
-                status = Status(int(st))
-    except KeyboardInterrupt:
-        status = Status.INTERRUPTED
+    history = _FixedTimeHistory()
+    cbs = [history] + ([IterationTable(HEADER, lambda s, row: _row(s))] if verbose else [])
+    state, status = drive(lambda us: jit_init(problem, data, us, opts),
+                          lambda s: jit_step(problem, data, s, opts), us0,
+                          cbs + list(callbacks), _summary)
     state = finish(problem, data, state, opts, status)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
-    sol = make_solution(problem, data, state, options, status, history, info=info)
+    sol = make_solution(problem, data, state, options, status, list(history), info=info)
     if verbose:
         print(sol)
     return sol

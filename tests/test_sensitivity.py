@@ -7,6 +7,7 @@ import pytest
 
 import stiffopt as so
 from stiffopt import ilqr, temporal
+from stiffopt.temporal import loop, options as temporal_options_module, sensitivities, variables
 from stiffopt.solver import initial_controls, traced_options
 from test_temporal import two_phase
 
@@ -23,11 +24,12 @@ def integrator_problem(w=4.0, c=0.3, T=1.0, N=50):
 
 def solved(prob, v=None, us=None, tol=1e-14, temporal_options=None):
     data = prob.data()
-    _, layout, _ = temporal._setup(prob, temporal_options or so.TemporalOptions(), data)
-    v = temporal._jit_pack(layout, data) if v is None else v
+    _, layout, _, _ = temporal_options_module.resolve(
+        prob, temporal_options or so.TemporalOptions(), data)
+    v = loop.jit_pack(layout, data) if v is None else v
     us = initial_controls(prob, None) if us is None else us
     opts = traced_options(so.ILQROptions(tol=tol, max_iter=500))
-    st = temporal._jit_inner(prob, layout, v, data, us, opts, *temporal._open_loop(prob, us))
+    st = loop.inner_solve(prob, layout, v, data, us, opts, *loop.zero_policy(prob, us))
     # the envelope gradient by reverse mode through the rollout, independent of the adjoint
     # recursion of the augmented model that the outer loop uses
     return layout, data, v, st, temporal.outer_gradient(prob, layout, v, data, st.us)
@@ -123,16 +125,16 @@ def test_adjoint_gradient_matches_reverse_mode_with_resets_and_free_params():
     rng = np.random.default_rng(3)
     for prob, t in cases:
         data = prob.data()
-        _, layout, _ = temporal._setup(prob, t, data)
-        data = data._replace(params=temporal._floatify(data.params, layout.param_names))
-        v = temporal._jit_pack(layout, data) + 0.05
+        _, layout, _, _ = temporal_options_module.resolve(prob, t, data)
+        data = data._replace(params=variables.with_floats(data.params, layout.param_names))
+        v = loop.jit_pack(layout, data) + 0.05
         us = tuple(jnp.asarray(rng.uniform(0.1, 0.5, size=(n, prob.control_dim)))
                    for n in prob.num_steps)
-        st = ilqr.jit_init(prob, temporal._unpack(layout, v, data), us,
+        st = ilqr.jit_init(prob, variables.unpack(layout, v, data), us,
                            traced_options(so.ILQROptions()))
-        g, H, ok = temporal._jit_derivatives(prob, layout, v, data, st,
-                                             traced_options(so.ILQROptions()),
-                                             jnp.asarray(False))
+        g, H, ok = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st,
+                                                       traced_options(so.ILQROptions()),
+                                                       jnp.asarray(False))
         ref = temporal.outer_gradient(prob, layout, v, data, st.us)
         assert g.shape == (len(layout.free_idx) + len(layout.param_names),)
         np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-9,

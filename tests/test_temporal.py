@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import stiffopt as so
-from stiffopt.temporal import TemporalOptions, _Layout, outer_gradient, solve_spatiotemporal
+from stiffopt.temporal import (TemporalOptions, OuterVariables, outer_gradient,
+                               solve_spatiotemporal)
 
 
 def di(x, u, p):
@@ -78,7 +79,7 @@ def test_duration_gradient_matches_central_differences():
     data = prob.data()
     us = (jnp.asarray(np.random.default_rng(0).normal(size=(40, 1))),
           jnp.asarray(np.random.default_rng(1).normal(size=(30, 1))))
-    layout = _Layout((0, 1), (), "quasi-newton")
+    layout = OuterVariables((0, 1), ())
     v = jnp.log(data.durations)
     g = np.asarray(outer_gradient(prob, layout, v, data, us))
 
@@ -152,7 +153,8 @@ def test_temporal_options_are_validated():
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
     prob = one_phase(N=30)  # a structure no other test compiles
-    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_derivatives)
+    jits = (temporal.loop.inner_solve, temporal.loop.accept,
+            temporal.sensitivities.jit_outer_derivatives)
     before = [f._cache_size() for f in jits]
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))
     n = [f._cache_size() for f in jits]

@@ -106,11 +106,11 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
     targets = np.round(np.arange(0.35, 0.6501, 0.01), 3)  # quick: N = 100, same targets
     from tqdm.auto import tqdm
 
-    from ..temporal import SHOW_PROGRESS
+    from ..driver import bars_enabled
     out = {"targets": []}
     errs = {}
     kinds = tqdm(("variable", "fixed"), desc=f"range sweep ({len(targets)} targets batched)",
-                 unit="kind", disable=not SHOW_PROGRESS)
+                 unit="kind", disable=not bars_enabled())
     for kind in kinds:
         fixed = kind == "fixed"
         prob = bx.swing_problem(N=s["N"], integrator=s["integrator"], fixed_stiffness=fixed)

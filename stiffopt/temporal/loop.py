@@ -1,0 +1,258 @@
+r"""Algorithm 1's outer loop: inner solves at fixed timing alternating with outer updates.
+
+The outer variables ``v`` (:mod:`~stiffopt.temporal.variables`) travel through every piece
+as one vector; each piece unpacks them into a :class:`~stiffopt.ProblemData` where it needs
+durations:
+
+1. :func:`first_inner_solve` -- :func:`~stiffopt.temporal.variables.pack` the nominal
+   timing and solve the controls there (Algorithm 1, lines 2-6);
+2. :func:`start` -- the exact gradient (and Hessian) of :math:`J^*` there
+   (:mod:`~stiffopt.temporal.sensitivities`) and the update rule's ``init``;
+3. :func:`outer_step` -- the rule's ``propose`` (line 7), the inner solve at the new timing
+   (lines 4-6), its gradient, and the rule's ``update`` (accept or reject).
+
+Each piece is one compiled function (``jax.jit``; the problem, the variables and the rule
+are static). The unbatched solve calls them from Python (:func:`solve_from_python`, through
+:func:`stiffopt.driver.drive`); :func:`outer_loop` composes the same functions inside one
+``lax.while_loop``, which :func:`~stiffopt.temporal.solve_spatiotemporal_batch` ``vmap``-s.
+
+Inner solves (beyond the paper): each is warm-started from the closed-loop rollout of the
+previous feedback law at the new durations, and solved to the tolerance
+``min(inexact_tol, |step|^2)`` as soon as its cost is below the current timing's (so the
+step is accepted), and to the full ``tol`` otherwise (so a rejection is decided on a
+converged solve); the loop stops only after a step below its ``tol``, solved to full
+precision. On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same
+optimum (benchmarks/RESULTS.md).
+
+Compiled code: one inner solve (local models, backward pass, line search and, on a finished
+state, the gains only) serves the first solve, every outer step and the final feedback law;
+one function gives the outer gradient and, at the first solve only, the exact Hessian; the
+latter compiles in a background thread while the inner solve compiles. The swing's first
+solve compiles in 14-16 s (2-core CPU; benchmarks/RESULTS.md).
+"""
+from __future__ import annotations
+
+import threading
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..ilqr import ILQROptions, ILQRState, forward_pass, ilqr_init, ilqr_loop, init_from_rollout
+from ..status import RUNNING, Status
+from .options import OuterSettings
+from .sensitivities import jit_outer_derivatives
+from .variables import OuterVariables, pack, unpack
+
+
+class OuterState(NamedTuple):
+    """State of the outer loop (all arrays).
+
+    Attributes:
+        v: ``(nv,)`` log free durations, then free parameters.
+        cost: ``()`` optimal cost of the kept inner solve.
+        grad: ``(nv,)`` :math:`dJ^*/dv` there.
+        update: the update rule's state (e.g. the inverse Hessian and trust radius).
+        inner: the kept inner :class:`~stiffopt.ilqr.ILQRState`.
+        iteration: ``()`` outer iterations; inner_iterations: ``()`` their sum.
+        status: ``()`` ``RUNNING`` (-1) or a :class:`~stiffopt.Status`.
+        step: ``()`` last step size (inf norm).
+    """
+
+    v: jnp.ndarray
+    cost: jnp.ndarray
+    grad: jnp.ndarray
+    update: tuple
+    inner: ILQRState
+    iteration: jnp.ndarray
+    inner_iterations: jnp.ndarray
+    status: jnp.ndarray
+    step: jnp.ndarray
+
+
+def _typed(state: OuterState) -> OuterState:
+    """Fixed scalar dtypes: init and step states share one signature (no recompiles)."""
+    f, i = jnp.float64, jnp.int32
+    return state._replace(cost=jnp.asarray(state.cost, f),
+                          iteration=jnp.asarray(state.iteration, i),
+                          inner_iterations=jnp.asarray(state.inner_iterations, i),
+                          status=jnp.asarray(state.status, i), step=jnp.asarray(state.step, f))
+
+
+def zero_policy(problem, us):
+    """``(xs, L)`` for which :func:`inner_solve` starts from the open-loop rollout of ``us``."""
+    n = problem.state_dim
+    xs = tuple(jnp.zeros((u.shape[0] + 1, n)) for u in us)
+    return xs, tuple(jnp.zeros(u.shape + (n,)) for u in us)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def inner_solve(problem, variables: OuterVariables, v, data, us, opts: ILQROptions, xs, L):
+    """iLQR at the timing ``v`` (Algorithm 1, lines 4-6), warm-started from the closed-loop
+    rollout of the previous feedback law ``u = us + L (x - xs)`` at the new durations (the
+    controls keep their step index while the grid stretches). With ``L = 0``
+    (:func:`zero_policy`) that is the open-loop rollout of ``us``; tracking the previous
+    trajectory instead saves about a fifth of the inner iterations of the swing
+    (benchmarks). With ``opts.max_iter = 0`` it only evaluates the feedback gains at that
+    rollout (:func:`final_gains`)."""
+    d = unpack(variables, v, data)
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    first = init_from_rollout(problem, *forward_pass(problem, d, xs, us, zeros, L, 0.0), opts)
+    return ilqr_loop(problem, d, first, opts)
+
+
+def inner_options(update, opts: ILQROptions, s, settings: OuterSettings,
+                  cost_ref) -> ILQROptions:
+    """Options of an inner solve reached by the outer step ``s`` from a timing of cost
+    ``cost_ref``: the solve may stop at the looser tolerance ``min(inexact_tol, |s|^2)``
+    once its cost is below ``cost_ref`` (the step will be accepted: the inner solve only
+    lowers the cost further); otherwise it runs to the full ``tol``, so that a rejection is
+    decided on a converged solve. Far from the optimal timing the controls are only a warm
+    start; as the steps shrink the loose tolerance reaches ``tol``, and the outer loop stops
+    only after a step below its own ``tol``, whose inner solve ran at the full precision.
+    Rules with ``inexact_inner = False`` (the paper's gradient step) keep exact solves."""
+    opts = opts._replace(final_gains=jnp.asarray(False))   # the outer loop needs no gains
+    if not update.inexact_inner:
+        return opts
+    step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
+    loose = jnp.minimum(settings.inexact, step ** 2)
+    return opts._replace(early_tol=jnp.where(loose > opts.tol, loose, 0.0),
+                         early_below=jnp.asarray(cost_ref, jnp.float64))
+
+
+def first_inner_solve(problem, variables, update, data, us, opts, settings):
+    """``(v, inner)``: the nominal timing and its inner solve from the open-loop rollout of
+    ``us``; it has no cost to beat, so it may stop at ``inexact_tol``."""
+    v = jit_pack(variables, data)
+    first_opts = inner_options(update, opts, jnp.full(v.shape, jnp.inf), settings, jnp.inf)
+    return v, inner_solve(problem, variables, v, data, us, first_opts, *zero_policy(problem, us))
+
+
+@partial(jax.jit, static_argnums=0)
+def _start_state(update, v, inner: ILQRState, g, H, ok, settings) -> OuterState:
+    status = jnp.where(inner.status == int(Status.NON_FINITE), int(Status.NON_FINITE), RUNNING)
+    return _typed(OuterState(v, inner.cost, g, update.init(g, H, ok, settings), inner, 0,
+                             inner.iteration, status, jnp.inf))
+
+
+def start(problem, variables, update, data, v, inner, opts, settings) -> OuterState:
+    """The outer state after the first inner solve (gradient and, for the rule's start,
+    the exact Hessian of :math:`J^*`)."""
+    g, H, ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v, data, inner,
+                                     opts, jnp.asarray(True))
+    return _start_state(update, v, inner, g, H, ok, settings)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def propose(update, variables, state: OuterState, settings):
+    """Algorithm 1, line 7: the next outer variables."""
+    return update.propose(state.update, variables, state.v, state.grad, settings)
+
+
+@partial(jax.jit, static_argnums=0)
+def accept(update, state: OuterState, v_new, inner: ILQRState, g_new,
+           settings: OuterSettings) -> OuterState:
+    """Keep or reject the inner solve at ``v_new`` (the rule decides) and test the stop."""
+    ok, rule_state, stop = update.update(state.update, state.v, state.grad, state.cost, v_new,
+                                         inner.cost, g_new, settings)
+    s = v_new - state.v
+    step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
+    keep = lambda a, b: jax.tree_util.tree_map(  # noqa: E731
+        lambda x, y: jnp.where(ok, x, y), a, b)
+    it = state.iteration + 1
+    status = jnp.where(stop, int(Status.CONVERGED),
+                       jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
+    return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost),
+                             keep(g_new, state.grad), rule_state, keep(inner, state.inner), it,
+                             state.inner_iterations + inner.iteration, status, step))
+
+
+def outer_step(problem, variables, update, data, state: OuterState, opts,
+               settings: OuterSettings) -> OuterState:
+    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing)."""
+    v_new = propose(update, variables, state, settings)
+    inner = inner_solve(problem, variables, v_new, data, state.inner.us,
+                        inner_options(update, opts, v_new - state.v, settings, state.cost),
+                        state.inner.xs, state.inner.L)
+    g_new, _, _ = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new, data,
+                                        inner, opts, jnp.asarray(False))
+    return accept(update, state, v_new, inner, g_new, settings)
+
+
+def outer_loop(problem, variables, update, data, us, opts, settings) -> OuterState:
+    """The whole of Algorithm 1 as one traced function (for ``vmap`` over a batch)."""
+    v, inner = first_inner_solve(problem, variables, update, data, us, opts, settings)
+    state = start(problem, variables, update, data, v, inner, opts, settings)
+    return jax.lax.while_loop(
+        lambda s: s.status == RUNNING,
+        lambda s: outer_step(problem, variables, update, data, s, opts, settings), state)
+
+
+def final_gains(problem, variables, data, state: OuterState, opts) -> ILQRState:
+    """The kept inner state with the feedback gains at its own trajectory: the compiled
+    inner solve with ``max_iter = 0`` and ``final_gains`` (no code of its own to compile)."""
+    if int(state.inner.status) == int(Status.NON_FINITE):
+        return state.inner
+    gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
+                               final_gains=jnp.asarray(True))
+    us = state.inner.us
+    fin = inner_solve(problem, variables, state.v, data, us, gains_only,
+                      *zero_policy(problem, us))
+    return state.inner._replace(l=fin.l, L=fin.L)
+
+
+jit_pack = jax.jit(pack, static_argnums=0)
+
+# ----------------------------------------------------------- run from Python
+PARALLEL_COMPILE = True
+"""Compile the outer derivatives beside the first inner solve (two compilations at once)."""
+_STARTED: set = set()
+
+
+def _compile_derivatives_in_background(problem, variables, update, data, us, opts):
+    """Start compiling the outer derivatives in a thread, to overlap the inner solve's
+    compilation (XLA compiles without holding the GIL). Returns the thread, or ``None`` when
+    this structure was compiled before in this process. A failure here only means the
+    function compiles at its first call instead."""
+    key = (problem, variables, update, tuple(u.shape for u in us))
+    if not PARALLEL_COMPILE or key in _STARTED:
+        return None
+    _STARTED.add(key)
+    v = jit_pack(variables, data)
+    inner_shape = jax.eval_shape(lambda d, u, o: ilqr_init(problem, d, u, o), data, us, opts)
+
+    def work():
+        try:
+            jit_outer_derivatives.lower(problem, variables, update.exact_hessian, v, data,
+                                        inner_shape, opts, jnp.asarray(True)).compile()
+        except Exception:  # noqa: BLE001 - the foreground call compiles it then
+            pass
+
+    thread = threading.Thread(target=work, daemon=True)
+    thread.start()
+    return thread
+
+
+def solve_from_python(problem, variables, update, data, us, opts, settings, callbacks=(),
+                      summary=lambda s: {}):
+    """Algorithm 1 run by :func:`stiffopt.driver.drive` over the compiled pieces.
+
+    Returns:
+        ``(state, status)``: the final :class:`OuterState` and its status (``INTERRUPTED``
+        on Ctrl-C, with the best state so far).
+    """
+    from ..driver import drive
+
+    def init(us):
+        compiling = _compile_derivatives_in_background(problem, variables, update, data, us,
+                                                       opts)
+        v, inner = first_inner_solve(problem, variables, update, data, us, opts, settings)
+        if compiling is not None:
+            compiling.join()
+        return start(problem, variables, update, data, v, inner, opts, settings)
+
+    def step(state):
+        return outer_step(problem, variables, update, data, state, opts, settings)
+
+    return drive(init, step, us, callbacks, summary)

@@ -1,0 +1,151 @@
+"""Settings of Algorithm 1's outer loop and their validation (before anything is traced).
+
+:func:`resolve` turns the user's :class:`TemporalOptions` into the two halves the compiled
+code takes: the static :class:`~stiffopt.temporal.variables.OuterVariables` and update rule
+(hashed: they select compiled code) and the traced :class:`OuterSettings` (numbers: changing
+them never recompiles).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple, Optional, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from .updates import METHODS, Update, update_rule
+from .variables import OuterVariables
+
+
+@dataclass(frozen=True)
+class TemporalOptions:
+    """Settings of the outer (temporal) loop of Algorithm 1.
+
+    Attributes:
+        method: ``"quasi-newton"`` or ``"gradient"`` (the paper's eq. 30).
+        free: which phase durations are optimized (``None``: all).
+        duration_bounds: ``(lo, hi)``, each a number or ``(K+1,)``; default
+            ``(nominal/4, 4*nominal)``.
+        free_params: names of scalar entries of a dict ``params`` optimized with the
+            durations (e.g. ``("u2",)`` for fixed stiffness).
+        param_bounds: ``{name: (lo, hi)}`` for ``free_params``.
+        max_outer: maximum outer iterations.
+        tol: stop when the outer step (in log-duration / parameter units) is below it.
+        learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
+        trust_radius: initial and maximum step of ``"quasi-newton"``.
+        inexact_tol: loosest tolerance of the inner solves while the timing still moves
+            (an inner solve reached by step ``s`` may stop at ``min(inexact_tol, |s|^2)``
+            once its cost is below the current one); ``None`` solves every inner problem to
+            the iLQR ``tol``.
+        exact_hessian: start the quasi-Newton matrix from the exact Hessian of
+            :math:`J^*` (:func:`~stiffopt.temporal.optimal_cost_derivatives`); ``False``
+            starts it from a scaled identity, which skips compiling the second-order
+            derivatives (the swing's first solve compiles in 10.5 instead of 15 s) at the
+            price of more inner iterations.
+    """
+
+    method: str = "quasi-newton"
+    free: Optional[Sequence[bool]] = None
+    duration_bounds: Optional[tuple] = None
+    free_params: Sequence[str] = ()
+    param_bounds: dict = field(default_factory=dict)
+    max_outer: int = 40
+    tol: float = 1e-5
+    learning_rate: float = 0.01
+    trust_radius: float = 0.1
+    inexact_tol: Optional[float] = 1e-4
+    exact_hessian: bool = True
+
+    def as_dict(self) -> dict:
+        """The settings as JSON-ready values (``Solution.info["temporal"]``)."""
+        return {"method": self.method, "free": None if self.free is None else list(self.free),
+                "duration_bounds": None if self.duration_bounds is None else
+                [np.asarray(b).tolist() for b in self.duration_bounds],
+                "free_params": list(self.free_params), "max_outer": self.max_outer,
+                "tol": self.tol, "learning_rate": self.learning_rate,
+                "trust_radius": self.trust_radius, "inexact_tol": self.inexact_tol,
+                "exact_hessian": self.exact_hessian}
+
+
+class OuterSettings(NamedTuple):
+    """The traced numbers of the outer loop (all arrays)."""
+
+    nominal: jnp.ndarray     # (K+1,) nominal durations (beta = nominal / durations, eq. 29)
+    lo: jnp.ndarray          # (nv,) bounds of the outer variables (log durations, params)
+    hi: jnp.ndarray
+    tol: jnp.ndarray         # outer step tolerance
+    eta: jnp.ndarray         # learning rate of eq. 30
+    radius_max: jnp.ndarray  # initial and largest trust radius
+    max_outer: jnp.ndarray
+    inexact: jnp.ndarray     # loosest inner tolerance (0: every inner solve at tol)
+
+
+def _bad(name, expected, received):
+    from ..checks import invalid
+    return invalid(f"temporal.{name}", expected, received)
+
+
+def resolve(problem, temporal: Optional[TemporalOptions], data):
+    """Validate ``temporal`` against the problem and its data.
+
+    Returns:
+        ``(options, variables, update, settings)``: the options (defaults filled in), the
+        static :class:`OuterVariables` and :class:`~stiffopt.temporal.updates.Update` rule,
+        and the traced :class:`OuterSettings`.
+
+    Raises:
+        ValueError: naming the option, the expected and the received value.
+    """
+    t = TemporalOptions() if temporal is None else temporal
+    if not isinstance(t, TemporalOptions):
+        raise ValueError(f"temporal: expected stiffopt.TemporalOptions, received "
+                         f"{type(t).__name__}")
+    if t.method not in METHODS:
+        raise _bad("method", f"one of {METHODS}", repr(t.method))
+    K1 = problem.num_phases
+    free = (True,) * K1 if t.free is None else tuple(bool(b) for b in t.free)
+    if len(free) != K1:
+        raise _bad("free", f"{K1} booleans", len(free))
+    nominal = np.asarray(data.durations, dtype=float)
+    if t.duration_bounds is None:
+        lo, hi = nominal / 4.0, nominal * 4.0
+    else:
+        lo = np.broadcast_to(np.asarray(t.duration_bounds[0], dtype=float), (K1,))
+        hi = np.broadcast_to(np.asarray(t.duration_bounds[1], dtype=float), (K1,))
+        if np.any(~np.isfinite(lo)) or np.any(lo <= 0) or np.any(hi < lo):
+            raise _bad("duration_bounds", "0 < lo <= hi", f"lo={lo.tolist()}, hi={hi.tolist()}")
+        if np.any(nominal < lo) or np.any(nominal > hi):
+            raise ValueError(f"durations: expected within temporal.duration_bounds "
+                             f"[{lo.tolist()}, {hi.tolist()}], received {nominal.tolist()}")
+    idx = tuple(i for i in range(K1) if free[i])
+    names = tuple(t.free_params)
+    if names and not isinstance(data.params, dict):
+        raise _bad("free_params", "problem.params to be a dict", type(data.params).__name__)
+    plo, phi = [], []
+    for nm in names:
+        if nm not in data.params or np.ndim(data.params[nm]) != 0:
+            raise ValueError(f"temporal.free_params: {nm!r} must name a scalar entry of params")
+        b = t.param_bounds.get(nm, (-np.inf, np.inf))
+        plo.append(float(b[0]))
+        phi.append(float(b[1]))
+    if int(t.max_outer) < 1:
+        raise _bad("max_outer", "an integer >= 1", t.max_outer)
+    for nm in ("tol", "learning_rate", "trust_radius"):
+        v = float(getattr(t, nm))
+        if not np.isfinite(v) or v <= 0:
+            raise _bad(nm, "a finite number > 0", v)
+    if t.inexact_tol is not None and not (np.isfinite(float(t.inexact_tol))
+                                          and float(t.inexact_tol) >= 0):
+        raise _bad("inexact_tol", "None or a finite number >= 0", t.inexact_tol)
+    variables = OuterVariables(idx, names)
+    settings = OuterSettings(
+        nominal=jnp.asarray(nominal),
+        lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),
+        hi=jnp.asarray(np.concatenate([np.log(hi[list(idx)]), phi])),
+        tol=jnp.asarray(t.tol), eta=jnp.asarray(t.learning_rate),
+        radius_max=jnp.asarray(t.trust_radius), max_outer=jnp.asarray(t.max_outer),
+        inexact=jnp.asarray(0.0 if t.inexact_tol is None else float(t.inexact_tol)))
+    return t, variables, update_rule(t.method, bool(t.exact_hessian)), settings
+
+
+__all__ = ["TemporalOptions", "OuterSettings", "resolve", "Update"]

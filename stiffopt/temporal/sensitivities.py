@@ -1,0 +1,261 @@
+r"""Exact sensitivities of the optimal cost to the outer variables (beyond eq. 30).
+
+Gradient: :math:`\nabla_v J` is the exact derivative of the discretized rollout cost
+with respect to the outer variables ``v`` (:mod:`~stiffopt.temporal.variables`), **holding
+the control sequence fixed** (open loop), computed by the adjoint recursion of the augmented
+model below (autodiff Jacobians of every step, cost and reset with respect to state and
+outer variables; :func:`outer_gradient`, reverse mode through the rollout, is the
+independent check in the tests).
+Why: at a converged inner solution :math:`U^*(\tau)`, :math:`\partial J/\partial U = 0`
+(or satisfies the KKT conditions of the control box), so by the envelope theorem
+:math:`dJ^*/d\tau = \partial J(U^*, \tau)/\partial\tau`: the open-loop partial derivative
+*is* the exact gradient of the optimal cost :math:`J^*(\tau)`. Holding the feedback policy
+fixed instead gives the same value at convergence but costs an extra closed-loop
+differentiation. The same argument gives exact gradients for optimized static parameters
+(e.g. the constant pre-tension command of Sect. 4.4).
+
+Second derivatives: :func:`optimal_cost_derivatives` gives the exact Hessian of
+:math:`J^*(v)`: the outer variables become constant extra states, :math:`z = (x, v)`, and
+one Riccati pass of this augmented system, with the dynamics' and resets' curvature
+weighted by the costates (full DDP rather than iLQR's Gauss-Newton model), re-optimizes the
+controls for a change of ``v``; the ``vv`` block of the value Hessian at the first node is
+:math:`d^2J^*/dv^2` (the Schur complement of the whole Newton system). The tests check it
+against an analytic :math:`J^*(T)` and against differences of the envelope gradient across
+a switch.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ..hybrid import discrete_step, initial_state, time_steps, total_cost
+from ..ilqr import Derivatives, ILQROptions, ILQRState, backward_pass
+from .variables import OuterVariables, unpack
+
+def outer_gradient(problem, variables, v, data, us):
+    """Exact :math:`dJ/dv` with the controls held fixed (envelope theorem, see module doc)."""
+    return jax.grad(lambda vv: total_cost(problem, unpack(variables, vv, data), us))(v)
+
+
+
+class _AugmentedModel(NamedTuple):
+    """First-order local model of the augmented system ``z = (x, v)`` and the functions its
+    second-order terms are taken of (see :func:`_augmented_model`)."""
+
+    first: Derivatives   # A, B, lx, lu, Gamma, psi_x, phi_x; the Hessian fields are None
+    steps: tuple         # per phase: (step(z, u), cost(z, u), z nodes, controls)
+    resets: tuple        # per transition: (reset(z), via(z), z at the switch)
+    terminal: object     # terminal(z), with the duration cost
+    zT: jnp.ndarray
+    n: int               # state dimension (the first n entries of z)
+
+
+def _augmented_model(problem, variables: OuterVariables, v, data, xs, us) -> _AugmentedModel:
+    r"""Local models of the problem with the outer variables as constant extra states,
+    :math:`z = (x, v)`, :math:`v_{k+1} = v_k`: every step, cost, reset and via point
+    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters."""
+    n, nv = problem.state_dim, v.shape[0]
+    eye_v = jnp.eye(nv)
+
+    def at(vv):
+        d = unpack(variables, vv, data)
+        return time_steps(problem, d.durations), d.params
+
+    def block(Jx, Jv):  # [[Jx, Jv], [0, I]] for one node
+        top = jnp.concatenate([Jx, Jv], axis=1)
+        return jnp.concatenate([top, jnp.concatenate([jnp.zeros((nv, n)), eye_v], axis=1)])
+
+    steps, A, B, lx, lu = [], [], [], [], []
+    for j, ph in enumerate(problem.phases):
+        F = discrete_step(ph.dynamics, problem.integrator)
+
+        def step(z, u, j=j, F=F):
+            dts, p = at(z[n:])
+            return F(z[:n], u, dts[j], p)
+
+        def cost(z, u, j=j, h=ph.running_cost):
+            dts, p = at(z[n:])
+            return h(z[:n], u, p) * dts[j]
+
+        z = jnp.concatenate([xs[j][:-1], jnp.broadcast_to(v, (xs[j].shape[0] - 1, nv))], axis=1)
+        Fz, Fu = jax.vmap(jax.jacfwd(step, argnums=(0, 1)))(z, us[j])
+        A.append(jax.vmap(block)(Fz[:, :, :n], Fz[:, :, n:]))
+        B.append(jnp.concatenate([Fu, jnp.zeros((Fu.shape[0], nv, Fu.shape[2]))], axis=1))
+        gz, gu = jax.vmap(jax.grad(cost, argnums=(0, 1)))(z, us[j])
+        lx.append(gz)
+        lu.append(gu)
+        steps.append((step, cost, z, us[j]))
+    zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
+    resets, Gamma, psi_x = [], [], []
+    for j, tr in enumerate(problem.transitions):
+        reset = tr.reset or (lambda x, p: x)
+        rz = lambda z, reset=reset: reset(z[:n], at(z[n:])[1])  # noqa: E731
+        ze = jnp.concatenate([xs[j][-1], v])
+        Gz = jax.jacfwd(rz)(ze)
+        Gamma.append(block(Gz[:, :n], Gz[:, n:]))
+        psi = tr.via_cost or zero
+        pz = lambda z, psi=psi: psi(z[:n], at(z[n:])[1])  # noqa: E731
+        psi_x.append(jax.grad(pz)(ze))
+        resets.append((rz, pz, ze))
+
+    def terminal(z):
+        d = unpack(variables, z[n:], data)
+        dur = 0.0 if problem.duration_cost is None else problem.duration_cost(d.durations,
+                                                                              d.params)
+        return problem.terminal_cost(z[:n], d.params) + dur
+
+    zT = jnp.concatenate([xs[-1][-1], v])
+    first = Derivatives(tuple(A), tuple(B), tuple(lx), tuple(lu), None, None, None,
+                        tuple(Gamma), tuple(psi_x), None, jax.grad(terminal)(zT), None)
+    return _AugmentedModel(first, tuple(steps), tuple(resets), terminal, zT, n)
+
+
+def _costates(m: _AugmentedModel):
+    r"""Adjoint recursion of the fixed-control rollout, :math:`\lambda_k = l_{z,k} +
+    A_k^T \lambda_{k+1}`, with :math:`\lambda^- = \psi_z + \Gamma^T \lambda^+` at a switch.
+
+    Returns ``(lam0, nexts, posts)``: the costate at the first node (its reverse-mode
+    derivative of the cost), per phase the costates :math:`\lambda_{k+1}` of its steps, and
+    per phase the costate at its first node (after the reset into it)."""
+    d = m.first
+    K1 = len(d.A)
+
+    def adj(lam_next, inp):
+        Aj, lxj = inp
+        return lxj + Aj.T @ lam_next, lam_next
+
+    lam, nexts, posts = d.phi_x, [None] * K1, [None] * K1
+    for j in reversed(range(K1)):
+        posts[j], nexts[j] = jax.lax.scan(adj, lam, (d.A[j], d.lx[j]), reverse=True)
+        lam = d.psi_x[j - 1] + d.Gamma[j - 1].T @ posts[j] if j > 0 else posts[j]
+    return lam, tuple(nexts), tuple(posts)
+
+
+def _second_order(m: _AugmentedModel, costates, curvature: bool) -> Derivatives:
+    r"""The augmented model with its cost Hessians; with ``curvature`` these also get the
+    dynamics' and resets' curvature weighted by the costates, :math:`\lambda_{k+1}^T
+    F_{zz}` etc. (full DDP instead of iLQR's Gauss-Newton model)."""
+    n = m.n
+    _, nexts, posts = costates
+    lxx, luu, lux = [], [], []
+    for j, (step, cost, z, u) in enumerate(m.steps):
+        (Hzz, _), (Huz, Huu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)))(z, u)
+        if curvature:
+            # forward-over-forward: compiles ~35 % faster than jax.hessian's fwd-over-rev
+            # for an RK4 step (benchmarks), and runs once per solve
+            wf = lambda z, u, w, f=step: w[:n] @ f(z, u)  # noqa: E731
+            curv = jax.vmap(jax.jacfwd(jax.jacfwd(wf, argnums=(0, 1)), argnums=(0, 1)))
+            (Czz, _), (Cuz, Cuu) = curv(z, u, nexts[j])
+            Hzz, Huz, Huu = Hzz + Czz, Huz + Cuz, Huu + Cuu
+        lxx.append(Hzz)
+        luu.append(Huu)
+        lux.append(Huz)
+    psi_xx = []
+    for j, (rz, pz, ze) in enumerate(m.resets):
+        H = jax.hessian(pz)(ze)
+        if curvature:                      # posts[j + 1]: the costate just after this jump
+            H = H + jax.hessian(lambda z, w=posts[j + 1]: w[:n] @ rz(z))(ze)
+        psi_xx.append(H)
+    return m.first._replace(lxx=tuple(lxx), luu=tuple(luu), lux=tuple(lux),
+                            psi_xx=tuple(psi_xx), phi_xx=jax.hessian(m.terminal)(m.zT))
+
+
+def _initial_sensitivity(problem, variables, v, data):
+    """``(S, x0)``: :math:`dz_0/dv` and the initial state as a function of ``v``."""
+    def x0(vv):
+        return initial_state(problem, unpack(variables, vv, data))
+
+    return jnp.concatenate([jax.jacfwd(x0)(v), jnp.eye(v.shape[0])]), x0
+
+
+class _OuterGradient(NamedTuple):
+    """The envelope gradient ``g`` and what the exact Hessian reuses of its computation."""
+
+    g: jnp.ndarray
+    model: _AugmentedModel
+    costates: tuple
+    S: jnp.ndarray
+    x0: object
+
+
+def _outer_gradient(problem, variables, v, data, st: ILQRState) -> _OuterGradient:
+    """:math:`dJ/dv` with the controls held fixed: the costate at the first node of the
+    augmented model, mapped by :math:`dz_0/dv`."""
+    m = _augmented_model(problem, variables, v, data, st.xs, st.us)
+    costates = _costates(m)
+    S, x0 = _initial_sensitivity(problem, variables, v, data)
+    return _OuterGradient(S.T @ costates[0], m, costates, S, x0)
+
+
+def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
+                   curvature: bool):
+    """``(H, failed)``: the ``vv`` block of the augmented value Hessian at the first node,
+    i.e. the Hessian of :math:`J^*(v)` (see :func:`optimal_cost_derivatives`)."""
+    n = problem.state_dim
+    d = _second_order(adjoint.model, adjoint.costates, curvature)
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    *_, failed, Vz, Vzz = backward_pass(problem, unpack(variables, v, data), d, us, zeros, mu,
+                                        return_value=True)
+    H = adjoint.S.T @ Vzz @ adjoint.S + jax.hessian(lambda vv: Vz[:n] @ adjoint.x0(vv))(v)
+    return 0.5 * (H + H.T), failed
+
+
+def optimal_cost_derivatives(problem, variables, v, data, st: ILQRState, mu=0.0,
+                             second_order: bool = True):
+    r"""Gradient and Hessian of the optimal cost :math:`J^*(v)` in the outer variables (log
+    durations, free parameters), by one backward pass of the augmented system of
+    :func:`_augmented_model` at the solved trajectory.
+
+    The Riccati recursion re-optimizes the controls (with the box QP's clamping) for a
+    change of ``v``, so the ``vv`` block of the value Hessian at the first node is the
+    second-order sensitivity of the optimal cost: with ``second_order`` the exact Newton
+    matrix of Algorithm 1's outer problem at a converged solve (the tests check it against
+    an analytic :math:`J^*(T)`), otherwise its Gauss-Newton approximation. The gradient is
+    the envelope gradient (the adjoint of the fixed-control rollout, equal to
+    :func:`outer_gradient`).
+
+    Returns:
+        ``(g, H, failed)``; ``failed``: some regularized :math:`Q_{uu}` was not positive
+        definite (increase ``mu``).
+    """
+    adjoint = _outer_gradient(problem, variables, v, data, st)
+    H, failed = _value_hessian(problem, variables, v, data, adjoint, st.us, mu, second_order)
+    return adjoint.g, H, failed
+
+
+def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQRState,
+                      opts: ILQROptions, hessian):
+    r"""``(g, H, ok)`` for Algorithm 1's outer step at a solved inner state: the exact
+    gradient :math:`dJ^*/dv` (the adjoint of the fixed-control rollout through the
+    augmented model) and, where ``hessian`` (a traced bool: one compiled function serves
+    both uses) and the static ``exact_hessian`` (the update rule's choice) ask for it, the
+    exact Hessian (regularized with the inner solve's final mu) and whether it is usable (finite, every :math:`Q_{uu}` positive
+    definite, H positive definite); otherwise ``(g, I, False)``.
+
+    The gradient and the Hessian share one augmented model; the Hessian's terms are computed
+    only at the first solve, where they start the BFGS matrix."""
+    nv = v.shape[0]
+    eye = jnp.eye(nv)
+    if not nv:
+        return jnp.zeros((0,)), eye, jnp.asarray(False)
+    adjoint = _outer_gradient(problem, variables, v, data, st)
+    if not exact_hessian:
+        return adjoint.g, eye, jnp.asarray(False)
+
+    def exact(_):
+        H, failed = _value_hessian(problem, variables, v, data, adjoint, st.us,
+                                   jnp.maximum(st.mu, opts.mu_min), True)
+        finite = jnp.all(jnp.isfinite(H))
+        Hs = jnp.where(finite, H, eye)
+        return Hs, (~failed) & finite & (jnp.min(jnp.linalg.eigvalsh(Hs)) > 0)
+
+    H, ok = jax.lax.cond(jnp.asarray(hessian, bool), exact, lambda _: (eye, jnp.asarray(False)),
+                         None)
+    return adjoint.g, H, ok
+
+
+
+jit_outer_derivatives = jax.jit(outer_derivatives, static_argnums=(0, 1, 2))
+"""One compiled function for the first solve (with the Hessian) and every outer step."""

@@ -1,0 +1,159 @@
+"""Public entry points of the temporal optimization: one problem, or a batch of them."""
+from __future__ import annotations
+
+import time
+from typing import Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..driver import EachStep, History, IterationTable, ProgressBar, bars_enabled
+from ..hybrid import HybridProblem, ProblemData
+from ..ilqr import ILQROptions
+from ..solver import check_options, initial_controls, make_solution, traced_options
+from ..status import RUNNING, Status
+from .loop import OuterState, final_gains, outer_loop, solve_from_python
+from .options import TemporalOptions, resolve
+from .variables import unpack, with_floats
+
+
+def _summary(variables, data):
+    """The row of one outer iteration (``Solution.history``), as arrays fetched at once."""
+    def summary(state: OuterState) -> dict:
+        d = unpack(variables, state.v, data)
+        row = {"outer": state.iteration, "cost": state.cost, "durations": d.durations,
+               "step": state.step, "inner_iterations": state.inner_iterations}
+        for nm in variables.param_names:
+            row[nm] = d.params[nm]
+        return row
+    return summary
+
+
+def _table(variables) -> IterationTable:
+    def line(state, h):
+        extra = "  " + " ".join(f"{nm}={h[nm]:.5f}" for nm in variables.param_names) \
+            if variables.param_names else ""
+        return (f"{h['outer']:5d} {h['cost']:14.8g} {h['step']:9.2e} "
+                f"{h['inner_iterations']:6d}  " + " ".join(f"{x:.5f}" for x in h["durations"])
+                + extra)
+    return IterationTable(f"{'outer':>5} {'cost':>14} {'step':>9} {'inner':>6}  durations [s]"
+                          + ("  params" if variables.param_names else ""), line)
+
+
+def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
+                         temporal: Optional[TemporalOptions] = None,
+                         options: Optional[ILQROptions] = None, durations=None, params=None,
+                         verbose: bool = False, progress=None, callbacks=()):
+    """Algorithm 1: optimize controls, switching instants and final time together.
+
+    Args:
+        problem: the :class:`~stiffopt.HybridProblem` (nominal durations are the start).
+        u_init: initial control guess.
+        temporal: :class:`TemporalOptions` (method, free durations, bounds, ...).
+        options: :class:`~stiffopt.ILQROptions` of the inner solves.
+        durations, params: override the problem's nominal durations / parameters.
+        verbose: print one line per outer iteration (installs the
+            :class:`~stiffopt.driver.IterationTable` callback).
+        progress: ``True`` for a tqdm progress bar over outer iterations, a callable
+            ``progress(outer_state)`` called after each iteration, or ``None`` for the
+            default of the enclosing :func:`stiffopt.driver.progress_bars` block.
+        callbacks: further :class:`~stiffopt.driver.Callback` objects, called with
+            ``(outer_state, row)`` after every outer iteration.
+
+    Returns:
+        :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
+        law at the optimal timing; ``history`` has one entry per outer iteration.
+    """
+    options = check_options(options)
+    data = problem.data(durations=durations, params=params)
+    t, variables, update, settings = resolve(problem, temporal, data)
+    data = data._replace(params=with_floats(data.params, variables.param_names))
+    opts = traced_options(options)
+    us = initial_controls(problem, u_init)
+    t0 = time.perf_counter()
+    history = History()
+    cbs = [history]
+    if verbose:
+        cbs.append(_table(variables))
+    progress = bars_enabled() if progress is None else progress
+    if progress is True and not verbose:
+        cbs.append(ProgressBar(t.max_outer, "temporal optimization", "outer",
+                               lambda h: {"J": f"{h['cost']:.5g}",
+                                          "inner": h["inner_iterations"]}))
+    elif callable(progress):
+        cbs.append(EachStep(progress))
+    st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
+                                   cbs + list(callbacks), _summary(variables, data))
+    final = unpack(variables, st.v, data)
+    inner_status = Status(int(st.inner.status)) if int(st.inner.status) != RUNNING \
+        else Status.MAX_ITERATIONS
+    if status == Status.CONVERGED and inner_status != Status.CONVERGED:
+        status = inner_status
+    beta = np.asarray(settings.nominal) / np.asarray(final.durations)
+    info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
+            "temporal": t.as_dict(), "outer_iterations": int(st.iteration),
+            "inner_status": inner_status.name, "integrator": problem.integrator,
+            "num_steps": list(problem.num_steps),
+            "gradient": np.asarray(st.grad).tolist()}
+    return make_solution(problem, final, final_gains(problem, variables, data, st, opts),
+                         options, status, list(history), beta=beta, info=info,
+                         iterations=int(st.inner_iterations))
+
+
+BATCH_MODES = ("auto", "vmap", "loop")
+
+
+def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch,
+                               *, temporal: Optional[TemporalOptions] = None,
+                               options: Optional[ILQROptions] = None, mode: str = "auto"):
+    """Algorithm 1 over a batch of :class:`~stiffopt.ProblemData` (e.g. a sweep of targets).
+
+    Args:
+        data_batch: ProblemData whose leaves have a leading batch axis ``B``.
+        u_init_batch: per phase ``(B, N_j, m)`` initial controls.
+        mode: ``"vmap"`` runs the whole algorithm ``vmap``-ed, one compiled program for the
+            batch (for accelerators); ``"loop"`` solves the elements one after another with
+            the unbatched solver's compiled code; ``"auto"`` (default) is ``"vmap"`` on an
+            accelerator and ``"loop"`` on a CPU. On a CPU the batched program is slower than
+            the loop: every element runs until the slowest one has finished, and the box QP
+            and line-search branches run for all elements (31 swing targets on 2 cores:
+            benchmarks/RESULTS.md).
+
+    Returns:
+        the batched final :class:`~stiffopt.temporal.loop.OuterState` (``.v``, ``.cost``,
+        ``.inner.xs``, ...) and the ``(B, K+1)`` durations.
+    """
+    options = check_options(options)
+    if mode not in BATCH_MODES:
+        raise ValueError(f"mode: expected one of {BATCH_MODES}, received {mode!r}")
+    if mode == "auto":
+        mode = "loop" if jax.default_backend() == "cpu" else "vmap"
+    first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
+    _, variables, update, settings = resolve(problem, temporal, first)
+    opts = traced_options(options)
+    if mode == "vmap":
+        st = _batched_outer(problem, variables, update, data_batch, tuple(u_init_batch), opts,
+                            settings)
+    else:
+        B = jax.tree_util.tree_leaves(data_batch)[0].shape[0]
+        one = []
+        for b in range(B):
+            pick = lambda t, b=b: jax.tree_util.tree_map(lambda a: a[b], t)  # noqa: E731
+            st_b, status = solve_from_python(problem, variables, update, pick(data_batch),
+                                             tuple(pick(u) for u in u_init_batch), opts,
+                                             settings)
+            if status == Status.INTERRUPTED:
+                raise KeyboardInterrupt
+            one.append(st_b)
+        st = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *one)
+    durs = jax.vmap(lambda v, d: unpack(variables, v, d).durations)(st.v, data_batch)
+    return st, np.asarray(durs)
+
+
+def _batched(problem, variables, update, data, us, opts, settings):
+    return jax.vmap(lambda d, u: outer_loop(problem, variables, update, d, u, opts, settings))(
+        data, us)
+
+
+_batched_outer = jax.jit(_batched, static_argnums=(0, 1, 2))

@@ -1,0 +1,137 @@
+r"""Outer updates of Algorithm 1 (line 7): one interface, two rules.
+
+An update rule is a static (hashable) object with the shape of an optax transformation:
+
+* ``init(g, H, ok, settings) -> state``: its state after the first inner solve, from the
+  gradient ``g`` and (where ``ok``) the exact Hessian ``H`` of :math:`J^*`;
+* ``propose(state, variables, v, g, settings) -> v_new``: the next outer variables, inside
+  their bounds;
+* ``update(state, v, g, cost, v_new, cost_new, g_new, settings) -> (accept, state, stop)``:
+  whether the inner solve at ``v_new`` is kept, the new state, and whether the step was
+  below the tolerance (the outer loop has converged).
+
+and two flags the loop reads: ``exact_hessian`` (compute the Hessian at the first solve) and
+``inexact_inner`` (whether inner solves may stop early, see
+:func:`~stiffopt.temporal.loop.inner_options`). :func:`update_rule` resolves the user's
+``method`` once, before anything is traced.
+
+Rules:
+    * :class:`GradientStep` -- the paper's eq. 30, :math:`\beta \leftarrow \beta -
+      \eta\nabla_\beta J`, with :math:`\beta` kept in the box implied by the duration bounds
+      (so it stays > 0); a plain gradient step on free parameters. Every step is accepted, so
+      its inner solves stay exact (an inexact gradient is not caught by a cost test: with
+      loose solves it ran to the duration bound on the swing).
+    * :class:`QuasiNewton` (default, beyond the paper) -- BFGS in :math:`s = \log\tau` with a
+      trust region on the step; a step is kept only if the re-optimized cost decreases.
+      Working in :math:`\log\tau` keeps durations positive and makes the problem scale-free.
+      The BFGS matrix starts as the inverse exact Hessian at the first solve, so the first
+      step is a Newton step.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from . import variables as var
+
+METHODS = ("quasi-newton", "gradient")
+
+
+def _max_abs(s):
+    return jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
+
+
+class NoState(NamedTuple):
+    """The state of a rule that keeps none."""
+
+
+@dataclass(frozen=True)
+class GradientStep:
+    """The paper's gradient step on :math:`\\beta` (eq. 30)."""
+
+    exact_hessian: bool = False
+    inexact_inner: bool = False
+
+    def init(self, g, H, ok, settings) -> NoState:
+        return NoState()
+
+    def propose(self, state, variables, v, g, settings):
+        nf = variables.num_durations
+        # dJ/dbeta = dJ/dlog(tau) * dlog(tau)/dbeta = g * (-1/beta)
+        b = var.beta(variables, v, settings.nominal)
+        b_new = b - settings.eta * (g[:nf] * (-1.0 / b))
+        tau_nom = var.nominal_free(variables, settings.nominal)
+        b_new = jnp.clip(b_new, tau_nom / jnp.exp(settings.hi[:nf]),
+                         tau_nom / jnp.exp(settings.lo[:nf]))
+        v_new = jnp.concatenate([var.from_beta(variables, b_new, settings.nominal),
+                                 v[nf:] - settings.eta * g[nf:]])
+        return jnp.clip(v_new, settings.lo, settings.hi)
+
+    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
+        return jnp.isfinite(cost_new), state, _max_abs(v_new - v) <= settings.tol
+
+
+class TrustRegion(NamedTuple):
+    """State of :class:`QuasiNewton`: the inverse Hessian estimate and the trust radius."""
+
+    Hinv: jnp.ndarray     # (nv, nv)
+    radius: jnp.ndarray   # ()
+
+
+@dataclass(frozen=True)
+class QuasiNewton:
+    """BFGS in log durations with a trust region on the step (inf norm)."""
+
+    exact_hessian: bool = True
+    inexact_inner: bool = True
+
+    def init(self, g, H, ok, settings) -> TrustRegion:
+        """The inverse exact Hessian where ``ok``, else a scaled identity whose first step
+        is the trust radius."""
+        nv = g.shape[0]
+        gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
+        r0 = settings.radius_max
+        fallback = jnp.eye(nv) * (r0 / gmax)
+        Hinv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(nv))), fallback)
+        return TrustRegion(Hinv, jnp.asarray(r0, jnp.float64))
+
+    def propose(self, state, variables, v, g, settings):
+        dv = -state.Hinv @ g
+        dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
+        return jnp.clip(v + dv, settings.lo, settings.hi)
+
+    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
+        """Accept a step that lowers the cost; BFGS update of the inverse Hessian on an
+        accepted step with positive curvature; the radius doubles (up to its maximum) on
+        acceptance and shrinks to a quarter of the step on rejection.
+
+        (Recomputing the exact Hessian at every outer step instead of updating BFGS took as
+        many inner iterations and more time on the swing: the inexact inner solves far from
+        the optimum blur it, and J*(tau) is far from quadratic there.)"""
+        s = v_new - v
+        step = _max_abs(s)
+        accept = jnp.isfinite(cost_new) & (cost_new < cost)
+        y = g_new - g
+        sy = s @ y
+        rho = 1.0 / jnp.where(sy > 1e-12, sy, 1.0)
+        I = jnp.eye(s.shape[0])
+        H_bfgs = (I - rho * jnp.outer(s, y)) @ state.Hinv @ (I - rho * jnp.outer(y, s)) \
+            + rho * jnp.outer(s, s)
+        Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
+        radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, settings.radius_max),
+                           0.25 * jnp.minimum(state.radius, step))
+        stop = (step <= settings.tol) | (radius <= settings.tol)
+        return accept, TrustRegion(Hinv, jnp.asarray(radius, jnp.float64)), stop
+
+
+Update = (GradientStep, QuasiNewton)
+"""The update rules (for ``isinstance`` checks)."""
+
+
+def update_rule(method: str, exact_hessian: bool = True):
+    """The rule of ``method`` (validated by :func:`~stiffopt.temporal.options.resolve`)."""
+    if method == "gradient":
+        return GradientStep()
+    return QuasiNewton(exact_hessian=exact_hessian)
