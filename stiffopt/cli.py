@@ -101,7 +101,7 @@ def _cmd_solve(a):
     import tomli_w
 
     from .config import build
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .io import save_solution, write_json
     from .simulate import replay
     from .solver import solve
@@ -167,7 +167,7 @@ def _parse_push(s):
 
 def _cmd_simulate(a):
     from . import plots
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .io import write_json
     from .simulate import replay
     d = Path(a.dir)
@@ -209,10 +209,9 @@ def _simulate_event_based(a, prob, sol, dist, d):
     """Grasp when the gripper enters the radius around the bar (state-triggered)."""
     import jax.numpy as jnp
 
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .hybrid import initial_state
     from .io import write_json
-    from .models import brachiator as br
     from .simulate import EventPhase, simulate_events
     if not (0 < a.grasp_radius < 0.2):
         raise ValueError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
@@ -220,7 +219,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
     p = prob.params
 
     def guard(x, q):
-        e = br.gripper(x, q["robot"])[:2] - q["target"][:2]
+        e = bx.gripper_offset(x, q["robot"], q["target"])
         return jnp.sqrt(e @ e) - a.grasp_radius
 
     lo, hi = prob.bounds()

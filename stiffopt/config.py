@@ -140,7 +140,7 @@ def load_toml(path) -> dict:
 
 def build(cfg: dict):
     """``(problem, temporal_options_or_None, u_init)`` for a validated config."""
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .models.brachiator import BrachiatorParams
     from .models.maccepa import MaccepaParams
     from .temporal import TemporalOptions

@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.animation import FuncAnimation, PillowWriter  # noqa: E402
 
-from .experiments import brachiation as bx  # noqa: E402
+from .problems import brachiation as bx  # noqa: E402
 
 
 def save(fig, path):

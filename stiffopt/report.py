@@ -128,10 +128,6 @@ def rows_hopping(res):
              "recovered" if res["push_recovered"] else "fell", "")]
 
 
-RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
-           "hopping": reproduce_hopping, "multiswing": None}
-
-
 def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False):
     """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``.
 
@@ -317,6 +313,9 @@ def _html(out: Path, md: str):
     (out / "report.html").write_text(f"<html><body>{text}</body></html>")
 
 
-__all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]
+RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
+           "hopping": reproduce_hopping, "multiswing": reproduce_multiswing}
+"""The registry of :func:`reproduce`: experiment name -> runner ``(out, quick, verbose) ->
+(results, table rows)``."""
 
-RUNNERS["multiswing"] = reproduce_multiswing
+__all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]

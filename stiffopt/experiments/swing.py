@@ -10,11 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..hybrid import batch_data
-from ..models import brachiator as br
 from ..simulate import replay
 from ..solver import solve_batch
 from ..temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
-from . import brachiation as bx
+from ..problems import brachiation as bx
 
 PAPER = {"T_opt": 0.806, "J_opt": 2.979, "J_fixed": 9.528, "J_variable": 2.979,
          "range_variable": [0.39, 0.59], "range_fixed": [0.42, 0.52]}
@@ -126,8 +125,7 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
                                               options=bx.SOLVER_OPTIONS)
         elapsed = time.perf_counter() - t0
         xe = np.asarray(st.inner.xs[-1][:, -1])
-        e = [float(np.hypot(*(np.asarray(br.gripper(jnp.asarray(xe[i]), base.params["robot"]))[:2]
-                              - [targets[i], 0.0]))) for i in range(B)]
+        e = [bx.gripper_error(xe[i], prob, jnp.array([targets[i], 0.0])) for i in range(B)]
         errs[kind] = (e, np.asarray(st.cost), durs[:, 0], elapsed)
         ok = [d for d, ei in zip(targets, e) if ei <= tolerance]
         out[kind] = [float(min(ok)), float(max(ok))] if ok else None
