@@ -99,7 +99,7 @@ def solve(mp, u_guess, x_guess, verbose=False, max_iter=3000):
     sol, status, elapsed = run_ipopt(opti, verbose, max_iter)
     durations = np.asarray(sol.value(tau), dtype=float).ravel()
     xs = [np.asarray(sol.value(X)).T for X in Xs]
-    errors = ms.grasp_errors(type("S", (), {"x": xs})(), mp)
+    errors = ms.grasp_errors(xs, mp)
     return {"J": float(sol.value(J)), "durations": durations.tolist(),
             "T_switch": np.cumsum(durations)[:2].tolist(), "T_f": float(durations.sum()),
             "solve_s": elapsed, "setup_s": t_setup, "status": status,

@@ -1,11 +1,119 @@
-"""The one error helper of every input check (options, temporal options, problems, config).
+"""Input checks: the one error helper of every check (options, temporal options, problems,
+config) and the validation of a :class:`~stiffopt.HybridProblem`.
 
 Bad input raises :class:`ValueError` before anything is traced, with one message shape:
 ``"<argument>: expected <what>, received <value>"``.
 """
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
+import numpy as np
+
 
 def invalid(name: str, expected, received) -> ValueError:
     """The :class:`ValueError` for argument ``name`` (to ``raise``)."""
     return ValueError(f"{name}: expected {expected}, received {received}")
+
+
+def validate_problem(problem):
+    """Check a :class:`~stiffopt.HybridProblem` before anything is traced: types, sizes,
+    finite numbers and the output shapes of its callables (by ``jax.eval_shape``).
+
+    Raises:
+        ValueError: naming the field, the expected and the received value.
+    """
+    from . import hybrid
+
+    def bad(arg, expected, received):
+        raise invalid(arg, expected, repr(received))
+
+    for name in ("state_dim", "control_dim"):
+        v = getattr(problem, name)
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+            bad(name, "a positive integer", v)
+    if len(problem.phases) < 1:
+        bad("phases", "at least one Phase", problem.phases)
+    for j, ph in enumerate(problem.phases):
+        if not isinstance(ph, hybrid.Phase):
+            bad(f"phases[{j}]", "a stiffopt.Phase", type(ph).__name__)
+        if not callable(ph.dynamics):
+            bad(f"phases[{j}].dynamics", "a callable f(x, u, params)", ph.dynamics)
+        if not callable(ph.running_cost):
+            bad(f"phases[{j}].running_cost", "a callable h(x, u, params)", ph.running_cost)
+        if not isinstance(ph.num_steps, (int, np.integer)) or isinstance(ph.num_steps, bool) \
+                or ph.num_steps < 1:
+            bad(f"phases[{j}].num_steps", "an integer >= 1", ph.num_steps)
+        if not hybrid._is_finite_number(ph.duration) or float(ph.duration) <= 0:
+            bad(f"phases[{j}].duration", "a finite duration > 0 s", ph.duration)
+    K = len(problem.phases) - 1
+    if len(problem.transitions) != K:
+        bad("transitions", f"{K} Transition(s) for {K + 1} phase(s)",
+            f"{len(problem.transitions)} transition(s)")
+    for j, tr in enumerate(problem.transitions):
+        if not isinstance(tr, hybrid.Transition):
+            bad(f"transitions[{j}]", "a stiffopt.Transition", type(tr).__name__)
+        for nm in ("reset", "via_cost"):
+            fn = getattr(tr, nm)
+            if fn is not None and not callable(fn):
+                bad(f"transitions[{j}].{nm}", "a callable or None", fn)
+    if not callable(problem.terminal_cost):
+        bad("terminal_cost", "a callable phi(x, params)", problem.terminal_cost)
+    if problem.integrator not in hybrid.INTEGRATORS:
+        bad("integrator", f"one of {hybrid.INTEGRATORS}", problem.integrator)
+    for nm in ("duration_cost", "initial_state"):
+        fn = getattr(problem, nm)
+        if fn is not None and not callable(fn):
+            bad(nm, "a callable or None", fn)
+    if problem.x0 is None:
+        bad("x0", f"an array of shape ({problem.state_dim},)", None)
+    x0 = np.asarray(problem.x0, dtype=float) if hybrid._all_numeric(problem.x0) else None
+    if x0 is None or x0.shape != (problem.state_dim,):
+        bad("x0", f"an array of shape ({problem.state_dim},)",
+            getattr(np.asarray(problem.x0), "shape", problem.x0))
+    if not np.all(np.isfinite(x0)):
+        bad("x0", "finite values", x0.tolist())
+    lo, hi = problem.bounds()
+    if np.any(lo > hi):
+        bad("u_min/u_max", "u_min <= u_max elementwise",
+            f"u_min={lo.tolist()}, u_max={hi.tolist()}")
+    _check_shapes(problem)
+
+def _check_shapes(problem):
+    """Output shapes of the callables, from abstract evaluation (no compile)."""
+    n, m = problem.state_dim, problem.control_dim
+    x = jax.ShapeDtypeStruct((n,), jnp.float64)
+    u = jax.ShapeDtypeStruct((m,), jnp.float64)
+    p = problem.params
+
+    def shape_of(fn, *args, what):
+        try:
+            return jax.eval_shape(fn, *args)
+        except Exception as exc:  # noqa: BLE001 - re-raised with context
+            raise ValueError(f"{what}: calling it with x of shape ({n},), u of shape "
+                             f"({m},) and params failed: {type(exc).__name__}: {exc}") from exc
+
+    for j, ph in enumerate(problem.phases):
+        s = shape_of(ph.dynamics, x, u, p, what=f"phases[{j}].dynamics")
+        if getattr(s, "shape", None) != (n,):
+            raise ValueError(f"phases[{j}].dynamics: expected output of shape ({n},), "
+                             f"received {getattr(s, 'shape', s)}")
+        s = shape_of(ph.running_cost, x, u, p, what=f"phases[{j}].running_cost")
+        if getattr(s, "shape", None) != ():
+            raise ValueError(f"phases[{j}].running_cost: expected a scalar, received shape "
+                             f"{getattr(s, 'shape', s)}")
+    for j, tr in enumerate(problem.transitions):
+        if tr.reset is not None:
+            s = shape_of(tr.reset, x, p, what=f"transitions[{j}].reset")
+            if getattr(s, "shape", None) != (n,):
+                raise ValueError(f"transitions[{j}].reset: expected output of shape ({n},), "
+                                 f"received {getattr(s, 'shape', s)}")
+        if tr.via_cost is not None:
+            s = shape_of(tr.via_cost, x, p, what=f"transitions[{j}].via_cost")
+            if getattr(s, "shape", None) != ():
+                raise ValueError(f"transitions[{j}].via_cost: expected a scalar, received "
+                                 f"shape {getattr(s, 'shape', s)}")
+    s = shape_of(problem.terminal_cost, x, p, what="terminal_cost")
+    if getattr(s, "shape", None) != ():
+        raise ValueError(f"terminal_cost: expected a scalar, received shape "
+                         f"{getattr(s, 'shape', s)}")

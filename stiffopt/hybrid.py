@@ -137,101 +137,8 @@ class HybridProblem:
     def __post_init__(self):
         object.__setattr__(self, "phases", tuple(self.phases))
         object.__setattr__(self, "transitions", tuple(self.transitions))
-        self._validate()
-
-    # ------------------------------------------------------------------ validation
-    def _validate(self):
-        def bad(arg, expected, received):
-            raise ValueError(f"{arg}: expected {expected}, received {received!r}")
-
-        for name in ("state_dim", "control_dim"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
-                bad(name, "a positive integer", v)
-        if len(self.phases) < 1:
-            bad("phases", "at least one Phase", self.phases)
-        for j, ph in enumerate(self.phases):
-            if not isinstance(ph, Phase):
-                bad(f"phases[{j}]", "a stiffopt.Phase", type(ph).__name__)
-            if not callable(ph.dynamics):
-                bad(f"phases[{j}].dynamics", "a callable f(x, u, params)", ph.dynamics)
-            if not callable(ph.running_cost):
-                bad(f"phases[{j}].running_cost", "a callable h(x, u, params)", ph.running_cost)
-            if not isinstance(ph.num_steps, (int, np.integer)) or isinstance(ph.num_steps, bool) \
-                    or ph.num_steps < 1:
-                bad(f"phases[{j}].num_steps", "an integer >= 1", ph.num_steps)
-            if not _is_finite_number(ph.duration) or float(ph.duration) <= 0:
-                bad(f"phases[{j}].duration", "a finite duration > 0 s", ph.duration)
-        K = len(self.phases) - 1
-        if len(self.transitions) != K:
-            bad("transitions", f"{K} Transition(s) for {K + 1} phase(s)",
-                f"{len(self.transitions)} transition(s)")
-        for j, tr in enumerate(self.transitions):
-            if not isinstance(tr, Transition):
-                bad(f"transitions[{j}]", "a stiffopt.Transition", type(tr).__name__)
-            for nm in ("reset", "via_cost"):
-                fn = getattr(tr, nm)
-                if fn is not None and not callable(fn):
-                    bad(f"transitions[{j}].{nm}", "a callable or None", fn)
-        if not callable(self.terminal_cost):
-            bad("terminal_cost", "a callable phi(x, params)", self.terminal_cost)
-        if self.integrator not in INTEGRATORS:
-            bad("integrator", f"one of {INTEGRATORS}", self.integrator)
-        for nm in ("duration_cost", "initial_state"):
-            fn = getattr(self, nm)
-            if fn is not None and not callable(fn):
-                bad(nm, "a callable or None", fn)
-        if self.x0 is None:
-            bad("x0", f"an array of shape ({self.state_dim},)", None)
-        x0 = np.asarray(self.x0, dtype=float) if _all_numeric(self.x0) else None
-        if x0 is None or x0.shape != (self.state_dim,):
-            bad("x0", f"an array of shape ({self.state_dim},)",
-                getattr(np.asarray(self.x0), "shape", self.x0))
-        if not np.all(np.isfinite(x0)):
-            bad("x0", "finite values", x0.tolist())
-        lo, hi = self.bounds()
-        if np.any(lo > hi):
-            bad("u_min/u_max", "u_min <= u_max elementwise",
-                f"u_min={lo.tolist()}, u_max={hi.tolist()}")
-        self._check_shapes()
-
-    def _check_shapes(self):
-        n, m = self.state_dim, self.control_dim
-        x = jax.ShapeDtypeStruct((n,), jnp.float64)
-        u = jax.ShapeDtypeStruct((m,), jnp.float64)
-        p = self.params
-
-        def shape_of(fn, *args, what):
-            try:
-                return jax.eval_shape(fn, *args)
-            except Exception as exc:  # noqa: BLE001 - re-raised with context
-                raise ValueError(f"{what}: calling it with x of shape ({n},), u of shape "
-                                 f"({m},) and params failed: {type(exc).__name__}: {exc}") from exc
-
-        for j, ph in enumerate(self.phases):
-            s = shape_of(ph.dynamics, x, u, p, what=f"phases[{j}].dynamics")
-            if getattr(s, "shape", None) != (n,):
-                raise ValueError(f"phases[{j}].dynamics: expected output of shape ({n},), "
-                                 f"received {getattr(s, 'shape', s)}")
-            s = shape_of(ph.running_cost, x, u, p, what=f"phases[{j}].running_cost")
-            if getattr(s, "shape", None) != ():
-                raise ValueError(f"phases[{j}].running_cost: expected a scalar, received shape "
-                                 f"{getattr(s, 'shape', s)}")
-        for j, tr in enumerate(self.transitions):
-            if tr.reset is not None:
-                s = shape_of(tr.reset, x, p, what=f"transitions[{j}].reset")
-                if getattr(s, "shape", None) != (n,):
-                    raise ValueError(f"transitions[{j}].reset: expected output of shape ({n},), "
-                                     f"received {getattr(s, 'shape', s)}")
-            if tr.via_cost is not None:
-                s = shape_of(tr.via_cost, x, p, what=f"transitions[{j}].via_cost")
-                if getattr(s, "shape", None) != ():
-                    raise ValueError(f"transitions[{j}].via_cost: expected a scalar, received "
-                                     f"shape {getattr(s, 'shape', s)}")
-        s = shape_of(self.terminal_cost, x, p, what="terminal_cost")
-        if getattr(s, "shape", None) != ():
-            raise ValueError(f"terminal_cost: expected a scalar, received shape "
-                             f"{getattr(s, 'shape', s)}")
+        from .checks import validate_problem
+        validate_problem(self)
 
     # ------------------------------------------------------------------ accessors
     @property
@@ -425,7 +332,9 @@ def total_cost(problem: HybridProblem, data: ProblemData, us) -> Array:
 
 def switching_times(durations) -> np.ndarray:
     """Switching instants and final time from phase durations (eqs. 31-32): ``(K+1,)``
-    array ``[T_1, ..., T_K, T_f]`` with ``T_0 = 0``."""
+    array ``[T_1, ..., T_K, T_f]`` with ``T_0 = 0`` (the end time of every phase).
+    :attr:`Solution.switching_times <stiffopt.Solution.switching_times>` is this without
+    the last entry, and :attr:`~stiffopt.Solution.final_time` the last entry."""
     return np.cumsum(np.asarray(durations, dtype=float))
 
 

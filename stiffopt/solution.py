@@ -12,6 +12,7 @@ from typing import Any, Optional
 
 import numpy as np
 
+from .hybrid import switching_times
 from .status import MESSAGES, Status
 
 
@@ -54,8 +55,9 @@ class Solution:
 
     @property
     def switching_times(self) -> np.ndarray:
-        """``(K,)`` switching instants :math:`T_1..T_K` (eq. 31)."""
-        return np.cumsum(self.durations)[:-1]
+        """``(K,)`` switching instants :math:`T_1..T_K` (eq. 31): the phase end times of
+        :func:`stiffopt.switching_times` without the final time."""
+        return switching_times(self.durations)[:-1]
 
     @property
     def final_time(self) -> float:

@@ -81,7 +81,7 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     rep_fb = replay(mp, full, feedback=True)
 
     def errs_of(xs):
-        return grasp_errors(type("S", (), {"x": xs})(), mp)
+        return grasp_errors(xs, mp)
 
     res = {"T_switch": full.switching_times.tolist(), "T_f": full.final_time, "J": full.cost,
            "grasp_errors_m": grasp_errors(full, mp), "status": full.status.name,

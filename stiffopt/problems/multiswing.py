@@ -123,9 +123,11 @@ def pumping_controls(N, T, gain=3.0, u2=0.8):
 
 
 def grasp_errors(sol, problem):
-    """Distance of the gripper from each target bar at T1^-, T2^-, Tf [m]."""
+    """Distance of the gripper from each target bar at T1^-, T2^-, Tf [m]; ``sol``: a
+    :class:`~stiffopt.Solution` or its per-phase states ``x`` (a sequence of ``(N_j+1, 8)``)."""
+    xs = sol.x if hasattr(sol, "x") else sol
     p = problem.params
     robots = [p["robot"], p["robot_flipped"], p["robot"]]
-    return [float(np.hypot(*np.asarray(gripper_offset(sol.x[j][-1], robots[j],
+    return [float(np.hypot(*np.asarray(gripper_offset(xs[j][-1], robots[j],
                                                       jnp.array([p["d"][j], 0.0])))))
             for j in range(3)]
