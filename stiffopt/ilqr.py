@@ -366,6 +366,8 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     On a state whose status is already final the step only recomputes the gains ``l, L`` at
     its trajectory (the end of a solve, :data:`ILQROptions.final_gains`): the local models
     and the backward pass are the iteration's own, so the gains cost no extra compiled code.
+    Where some :math:`Q_{uu}` stays indefinite up to ``mu_max`` (replaced by the identity)
+    that pass sets the status to ``INDEFINITE_GAINS``.
     """
     d = derivatives(problem, data, state.xs, state.us)
     (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(problem, data, d, state, options)
@@ -373,7 +375,11 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
         state.status == RUNNING,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
                                     delta),
-        lambda: _typed(state._replace(l=l, L=L, alpha=jnp.asarray(0.0))))
+        lambda: _typed(state._replace(
+            l=l, L=L, alpha=jnp.asarray(0.0),
+            # gains from a Q_uu replaced by the identity are flagged, never returned silently
+            status=jnp.where(failed & (state.status != int(Status.NON_FINITE)),
+                             int(Status.INDEFINITE_GAINS), state.status))))
 
 
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
@@ -435,6 +441,16 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
                             jnp.asarray(status), jnp.where(run_ls, expected, expected_full),
                             jnp.where(accepted, alpha, 0.0), dcost))
+
+
+def converged_to(state: ILQRState, tol):
+    """Whether a finished state met the convergence test of :func:`ilqr_step` at ``tol``
+    (not only a looser ``early_tol``): an expected reduction, or the reduction of its
+    accepted last step, below ``tol`` times the cost before that step."""
+    scale = jnp.maximum(jnp.abs(state.cost + state.dcost), 1e-12)
+    return (state.status == int(Status.CONVERGED)) & (
+        ((state.alpha == 0.0) & (state.expected <= tol * scale))
+        | ((state.alpha > 0.0) & (state.dcost <= tol * scale)))
 
 
 def gains_are_current(state: ILQRState):

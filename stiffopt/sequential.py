@@ -86,6 +86,7 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
     status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
         max((s.status for s in parts), key=int)
     st = finish(problem, data, st, traced_options(opts), status)
+    status = Status(int(st.status))
     sol = make_solution(problem, data, st, opts, status,
                         history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
                         info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},

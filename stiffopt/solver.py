@@ -82,10 +82,20 @@ def traced_options(options: ILQROptions) -> ILQROptions:
     return ILQROptions(*(jnp.asarray(np.asarray(v)) for v in options))
 
 
-def freeze_nonfinite(xs):
-    """States after a blow-up are held at the last finite state (never return NaN)."""
-    out = []
-    last = None
+def first_nonfinite(arrays):
+    """``(phase, node)`` of the first non-finite entry of per-phase arrays (leading axis:
+    nodes), or ``None`` where all are finite."""
+    for j, a in enumerate(arrays):
+        bad = ~np.isfinite(np.asarray(a, dtype=float).reshape(np.shape(a)[0], -1)).all(axis=1)
+        if bad.any():
+            return j, int(np.argmax(bad))
+    return None
+
+
+def _hold_last_finite(xs):
+    """States from the first non-finite one on held at the last finite state (only for a
+    ``NON_FINITE`` solution, whose message says from where)."""
+    out, last = [], None
     for a in xs:
         a = np.array(a, dtype=float)
         for k in range(a.shape[0]):
@@ -97,16 +107,41 @@ def freeze_nonfinite(xs):
     return tuple(out)
 
 
+def _checked(status: Status, xs, us, gains):
+    """``(status, message, xs)``: a non-finite gain, control or state of a finished solve is
+    the status ``NON_FINITE`` with a message naming the phase and node, never a zero. The
+    states of a ``NON_FINITE`` solution are returned held at their last finite value from
+    that node on (the message says so); its gains are left as they are."""
+    message = MESSAGES[status]
+    if status != Status.NON_FINITE:
+        for what, arrays in (("feedback gain", gains), ("control", us), ("state", xs)):
+            where = first_nonfinite(arrays)
+            if where is not None:
+                status = Status.NON_FINITE
+                message = (f"the {what} of phase {where[0]}, node {where[1]} is not finite "
+                           f"(NaN or inf in the local model or the dynamics): the result is "
+                           f"not a solution")
+                break
+    where = first_nonfinite(xs)
+    if status == Status.NON_FINITE and where is not None:
+        message += (f"; the states from phase {where[0]}, node {where[1]} on are not finite "
+                    f"and are shown held at the last finite state")
+        xs = _hold_last_finite(xs)
+    return status, message, tuple(np.asarray(a, dtype=float) for a in xs)
+
+
 def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, options,
                   status: Status, history: list, beta=None, info=None,
                   iterations: Optional[int] = None) -> Solution:
     """Build a :class:`Solution` from a finished state, whose ``L`` are the gains at its own
     trajectory (the end of :func:`~stiffopt.ilqr.ilqr_loop` with ``final_gains``, or
-    :func:`finish`)."""
+    :func:`finish`). Non-finite values are reported, not repaired (:func:`_checked`)."""
     breakdown = None if status == Status.NON_FINITE else \
         jit_cost_breakdown(problem, data, state.xs, state.us)
     L, breakdown, xs, us, iteration = jax.device_get(
         (state.L, breakdown, state.xs, state.us, state.iteration))
+    gains = tuple(np.asarray(a) for a in L)
+    status, message, xs = _checked(status, xs, us, gains)
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
@@ -118,11 +153,10 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
                  "running": np.asarray(breakdown.running, dtype=float).tolist(),
                  "duration": float(breakdown.duration)}
         cost = float(breakdown.total)
-    gains = tuple(np.nan_to_num(np.asarray(a), nan=0.0, posinf=0.0, neginf=0.0) for a in L)
     return Solution(
-        x=freeze_nonfinite(xs), u=tuple(np.asarray(a) for a in us), gains=gains,
+        x=xs, u=tuple(np.asarray(a) for a in us), gains=gains,
         t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
-        status=status, message=MESSAGES[status],
+        status=status, message=message,
         iterations=int(iteration) if iterations is None else iterations,
         history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
 
@@ -131,7 +165,9 @@ def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
            status: Status) -> ILQRState:
     """``state`` with the final ``status`` and the gains at its trajectory: one more call of
     the compiled iLQR step, which on a finished state only recomputes the gains (no code of
-    its own to compile). A state whose last step took no step has them already."""
+    its own to compile). A state whose last step took no step has them already. The
+    returned state's status is the final one (``INDEFINITE_GAINS`` where that pass had to
+    replace some :math:`Q_{uu}` by the identity)."""
     if status == Status.NON_FINITE:
         return state
     state = state._replace(status=jnp.asarray(int(status), jnp.int32))
@@ -192,6 +228,7 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
                           lambda s: jit_step(problem, data, s, opts), us0,
                           cbs + list(callbacks), _summary)
     state = finish(problem, data, state, opts, status)
+    status = Status(int(state.status))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
     sol = make_solution(problem, data, state, options, status, list(history), info=info)

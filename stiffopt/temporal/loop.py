@@ -39,7 +39,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..ilqr import ILQROptions, ILQRState, forward_pass, ilqr_init, ilqr_loop, init_from_rollout
+from ..ilqr import (ILQROptions, ILQRState, converged_to, forward_pass, ilqr_init, ilqr_loop,
+                    init_from_rollout)
 from ..status import RUNNING, Status
 from .options import OuterSettings
 from .sensitivities import jit_outer_derivatives
@@ -161,7 +162,7 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new,
     keep = lambda a, b: jax.tree_util.tree_map(  # noqa: E731
         lambda x, y: jnp.where(ok, x, y), a, b)
     it = state.iteration + 1
-    status = jnp.where(stop, int(Status.CONVERGED),
+    status = jnp.where(stop != RUNNING, stop,
                        jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
     return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost),
                              keep(g_new, state.grad), rule_state, keep(inner, state.inner), it,
@@ -189,17 +190,32 @@ def outer_loop(problem, variables, update, data, us, opts, settings) -> OuterSta
         lambda s: outer_step(problem, variables, update, data, s, opts, settings), state)
 
 
-def final_gains(problem, variables, data, state: OuterState, opts) -> ILQRState:
-    """The kept inner state with the feedback gains at its own trajectory: the compiled
-    inner solve with ``max_iter = 0`` and ``final_gains`` (no code of its own to compile)."""
-    if int(state.inner.status) == int(Status.NON_FINITE):
-        return state.inner
-    gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
-                               final_gains=jnp.asarray(True))
-    us = state.inner.us
-    fin = inner_solve(problem, variables, state.v, data, us, gains_only,
-                      *zero_policy(problem, us))
-    return state.inner._replace(l=fin.l, L=fin.L)
+def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool = True):
+    """``(inner, extra_iterations)``: the inner state of the result, with the feedback gains
+    at its own trajectory, and the iterations this took beyond the outer loop's.
+
+    Where the kept inner solve met the full iLQR tolerance
+    (:func:`~stiffopt.ilqr.converged_to`), only its gains are computed: the compiled inner
+    solve with ``max_iter = 0`` and ``final_gains``. Otherwise (it stopped at a looser
+    tolerance, e.g. when the outer loop ended by a trust-radius collapse or its iteration cap
+    after rejected steps) it is solved again at the kept timing to the full tolerance,
+    warm-started from its own feedback law: the result never comes from a loose inner solve
+    (``resolve = False``, after Ctrl-C, skips that solve). The same compiled inner solve
+    serves both (no code of its own)."""
+    inner = state.inner
+    if int(inner.status) == int(Status.NON_FINITE):
+        return inner, 0
+    if not resolve or bool(converged_to(inner, opts.tol)):
+        gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
+                                   final_gains=jnp.asarray(True))
+        fin = inner_solve(problem, variables, state.v, data, inner.us, gains_only,
+                          *zero_policy(problem, inner.us))
+        flagged = int(fin.status) == int(Status.INDEFINITE_GAINS)
+        return inner._replace(l=fin.l, L=fin.L,
+                              status=fin.status if flagged else inner.status), 0
+    full = opts._replace(final_gains=jnp.asarray(True))
+    again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs, inner.L)
+    return again, int(again.iteration)
 
 
 jit_pack = jax.jit(pack, static_argnums=0)

@@ -13,7 +13,7 @@ from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
 from ..solver import check_options, initial_controls, make_solution, traced_options
 from ..status import RUNNING, Status
-from .loop import OuterState, final_gains, outer_loop, solve_from_python
+from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .options import TemporalOptions, resolve
 from .variables import unpack, with_floats
 
@@ -63,7 +63,11 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
 
     Returns:
         :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
-        law at the optimal timing; ``history`` has one entry per outer iteration.
+        law at the optimal timing, from an inner solve at the full iLQR tolerance
+        (:func:`~stiffopt.temporal.loop.final_solve`); ``history`` has one entry per outer
+        iteration. Status ``CONVERGED``: the last outer step was below ``temporal.tol``
+        (stationary timing); ``NO_PROGRESS``: the trust radius collapsed after rejected
+        steps.
     """
     options = check_options(options)
     data = problem.data(durations=durations, params=params)
@@ -86,9 +90,13 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
                                    cbs + list(callbacks), _summary(variables, data))
     final = unpack(variables, st.v, data)
-    inner_status = Status(int(st.inner.status)) if int(st.inner.status) != RUNNING \
+    inner, extra = final_solve(problem, variables, data, st, opts,
+                               resolve=status != Status.INTERRUPTED)
+    inner_status = Status(int(inner.status)) if int(inner.status) != RUNNING \
         else Status.MAX_ITERATIONS
-    if status == Status.CONVERGED and inner_status != Status.CONVERGED:
+    if inner_status == Status.INDEFINITE_GAINS:
+        status = inner_status
+    elif status in (Status.CONVERGED, Status.NO_PROGRESS) and inner_status != Status.CONVERGED:
         status = inner_status
     beta = np.asarray(settings.nominal) / np.asarray(final.durations)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
@@ -96,9 +104,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
             "inner_status": inner_status.name, "integrator": problem.integrator,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist()}
-    return make_solution(problem, final, final_gains(problem, variables, data, st, opts),
-                         options, status, list(history), beta=beta, info=info,
-                         iterations=int(st.inner_iterations))
+    return make_solution(problem, final, inner, options, status, list(history), beta=beta,
+                         info=info, iterations=int(st.inner_iterations) + extra)
 
 
 BATCH_MODES = ("auto", "vmap", "loop")

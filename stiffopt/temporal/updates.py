@@ -7,8 +7,9 @@ An update rule is a static (hashable) object with the shape of an optax transfor
 * ``propose(state, variables, v, g, settings) -> v_new``: the next outer variables, inside
   their bounds;
 * ``update(state, v, g, cost, v_new, cost_new, g_new, settings) -> (accept, state, stop)``:
-  whether the inner solve at ``v_new`` is kept, the new state, and whether the step was
-  below the tolerance (the outer loop has converged).
+  whether the inner solve at ``v_new`` is kept, the new state, and the stop code: ``RUNNING``
+  (-1), ``CONVERGED`` (a step below the tolerance: the timing is stationary) or
+  ``NO_PROGRESS`` (the trust radius collapsed below the tolerance after rejected steps).
 
 and two flags the loop reads: ``exact_hessian`` (compute the Hessian at the first solve) and
 ``inexact_inner`` (whether inner solves may stop early, see
@@ -34,6 +35,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from ..status import RUNNING, Status
 from . import variables as var
 
 METHODS = ("quasi-newton", "gradient")
@@ -70,7 +72,8 @@ class GradientStep:
         return jnp.clip(v_new, settings.lo, settings.hi)
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
-        return jnp.isfinite(cost_new), state, _max_abs(v_new - v) <= settings.tol
+        stop = jnp.where(_max_abs(v_new - v) <= settings.tol, int(Status.CONVERGED), RUNNING)
+        return jnp.isfinite(cost_new), state, stop
 
 
 class TrustRegion(NamedTuple):
@@ -105,7 +108,9 @@ class QuasiNewton:
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
         """Accept a step that lowers the cost; BFGS update of the inverse Hessian on an
         accepted step with positive curvature; the radius doubles (up to its maximum) on
-        acceptance and shrinks to a quarter of the step on rejection.
+        acceptance and shrinks to a quarter of the step on rejection. A step below the
+        tolerance stops with ``CONVERGED``; a radius below it (after rejections: no step
+        larger than the tolerance lowers the cost) with ``NO_PROGRESS``.
 
         (Recomputing the exact Hessian at every outer step instead of updating BFGS took as
         many inner iterations and more time on the swing: the inexact inner solves far from
@@ -122,7 +127,8 @@ class QuasiNewton:
         Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
         radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, settings.radius_max),
                            0.25 * jnp.minimum(state.radius, step))
-        stop = (step <= settings.tol) | (radius <= settings.tol)
+        stop = jnp.where(step <= settings.tol, int(Status.CONVERGED),
+                         jnp.where(radius <= settings.tol, int(Status.NO_PROGRESS), RUNNING))
         return accept, TrustRegion(Hinv, jnp.asarray(radius, jnp.float64)), stop
 
 
