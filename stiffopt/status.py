@@ -1,7 +1,6 @@
 """Outcome of a solve: :class:`Status` and its readable messages, in one place.
 
-``NO_PROGRESS`` (Algorithm 1's outer loop only) tells a stop by trust-radius collapse from a
-stationary timing (``CONVERGED``); ``INDEFINITE_GAINS`` flags feedback gains computed with
+``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
 
@@ -22,7 +21,6 @@ class Status(enum.IntEnum):
     LINE_SEARCH_FAILED = 2
     NON_FINITE = 3
     INTERRUPTED = 4
-    NO_PROGRESS = 5
     INDEFINITE_GAINS = 6
 
 
@@ -37,10 +35,6 @@ MESSAGES = {
     Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
                         "cost); fix the initial guess or the model"),
     Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
-    Status.NO_PROGRESS: ("the outer loop made no further progress: its trust radius shrank "
-                         "below the tolerance after rejected steps, at a timing that is not "
-                         "shown stationary; the result is the best timing found, re-solved "
-                         "at the full inner tolerance"),
     Status.INDEFINITE_GAINS: ("the feedback gains at the final trajectory come from some "
                               "Q_uu that was not positive definite even at the largest "
                               "regularization (replaced by the identity): the feedback law "

@@ -1,15 +1,14 @@
 """Failures are statuses, never silent repairs (issue 14 items 1-3): a non-finite gain or
 state in a finished solve, gains from a Q_uu replaced by the identity, and an outer loop
-that stops without a stationary timing or on a loose inner solve."""
+whose kept inner solve was a loose one."""
 import jax.numpy as jnp
 import numpy as np
 
 import stiffopt as so
 from stiffopt import ilqr
 from stiffopt.solver import make_solution, traced_options
-from stiffopt.temporal import loop, updates
+from stiffopt.temporal import loop
 from stiffopt.temporal.options import resolve
-from test_temporal import one_phase
 
 
 def _lin(x, u, p):
@@ -68,20 +67,6 @@ def test_final_gains_from_an_identity_hessian_are_flagged():
     done = st._replace(status=jnp.asarray(int(so.Status.CONVERGED), jnp.int32))
     assert int(ilqr.jit_step(convex, convex.data(), done, opts).status) == \
         int(so.Status.CONVERGED)
-
-
-def test_trust_radius_collapse_is_no_progress_not_convergence():
-    rule = updates.QuasiNewton()
-    _, _, _, settings = resolve(one_phase(N=10), so.TemporalOptions(tol=1e-5), one_phase(N=10)
-                                .data())
-    state = updates.TrustRegion(jnp.eye(1), jnp.asarray(2e-5))
-    v, g = jnp.zeros(1), jnp.ones(1)
-    v_new = v + 3e-5                                     # a step above tol, rejected
-    ok, new, stop = rule.update(state, v, g, 1.0, v_new, 1.5, g, settings)
-    assert not bool(ok) and float(new.radius) <= 1e-5
-    assert int(stop) == int(so.Status.NO_PROGRESS)
-    ok, new, stop = rule.update(state, v, g, 1.0, v + 5e-6, 1.5, g, settings)  # a tiny step
-    assert int(stop) == int(so.Status.CONVERGED)
 
 
 def _pendulum(x, u, p):

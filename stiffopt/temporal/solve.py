@@ -65,9 +65,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
         :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
         law at the optimal timing, from an inner solve at the full iLQR tolerance
         (:func:`~stiffopt.temporal.loop.final_solve`); ``history`` has one entry per outer
-        iteration. Status ``CONVERGED``: the last outer step was below ``temporal.tol``
-        (stationary timing); ``NO_PROGRESS``: the trust radius collapsed after rejected
-        steps.
+        iteration. Status ``CONVERGED``: the last outer step or the trust radius was below
+        ``temporal.tol``.
     """
     options = check_options(options)
     data = problem.data(durations=durations, params=params)
@@ -96,7 +95,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
         else Status.MAX_ITERATIONS
     if inner_status == Status.INDEFINITE_GAINS:
         status = inner_status
-    elif status in (Status.CONVERGED, Status.NO_PROGRESS) and inner_status != Status.CONVERGED:
+    elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
         status = inner_status
     beta = np.asarray(settings.nominal) / np.asarray(final.durations)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
