@@ -139,7 +139,7 @@ def _solve_config(a) -> dict:
 
 def _cmd_solve(a):
     from .config import build, write_task
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .io import check_writable, save_solution, write_json
     from .simulate import replay
     from .solver import solve
@@ -209,7 +209,7 @@ def _parse_push(s):
 
 def _cmd_simulate(a):
     from . import plots
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .io import check_writable, write_json
     from .simulate import replay
     d = Path(a.dir)
@@ -252,10 +252,9 @@ def _simulate_event_based(a, prob, sol, dist, d):
     """Grasp when the gripper enters the radius around the bar (state-triggered)."""
     import jax.numpy as jnp
 
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .hybrid import initial_state
     from .io import write_json
-    from .models import brachiator as br
     from .simulate import EventPhase, simulate_events
     if not (0 < a.grasp_radius < 0.2):
         raise InputError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
@@ -263,7 +262,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
     p = prob.params
 
     def guard(x, q):
-        e = br.gripper(x, q["robot"])[:2] - q["target"][:2]
+        e = bx.gripper_offset(x, q["robot"], q["target"])
         return jnp.sqrt(e @ e) - a.grasp_radius
 
     lo, hi = prob.bounds()
@@ -402,10 +401,11 @@ def _internal_error(a, exc) -> int:
 
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
-    from . import temporal
-    temporal.SHOW_PROGRESS = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
+    from .driver import progress_bars
+    bars = not getattr(a, "quiet", False) and not getattr(a, "verbose", False)
     try:
-        return COMMANDS[a.command](a)
+        with progress_bars(bars):
+            return COMMANDS[a.command](a)
     except InputError as exc:
         return _fail(" ".join(str(exc).split()))
     except KeyboardInterrupt:

@@ -151,7 +151,7 @@ def write_task(path, cfg: dict):
 
 def build(cfg: dict):
     """``(problem, temporal_options_or_None, u_init)`` for a validated config."""
-    from .experiments import brachiation as bx
+    from .problems import brachiation as bx
     from .models.brachiator import BrachiatorParams
     from .models.maccepa import MaccepaParams
     from .temporal import TemporalOptions

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .ilqr import MESSAGES, Status
+from .status import MESSAGES, Status
 from .solution import Solution
 
 

@@ -145,10 +145,6 @@ def rows_hopping(res):
              {True: "yes", False: "no", None: "not measured"}[res.get("push_gait_resumed")], "")]
 
 
-RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
-           "hopping": reproduce_hopping, "multiswing": None}
-
-
 def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False):
     """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``.
 
@@ -377,7 +373,10 @@ def write_report(out: Path, sections, quick, missing=(), note=""):
     write_html(out, "\n".join(lines))
 
 
-__all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]
+RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
+           "hopping": reproduce_hopping, "multiswing": reproduce_multiswing,
+           "calibrate": reproduce_calibrate}
+"""The registry of :func:`reproduce`: experiment name -> runner ``(out, quick, verbose) ->
+(results, table rows)``."""
 
-RUNNERS["multiswing"] = reproduce_multiswing
-RUNNERS["calibrate"] = reproduce_calibrate
+__all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]

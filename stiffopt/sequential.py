@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, Phase, apply_reset, initial_state
-from .ilqr import ILQROptions, Status, jit_init
+from .ilqr import ILQROptions, jit_init
+from .status import Status
 from .solver import finish, initial_controls, make_solution, solve, traced_options
 from .temporal import TemporalOptions, solve_spatiotemporal
 
@@ -85,6 +86,7 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
     status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
         max((s.status for s in parts), key=int)
     st = finish(problem, data, st, traced_options(opts), status)
+    status = Status(int(st.status))
     sol = make_solution(problem, data, st, opts, status,
                         history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
                         info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},

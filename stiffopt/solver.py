@@ -1,9 +1,10 @@
 """Fixed-time solve of a hybrid problem: iLQR with jumps (Algorithm 1, lines 4-6).
 
-:func:`solve` is the Python driver around the compiled :func:`stiffopt.ilqr.ilqr_step`: it
-validates the initial guess, prints an iteration table when ``verbose``, stops cleanly on
-Ctrl-C with the best iterate so far, and returns a :class:`~stiffopt.Solution` whose
-feedback gains are recomputed at the final trajectory.
+:func:`solve` validates the initial guess, runs the compiled
+:func:`stiffopt.ilqr.ilqr_step` through :func:`stiffopt.driver.drive` (iteration table with
+``verbose``, a clean stop on Ctrl-C with the best iterate so far) and returns a
+:class:`~stiffopt.Solution` whose feedback gains are recomputed at the final trajectory
+(:func:`finish`).
 """
 from __future__ import annotations
 
@@ -14,10 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .driver import History, IterationTable, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
-from .ilqr import (ILQROptions, ILQRState, MESSAGES, RUNNING, Status, gains_are_current,
-                   ilqr_init, ilqr_loop, jit_cost_breakdown, jit_init, jit_step)
+from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
+                   jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
+from .status import MESSAGES, Status
 
 
 def initial_controls(problem: HybridProblem, u_init=None) -> tuple:
@@ -79,10 +82,20 @@ def traced_options(options: ILQROptions) -> ILQROptions:
     return ILQROptions(*(jnp.asarray(np.asarray(v)) for v in options))
 
 
-def freeze_nonfinite(xs):
-    """States after a blow-up are held at the last finite state (never return NaN)."""
-    out = []
-    last = None
+def first_nonfinite(arrays):
+    """``(phase, node)`` of the first non-finite entry of per-phase arrays (leading axis:
+    nodes), or ``None`` where all are finite."""
+    for j, a in enumerate(arrays):
+        bad = ~np.isfinite(np.asarray(a, dtype=float).reshape(np.shape(a)[0], -1)).all(axis=1)
+        if bad.any():
+            return j, int(np.argmax(bad))
+    return None
+
+
+def _hold_last_finite(xs):
+    """States from the first non-finite one on held at the last finite state (only for a
+    ``NON_FINITE`` solution, whose message says from where)."""
+    out, last = [], None
     for a in xs:
         a = np.array(a, dtype=float)
         for k in range(a.shape[0]):
@@ -94,16 +107,41 @@ def freeze_nonfinite(xs):
     return tuple(out)
 
 
+def _checked(status: Status, xs, us, gains):
+    """``(status, message, xs)``: a non-finite gain, control or state of a finished solve is
+    the status ``NON_FINITE`` with a message naming the phase and node, never a zero. The
+    states of a ``NON_FINITE`` solution are returned held at their last finite value from
+    that node on (the message says so); its gains are left as they are."""
+    message = MESSAGES[status]
+    if status != Status.NON_FINITE:
+        for what, arrays in (("feedback gain", gains), ("control", us), ("state", xs)):
+            where = first_nonfinite(arrays)
+            if where is not None:
+                status = Status.NON_FINITE
+                message = (f"the {what} of phase {where[0]}, node {where[1]} is not finite "
+                           f"(NaN or inf in the local model or the dynamics): the result is "
+                           f"not a solution")
+                break
+    where = first_nonfinite(xs)
+    if status == Status.NON_FINITE and where is not None:
+        message += (f"; the states from phase {where[0]}, node {where[1]} on are not finite "
+                    f"and are shown held at the last finite state")
+        xs = _hold_last_finite(xs)
+    return status, message, tuple(np.asarray(a, dtype=float) for a in xs)
+
+
 def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, options,
                   status: Status, history: list, beta=None, info=None,
                   iterations: Optional[int] = None) -> Solution:
     """Build a :class:`Solution` from a finished state, whose ``L`` are the gains at its own
     trajectory (the end of :func:`~stiffopt.ilqr.ilqr_loop` with ``final_gains``, or
-    :func:`finish`)."""
+    :func:`finish`). Non-finite values are reported, not repaired (:func:`_checked`)."""
     breakdown = None if status == Status.NON_FINITE else \
         jit_cost_breakdown(problem, data, state.xs, state.us)
     L, breakdown, xs, us, iteration = jax.device_get(
         (state.L, breakdown, state.xs, state.us, state.iteration))
+    gains = tuple(np.asarray(a) for a in L)
+    status, message, xs = _checked(status, xs, us, gains)
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
@@ -115,11 +153,10 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
                  "running": np.asarray(breakdown.running, dtype=float).tolist(),
                  "duration": float(breakdown.duration)}
         cost = float(breakdown.total)
-    gains = tuple(np.nan_to_num(np.asarray(a), nan=0.0, posinf=0.0, neginf=0.0) for a in L)
     return Solution(
-        x=freeze_nonfinite(xs), u=tuple(np.asarray(a) for a in us), gains=gains,
+        x=xs, u=tuple(np.asarray(a) for a in us), gains=gains,
         t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
-        status=status, message=MESSAGES[status],
+        status=status, message=message,
         iterations=int(iteration) if iterations is None else iterations,
         history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
 
@@ -128,7 +165,9 @@ def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
            status: Status) -> ILQRState:
     """``state`` with the final ``status`` and the gains at its trajectory: one more call of
     the compiled iLQR step, which on a finished state only recomputes the gains (no code of
-    its own to compile). A state whose last step took no step has them already."""
+    its own to compile). A state whose last step took no step has them already. The
+    returned state's status is the final one (``INDEFINITE_GAINS`` where that pass had to
+    replace some :math:`Q_{uu}` by the identity)."""
     if status == Status.NON_FINITE:
         return state
     state = state._replace(status=jnp.asarray(int(status), jnp.int32))
@@ -149,8 +188,19 @@ def _row(s: ILQRState) -> str:
             f"{float(s.dcost):11.3e} {float(s.mu):9.2e} {float(s.alpha):8.4f}")
 
 
+def _summary(state: ILQRState) -> dict:
+    """The history row of an iteration (the first has only its cost)."""
+    return {"iteration": state.iteration, "cost": state.cost, "expected": state.expected,
+            "mu": state.mu, "alpha": state.alpha}
+
+
+class _FixedTimeHistory(History):
+    def first(self, state, row):
+        self.append({"iteration": row["iteration"], "cost": row["cost"]})
+
+
 def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions] = None,
-          durations=None, params=None, verbose: bool = False) -> Solution:
+          durations=None, params=None, verbose: bool = False, callbacks=()) -> Solution:
     """Optimize the controls of a hybrid problem for fixed phase durations (eqs. 12-27).
 
     Args:
@@ -159,7 +209,10 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
         options: :class:`~stiffopt.ILQROptions`.
         durations: ``(K+1,)`` phase durations overriding the nominal ones.
         params: parameters overriding ``problem.params``.
-        verbose: print an iteration table.
+        verbose: print an iteration table (installs the
+            :class:`~stiffopt.driver.IterationTable` callback) and the solution.
+        callbacks: further :class:`~stiffopt.driver.Callback` objects, called with
+            ``(state, row)`` after every iteration.
 
     Returns:
         :class:`~stiffopt.Solution` with the feedback law ``u_opt + L_opt (x - x_opt)``.
@@ -169,31 +222,16 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
     us0 = initial_controls(problem, u_init)
     opts = traced_options(options)
     t0 = time.perf_counter()
-    state = jit_init(problem, data, us0, opts)
-    history = [{"iteration": 0, "cost": float(state.cost)}]
-    if verbose:
-        print(HEADER)
-        print(_row(state))
-    status = Status(int(state.status)) if int(state.status) != RUNNING else None
-    try:
-        while status is None:
-            state = jit_step(problem, data, state, opts)
-            # one device-to-host transfer per iteration
-            it, cost, expected, mu, alpha, st = jax.device_get(
-                (state.iteration, state.cost, state.expected, state.mu, state.alpha,
-                 state.status))
-            history.append({"iteration": int(it), "cost": float(cost),
-                            "expected": float(expected), "mu": float(mu), "alpha": float(alpha)})
-            if verbose:
-                print(_row(state))
-            if int(st) != RUNNING:
-                status = Status(int(st))
-    except KeyboardInterrupt:
-        status = Status.INTERRUPTED
+    history = _FixedTimeHistory()
+    cbs = [history] + ([IterationTable(HEADER, lambda s, row: _row(s))] if verbose else [])
+    state, status = drive(lambda us: jit_init(problem, data, us, opts),
+                          lambda s: jit_step(problem, data, s, opts), us0,
+                          cbs + list(callbacks), _summary)
     state = finish(problem, data, state, opts, status)
+    status = Status(int(state.status))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
-    sol = make_solution(problem, data, state, options, status, history, info=info)
+    sol = make_solution(problem, data, state, options, status, list(history), info=info)
     if verbose:
         print(sol)
     return sol

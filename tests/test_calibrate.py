@@ -140,8 +140,8 @@ def test_new_weights_never_recompile():
     """Weights are traced numbers: a second family member reuses every compiled function."""
     from stiffopt import calibrate as cal
     from stiffopt import temporal
-    jits = (temporal._jit_inner, temporal._jit_accept, temporal._jit_derivatives,
-            cal._jit_param_gradient)
+    jits = (temporal.loop.inner_solve, temporal.loop.accept,
+            temporal.sensitivities.jit_outer_derivatives, cal._jit_param_gradient)
     family(TRUE)
     n = [f._cache_size() for f in jits]
     ev = family({"w_u": 2.0, "w_T": 0.5, "w_f": 20.0})
