@@ -134,8 +134,6 @@ def kinked(x, u, p):
     return jnp.array([x[1], u[0] + 0.0 * jnp.sqrt(x[0] ** 2)])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 14 item 1 (refactor branch): NaN gains are "
-                   "turned into zeros (nan_to_num) under a LINE_SEARCH_FAILED status")
 def test_nonfinite_gains_are_a_status_not_zeros():
     """Rollout and cost are finite but the dynamics' Jacobian is NaN at x[0] = 0 (the
     start): the returned law must not be a silent zero gain."""
