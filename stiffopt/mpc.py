@@ -1,0 +1,474 @@
+r"""Event-triggered receding-horizon spatio-temporal control (beyond the paper, its Sect. 7).
+
+A :class:`MPCController` holds a plan, the feedback law of Algorithm 1 on the *remaining*
+movement, and re-solves it from the measured state at every switching event (grasp,
+touch-down, lift-off) and, optionally, at a fixed rate within a phase. Between re-plans
+it applies the current plan's law :math:`u = u_{opt}(t) + L_{opt}(t)(x - x_{opt}(t))`
+(eq. 27), through the same ``policy(phase, t_in_phase, x)`` as
+:meth:`stiffopt.Solution.policy`, so it runs in :func:`stiffopt.simulate.simulate_events`.
+
+The shortened problem (same compiled code):
+    From the measured state :math:`x` at time :math:`t` into phase :math:`j` of a movement
+    with phases :math:`0..K`, the remaining movement is the problem of phases
+    :math:`j..K` with :math:`x_0 = x`, phase :math:`j`'s duration its remaining planned
+    duration (its step count :math:`N_j` kept, so :math:`\Delta t_j` shrinks: a number)
+    and the later phases' durations as planned; all of them stay free in Algorithm 1
+    (:func:`stiffopt.solve_spatiotemporal`). Only dropping finished phases changes the
+    structure: the problem of each suffix :math:`j..K` is built once per controller from
+    wrappers that are cached per user callable, so every re-plan of a suffix (and of the
+    next cycle of a repeating movement such as hopping, whose next cycle is suffix 0
+    again) hits JAX's compilation cache. ``x0`` reaches compiled code as
+    ``ProblemData.x0`` (a traced argument); the problem's ``x0`` field takes no part in its
+    equality or hash.
+
+    The suffix's parameters are the pair ``(params, offsets)``: ``offsets`` ``(K+1,)`` holds
+    the durations of the finished phases and the time already spent in phase ``j``, so that
+    a duration cost :math:`c(\tau)` (e.g. the multi-swing's :math:`w_T T_1`, eq. 44) is
+    charged on the whole movement's durations, as in the original problem.
+
+Warm start: the current plan shifted to the current time (:func:`shift_plan`): the remaining
+controls and gains of the current phase looked up (zero-order hold, as the plan applies
+them) at the new, shorter grid's nodes, its states interpolated linearly; later phases as
+planned. The first inner iterate is then the *closed-loop* rollout of that law from the
+measured state (:func:`closed_loop_controls`), i.e. what the time-indexed feedback law would
+do; iLQR only lowers the cost from there, so a re-plan cut short by its budget is never
+worse, on the model, than keeping the old law.
+
+Compute budget (:class:`MPCOptions`): at most ``max_iter`` iLQR iterations per inner solve and
+``max_outer`` outer iterations, and optionally ``time_budget_s`` seconds (checked after each
+outer iteration; an inner solve is not interrupted). When the budget ends, the best iterate
+so far is used (iLQR and the outer loop keep only cost decreases) and the re-plan's record
+says ``budget_exhausted``.
+
+Compute delay (``apply_delay``): each new plan is applied only once the simulated clock has
+advanced by the re-plan's measured compute time; until then the previous plan runs. Re-plans
+queue: one requested while another is still "computing" starts when that one ends. The
+clock is the sum of the phases' elapsed times as seen by the policy; an event is located by
+the simulator, but the controller sees it at its next sample, so the clock may lag by less
+than one control period per event.
+
+Why these choices: re-planning at events is where a time-indexed law loses its phase (a
+touch-down early or late, a grasp at a different instant); within a long phase (the 5 s
+multi-swing pumping) a fixed rate lets the plan re-time the rest before the error has grown.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from typing import Any, List, NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .hybrid import (HybridProblem, Phase, Transition, apply_reset, discrete_step,
+                     time_steps, trajectory_cost)
+from .ilqr import ILQROptions, Status
+from .solution import Solution
+
+
+class MPCOptions(NamedTuple):
+    """Settings of the receding-horizon controller.
+
+    Attributes:
+        max_iter: iLQR iterations per inner solve of a re-plan (budget).
+        max_outer: outer (timing) iterations of Algorithm 1 per re-plan (budget).
+        time_budget_s: seconds per re-plan, checked after each outer iteration (``None``: off).
+        replan_period: re-plan every this many seconds within a phase (``None``: at events only).
+        replan_at_events: re-plan when a phase starts (switching event).
+        apply_delay: apply each new plan only after its measured compute time.
+        min_remaining: the current phase's remaining duration is at least this fraction of
+            its planned duration (a phase running late keeps a short horizon to re-time).
+        trust_radius: outer trust radius (log-duration units) of the re-plans.
+        solver: base :class:`~stiffopt.ILQROptions` (``max_iter`` is replaced).
+    """
+
+    max_iter: int = 10
+    max_outer: int = 2
+    time_budget_s: Optional[float] = None
+    replan_period: Optional[float] = None
+    replan_at_events: bool = True
+    apply_delay: bool = False
+    min_remaining: float = 0.1
+    trust_radius: float = 0.05
+    solver: ILQROptions = ILQROptions()
+
+
+@dataclass
+class Replan:
+    """One re-plan: when, from where, what it cost.
+
+    Attributes:
+        clock: simulated time of the request [s]; phase: global phase index; cycle: cycle
+        count (repeating movements); t_in_phase: time into the phase [s]; compute_s: wall
+        time of the solve [s]; status: the solve's :class:`~stiffopt.Status`;
+        budget_exhausted: the budget ended before convergence (best iterate used);
+        cost: the plan's cost; warm_cost: the cost of the shifted previous plan's closed-loop
+        rollout (what keeping the old law would give on the model); applied_at: clock
+        when the plan took over (``None`` if superseded first).
+    """
+
+    clock: float
+    phase: int
+    cycle: int
+    t_in_phase: float
+    compute_s: float
+    status: Status
+    budget_exhausted: bool
+    cost: float
+    warm_cost: float
+    applied_at: Optional[float] = None
+
+
+@dataclass
+class _Plan:
+    sol: Solution     # a solution of suffix ``j0`` (or of the whole problem)
+    j0: int           # global index of its first phase
+    cycle: int
+    t0: float         # time into phase j0 at which it starts
+    ready: float = 0.0    # clock at which it may be applied
+    record: Optional[Replan] = None
+
+
+# ---------------------------------------------------------------------- suffix problems
+_WRAPPED: dict = {}
+
+
+def _lift(fn, arity):
+    """``fn`` on the first element of the suffix's ``(params, offsets)`` (one object per
+    ``fn``, so that suffix problems compare equal and share compiled code)."""
+    if fn is None:
+        return None
+    key = (fn, arity)
+    if key not in _WRAPPED:
+        if arity == 3:
+            def w(x, u, p):
+                return fn(x, u, p[0])
+        else:
+            def w(x, p):
+                return fn(x, p[0])
+        _WRAPPED[key] = w
+    return _WRAPPED[key]
+
+
+def _suffix_duration_cost(fn, j):
+    key = (fn, "duration", j)
+    if key not in _WRAPPED:
+        def c(d, p):
+            full = p[1].at[j:].add(d)
+            return fn(full, p[0])
+        _WRAPPED[key] = c
+    return _WRAPPED[key]
+
+
+def suffix_problem(problem: HybridProblem, j: int) -> HybridProblem:
+    """The remaining movement from phase ``j`` (phases ``j..K``), parameters
+    ``(params, offsets)``, no ``initial_state`` map (the measured state is the state)."""
+    if not 0 <= j < problem.num_phases:
+        raise ValueError(f"j: expected a phase index in 0..{problem.num_phases - 1}, received {j}")
+    phases = [Phase(_lift(ph.dynamics, 3), _lift(ph.running_cost, 3), ph.num_steps,
+                    ph.duration, ph.name) for ph in problem.phases[j:]]
+    trs = [Transition(_lift(tr.reset, 2), _lift(tr.via_cost, 2))
+           for tr in problem.transitions[j:]]
+    dc = None if problem.duration_cost is None else \
+        _suffix_duration_cost(problem.duration_cost, j)
+    offsets = jnp.zeros(problem.num_phases)
+    return HybridProblem(phases, trs, _lift(problem.terminal_cost, 2), problem.state_dim,
+                         problem.control_dim, x0=np.asarray(problem.x0, dtype=float),
+                         params=(problem.params, offsets), u_min=problem.u_min,
+                         u_max=problem.u_max, integrator=problem.integrator,
+                         duration_cost=dc, initial_state=None)
+
+
+def _with_x0(problem: HybridProblem, x0) -> HybridProblem:
+    """A shallow copy with another ``x0`` (a number: same equality and hash, no validation)."""
+    p = copy.copy(problem)
+    object.__setattr__(p, "x0", np.asarray(x0, dtype=float))
+    return p
+
+
+# ---------------------------------------------------------------------- warm start
+def _step_index(tj, t):
+    """Index of the step of grid ``tj`` ``(N+1,)`` that holds time ``t`` (as Solution.policy)."""
+    N = len(tj) - 1
+    eps = 1e-6 * (tj[1] - tj[0])
+    return np.clip(np.searchsorted(tj, t + eps, side="right") - 1, 0, N - 1)
+
+
+def shift_plan(sol: Solution, phase: int, t: float, remaining: float):
+    """``sol``'s law from time ``t`` into its phase ``phase`` on, on the suffix's grids.
+
+    Args:
+        sol: a plan; ``phase``: its local phase index; ``t``: time into that phase [s];
+        remaining: the new duration of that phase (its ``N`` kept).
+
+    Returns:
+        ``(us, xs, gains, durations)``: per remaining phase ``(N_j, m)``, ``(N_j+1, n)``,
+        ``(N_j, m, n)`` and the ``(K+1-phase,)`` durations. Phase ``phase``'s controls and
+        gains are the plan's at the new grid's nodes ``t + k * remaining / N`` (zero-order
+        hold), its states interpolated linearly; ``t = 0`` with the planned duration gives
+        the plan back.
+    """
+    tj = sol.t[phase] - sol.t[phase][0]
+    N = sol.u[phase].shape[0]
+    grid = t + np.linspace(0.0, remaining, N + 1)
+    k = _step_index(tj, grid[:-1])
+    x_new = np.stack([np.interp(grid, tj, sol.x[phase][:, i], right=sol.x[phase][-1, i])
+                      for i in range(sol.x[phase].shape[1])], axis=1)
+    us = (np.asarray(sol.u[phase])[k],) + tuple(np.asarray(u) for u in sol.u[phase + 1:])
+    xs = (x_new,) + tuple(np.asarray(x) for x in sol.x[phase + 1:])
+    Ls = (np.asarray(sol.gains[phase])[k],) + tuple(np.asarray(L) for L in sol.gains[phase + 1:])
+    d = np.concatenate([[remaining], np.asarray(sol.durations[phase + 1:], dtype=float)])
+    return us, xs, Ls, d
+
+
+@partial(jax.jit, static_argnums=0)
+def _closed_loop(problem: HybridProblem, data, us, xs, Ls):
+    dts = time_steps(problem, data.durations)
+    x = data.x0
+    out, xs_cl = [], []
+    for j, ph in enumerate(problem.phases):
+        if j > 0:
+            x = apply_reset(problem.transitions[j - 1], x, data.params)
+        F = discrete_step(ph.dynamics, problem.integrator)
+
+        def body(xk, inp, F=F, dt=dts[j]):
+            u_ff, x_ref, L = inp
+            u = jnp.clip(u_ff + L @ (xk - x_ref), data.u_min, data.u_max)
+            xn = F(xk, u, dt, data.params)
+            return xn, (xn, u)
+
+        x_end, (x_cl, u_cl) = jax.lax.scan(body, x, (us[j], xs[j][:-1], Ls[j]))
+        xs_cl.append(jnp.concatenate([x[None], x_cl], axis=0))
+        out.append(u_cl)
+        x = x_end
+    return tuple(out), trajectory_cost(problem, data, tuple(xs_cl), tuple(out)).total
+
+
+def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls):
+    """The feedback law ``(us, xs, Ls)`` run on the model from ``data.x0`` (controls clipped
+    to the bounds). One compiled function per structure.
+
+    Returns:
+        ``(controls, cost)``: per phase ``(N_j, m)`` applied controls and the rollout's
+        cost J (eq. 9).
+    """
+    u, J = _closed_loop(problem, data, tuple(jnp.asarray(u) for u in us),
+                        tuple(jnp.asarray(x) for x in xs), tuple(jnp.asarray(L) for L in Ls))
+    return tuple(np.asarray(a) for a in u), float(J)
+
+
+# ---------------------------------------------------------------------- the controller
+class _TimeUp(KeyboardInterrupt):
+    """Raised from the outer loop's progress hook when the seconds budget is spent (the
+    solver ends as on Ctrl-C, with the best iterate so far)."""
+
+
+@dataclass
+class MPCController:
+    """Receding-horizon spatio-temporal controller around a plan of ``problem``.
+
+    Args:
+        problem: the whole movement (phases ``0..K``).
+        plan: its :class:`~stiffopt.Solution` (Algorithm 1's output), the first plan and
+            the law of every new cycle until that cycle's first re-plan is applied.
+        options: :class:`MPCOptions`.
+        cyclic: the movement repeats (hopping): after phase ``K`` comes phase 0 of the next
+            cycle (the simulator's phase index wraps around).
+        params: the parameters the controller plans with (default ``problem.params``: the
+            nominal model, whatever the simulated robot is).
+
+    ``policy(phase, t_in_phase, x)`` is the control; ``replans`` the records;
+    :meth:`timing` the compute-time summary.
+    """
+
+    problem: HybridProblem
+    plan: Solution
+    options: MPCOptions = MPCOptions()
+    cyclic: bool = False
+    params: Any = None
+    replans: List[Replan] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not isinstance(self.options, MPCOptions):
+            raise ValueError(f"options: expected stiffopt.mpc.MPCOptions, received "
+                             f"{type(self.options).__name__}")
+        o = self.options
+        if int(o.max_iter) < 1 or int(o.max_outer) < 1:
+            raise ValueError(f"options.max_iter / max_outer: expected integers >= 1, received "
+                             f"{o.max_iter} / {o.max_outer}")
+        if o.replan_period is not None and not float(o.replan_period) > 0:
+            raise ValueError(f"options.replan_period: expected None or > 0 s, received "
+                             f"{o.replan_period}")
+        if not 0 < float(o.min_remaining) <= 1:
+            raise ValueError(f"options.min_remaining: expected a fraction in (0, 1], received "
+                             f"{o.min_remaining}")
+        if len(self.plan.u) != self.problem.num_phases:
+            raise ValueError(f"plan: expected {self.problem.num_phases} phases, received "
+                             f"{len(self.plan.u)}")
+        self.params = self.problem.params if self.params is None else self.params
+        self._suffix = {}
+        self._lo, self._hi = self.problem.bounds()
+        self.reset()
+
+    def reset(self):
+        """Back to the start of the movement with the original plan (records kept)."""
+        self._active = _Plan(self.plan, 0, 0, 0.0)
+        self._pending: List[_Plan] = []
+        self._phase, self._cycle, self._t_last = None, 0, 0.0
+        self._phase_start = 0.0   # clock at the start of the current phase
+        self._last_replan = 0.0   # time into the current phase of the last re-plan
+        self._busy_until = 0.0
+        self._durations_seen: List[float] = []
+
+    # ------------------------------------------------------------------ planning
+    def suffix(self, j: int) -> HybridProblem:
+        if j not in self._suffix:
+            self._suffix[j] = suffix_problem(self.problem, j)
+        return self._suffix[j]
+
+    def _source(self, j: int):
+        """The newest plan that covers phase ``j`` of the current cycle: ``(plan, local
+        phase, time offset of its local time in phase j)``."""
+        for pl in reversed([self._active] + self._pending):
+            if pl.cycle == self._cycle and pl.j0 <= j:
+                return pl, j - pl.j0, (pl.t0 if j == pl.j0 else 0.0)
+        return _Plan(self.plan, 0, self._cycle, 0.0), j, 0.0
+
+    def replan(self, j: int, t: float, x) -> Replan:
+        """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j``."""
+        from .temporal import TemporalOptions, solve_spatiotemporal
+        o = self.options
+        src, lj, off = self._source(j)
+        planned = float(src.sol.durations[lj])
+        t_local = t - off
+        remaining = max(planned - t_local, o.min_remaining * float(self.problem.durations[j]))
+        us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining)
+        sp = self.suffix(j)
+        done = np.zeros(self.problem.num_phases)
+        done[:j] = self._done_durations(j)
+        done[j] = t
+        params = (self.params, jnp.asarray(done))
+        sp = _with_x0(sp, x)
+        data = sp.data(durations=d, params=params)
+        u_warm, warm_cost = closed_loop_controls(sp, data, us, xs, Ls)
+        if not all(np.all(np.isfinite(u)) for u in u_warm):    # the law diverges: open loop
+            u_warm = us
+        deadline = None if o.time_budget_s is None else time.perf_counter() + o.time_budget_s
+
+        def hook(_):
+            if deadline is not None and time.perf_counter() > deadline:
+                raise _TimeUp
+        temporal = TemporalOptions(trust_radius=o.trust_radius, tol=1e-5, max_outer=o.max_outer)
+        t0 = time.perf_counter()
+        sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
+                                   params=params, options=o.solver._replace(max_iter=o.max_iter),
+                                   progress=hook)
+        compute = time.perf_counter() - t0
+        timed_out = sol.status == Status.INTERRUPTED and deadline is not None \
+            and time.perf_counter() > deadline
+        if sol.status == Status.INTERRUPTED and not timed_out:
+            raise KeyboardInterrupt
+        exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \
+            sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
+        clock = self._phase_start + t
+        rec = Replan(clock, j, self._cycle, t, compute, sol.status, bool(exhausted), sol.cost,
+                     warm_cost)
+        self.replans.append(rec)
+        if sol.status != Status.NON_FINITE:
+            start = max(clock, self._busy_until) if o.apply_delay else clock
+            ready = start + compute if o.apply_delay else clock
+            self._busy_until = ready
+            self._pending.append(_Plan(sol, j, self._cycle, t, ready, rec))
+        return rec
+
+    def _done_durations(self, j):
+        """Durations of the finished phases of this cycle (as seen; planned ones where the
+        controller did not see them, e.g. a re-plan called directly)."""
+        seen = self._durations_seen
+        return np.asarray(seen[:j]) if len(seen) >= j else np.asarray(self.problem.durations[:j])
+
+    # ------------------------------------------------------------------ the law
+    def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:
+        """The control at ``t_in_phase`` into ``phase`` (as :meth:`Solution.policy`),
+        re-planning when a phase starts and at the fixed rate; clipped to the bounds."""
+        o = self.options
+        if self._phase is None:
+            self._phase = phase
+        elif phase != self._phase or t_in_phase < self._t_last - 1e-12:   # an event
+            self._phase_start += self._t_last
+            self._durations_seen.append(self._t_last)
+            if phase <= self._phase:                    # wrapped around: the next cycle
+                if not self.cyclic:
+                    raise ValueError(f"phase: expected phases in order, received {phase} after "
+                                     f"{self._phase} (a repeating movement needs cyclic=True)")
+                self._cycle += 1
+                self._durations_seen = []
+            self._phase, self._last_replan = phase, 0.0
+            if o.replan_at_events:
+                self.replan(phase, t_in_phase, x)
+        elif o.replan_period is not None and \
+                t_in_phase - self._last_replan >= float(o.replan_period) - 1e-9:
+            self._last_replan = t_in_phase
+            self.replan(phase, t_in_phase, x)
+        self._t_last = t_in_phase
+        clock = self._phase_start + t_in_phase
+        while self._pending and self._pending[0].ready <= clock + 1e-12:
+            pl = self._pending.pop(0)
+            if pl.cycle == self._cycle:     # a plan for a finished cycle is dropped
+                self._active = pl
+                pl.record.applied_at = clock
+        pl, lj, off = self._law(phase)
+        u = pl.sol.policy(lj, t_in_phase - off, x)
+        return np.clip(u, self._lo, self._hi)
+
+    def _law(self, j):
+        a = self._active
+        if a.cycle == self._cycle and a.j0 <= j:
+            return a, j - a.j0, (a.t0 if j == a.j0 else 0.0)
+        return _Plan(self.plan, 0, self._cycle, 0.0), j, 0.0
+
+    def phase_end(self, j: int) -> float:
+        """The current plan's end of phase ``j``, in the phase's own time [s] (where a
+        simulation without a guard ends the phase)."""
+        pl, lj, off = self._law(j)
+        return off + float(pl.sol.durations[lj])
+
+    def warmup(self):
+        """Compile every suffix's re-plan once (a re-plan from the plan's own state at the
+        start of each phase), then forget those records and start over: the timings of
+        :meth:`timing` are then those of compiled code."""
+        n = len(self.replans)
+        for j in range(self.problem.num_phases):
+            self.replan(j, 0.0, self.plan.x[j][0])
+        del self.replans[n:]
+        self.reset()
+
+    # ------------------------------------------------------------------ reporting
+    def timing(self) -> dict:
+        """Compute times of the re-plans [ms]: ``{"count", "median", "p95", "max",
+        "budget_exhausted"}`` (the last: the fraction of re-plans cut by the budget)."""
+        return replan_summary(self.replans)
+
+    @property
+    def status(self) -> str:
+        """A readable state of the controller: re-plans so far and how many the budget cut."""
+        s = self.timing()
+        return (f"{s['count']} re-plans, {100 * s['budget_exhausted']:.0f} % ended by the "
+                f"compute budget (best iterate used), median {s['median']:.1f} ms")
+
+
+def replan_summary(replans) -> dict:
+    """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``."""
+    ms = np.array([1e3 * r.compute_s for r in replans])
+    if not len(ms):
+        return {"count": 0, "median": None, "p95": None, "max": None, "budget_exhausted": 0.0}
+    return {"count": int(len(ms)), "median": float(np.median(ms)),
+            "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
+            "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
+
+
+__all__ = ["MPCController", "MPCOptions", "Replan", "suffix_problem", "shift_plan",
+           "closed_loop_controls", "replan_summary"]

@@ -1,0 +1,152 @@
+"""Receding-horizon controller (stiffopt.mpc): shifted warm start, budget, no recompilation,
+and a run that succeeds where the time-indexed feedback law fails."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt.mpc import MPCController, MPCOptions, shift_plan, suffix_problem
+
+from lq import random_params, switched_problem
+
+
+# ---------------------------------------------------------------- a bounded double integrator
+def di_dyn(x, u, p):
+    return jnp.array([x[1], u[0]])
+
+
+def di_run(x, u, p):
+    return p["r"] * u[0] ** 2
+
+
+def di_final(x, p):
+    e = x - p["target"]
+    return p["qf"] * (e @ e)
+
+
+def di_time(d, p):
+    return p["w"] * jnp.sum(d)
+
+
+def double_integrator(N=30, T=2.0):
+    """Reach x = 1 at rest with |u| <= 1, the final time free (cost w T)."""
+    return so.HybridProblem([so.Phase(di_dyn, di_run, N, T)], [], di_final, 2, 1,
+                            x0=np.zeros(2), params={"r": 0.1, "qf": 1000.0, "w": 0.5,
+                                                    "target": jnp.array([1.0, 0.0])},
+                            u_min=-1.0, u_max=1.0, duration_cost=di_time)
+
+
+def run_di(policy, end_of, x0, push_t, push_dv, dt=1e-3, t_max=6.0):
+    """Exact zero-order-hold simulation of the double integrator at a ``dt`` sample rate,
+    with a velocity kick at ``push_t``; the movement ends at ``end_of()`` (the plan's end)."""
+    x, t, pushed = np.array(x0, float), 0.0, False
+    while t < min(end_of(), t_max) - 1e-12:
+        if not pushed and t >= push_t:
+            x[1] += push_dv
+            pushed = True
+        u = float(np.asarray(policy(0, t, x))[0])
+        h = min(dt, end_of() - t)
+        x = np.array([x[0] + h * x[1] + 0.5 * h * h * u, x[1] + h * u])
+        t += h
+    return x
+
+
+@pytest.fixture(scope="module")
+def di_plan():
+    prob = double_integrator()
+    sol = so.solve_spatiotemporal(prob, np.zeros(1), temporal=so.TemporalOptions(tol=1e-6))
+    assert sol.converged
+    return prob, sol
+
+
+def test_mpc_retimes_where_the_time_indexed_law_fails(di_plan):
+    prob, sol = di_plan
+    T = sol.final_time
+    kick = (0.6 * T, -0.8)    # a push backwards late in the movement: the bounded control
+    x_fb = run_di(lambda j, t, x: np.clip(sol.policy(j, t, x), -1, 1), lambda: T,
+                  np.zeros(2), *kick)
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=30, max_outer=10, replan_period=0.1))
+    x_mpc = run_di(ctrl.policy, lambda: ctrl.phase_end(0), np.zeros(2), *kick)
+    err_fb = np.abs(x_fb - [1.0, 0.0]).max()
+    err_mpc = np.abs(x_mpc - [1.0, 0.0]).max()
+    assert err_fb > 0.1                 # cannot come back in the planned time
+    assert err_mpc < 0.02               # re-timed: the movement takes longer
+    assert ctrl.phase_end(0) > T + 0.1
+    assert len(ctrl.replans) >= 5
+
+
+def test_shift_by_zero_reproduces_the_plan_and_by_dt_its_later_controls():
+    rng = np.random.default_rng(3)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(8, 6))
+    sol = so.solve(prob)
+    us, xs, Ls, d = shift_plan(sol, 0, 0.0, float(sol.durations[0]))
+    for a, b in ((us, sol.u), (xs, sol.x), (Ls, sol.gains)):
+        for j in range(2):
+            np.testing.assert_array_equal(a[j], b[j])
+    np.testing.assert_array_equal(d, sol.durations)
+    dt = float(sol.durations[0] / 8)
+    us, xs, Ls, d = shift_plan(sol, 0, dt, float(sol.durations[0]) - dt)
+    np.testing.assert_array_equal(us[0][0], sol.u[0][1])
+    np.testing.assert_allclose(xs[0][0], sol.x[0][1], atol=1e-14)
+    np.testing.assert_allclose(xs[0][-1], sol.x[0][-1], atol=1e-14)
+    # node k of the new grid lies in the old step floor((dt + k (tau - dt) / 8) / dt)
+    k_old = np.floor((dt + np.arange(8) * (7 * dt / 8)) / dt + 1e-9).astype(int)
+    np.testing.assert_array_equal(us[0], sol.u[0][k_old])
+    np.testing.assert_array_equal(Ls[0], sol.gains[0][k_old])
+    np.testing.assert_array_equal(us[1], sol.u[1])
+    assert d[0] == pytest.approx(7 * dt) and d[1] == sol.durations[1]
+
+
+def test_a_budget_of_one_iteration_is_reported_and_its_best_iterate_used(di_plan):
+    prob, sol = di_plan
+    x = sol.x[0][10] + np.array([0.0, -0.5])
+    t = float(sol.t[0][10])
+    short = MPCController(prob, sol, MPCOptions(max_iter=1, max_outer=1))
+    rec = short.replan(0, t, x)
+    assert rec.budget_exhausted and rec.status == so.Status.MAX_ITERATIONS
+    assert rec.cost < rec.warm_cost          # one iteration improved on the old law...
+    full = MPCController(prob, sol, MPCOptions(max_iter=200, max_outer=40))
+    best = full.replan(0, t, x)
+    assert not best.budget_exhausted and best.status == so.Status.CONVERGED
+    assert best.cost < rec.cost              # ...but did not converge
+    # the cut-short plan is the one applied: its law at the re-plan instant
+    u = short.policy(0, t, x)
+    plan = short._active.sol
+    np.testing.assert_allclose(u, np.clip(plan.u[0][0], -1, 1))
+    assert "ended by the compute budget" in short.status
+
+
+def test_replans_never_recompile_across_phases_and_cycles():
+    rng = np.random.default_rng(5)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 5))
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=5, max_outer=2, replan_period=0.3),
+                         cyclic=True)
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+
+    def cycle(x_push):
+        for j in range(2):
+            for t in np.linspace(0.0, 0.9 * sol.durations[j], 5):
+                ctrl.policy(j, float(t), sol.x[j][0] + x_push)
+    cycle(0.0)                       # the first cycle compiles each suffix once
+    n_first = len(ctrl.replans)
+    before = len(lowered)
+    for k in range(3):               # later cycles: other states, other timings
+        cycle(0.05 * (k + 1))
+    assert len(ctrl.replans) >= n_first + 6
+    assert {r.phase for r in ctrl.replans} == {0, 1} and ctrl.replans[-1].cycle == 3
+    assert lowered[before:] == []
+
+
+def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_plan):
+    prob, _ = di_plan
+    a, b = suffix_problem(prob, 0), suffix_problem(prob.replace(x0=np.ones(2)), 0)
+    assert a == b and hash(a) == hash(b)
+    d = a.data(durations=[1.2], params=(prob.params, jnp.array([0.5])))
+    # w * (elapsed 0.5 + remaining 1.2)
+    assert float(a.duration_cost(d.durations, d.params)) == pytest.approx(0.5 * 1.7)
+    with pytest.raises(ValueError, match="options"):
+        MPCController(prob, _, options={"max_iter": 3})
