@@ -36,6 +36,7 @@ from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402
                        solve_spatiotemporal_batch)
 from .sequential import solve_sequential  # noqa: E402
 from .io import load, save_solution  # noqa: E402
+from .mpc import MPCController, MPCOptions  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -43,4 +44,5 @@ __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown
            "total_cost", "trajectory_cost", "switching_times", "ILQROptions", "Status",
            "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
            "solve_spatiotemporal_batch", "solve_sequential", "load", "save_solution",
+           "MPCController", "MPCOptions",
            "__version__"]

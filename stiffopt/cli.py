@@ -25,7 +25,8 @@ def parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     rp = sub.add_parser("reproduce", help="run a paper experiment and write results/figures")
-    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping", "all"])
+    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping",
+                                           "robustness", "all"])
     rp.add_argument("--out", required=True, help="output directory")
     rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
     rp.add_argument("--reanalyze", action="store_true",
@@ -60,6 +61,9 @@ def parser() -> argparse.ArgumentParser:
                     help="state-triggered: the swing ends when the gripper comes within "
                          "--grasp-radius of the bar (not at the planned time)")
     mp.add_argument("--grasp-radius", type=float, default=0.01, help="[m], with --event-based")
+    mp.add_argument("--mpc", action="store_true",
+                    help="run under the receding-horizon controller (stiffopt.mpc): re-plans "
+                         "every 0.1 s, the hand closes at the closest approach within 1 cm")
     mp.add_argument("--push", action="append", default=[], metavar="T0:DUR:INDEX:VALUE",
                     help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
     _add_verbosity(mp)
@@ -183,6 +187,8 @@ def _cmd_simulate(a):
             if t0 <= t <= t0 + dur:
                 dx[idx] += val
         return dx
+    if a.mpc:
+        return _simulate_mpc(a, prob, sol, dist if pushes else None, d)
     if a.event_based:
         return _simulate_event_based(a, prob, sol, dist if pushes else None, d)
     rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None,
@@ -245,6 +251,27 @@ def _simulate_event_based(a, prob, sol, dist, d):
         print(f"{'grasped' if grasped else 'no grasp'}"
               + (f" at t = {t_grasp:.4f} s (planned {sol.final_time:.4f} s)" if grasped else
                  f" within {1.5 * sol.final_time:.3f} s") + f"; wrote {d / 'simulate_event_based.json'}")
+    return 0
+
+
+def _simulate_mpc(a, prob, sol, dist, d):
+    from .experiments import brachiation as bx
+    from .experiments.robustness import swing_run
+    from .io import write_json
+    from .mpc import MPCController, MPCOptions
+    if prob.num_phases != 1 or prob.initial_state is not None:
+        raise ValueError("--mpc: expected a variable-stiffness single swing (stiffopt solve "
+                         "brachiation without --fixed-stiffness)")
+    ctrl = MPCController(prob, sol, MPCOptions(replan_period=0.1, solver=bx.SOLVER_OPTIONS))
+    run = swing_run(prob, sol, ctrl, prob.params,
+                    disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
+    res = {**run, "pushes": [list(p) for p in a.push], "replan_ms": ctrl.timing(),
+           "status": ctrl.status}
+    write_json(d / "simulate_mpc.json", res)
+    if not a.quiet:
+        print(("grasped at t = %.4f s" % run["t_grasp"] if run["grasped"] else "no grasp")
+              + f" (planned {run['planned_T']:.4f} s); {ctrl.status} (first re-plan "
+              f"compiles); wrote {d / 'simulate_mpc.json'}")
     return 0
 
 

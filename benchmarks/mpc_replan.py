@@ -1,0 +1,65 @@
+"""Re-plan compute time of the receding-horizon controller (stiffopt.mpc) on this CPU.
+
+One hopping cycle (flight + stance, N = 100 + 40, RK4) and the remaining multi-swing
+(dt = 10 ms, N = 520 + 70 + 80), re-planned from perturbed states at several points of the
+movement with the studies' budget (5 iLQR iterations, 1 timing iteration) and a larger
+one. Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
+exclude the first compilation (``MPCController.warmup``). Never used in tests.
+
+    python benchmarks/mpc_replan.py [--quick] [--out DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from stiffopt.experiments import hopping as H
+from stiffopt.experiments import multiswing as ms
+from stiffopt.experiments import robustness as R
+from stiffopt.mpc import MPCController, MPCOptions, replan_summary
+
+
+def replans(prob, sol, opts, points, rng, scale):
+    c = MPCController(prob, sol, opts)
+    c.warmup()
+    for j, frac in points:
+        k = int(frac * (len(sol.t[j]) - 1))
+        x = sol.x[j][k] * (1 + scale * rng.standard_normal(sol.x[j][k].shape))
+        c.reset()
+        c.replan(j, float(sol.t[j][k] - sol.t[j][0]), x)
+    return replan_summary(c.replans)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default="bench")
+    a = ap.parse_args()
+    rng = np.random.default_rng(0)
+    reps = 3 if a.quick else 10
+    rows = {}
+    prob, sol, _ = R.hopping_plan()
+    pts = [(j, f) for j in (0, 1) for f in np.linspace(0.0, 0.8, reps)]
+    for it, outer in ((5, 1), (10, 2)):
+        rows[f"hopping cycle, {it} iter / {outer} outer"] = replans(
+            prob, sol, MPCOptions(max_iter=it, max_outer=outer, solver=H.SOLVER_OPTIONS), pts,
+            rng, 1e-3)
+    if not a.quick:
+        mp, msol = R.multiswing_plan(0.01, 8)
+        pts = [(j, f) for j in (0, 1, 2) for f in np.linspace(0.0, 0.8, reps)]
+        rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
+            mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,
+            1e-3)
+    print(f"{'case':45s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
+    for k, r in rows.items():
+        print(f"{k:45s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "mpc_replan.json").write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

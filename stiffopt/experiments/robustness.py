@@ -1,0 +1,354 @@
+r"""Robustness studies of the receding-horizon controller (:mod:`stiffopt.mpc`, issue 16).
+
+Three controllers side by side on robots that differ from the planner's model:
+open-loop commands, the time-indexed feedback law of Algorithm 1, and the event-triggered
+receding-horizon controller (MPC), with and without its measured compute delay.
+
+* **Multi-swing** (Sect. 5): masses, inertias, friction, servo bandwidths and the spring
+  constant scaled by independent ``U(1 - s, 1 + s)`` factors (as
+  :func:`stiffopt.experiments.multiswing.robustness_study`), ``s`` = 0.5, 1, 2, 5 %; success:
+  all three grasps within 1 cm. Open loop and feedback run in the batched rollouts
+  (:func:`stiffopt.montecarlo.perturbed_rollouts`; feedback with state-triggered grasps, the
+  hand closing at the closest approach within 1 cm, the same grasp model as the MPC runs,
+  and with time-based grasps). The MPC cannot run inside the batched ``jit`` rollouts (each
+  re-plan is a whole Algorithm 1 solve driven from Python), so its samples run one after
+  another through the event-based simulator (:func:`stiffopt.simulate.simulate_events`,
+  DOP853) with the same grasp guards. Grasp timing errors (every grasp moved by whole
+  control steps within +-10 ms) are run for open loop and feedback only: the event-based
+  simulator switches on guards, not on times.
+* **Hopping** (Sect. 6): the push map of :func:`stiffopt.experiments.hopping.robustness_map`
+  (8 magnitudes x 5 phases of the cycle, 6 s runs) and runs over uneven ground.
+* **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
+
+Uneven ground (our model; the issue leaves it open): the ground is a sequence of cells
+0.1 m wide, each with a height drawn uniformly in ``+-A``; a stride is about 1 m, so every
+touch-down lands on a new random height. The flight guard is the foot's height above the
+cell under it. Both controllers measure the hip height relative to the ground under the
+last contact (the foot's height at touch-down, as a robot knows it from its leg), so the
+planner's ground stays at 0; what changes is *when* the touch-down comes.
+
+Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
+initialization chain of :mod:`~stiffopt.experiments.multiswing` (a 5 ms plan takes most of an
+hour on this CPU); every controller of a study runs the same plan. Re-plan timings exclude
+the first compilation of each shortened problem (:meth:`MPCController.warmup`).
+"""
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..models import brachiator as br
+from ..models import hopper as hp
+from ..mpc import MPCController, MPCOptions, replan_summary
+from ..simulate import EventPhase, simulate_events
+from . import brachiation as bx
+from . import hopping as H
+from . import multiswing as ms
+
+SPREADS = (0.005, 0.01, 0.02, 0.05)
+TOL = ms.GRASP_RADIUS
+CELL = 0.1
+
+
+# ---------------------------------------------------------------------- plans
+def multiswing_plan(dt, max_outer):
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    mp, _, multi = ms.solve_chain(dt)
+    sol = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS,
+                               temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
+                                                        max_outer=max_outer))
+    return mp, sol
+
+
+def hopping_plan():
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    gait = H.passive_gait()
+    prob = H.cycle_problem(gait)
+    u0 = np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])
+    sol = solve_spatiotemporal(prob, u0, temporal=TemporalOptions(trust_radius=0.05, tol=1e-5),
+                               options=H.SOLVER_OPTIONS)
+    return prob, sol, gait
+
+
+def swing_plan(N):
+    from ..temporal import solve_spatiotemporal
+    from .swing import TEMPORAL
+    prob = bx.swing_problem(N=N)
+    return prob, solve_spatiotemporal(prob, np.zeros(2), temporal=TEMPORAL,
+                                      options=bx.SOLVER_OPTIONS)
+
+
+def _controller(prob, sol, opts, delay=False, cyclic=False):
+    c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic)
+    c.warmup()
+    return c
+
+
+# ---------------------------------------------------------------------- multi-swing
+def _mismatched(p, s, samples, seed):
+    from ..montecarlo import sample_parameters
+    pb, _ = sample_parameters({"robot": p["robot"], "act": p["act"]},
+                              {k: s for k in ms.ROBUST_SPREAD}, samples, seed)
+    nominal = jax.tree_util.tree_map(
+        lambda a: jnp.broadcast_to(jnp.asarray(a, float), (samples,) + jnp.shape(a)), p)
+    return {**nominal, "robot": pb["robot"], "act": pb["act"],
+            "robot_flipped": br.flipped(pb["robot"])}
+
+
+def _pick(batch, i):
+    return jax.tree_util.tree_map(lambda a: a[i], batch)
+
+
+def _grasp_errors(ends, params, p):
+    out = []
+    for j in range(3):
+        y = jax.vmap(br.gripper)(jnp.asarray(ends[:, j]), params[ms.ROBOT_OF_PHASE[j]])
+        out.append(np.hypot(np.asarray(y[:, 0]) - float(p["d"][j]), np.asarray(y[:, 1])))
+    return np.stack(out, axis=1)
+
+
+def _batched_rates(mp, sol, params_b, shifts=None):
+    """Success of open loop, feedback (time-based) and feedback (state-triggered)."""
+    from ..montecarlo import perturbed_rollouts, success_rate
+    out = {}
+    extra = int(0.2 * min(mp.num_steps))
+    for name, fb, guards in (("open_loop", False, None), ("feedback_time_based", True, None),
+                             ("feedback", True, None if shifts is not None else
+                              ms.grasp_guards(TOL, "closest"))):
+        ends, _, fired = perturbed_rollouts(mp, sol, params_b, feedback=fb, shifts=shifts,
+                                            guards=guards, max_extra=extra, return_events=True)
+        e = _grasp_errors(ends, params_b, mp.params)
+        if guards is not None:
+            e = np.where(fired, np.minimum(e, TOL), np.maximum(e, np.nextafter(TOL, 1)))
+        out[name] = success_rate(e, TOL)
+    return out
+
+
+def multiswing_event_run(mp, sol, policy, params):
+    """One state-triggered multi-swing run (grasp at the closest approach within 1 cm);
+    True when all three grasps happen."""
+    guards = ms.grasp_guards(TOL, "closest")
+    phases = [EventPhase(mp.phases[j].dynamics, guards[j], 1.0, ms.handhold if j < 2 else None)
+              for j in range(3)]
+    dts = sol.durations / np.asarray(mp.num_steps)
+    sim = simulate_events(phases, np.asarray(mp.x0, float), policy, params,
+                          t_end=1.3 * sol.final_time, max_events=3, control_dt=tuple(dts),
+                          arm_after=tuple(0.5 * sol.durations))
+    return len(sim["events"]) == 3 and not sim["failed"]
+
+
+def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
+                     timing_ms=10.0, progress=None):
+    """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
+    of each spread run under MPC, with and without the compute delay."""
+    mpc_samples = samples if mpc_samples is None else mpc_samples
+    ctrl = {d: _controller(mp, sol, opts, d) for d in (False, True)}
+    rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "mpc",
+                            "mpc_delayed")}
+    replans = []
+    for i, s in enumerate(spreads):
+        pb = _mismatched(mp.params, s, samples, seed + i)
+        for k, v in _batched_rates(mp, sol, pb).items():
+            rows[k].append(v)
+        for d, key in ((False, "mpc"), (True, "mpc_delayed")):
+            ok = []
+            for b in range(mpc_samples):
+                c = ctrl[d]
+                c.reset()
+                n0 = len(c.replans)
+                ok.append(multiswing_event_run(mp, sol, c.policy, _pick(pb, b)))
+                replans += c.replans[n0:]
+                if progress:
+                    progress(f"multiswing +-{100 * s:g} % {key} {b + 1}/{mpc_samples}")
+            rows[key].append(float(np.mean(ok)))
+    dt = float(np.min(sol.durations / np.asarray(mp.num_steps)))
+    k = int(round(timing_ms * 1e-3 / dt))
+    shifts = np.random.default_rng(seed + 100).integers(-k, k + 1, size=(samples, 3))
+    nominal = _mismatched(mp.params, 0.0, samples, seed)
+    timing = _batched_rates(mp, sol, nominal, shifts)
+    return {"mismatch": list(spreads), **rows, "samples": samples, "mpc_samples": mpc_samples,
+            "timing_errors": {"ms": timing_ms, "open_loop": timing["open_loop"],
+                              "feedback": timing["feedback_time_based"], "mpc": None},
+            "replan_ms": replan_summary(replans), "plan": {
+                "T_switch": sol.switching_times.tolist(), "T_f": sol.final_time, "J": sol.cost,
+                "dt": dt, "grasp_errors_m": ms.grasp_errors(sol, mp)}}, replans
+
+
+# ---------------------------------------------------------------------- hopping
+def _terrain_phases():
+    def guard(x, q):
+        f = hp.foot(x)
+        i = jnp.clip(jnp.floor(f[0] / CELL).astype(int) + 5, 0, q["ground"].shape[0] - 1)
+        return hp.touchdown_guard(x, q["hop"]) - q["ground"][i]
+    ph = H.event_phases()
+    return [EventPhase(ph[0].dynamics, guard, -1.0, ph[0].reset), ph[1]]
+
+
+def _relative(policy):
+    """The policy fed the hip height relative to the ground of the last contact."""
+    state = {"h": 0.0, "phase": 0}
+
+    def pol(j, t, x):
+        if j == 1 and state["phase"] == 0:
+            state["h"] = float(hp.foot(jnp.asarray(x))[1])
+        state["phase"] = j
+        z = np.array(x, float)
+        z[1] -= state["h"]
+        return policy(j, t, z)
+    return pol
+
+
+def hop_run(policy, x0, t_end, ground=None, pushes=()):
+    """Event-based hopping (control at the plan's rate); ``ground``: cell heights (None:
+    flat). Returns ``(hops before a fall, fell)``."""
+    p = hp.HopperParams()
+    if ground is None:
+        sim = H.run_cycles(policy, x0, t_end, pushes=pushes)
+        return sim["cycles"], sim["failed"]
+    params = {"hop": p, "ground": jnp.asarray(ground)}
+    sim = simulate_events(_terrain_phases(), x0, _relative(policy), params, t_end=t_end,
+                          control_dt=(4e-3, 2e-3), failure=lambda x: H.fallen(x, p),
+                          max_events=10 ** 6)
+    return sum(1 for _, j in sim["events"] if j == 0), sim["failed"]
+
+
+def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0.05), seed=0,
+                  progress=None):
+    ctrl = _controller(prob, sol, opts, cyclic=True)
+    fb = H.policy_of(sol)
+    ok = {"feedback": np.zeros((len(mags), len(phases)), bool)}
+    ok["mpc"] = ok["feedback"].copy()
+    replans = []
+    for i, fx in enumerate(mags):
+        for j, ph in enumerate(phases):
+            push = ((1.0 + ph * sol.final_time, 0.05, float(fx)),)
+            ok["feedback"][i, j] = not hop_run(fb, gait["x0"], 6.0, pushes=push)[1]
+            ctrl.reset()
+            n0 = len(ctrl.replans)
+            ok["mpc"][i, j] = not hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)[1]
+            replans += ctrl.replans[n0:]
+            if progress:
+                progress(f"push {fx:+.0f} N at phase {ph}: fb {ok['feedback'][i, j]}, "
+                         f"mpc {ok['mpc'][i, j]}")
+    uneven = {}
+    horizon = 0.55 * hops
+    rng = np.random.default_rng(seed)
+    for A in amplitudes:
+        ground = rng.uniform(-A, A, int(horizon * 3.0 / CELL) + 20)
+        ground[:10] = 0.0
+        for name, pol in (("feedback", fb), ("mpc", ctrl.policy)):
+            ctrl.reset()
+            n0 = len(ctrl.replans)
+            t0 = time.perf_counter()
+            n, fell = hop_run(pol, gait["x0"], horizon, ground=ground)
+            if name == "mpc":
+                replans += ctrl.replans[n0:]
+            uneven[f"{name}_{100 * A:g}cm"] = {"hops": min(n, hops), "fell": bool(fell),
+                                              "wall_s": time.perf_counter() - t0}
+            if progress:
+                progress(f"uneven +-{100 * A:g} cm {name}: {n} hops, fell {fell}")
+    big = f"{100 * max(amplitudes):g}cm"
+    return {"pushes_total": int(ok["feedback"].size),
+            "pushes_recovered_feedback": int(ok["feedback"].sum()),
+            "pushes_recovered_mpc": int(ok["mpc"].sum()),
+            "hops_uneven_feedback": uneven[f"feedback_{big}"]["hops"],
+            "hops_uneven_mpc": uneven[f"mpc_{big}"]["hops"], "hops_target": hops,
+            "uneven": uneven, "magnitudes_N": list(map(float, mags)),
+            "phases": list(map(float, phases)), "map_feedback": ok["feedback"].tolist(),
+            "map_mpc": ok["mpc"].tolist(), "replan_ms": replan_summary(replans)}, replans
+
+
+# ---------------------------------------------------------------------- single swing
+def _swing_guard(x, p):
+    y = br.gripper(x, p["robot"])
+    e = y[:2] - p["target"][:2]
+    return jnp.where(e @ e < TOL ** 2, e @ y[2:], -1.0)
+
+
+def swing_run(prob, sol, ctrl, params, disturbance=None):
+    """One single swing under ``ctrl`` (an :class:`MPCController`, reset here) on the robot
+    ``params``; the hand closes at the closest approach within 1 cm of the bar, no earlier
+    than half the planned swing. Returns ``{"grasped", "t_grasp", "planned_T"}``."""
+    from ..hybrid import initial_state
+    ctrl.reset()
+    ph = [EventPhase(prob.phases[0].dynamics, _swing_guard, 1.0, None)]
+    x0 = np.asarray(initial_state(prob, prob.data()), float)
+    sim = simulate_events(ph, x0, ctrl.policy, params, t_end=1.3 * sol.final_time,
+                          max_events=1, control_dt=float(sol.durations[0] / prob.num_steps[0]),
+                          arm_after=0.5 * sol.final_time, disturbance=disturbance)
+    ok = len(sim["events"]) == 1
+    return {"grasped": ok, "t_grasp": sim["events"][0][0] if ok else None,
+            "planned_T": sol.final_time}
+
+
+def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, progress=None):
+    from ..montecarlo import perturbed_rollouts, sample_parameters, success_rate
+    p = prob.params
+    pb, _ = sample_parameters({"robot": p["robot"], "act": p["act"]},
+                              {k: spread for k in ms.ROBUST_SPREAD}, samples, seed)
+    nominal = jax.tree_util.tree_map(
+        lambda a: jnp.broadcast_to(jnp.asarray(a, float), (samples,) + jnp.shape(a)), p)
+    params_b = {**nominal, "robot": pb["robot"], "act": pb["act"]}
+    rates = {}
+    for name, fb, guards in (("open_loop", False, None), ("feedback", True, (_swing_guard,))):
+        ends, _, fired = perturbed_rollouts(prob, sol, params_b, feedback=fb, guards=guards,
+                                            max_extra=int(0.2 * prob.num_steps[0]),
+                                            return_events=True)
+        y = jax.vmap(br.gripper)(jnp.asarray(ends[:, 0]), params_b["robot"])
+        e = np.hypot(np.asarray(y[:, 0]) - float(p["target"][0]), np.asarray(y[:, 1]))[:, None]
+        if guards is not None:
+            e = np.where(fired, np.minimum(e, TOL), np.maximum(e, np.nextafter(TOL, 1)))
+        rates[name] = success_rate(e, TOL)
+    replans = []
+    for d, key in ((False, "mpc"), (True, "mpc_delayed")):
+        c = _controller(prob, sol, opts, d)
+        ok = []
+        for b in range(mpc_samples):
+            n0 = len(c.replans)
+            ok.append(swing_run(prob, sol, c, _pick(params_b, b))["grasped"])
+            replans += c.replans[n0:]
+        rates[key] = float(np.mean(ok))
+        if progress:
+            progress(f"swing {key}: {rates[key]}")
+    return {"mismatch": spread, "samples": samples, "mpc_samples": mpc_samples, **rates,
+            "replan_ms": replan_summary(replans)}, replans
+
+
+# ---------------------------------------------------------------------- the whole study
+def run_robustness(quick: bool = False, progress=None) -> dict:
+    """All three studies (``quick``: coarse plans, a handful of samples, short runs)."""
+    t0 = time.perf_counter()
+    ms_opts = MPCOptions(max_iter=5, max_outer=1, replan_period=1.0 if quick else 0.5,
+                         solver=ms.SOLVER_OPTIONS)
+    hop_opts = MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS)
+    sw_opts = MPCOptions(max_iter=5, max_outer=1, replan_period=0.1, solver=bx.SOLVER_OPTIONS)
+    mp, msol = multiswing_plan(0.02 if quick else 0.01, 4 if quick else 8)
+    multi, r1 = multiswing_study(mp, msol, ms_opts, samples=8 if quick else 200,
+                                 mpc_samples=3 if quick else None,
+                                 spreads=(0.01, 0.05) if quick else SPREADS, progress=progress)
+    prob, hsol, gait = hopping_plan()
+    mags = np.array([-300.0, 300.0]) if quick else np.array(
+        [-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0])
+    phs = np.array([0.0, 0.5]) if quick else np.array([0.0, 0.25, 0.5, 0.75, 0.9])
+    hop, r2 = hopping_study(prob, hsol, gait, hop_opts, mags, phs, hops=10 if quick else 1000,
+                            progress=progress)
+    sp, ssol = swing_plan(100 if quick else 200)
+    single, r3 = swing_study(sp, ssol, sw_opts, samples=8 if quick else 200,
+                             mpc_samples=3 if quick else 50, progress=progress)
+    res = {"multiswing": multi, "hopping": hop, "single_swing": single,
+           "replan_ms": replan_summary(r1 + r2 + r3),
+           "replan_ms_by_study": {"multiswing": multi["replan_ms"],
+                                  "hopping": hop["replan_ms"], "single_swing": single["replan_ms"]},
+           "mpc_options": {"multiswing": _opts(ms_opts), "hopping": _opts(hop_opts),
+                           "single_swing": _opts(sw_opts)},
+           "quick": quick, "wall_s": time.perf_counter() - t0, "_replans": r1 + r2 + r3}
+    return res
+
+
+def _opts(o: MPCOptions) -> dict:
+    d = o._asdict()
+    d["solver"] = {k: float(v) for k, v in o.solver._asdict().items()}
+    return d

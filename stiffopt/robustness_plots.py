@@ -1,0 +1,73 @@
+"""Figures of the robustness study (``stiffopt reproduce robustness``): success against
+mismatch for the three controllers, the hopping push maps, the re-plan times."""
+from __future__ import annotations
+
+import numpy as np
+
+from .plots import plt
+
+CONTROLLERS = (("open_loop", "open loop", "0.5", "x"), ("feedback", "time-indexed feedback", "C0", "o"),
+               ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
+
+
+def multiswing_figure(m: dict):
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    s = 100 * np.asarray(m["mismatch"])
+    for key, label, color, marker in CONTROLLERS:
+        ax.plot(s, 100 * np.asarray(m[key]), marker=marker, color=color, label=label)
+    ax.set_xscale("log")
+    ax.set_xticks(s, [f"{v:g}" for v in s])
+    ax.set_xlabel("parameter mismatch +-s [%]")
+    ax.set_ylabel("all three grasps within 1 cm [%]")
+    ax.set_ylim(-3, 103)
+    ax.set_title(f"multi-swing ({m['samples']} samples open loop / feedback, "
+                 f"{m['mpc_samples']} MPC)", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def hopping_figure(h: dict):
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), gridspec_kw={"width_ratios": [1, 1, 0.8]})
+    for a, key, name in zip(axes, ("map_feedback", "map_mpc"), ("time-indexed feedback", "MPC")):
+        ok = np.asarray(h[key], dtype=float)
+        a.imshow(ok, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
+        a.set_xticks(range(len(h["phases"])), [f"{p:.2f}" for p in h["phases"]])
+        a.set_yticks(range(len(h["magnitudes_N"])), [f"{v:g}" for v in h["magnitudes_N"]])
+        a.set_xlabel("push time within the cycle [fraction of T_f]")
+        a.set_title(f"{name}: recovered {int(ok.sum())}/{ok.size}")
+    axes[0].set_ylabel("push force F_x [N] (0.05 s)")
+    names = sorted(h["uneven"])
+    vals = [h["uneven"][n]["hops"] for n in names]
+    colors = ["C2" if n.startswith("mpc") else "C0" for n in names]
+    axes[2].barh(range(len(names)), vals, color=colors)
+    axes[2].set_yticks(range(len(names)), [n.replace("_", ", +-") for n in names])
+    axes[2].axvline(h["hops_target"], color="k", ls="--", lw=1)
+    axes[2].set_xlabel(f"hops before a fall (of {h['hops_target']})")
+    axes[2].set_title("uneven ground")
+    fig.tight_layout()
+    return fig
+
+
+def single_swing_figure(s: dict):
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    keys = [k for k in CONTROLLERS if k[0] in s]
+    ax.bar(range(len(keys)), [100 * s[k[0]] for k in keys], color=[k[2] for k in keys])
+    ax.set_xticks(range(len(keys)), [k[1].replace(", ", "\n") for k in keys], fontsize=8)
+    ax.set_ylabel("grasp within 1 cm [%]")
+    ax.set_ylim(0, 105)
+    ax.set_title(f"single swing, +-{100 * s['mismatch']:g} % mismatch")
+    return fig
+
+
+def replan_figure(replans, target_ms=50.0):
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    ms = np.array([1e3 * r.compute_s for r in replans])
+    if len(ms):
+        ax.hist(ms, bins=40, color="C2")
+        ax.axvline(np.median(ms), color="k", label=f"median {np.median(ms):.0f} ms")
+    ax.axvline(target_ms, color="C3", ls="--", label=f"target {target_ms:g} ms")
+    ax.set_xlabel("re-plan compute time [ms] (this CPU)")
+    ax.set_ylabel("re-plans")
+    ax.legend(fontsize=8)
+    return fig
