@@ -53,19 +53,16 @@ multi-swing pumping) a fixed rate lets the plan re-time the rest before the erro
 """
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass, field
-from functools import partial
 from typing import Any, List, NamedTuple, Optional
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import (HybridProblem, Phase, Transition, apply_reset, discrete_step,
-                     time_steps, trajectory_cost)
+from .hybrid import HybridProblem
 from .ilqr import ILQROptions, Status
+from .shortened import _with_x0, closed_loop_controls, shift_plan, suffix_problem
 from .solution import Solution
 
 
@@ -130,134 +127,6 @@ class _Plan:
     t0: float         # time into phase j0 at which it starts
     ready: float = 0.0    # clock at which it may be applied
     record: Optional[Replan] = None
-
-
-# ---------------------------------------------------------------------- suffix problems
-_WRAPPED: dict = {}
-
-
-def _lift(fn, arity):
-    """``fn`` on the first element of the suffix's ``(params, offsets)`` (one object per
-    ``fn``, so that suffix problems compare equal and share compiled code)."""
-    if fn is None:
-        return None
-    key = (fn, arity)
-    if key not in _WRAPPED:
-        if arity == 3:
-            def w(x, u, p):
-                return fn(x, u, p[0])
-        else:
-            def w(x, p):
-                return fn(x, p[0])
-        _WRAPPED[key] = w
-    return _WRAPPED[key]
-
-
-def _suffix_duration_cost(fn, j):
-    key = (fn, "duration", j)
-    if key not in _WRAPPED:
-        def c(d, p):
-            full = p[1].at[j:].add(d)
-            return fn(full, p[0])
-        _WRAPPED[key] = c
-    return _WRAPPED[key]
-
-
-def suffix_problem(problem: HybridProblem, j: int) -> HybridProblem:
-    """The remaining movement from phase ``j`` (phases ``j..K``), parameters
-    ``(params, offsets)``, no ``initial_state`` map (the measured state is the state)."""
-    if not 0 <= j < problem.num_phases:
-        raise ValueError(f"j: expected a phase index in 0..{problem.num_phases - 1}, received {j}")
-    phases = [Phase(_lift(ph.dynamics, 3), _lift(ph.running_cost, 3), ph.num_steps,
-                    ph.duration, ph.name) for ph in problem.phases[j:]]
-    trs = [Transition(_lift(tr.reset, 2), _lift(tr.via_cost, 2))
-           for tr in problem.transitions[j:]]
-    dc = None if problem.duration_cost is None else \
-        _suffix_duration_cost(problem.duration_cost, j)
-    offsets = jnp.zeros(problem.num_phases)
-    return HybridProblem(phases, trs, _lift(problem.terminal_cost, 2), problem.state_dim,
-                         problem.control_dim, x0=np.asarray(problem.x0, dtype=float),
-                         params=(problem.params, offsets), u_min=problem.u_min,
-                         u_max=problem.u_max, integrator=problem.integrator,
-                         duration_cost=dc, initial_state=None)
-
-
-def _with_x0(problem: HybridProblem, x0) -> HybridProblem:
-    """A shallow copy with another ``x0`` (a number: same equality and hash, no validation)."""
-    p = copy.copy(problem)
-    object.__setattr__(p, "x0", np.asarray(x0, dtype=float))
-    return p
-
-
-# ---------------------------------------------------------------------- warm start
-def _step_index(tj, t):
-    """Index of the step of grid ``tj`` ``(N+1,)`` that holds time ``t`` (as Solution.policy)."""
-    N = len(tj) - 1
-    eps = 1e-6 * (tj[1] - tj[0])
-    return np.clip(np.searchsorted(tj, t + eps, side="right") - 1, 0, N - 1)
-
-
-def shift_plan(sol: Solution, phase: int, t: float, remaining: float):
-    """``sol``'s law from time ``t`` into its phase ``phase`` on, on the suffix's grids.
-
-    Args:
-        sol: a plan; ``phase``: its local phase index; ``t``: time into that phase [s];
-        remaining: the new duration of that phase (its ``N`` kept).
-
-    Returns:
-        ``(us, xs, gains, durations)``: per remaining phase ``(N_j, m)``, ``(N_j+1, n)``,
-        ``(N_j, m, n)`` and the ``(K+1-phase,)`` durations. Phase ``phase``'s controls and
-        gains are the plan's at the new grid's nodes ``t + k * remaining / N`` (zero-order
-        hold), its states interpolated linearly; ``t = 0`` with the planned duration gives
-        the plan back.
-    """
-    tj = sol.t[phase] - sol.t[phase][0]
-    N = sol.u[phase].shape[0]
-    grid = t + np.linspace(0.0, remaining, N + 1)
-    k = _step_index(tj, grid[:-1])
-    x_new = np.stack([np.interp(grid, tj, sol.x[phase][:, i], right=sol.x[phase][-1, i])
-                      for i in range(sol.x[phase].shape[1])], axis=1)
-    us = (np.asarray(sol.u[phase])[k],) + tuple(np.asarray(u) for u in sol.u[phase + 1:])
-    xs = (x_new,) + tuple(np.asarray(x) for x in sol.x[phase + 1:])
-    Ls = (np.asarray(sol.gains[phase])[k],) + tuple(np.asarray(L) for L in sol.gains[phase + 1:])
-    d = np.concatenate([[remaining], np.asarray(sol.durations[phase + 1:], dtype=float)])
-    return us, xs, Ls, d
-
-
-@partial(jax.jit, static_argnums=0)
-def _closed_loop(problem: HybridProblem, data, us, xs, Ls):
-    dts = time_steps(problem, data.durations)
-    x = data.x0
-    out, xs_cl = [], []
-    for j, ph in enumerate(problem.phases):
-        if j > 0:
-            x = apply_reset(problem.transitions[j - 1], x, data.params)
-        F = discrete_step(ph.dynamics, problem.integrator)
-
-        def body(xk, inp, F=F, dt=dts[j]):
-            u_ff, x_ref, L = inp
-            u = jnp.clip(u_ff + L @ (xk - x_ref), data.u_min, data.u_max)
-            xn = F(xk, u, dt, data.params)
-            return xn, (xn, u)
-
-        x_end, (x_cl, u_cl) = jax.lax.scan(body, x, (us[j], xs[j][:-1], Ls[j]))
-        xs_cl.append(jnp.concatenate([x[None], x_cl], axis=0))
-        out.append(u_cl)
-        x = x_end
-    return tuple(out), trajectory_cost(problem, data, tuple(xs_cl), tuple(out)).total
-
-
-def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls):
-    """The feedback law ``(us, xs, Ls)`` run on the model from ``data.x0`` (controls clipped
-    to the bounds). One compiled function per structure.
-
-    Returns:
-        ``(controls, cost)``: per phase ``(N_j, m)`` applied controls and the rollout's
-        cost J (eq. 9).
-    """
-    u, J = _closed_loop(problem, data, tuple(jnp.asarray(u) for u in us),
-                        tuple(jnp.asarray(x) for x in xs), tuple(jnp.asarray(L) for L in Ls))
-    return tuple(np.asarray(a) for a in u), float(J)
 
 
 # ---------------------------------------------------------------------- the controller

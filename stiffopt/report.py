@@ -322,12 +322,17 @@ __all__ = ["reproduce", "collect", "EXPERIMENTS", "table"]
 RUNNERS["multiswing"] = reproduce_multiswing
 
 
-def reproduce_robustness(out: Path, quick=False, verbose=False):
-    """Issue 16: open loop, time-indexed feedback and MPC on mismatched robots."""
+def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
+    """Issue 16: open loop, time-indexed feedback and MPC on mismatched robots (``res``:
+    results of :func:`~stiffopt.experiments.robustness.run_robustness` already computed)."""
     from . import robustness_plots as rp
     from .experiments.robustness import run_robustness
-    res = run_robustness(quick=quick, progress=print if verbose else None)
+    if res is None:
+        res = run_robustness(quick=quick, progress=print if verbose else None)
+    res = dict(res)
     replans = res.pop("_replans")
+    res["replan_ms_by_study"] = {k: res[k]["replan_ms"] for k in
+                                 ("multiswing", "hopping", "single_swing")}
     write_json(out / "results.json", {**res, "versions": versions()})
     plots.save(rp.multiswing_figure(res["multiswing"]), out / "multiswing_success.png")
     plots.save(rp.hopping_figure(res["hopping"]), out / "hopping_robustness.png")

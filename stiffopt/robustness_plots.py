@@ -6,8 +6,8 @@ import numpy as np
 
 from .plots import plt
 
-CONTROLLERS = (("open_loop", "open loop", "0.5", "x"), ("feedback", "time-indexed feedback", "C0", "o"),
-               ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
+CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
+               ("feedback", "time-indexed feedback", "C0", "o"), ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
 
 
 def multiswing_figure(m: dict):

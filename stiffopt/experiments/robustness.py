@@ -318,33 +318,70 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 
 
 # ---------------------------------------------------------------------- the whole study
-def run_robustness(quick: bool = False, progress=None) -> dict:
-    """All three studies (``quick``: coarse plans, a handful of samples, short runs)."""
+FULL = {"ms_dt": 0.01, "ms_outer": 8, "ms_samples": 200, "ms_mpc_samples": 200,
+        "spreads": SPREADS, "ms_replan_period": 0.5,
+        "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
+        "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000, "swing_N": 200,
+        "swing_samples": 200, "swing_mpc_samples": 50}
+QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
+         "spreads": (0.01, 0.05), "ms_replan_period": 1.0, "magnitudes": (-300.0, 300.0),
+         "push_phases": (0.0, 0.5), "hops": 10, "swing_N": 100, "swing_samples": 8,
+         "swing_mpc_samples": 3}
+STUDIES = ("multiswing", "hopping", "single_swing")
+
+
+def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settings) -> dict:
+    """The studies (``quick``: coarse plans, a handful of samples, short runs); ``settings``
+    override entries of :data:`FULL` / :data:`QUICK` (e.g. fewer samples)."""
+    cfg = {**(QUICK if quick else FULL), **settings}
+    unknown = set(settings) - set(FULL)
+    if unknown:
+        raise ValueError(f"settings: expected keys among {sorted(FULL)}, received "
+                         f"{sorted(unknown)}")
     t0 = time.perf_counter()
-    ms_opts = MPCOptions(max_iter=5, max_outer=1, replan_period=1.0 if quick else 0.5,
-                         solver=ms.SOLVER_OPTIONS)
-    hop_opts = MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS)
-    sw_opts = MPCOptions(max_iter=5, max_outer=1, replan_period=0.1, solver=bx.SOLVER_OPTIONS)
-    mp, msol = multiswing_plan(0.02 if quick else 0.01, 4 if quick else 8)
-    multi, r1 = multiswing_study(mp, msol, ms_opts, samples=8 if quick else 200,
-                                 mpc_samples=3 if quick else None,
-                                 spreads=(0.01, 0.05) if quick else SPREADS, progress=progress)
-    prob, hsol, gait = hopping_plan()
-    mags = np.array([-300.0, 300.0]) if quick else np.array(
-        [-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0])
-    phs = np.array([0.0, 0.5]) if quick else np.array([0.0, 0.25, 0.5, 0.75, 0.9])
-    hop, r2 = hopping_study(prob, hsol, gait, hop_opts, mags, phs, hops=10 if quick else 1000,
-                            progress=progress)
-    sp, ssol = swing_plan(100 if quick else 200)
-    single, r3 = swing_study(sp, ssol, sw_opts, samples=8 if quick else 200,
-                             mpc_samples=3 if quick else 50, progress=progress)
-    res = {"multiswing": multi, "hopping": hop, "single_swing": single,
-           "replan_ms": replan_summary(r1 + r2 + r3),
-           "replan_ms_by_study": {"multiswing": multi["replan_ms"],
-                                  "hopping": hop["replan_ms"], "single_swing": single["replan_ms"]},
-           "mpc_options": {"multiswing": _opts(ms_opts), "hopping": _opts(hop_opts),
-                           "single_swing": _opts(sw_opts)},
-           "quick": quick, "wall_s": time.perf_counter() - t0, "_replans": r1 + r2 + r3}
+    res, replans = {"settings": dict(cfg), "quick": quick}, []
+    if "multiswing" in studies:
+        opts = MPCOptions(max_iter=5, max_outer=1, replan_period=cfg["ms_replan_period"],
+                          solver=ms.SOLVER_OPTIONS)
+        mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+        res["multiswing"], r = multiswing_study(
+            mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
+            spreads=tuple(cfg["spreads"]), progress=progress)
+        res["mpc_options_multiswing"] = _opts(opts)
+        replans += r
+    if "hopping" in studies:
+        opts = MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS)
+        prob, hsol, gait = hopping_plan()
+        res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
+                                          np.asarray(cfg["push_phases"]), hops=cfg["hops"],
+                                          progress=progress)
+        res["mpc_options_hopping"] = _opts(opts)
+        replans += r
+    if "single_swing" in studies:
+        opts = MPCOptions(max_iter=5, max_outer=1, replan_period=0.1, solver=bx.SOLVER_OPTIONS)
+        sp, ssol = swing_plan(cfg["swing_N"])
+        res["single_swing"], r = swing_study(sp, ssol, opts, samples=cfg["swing_samples"],
+                                             mpc_samples=cfg["swing_mpc_samples"],
+                                             progress=progress)
+        res["mpc_options_single_swing"] = _opts(opts)
+        replans += r
+    res["replan_ms"] = replan_summary(replans)
+    res["wall_s"] = time.perf_counter() - t0
+    res["_replans"] = replans
+    return res
+
+
+def merge(parts) -> dict:
+    """Results of studies run separately (e.g. in parallel processes) as one: the overall
+    re-plan summary from the pooled compute times (``_replans``)."""
+    res = {}
+    replans = []
+    for p in parts:
+        replans += p.get("_replans", [])
+        res.update({k: v for k, v in p.items() if k not in ("_replans", "replan_ms", "wall_s")})
+    res["replan_ms"] = replan_summary(replans)
+    res["wall_s"] = max(p["wall_s"] for p in parts)
+    res["_replans"] = replans
     return res
 
 
