@@ -150,3 +150,20 @@ def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_pla
     assert float(a.duration_cost(d.durations, d.params)) == pytest.approx(0.5 * 1.7)
     with pytest.raises(ValueError, match="options"):
         MPCController(prob, _, options={"max_iter": 3})
+
+
+@pytest.mark.slow
+def test_quick_robustness_study_writes_the_interface_keys(tmp_path):
+    import json
+
+    from stiffopt.report import reproduce
+    reproduce("robustness", tmp_path, quick=True, echo=lambda *a: None)
+    r = json.loads((tmp_path / "results.json").read_text())
+    m = r["multiswing"]
+    for k in ("open_loop", "feedback", "mpc", "mpc_delayed"):
+        assert len(m[k]) == len(m["mismatch"]) and all(0 <= v <= 1 for v in m[k])
+    for k in ("pushes_total", "pushes_recovered_feedback", "pushes_recovered_mpc",
+              "hops_uneven_feedback", "hops_uneven_mpc"):
+        assert isinstance(r["hopping"][k], int)
+    assert r["replan_ms"]["median"] > 0 and r["replan_ms"]["max"] >= r["replan_ms"]["p95"]
+    assert (tmp_path / "report.md").exists() and (tmp_path / "multiswing_success.png").exists()
