@@ -74,7 +74,8 @@ class MPCOptions(NamedTuple):
         max_outer: outer (timing) iterations of Algorithm 1 per re-plan (budget).
         time_budget_s: seconds per re-plan, checked after each outer iteration (``None``: off).
         replan_period: re-plan every this many seconds within a phase (``None``: at events only).
-        replan_at_events: re-plan when a phase starts (switching event).
+        replan_at_events: re-plan when a phase starts (switching event); a tuple of phase
+            indices re-plans only when those phases start.
         apply_delay: apply each new plan only after its measured compute time.
         min_remaining: the current phase's remaining duration is at least this fraction of
             its planned duration (a phase running late keeps a short horizon to re-time).
@@ -86,7 +87,7 @@ class MPCOptions(NamedTuple):
     max_outer: int = 2
     time_budget_s: Optional[float] = None
     replan_period: Optional[float] = None
-    replan_at_events: bool = True
+    replan_at_events: Any = True
     apply_delay: bool = False
     min_remaining: float = 0.1
     trust_radius: float = 0.05
@@ -276,7 +277,8 @@ class MPCController:
                 self._cycle += 1
                 self._durations_seen = []
             self._phase, self._last_replan = phase, 0.0
-            if o.replan_at_events:
+            if o.replan_at_events is True or (isinstance(o.replan_at_events, tuple)
+                                              and phase in o.replan_at_events):
                 self.replan(phase, t_in_phase, x)
         elif o.replan_period is not None and \
                 t_in_phase - self._last_replan >= float(o.replan_period) - 1e-9:

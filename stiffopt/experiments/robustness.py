@@ -162,7 +162,8 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
                 ok.append(multiswing_event_run(mp, sol, c.policy, _pick(pb, b)))
                 replans += c.replans[n0:]
                 if progress:
-                    progress(f"multiswing +-{100 * s:g} % {key} {b + 1}/{mpc_samples}")
+                    progress(f"multiswing +-{100 * s:g} % {key} {b + 1}/{mpc_samples}: "
+                             f"{sum(ok)} succeeded")
             rows[key].append(float(np.mean(ok)))
     dt = float(np.min(sol.durations / np.asarray(mp.num_steps)))
     k = int(round(timing_ms * 1e-3 / dt))
@@ -350,7 +351,11 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         res["mpc_options_multiswing"] = _opts(opts)
         replans += r
     if "hopping" in studies:
-        opts = MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS)
+        # re-plans at lift-off only: re-planning the remaining stance at touch-down (one
+        # phase left, the periodicity cost due at its end) lost pushes that the feedback
+        # law recovers (docs/findings.md)
+        opts = MPCOptions(max_iter=5, max_outer=1, replan_at_events=(0,),
+                          solver=H.SOLVER_OPTIONS)
         prob, hsol, gait = hopping_plan()
         res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
                                           np.asarray(cfg["push_phases"]), hops=cfg["hops"],
