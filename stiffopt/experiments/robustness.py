@@ -212,6 +212,9 @@ def hop_run(policy, x0, t_end, ground=None, pushes=()):
     params = {"hop": p, "ground": jnp.asarray(ground)}
     sim = simulate_events(_terrain_phases(), x0, _relative(policy), params, t_end=t_end,
                           control_dt=(4e-3, 2e-3), failure=lambda x: H.fallen(x, p),
+                          # a foot that left a step's edge may be below the next cell at
+                          # once: the touch-down guard is watched from 0.1 s into the flight
+                          arm_after=(0.1, 0.0),
                           max_events=10 ** 6)
     return sum(1 for _, j in sim["events"] if j == 0), sim["failed"]
 
