@@ -331,12 +331,14 @@ def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
         res = run_robustness(quick=quick, progress=print if verbose else None)
     res = dict(res)
     replans = res.pop("_replans")
-    res["replan_ms_by_study"] = {k: res[k]["replan_ms"] for k in
-                                 ("multiswing", "hopping", "single_swing")}
+    studies = [k for k in ("multiswing", "hopping", "single_swing") if k in res]
+    res["replan_ms_by_study"] = {k: res[k]["replan_ms"] for k in studies}
     write_json(out / "results.json", {**res, "versions": versions()})
-    plots.save(rp.multiswing_figure(res["multiswing"]), out / "multiswing_success.png")
-    plots.save(rp.hopping_figure(res["hopping"]), out / "hopping_robustness.png")
-    plots.save(rp.single_swing_figure(res["single_swing"]), out / "single_swing_success.png")
+    figures = {"multiswing": (rp.multiswing_figure, "multiswing_success.png"),
+               "hopping": (rp.hopping_figure, "hopping_robustness.png"),
+               "single_swing": (rp.single_swing_figure, "single_swing_success.png")}
+    for k in studies:
+        plots.save(figures[k][0](res[k]), out / figures[k][1])
     plots.save(rp.replan_figure(replans), out / "replan_times.png")
     rows = rows_robustness(res)
     write_report(out, [("robustness", out, table(rows, ROBUSTNESS_HEADERS), res["wall_s"])],
@@ -348,31 +350,49 @@ ROBUSTNESS_HEADERS = ("quantity", "target (issue 16)", "measured", "note")
 
 
 def rows_robustness(res):
-    m, h, s, r = res["multiswing"], res["hopping"], res["single_swing"], res["replan_ms"]
-    pct = lambda v: "-" if v is None else f"{100 * v:.0f} %"  # noqa: E731
-    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
-             "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
-             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
-             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
-    t = m["timing_errors"]
-    rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",
-                 f"{pct(t['open_loop'])} / {pct(t['feedback'])}", "MPC: not run"))
-    rows += [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
-              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
-              f"{h['pushes_total']}", "")]
-    for k, v in sorted(h["uneven"].items()):
-        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
-                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
-    rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
-                 "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
-                     "open_loop", "feedback", "mpc", "mpc_delayed")),
-                 f"{s['samples']} / {s['mpc_samples']} samples"))
+    r = res["replan_ms"]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    rows = []
+    if "multiswing" in res:
+        rows += _rows_multiswing_mpc(res["multiswing"], pct)
+    if "hopping" in res:
+        rows += _rows_hopping_mpc(res["hopping"])
+    if "single_swing" in res:
+        s = res["single_swing"]
+        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
+                     "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
+                         "open_loop", "feedback", "mpc", "mpc_delayed")),
+                     f"{s['samples']} / {s['mpc_samples']} samples"))
     for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
         if t["count"]:
             rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
                          f"{t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}",
                          f"{t['count']} re-plans, {100 * t['budget_exhausted']:.0f} % cut by "
                          "the budget"))
+    return rows
+
+
+def _rows_multiswing_mpc(m, pct):
+    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
+             "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
+             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
+             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
+    rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
+        f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
+        "feedback column above: state-triggered grasps, as MPC"))
+    t = m["timing_errors"]
+    rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",
+                 f"{pct(t['open_loop'])} / {pct(t['feedback'])}", "MPC: not run"))
+    return rows
+
+
+def _rows_hopping_mpc(h):
+    rows = [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
+              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
+              f"{h['pushes_total']}", "")]
+    for k, v in sorted(h["uneven"].items()):
+        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
+                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
     return rows
 
 

@@ -17,6 +17,7 @@ def multiswing_figure(m: dict):
         ax.plot(s, 100 * np.asarray(m[key]), marker=marker, color=color, label=label)
     ax.set_xscale("log")
     ax.set_xticks(s, [f"{v:g}" for v in s])
+    ax.minorticks_off()
     ax.set_xlabel("parameter mismatch +-s [%]")
     ax.set_ylabel("all three grasps within 1 cm [%]")
     ax.set_ylim(-3, 103)
