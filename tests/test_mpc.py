@@ -29,8 +29,9 @@ def di_time(d, p):
     return p["w"] * jnp.sum(d)
 
 
-def double_integrator(N=30, T=2.0):
-    """Reach x = 1 at rest with |u| <= 1, the final time free (cost w T)."""
+def double_integrator(N=25, T=2.0):
+    """Reach x = 1 at rest with |u| <= 1, the final time free (cost w T); N = 25, a size
+    no other test compiles (test_temporal counts the compilations of N = 30)."""
     return so.HybridProblem([so.Phase(di_dyn, di_run, N, T)], [], di_final, 2, 1,
                             x0=np.zeros(2), params={"r": 0.1, "qf": 1000.0, "w": 0.5,
                                                     "target": jnp.array([1.0, 0.0])},
