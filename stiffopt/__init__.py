@@ -39,6 +39,7 @@ from .sequential import solve_sequential  # noqa: E402
 from .multistart import LocalOptimum, MultistartResult, solve_multistart  # noqa: E402
 from .io import load, save_solution  # noqa: E402
 from . import calibrate  # noqa: E402  (the module: calibrate.calibrate, .Evaluation, ...)
+from .mpc import MPCController, MPCOptions  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -47,4 +48,5 @@ __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown
            "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
            "solve_spatiotemporal_batch", "solve_sequential", "solve_multistart",
            "MultistartResult", "LocalOptimum", "load", "save_solution", "calibrate",
+           "MPCController", "MPCOptions",
            "__version__"]

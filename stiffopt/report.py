@@ -167,7 +167,8 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
         t0 = time.perf_counter()
         res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose)
         elapsed = time.perf_counter() - t0
-        text = table(rows, CALIBRATE_HEADERS) if nm == "calibrate" else table(rows)
+        headers = {"calibrate": CALIBRATE_HEADERS, "robustness": ROBUSTNESS_HEADERS}
+        text = table(rows, *[headers[nm]] if nm in headers else [])
         echo(f"\n== {nm} ({elapsed:.0f} s, results in {sub}) ==\n{text}")
         sections.append((nm, sub, text, elapsed))
     if name == "all":
@@ -373,9 +374,84 @@ def write_report(out: Path, sections, quick, missing=(), note=""):
     write_html(out, "\n".join(lines))
 
 
+def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
+    """Issue 16: open loop, time-indexed feedback and MPC on mismatched robots (``res``:
+    results of :func:`~stiffopt.experiments.robustness.run_robustness` already computed)."""
+    from . import robustness_plots as rp
+    from .experiments.robustness import run_robustness
+    if res is None:
+        res = run_robustness(quick=quick, progress=print if verbose else None)
+    res = dict(res)
+    replans = res.pop("_replans")
+    studies = [k for k in ("multiswing", "hopping", "single_swing") if k in res]
+    res["replan_ms_by_study"] = {k: res[k]["replan_ms"] for k in studies}
+    write_json(out / "results.json", {**res, "versions": versions()})
+    figures = {"multiswing": (rp.multiswing_figure, "multiswing_success.png"),
+               "hopping": (rp.hopping_figure, "hopping_robustness.png"),
+               "single_swing": (rp.single_swing_figure, "single_swing_success.png")}
+    for k in studies:
+        plots.save(figures[k][0](res[k]), out / figures[k][1])
+    plots.save(rp.replan_figure(replans), out / "replan_times.png")
+    rows = rows_robustness(res)
+    write_report(out, [("robustness", out, table(rows, ROBUSTNESS_HEADERS), res["wall_s"])],
+                 quick)
+    return res, rows
+
+
+ROBUSTNESS_HEADERS = ("quantity", "target (issue 16)", "measured", "note")
+
+
+def rows_robustness(res):
+    r = res["replan_ms"]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    rows = []
+    if "multiswing" in res:
+        rows += _rows_multiswing_mpc(res["multiswing"], pct)
+    if "hopping" in res:
+        rows += _rows_hopping_mpc(res["hopping"])
+    if "single_swing" in res:
+        s = res["single_swing"]
+        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
+                     "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
+                         "open_loop", "feedback", "mpc", "mpc_delayed")),
+                     f"{s['samples']} / {s['mpc_samples']} samples"))
+    for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
+        if t["count"]:
+            rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
+                         f"{t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}",
+                         f"{t['count']} re-plans, {100 * t['budget_exhausted']:.0f} % cut by "
+                         "the budget"))
+    return rows
+
+
+def _rows_multiswing_mpc(m, pct):
+    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
+             "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
+             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
+             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
+    rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
+        f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
+        "feedback column above: state-triggered grasps, as MPC"))
+    t = m["timing_errors"]
+    rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",
+                 f"{pct(t['open_loop'])} / {pct(t['feedback'])}", "MPC: not run"))
+    return rows
+
+
+def _rows_hopping_mpc(h):
+    rows = [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
+              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
+              f"{h['pushes_total']}", "")]
+    for k, v in sorted(h["uneven"].items()):
+        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
+                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
+    return rows
+
+
+
 RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
            "hopping": reproduce_hopping, "multiswing": reproduce_multiswing,
-           "calibrate": reproduce_calibrate}
+           "calibrate": reproduce_calibrate, "robustness": reproduce_robustness}
 """The registry of :func:`reproduce`: experiment name -> runner ``(out, quick, verbose) ->
 (results, table rows)``."""
 
