@@ -36,6 +36,7 @@ from .solver import solve, solve_batch  # noqa: E402
 from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402
                        solve_spatiotemporal_batch)
 from .sequential import solve_sequential  # noqa: E402
+from .codesign import CodesignResult, solve_codesign  # noqa: E402
 from .io import load, save_solution  # noqa: E402
 
 __version__ = "0.1.0"
@@ -43,5 +44,5 @@ __version__ = "0.1.0"
 __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown", "rollout",
            "total_cost", "trajectory_cost", "switching_times", "ILQROptions", "Status",
            "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
-           "solve_spatiotemporal_batch", "solve_sequential", "load", "save_solution",
-           "__version__"]
+           "solve_spatiotemporal_batch", "solve_sequential", "solve_codesign", "CodesignResult",
+           "load", "save_solution", "__version__"]

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .updates import METHODS, Update, update_rule
-from .variables import OuterVariables
+from .variables import OuterVariables, get_param, has_param
 
 
 @dataclass(frozen=True)
@@ -26,9 +26,16 @@ class TemporalOptions:
         free: which phase durations are optimized (``None``: all).
         duration_bounds: ``(lo, hi)``, each a number or ``(K+1,)``; default
             ``(nominal/4, 4*nominal)``.
-        free_params: names of scalar entries of a dict ``params`` optimized with the
-            durations (e.g. ``("u2",)`` for fixed stiffness).
-        param_bounds: ``{name: (lo, hi)}`` for ``free_params``.
+        free_params: paths of scalar entries of a dict ``params`` optimized with the
+            durations: a key (``("u2",)`` for fixed stiffness) or a path into a nested
+            NamedTuple or dict (``"act.kappa"``, ``"act.B"``). The gradient is exact for
+            parameters the initial state ``problem.x0`` does not depend on (it is data, not
+            a function of ``params``; ``problem.initial_state`` may map it) and that no
+            control bound depends on (the bounds are numbers of the problem).
+        log_params: those of ``free_params`` optimized as :math:`\\log\\theta` (positive
+            physical constants: one trust radius is then a relative change of every one).
+        param_bounds: ``{name: (lo, hi)}`` for ``free_params`` (in the parameter's units;
+            for ``log_params`` both must be > 0).
         max_outer: maximum outer iterations.
         tol: stop when the outer step (in log-duration / parameter units) is below it.
         learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
@@ -48,6 +55,7 @@ class TemporalOptions:
     free: Optional[Sequence[bool]] = None
     duration_bounds: Optional[tuple] = None
     free_params: Sequence[str] = ()
+    log_params: Sequence[str] = ()
     param_bounds: dict = field(default_factory=dict)
     max_outer: int = 40
     tol: float = 1e-5
@@ -61,7 +69,9 @@ class TemporalOptions:
         return {"method": self.method, "free": None if self.free is None else list(self.free),
                 "duration_bounds": None if self.duration_bounds is None else
                 [np.asarray(b).tolist() for b in self.duration_bounds],
-                "free_params": list(self.free_params), "max_outer": self.max_outer,
+                "free_params": list(self.free_params), "log_params": list(self.log_params),
+                "param_bounds": {k: [float(b) for b in v] for k, v in self.param_bounds.items()},
+                "max_outer": self.max_outer,
                 "tol": self.tol, "learning_rate": self.learning_rate,
                 "trust_radius": self.trust_radius, "inexact_tol": self.inexact_tol,
                 "exact_hessian": self.exact_hessian}
@@ -121,13 +131,35 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     names = tuple(t.free_params)
     if names and not isinstance(data.params, dict):
         raise _bad("free_params", "problem.params to be a dict", type(data.params).__name__)
+    logs = tuple(t.log_params)
+    for nm in logs:
+        if nm not in names:
+            raise _bad("log_params", f"names among free_params {list(names)}", repr(nm))
+    for nm in t.param_bounds:
+        if nm not in names:
+            raise _bad("param_bounds", f"keys among free_params {list(names)}", repr(nm))
+    if len(set(names)) != len(names):
+        raise _bad("free_params", "distinct names", list(names))
     plo, phi = [], []
     for nm in names:
-        if nm not in data.params or np.ndim(data.params[nm]) != 0:
+        if not has_param(data.params, nm) or np.ndim(get_param(data.params, nm)) != 0:
             raise ValueError(f"temporal.free_params: {nm!r} must name a scalar entry of params")
-        b = t.param_bounds.get(nm, (-np.inf, np.inf))
-        plo.append(float(b[0]))
-        phi.append(float(b[1]))
+        val = float(get_param(data.params, nm))
+        b = t.param_bounds.get(nm, (0.0 if nm in logs else -np.inf, np.inf))
+        lo_b, hi_b = float(b[0]), float(b[1])
+        if np.isnan(lo_b) or np.isnan(hi_b) or hi_b < lo_b:
+            raise _bad(f"param_bounds[{nm!r}]", "lo <= hi", (lo_b, hi_b))
+        if nm in logs and (lo_b < 0 or val <= 0):
+            raise _bad(f"param_bounds[{nm!r}]", "lo >= 0 and a value > 0 (log_params)",
+                       f"lo={lo_b}, value={val}")
+        if not lo_b <= val <= hi_b:
+            raise ValueError(f"params[{nm!r}]: expected within temporal.param_bounds "
+                             f"[{lo_b}, {hi_b}], received {val}")
+        if nm in logs:
+            with np.errstate(divide="ignore"):
+                lo_b, hi_b = np.log(lo_b), np.log(hi_b)
+        plo.append(float(lo_b))
+        phi.append(float(hi_b))
     if int(t.max_outer) < 1:
         raise _bad("max_outer", "an integer >= 1", t.max_outer)
     for nm in ("tol", "learning_rate", "trust_radius"):
@@ -137,7 +169,7 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if t.inexact_tol is not None and not (np.isfinite(float(t.inexact_tol))
                                           and float(t.inexact_tol) >= 0):
         raise _bad("inexact_tol", "None or a finite number >= 0", t.inexact_tol)
-    variables = OuterVariables(idx, names)
+    variables = OuterVariables(idx, names, logs)
     settings = OuterSettings(
         nominal=jnp.asarray(nominal),
         lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),

@@ -15,7 +15,7 @@ from ..solver import check_options, initial_controls, make_solution, traced_opti
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .options import TemporalOptions, resolve
-from .variables import unpack, with_floats
+from .variables import get_param, unpack, with_floats
 
 
 def _summary(variables, data):
@@ -25,7 +25,7 @@ def _summary(variables, data):
         row = {"outer": state.iteration, "cost": state.cost, "durations": d.durations,
                "step": state.step, "inner_iterations": state.inner_iterations}
         for nm in variables.param_names:
-            row[nm] = d.params[nm]
+            row[nm] = get_param(d.params, nm)
         return row
     return summary
 

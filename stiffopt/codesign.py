@@ -1,0 +1,250 @@
+r"""Co-design: model parameters optimized with the controls and timing of a set of tasks.
+
+Problem: shared design parameters :math:`\theta` (e.g. the MACCEPA spring constant
+``act.kappa`` and lever length ``act.B``), per task :math:`i` its own controls and phase
+durations,
+
+.. math::
+    \min_{\theta \in [\theta_{lo}, \theta_{hi}]} F(\theta) = \sum_i w_i J_i^*(\theta),\qquad
+    J_i^*(\theta) = \min_{\tau_i, U_i} J_i(U_i, \tau_i, \theta),
+
+the inner minimum being Algorithm 1 (:func:`~stiffopt.solve_spatiotemporal`: iLQR inside,
+durations outside) for task :math:`i`.
+
+Gradient (exact, no finite differences): by the envelope theorem, at a converged inner
+solution :math:`(U_i^*, \tau_i^*)` (stationary, or at the KKT point of the control and
+duration boxes, which do not depend on :math:`\theta`),
+:math:`dJ_i^*/d\theta = \partial J_i(U_i^*, \tau_i^*, \theta)/\partial\theta`, the
+derivative of the discretized rollout cost with controls and durations held fixed. It is
+computed by reverse mode through the rollout (:func:`stiffopt.temporal.outer_gradient`)
+with the parameters packed as outer variables (:mod:`stiffopt.temporal.variables`: paths
+such as ``"act.kappa"``, positive ones as :math:`\log\theta`), so
+:math:`\nabla F = \sum_i w_i \nabla J_i^*`. ``tests/test_codesign.py`` checks it against
+central differences of re-solved :math:`J^*`.
+
+Outer loop (our choice): a bilevel scheme, SciPy's L-BFGS-B on the packed parameters with
+their bounds (in log space for ``log_params``). It is correct for any number of tasks and
+needs only the public solver; a joint Newton step over :math:`\theta` and all durations
+(block-arrow Hessian) would need fewer inner solves but is not implemented. For a single
+task, ``TemporalOptions(free_params=...)`` optimizes the same parameters inside Algorithm 1
+with the exact Hessian (``solve_spatiotemporal``). Every inner solve starts from the task's
+nominal durations and ``u_init`` (no warm start), so :math:`F(\theta)` is one deterministic
+function of :math:`\theta`, as the line search assumes.
+
+Which parameters: those the dynamics and costs read from ``params``. Not the initial state:
+``problem.x0`` is data (the brachiator's hanging posture is computed in NumPy from the link
+lengths), so parameters it depends on would get a wrong gradient: :data:`REJECTED` lists
+the brachiator's (the ``robot`` lengths and the command ranges of ``act``, which also set
+the control bounds) and :func:`solve_codesign` refuses them.
+
+Compiled code: the parameters are traced numbers; a new :math:`\theta` never recompiles
+(tested).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import jax
+import numpy as np
+
+from .hybrid import HybridProblem, ProblemData
+from .ilqr import ILQROptions
+from .status import Status
+from .temporal import TemporalOptions, solve_spatiotemporal
+from .temporal.options import resolve
+from .temporal.sensitivities import outer_gradient
+from .temporal.variables import OuterVariables, get_param, pack, set_param, with_floats
+
+REJECTED = {"robot.": "the initial state x0 (hanging posture) is computed from the link "
+                      "lengths in NumPy, outside the traced code",
+            "act.u": "the command ranges are the problem's control bounds (numbers, not a "
+                     "function of params)"}
+"""Path prefixes :func:`solve_codesign` refuses, with the reason."""
+
+_gradient = jax.jit(outer_gradient, static_argnums=(0, 1))
+"""dJ/dv with controls and durations held fixed: one compiled function per structure."""
+
+
+@dataclass
+class CodesignResult:
+    """Result of :func:`solve_codesign`.
+
+    Attributes:
+        params: ``{path: value}`` optimal design parameters.
+        cost: :math:`F = \\sum_i w_i J_i^*` at ``params``.
+        costs: ``(B,)`` per-task optimal costs :math:`J_i^*`.
+        gradient: ``{path: dF/dtheta}`` at ``params`` (physical units).
+        durations: ``(B, K+1)`` per-task optimal durations.
+        solutions: per task the :class:`~stiffopt.Solution` at ``params``.
+        success, message: SciPy's verdict on the outer problem.
+        evaluations: number of :math:`F` evaluations (each ``B`` inner solves).
+        history: one dict per evaluation (``params``, ``cost``, ``costs``, ``statuses``).
+    """
+
+    params: dict
+    cost: float
+    costs: np.ndarray
+    gradient: dict
+    durations: np.ndarray
+    solutions: list
+    success: bool
+    message: str
+    evaluations: int
+    history: list = field(default_factory=list)
+
+
+def _tasks(problem: HybridProblem, data_batch) -> list:
+    if data_batch is None:
+        return [problem.data()]
+    if isinstance(data_batch, ProblemData):
+        B = np.shape(data_batch.durations)[0] if np.ndim(data_batch.durations) == 2 else 0
+        if B == 0:
+            return [data_batch]
+        return [jax.tree_util.tree_map(lambda a, b=b: a[b], data_batch) for b in range(B)]
+    tasks = list(data_batch)
+    if not tasks or not all(isinstance(d, ProblemData) for d in tasks):
+        raise ValueError("data_batch: expected a ProblemData (optionally with a leading batch "
+                         "axis) or a non-empty sequence of ProblemData, received "
+                         f"{type(data_batch).__name__}")
+    return tasks
+
+
+def _check_names(names, logs, bounds):
+    if not names:
+        raise ValueError("free_params: expected at least one parameter path, received ()")
+    for nm in names:
+        for prefix, why in REJECTED.items():
+            if nm.startswith(prefix):
+                raise ValueError(f"free_params: {nm!r} cannot be co-designed: {why}")
+    for nm in logs:
+        if nm not in names:
+            raise ValueError(f"log_params: expected names among free_params {list(names)}, "
+                             f"received {nm!r}")
+    for nm in bounds:
+        if nm not in names:
+            raise ValueError(f"param_bounds: expected keys among free_params {list(names)}, "
+                             f"received {nm!r}")
+
+
+def task_gradient(problem: HybridProblem, variables: OuterVariables, solution, x0):
+    """``(nv,)`` envelope gradient :math:`dJ^*/dv` of one solved task in the packed design
+    variables ``v`` (log parameters for ``variables.log_names``), controls and durations
+    held at ``solution``'s optimum (module doc)."""
+    data = problem.data(durations=solution.durations, params=solution.params, x0=x0)
+    data = data._replace(params=with_floats(data.params, variables.param_names))
+    return np.asarray(_gradient(problem, variables, pack(variables, data), data,
+                                tuple(solution.u)))
+
+
+def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
+                   free_params: Sequence[str], log_params: Optional[Sequence[str]] = None,
+                   param_bounds: Optional[dict] = None, u_init=None,
+                   temporal: Optional[TemporalOptions] = None,
+                   options: Optional[ILQROptions] = None, max_iter: int = 30,
+                   tol: float = 1e-7, verbose: bool = False) -> CodesignResult:
+    """Design parameters shared by a weighted set of tasks, each with its own controls and
+    durations (module doc).
+
+    Args:
+        problem: the :class:`~stiffopt.HybridProblem` (its structure serves every task).
+        data_batch: the tasks: a :class:`~stiffopt.ProblemData` with a leading batch axis
+            ``B``, a sequence of them (e.g. ``problem.data(params=...)`` per target) or
+            ``None`` (the problem's own data, one task). Each task's ``params`` give the
+            starting design and its other numbers (target, weights).
+        weights: ``(B,)`` task weights :math:`w_i >= 0` (default all 1).
+        free_params: paths of the design parameters (``"act.kappa"``, ``"act.B"``).
+        log_params: those optimized as :math:`\\log\\theta` (default: all of them).
+        param_bounds: ``{path: (lo, hi)}`` (default ``(0, inf)`` for log parameters).
+        u_init: initial control guess of every inner solve.
+        temporal: :class:`~stiffopt.TemporalOptions` of the inner solves (which durations
+            are free, their bounds, inner free parameters such as ``u2``; default
+            ``TemporalOptions(trust_radius=0.05)``); it must not free the design
+            parameters.
+        options: :class:`~stiffopt.ILQROptions` of the inner iLQR.
+        max_iter: L-BFGS-B iterations.
+        tol: L-BFGS-B's ``ftol`` (relative decrease of F) and ``gtol``.
+        verbose: print one line per evaluation.
+
+    Returns:
+        :class:`CodesignResult`.
+
+    Raises:
+        ValueError: bad arguments (before anything is solved).
+    """
+    from scipy.optimize import minimize
+
+    names = tuple(free_params)
+    logs = names if log_params is None else tuple(log_params)
+    bounds = dict(param_bounds or {})
+    _check_names(names, logs, bounds)
+    temporal = TemporalOptions(trust_radius=0.05) if temporal is None else temporal
+    if set(getattr(temporal, "free_params", ())) & set(names):
+        raise ValueError(f"temporal.free_params: expected none of the design parameters "
+                         f"{list(names)}, received {list(temporal.free_params)}")
+    tasks = _tasks(problem, data_batch)
+    w = np.ones(len(tasks)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(tasks),) or not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
+        raise ValueError(f"weights: expected {len(tasks)} finite numbers >= 0, not all 0, "
+                         f"received {np.asarray(weights).tolist()}")
+    # validated by the temporal layer (paths, scalars, bounds, log bounds), on the first task
+    design = TemporalOptions(free=(False,) * problem.num_phases, free_params=names,
+                             log_params=logs, param_bounds=bounds)
+    _, variables, _, settings = resolve(problem, design, tasks[0])
+    lo, hi = np.asarray(settings.lo), np.asarray(settings.hi)
+    scipy_bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+                    for a, b in zip(lo, hi)]
+    z0 = np.asarray(pack(variables, tasks[0]._replace(
+        params=with_floats(tasks[0].params, names))))
+    to_theta = lambda z: {nm: float(np.exp(z[i]) if nm in logs else z[i])  # noqa: E731
+                          for i, nm in enumerate(names)}
+    history, best = [], {}
+
+    def evaluate(z):
+        theta = to_theta(z)
+        sols, g = [], np.zeros(len(names))
+        for d in tasks:
+            params = d.params
+            for nm, val in theta.items():
+                params = set_param(params, nm, val)
+            prob = problem.replace(x0=np.asarray(d.x0), params=params)
+            sol = solve_spatiotemporal(prob, u_init, temporal=temporal, options=options,
+                                       durations=np.asarray(d.durations), progress=False)
+            sols.append(sol)
+        costs = np.array([s.cost for s in sols])
+        for wi, s, d in zip(w, sols, tasks):
+            g += wi * task_gradient(problem, variables, s, d.x0)
+        F = float(w @ costs)
+        row = {"params": theta, "cost": F, "costs": costs.tolist(),
+               "statuses": [s.status.name for s in sols], "gradient": g.tolist()}
+        history.append(row)
+        if verbose:
+            print(f"{len(history):4d} F={F:.8g} " + " ".join(
+                f"{k}={v:.6g}" for k, v in theta.items()) + f" |g|={np.linalg.norm(g):.2e}")
+        if np.isfinite(F) and (not best or F < best["F"]):
+            best.update(F=F, z=np.array(z), sols=sols, g=g)
+        return F, g
+
+    res = minimize(evaluate, z0, jac=True, method="L-BFGS-B", bounds=scipy_bounds,
+                   options={"maxiter": int(max_iter), "ftol": float(tol), "gtol": float(tol)})
+    if not best:
+        raise FloatingPointError(f"co-design: no finite cost was reached (inner statuses "
+                                 f"{history[-1]['statuses']})")
+    z = best["z"]
+    dz = np.array([np.exp(z[i]) if nm in logs else 1.0 for i, nm in enumerate(names)])
+    sols = best["sols"]
+    return CodesignResult(
+        params=to_theta(z), cost=best["F"], costs=np.array([s.cost for s in sols]),
+        gradient={nm: float(best["g"][i] / dz[i]) for i, nm in enumerate(names)},
+        durations=np.array([np.asarray(s.durations) for s in sols]), solutions=sols,
+        success=bool(res.success) and all(s.status in (Status.CONVERGED, Status.NO_PROGRESS)
+                                          for s in sols),
+        message=str(res.message), evaluations=len(history), history=history)
+
+
+def design_value(params, path: str) -> float:
+    """The value at ``path`` of a (nested) ``params`` (e.g. ``Solution.params``)."""
+    return float(np.asarray(get_param(params, path)))
+
+
+__all__ = ["CodesignResult", "solve_codesign", "task_gradient", "REJECTED", "design_value"]

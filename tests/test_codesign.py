@@ -1,0 +1,133 @@
+"""Co-design (issue 17 part 3): parameter paths and log packing, the envelope gradient of
+J*(theta) against central differences of re-solved optima, the bilevel optimum against a
+sweep grid, no recompilation across theta, bad arguments."""
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import codesign as cd
+from stiffopt import sweep_tasks
+from stiffopt.problems import brachiation as bx
+from stiffopt.temporal.options import resolve
+from stiffopt.temporal.variables import OuterVariables, pack, set_param, unpack, with_floats
+
+NAMES = ("act.kappa", "act.B")
+TIGHT = bx.SOLVER_OPTIONS._replace(tol=1e-10)
+INNER = so.TemporalOptions(trust_radius=0.05, tol=1e-8, inexact_tol=None)
+
+
+@pytest.fixture(scope="module")
+def swing60():
+    return bx.swing_problem(N=60)
+
+
+def _solve(prob, **theta):
+    p = prob.params
+    for k, v in theta.items():
+        p = set_param(p, f"act.{k}", v)
+    return so.solve_spatiotemporal(prob.replace(params=p), np.zeros(2), temporal=INNER,
+                                   options=TIGHT, progress=False)
+
+
+def test_pack_unpack_paths_and_logs(swing60):
+    var = OuterVariables((0,), NAMES + ("R2",), NAMES)
+    data = swing60.data()
+    data = data._replace(params=with_floats(data.params, var.param_names))
+    v = pack(var, data)
+    np.testing.assert_allclose(v, [np.log(0.8), np.log(771.0), np.log(0.03), 0.01])
+    back = unpack(var, v + np.array([0.1, 0.2, -0.1, 0.5]), data)
+    assert back.params["act"].kappa == pytest.approx(771.0 * np.exp(0.2))
+    assert back.params["act"].B == pytest.approx(0.03 * np.exp(-0.1))
+    assert back.params["R2"] == pytest.approx(0.51)
+    assert back.params["act"].C == data.params["act"].C        # the rest untouched
+    assert data.params["act"].kappa == 771.0                   # no mutation
+
+
+def test_log_bounds_and_bad_paths(swing60):
+    t = so.TemporalOptions(free_params=NAMES, log_params=NAMES,
+                           param_bounds={"act.kappa": (300.0, 3000.0)})
+    _, var, _, st = resolve(swing60, t, swing60.data())
+    assert var.log_names == NAMES
+    np.testing.assert_allclose(np.asarray(st.lo)[1:], [np.log(300.0), -np.inf])
+    np.testing.assert_allclose(np.asarray(st.hi)[1:], [np.log(3000.0), np.inf])
+    for bad, word in [(dict(free_params=("act.nope",)), "act.nope"),
+                      (dict(free_params=("act.B",), log_params=("act.C",)), "log_params"),
+                      (dict(free_params=("act.B",), param_bounds={"act.B": (0.05, 0.1)}),
+                       "param_bounds"),
+                      (dict(free_params=("act.B",), log_params=("act.B",),
+                            param_bounds={"act.B": (-1.0, 0.1)}), "param_bounds")]:
+        with pytest.raises(ValueError, match=word.replace(".", r"\.")):
+            resolve(swing60, so.TemporalOptions(**bad), swing60.data())
+
+
+def test_envelope_gradient_matches_central_differences_of_resolved_optimum(swing60):
+    """dJ*/dlog(kappa), dJ*/dlog(B) (durations optimized inside) against (J*(+h) - J*(-h))/2h
+    of two re-solved spatio-temporal problems per parameter."""
+    s = _solve(swing60)
+    var = OuterVariables((), NAMES, NAMES)
+    g = cd.task_gradient(swing60, var, s, swing60.x0)
+    h = 1e-3
+    fd = [(_solve(swing60, kappa=771 * np.exp(h)).cost
+           - _solve(swing60, kappa=771 * np.exp(-h)).cost) / (2 * h),
+          (_solve(swing60, B=0.03 * np.exp(h)).cost
+           - _solve(swing60, B=0.03 * np.exp(-h)).cost) / (2 * h)]
+    np.testing.assert_allclose(g, fd, rtol=3e-3)
+    assert abs(g[1]) > 0.1 and abs(g[0]) > 0.1                  # not a trivial zero
+
+
+def test_codesign_optimum_lies_in_the_sweep_grids_best_cell():
+    """Sweep kappa (N = 100) and co-design it from the nominal 771 N/m: the optimum lies
+    between the best grid cell's neighbours and its cost is no worse than the grid's best;
+    the second run (another start) compiles nothing."""
+    prob = bx.swing_problem(N=100)
+    grid = np.linspace(400.0, 1400.0, 6)
+    inner = so.TemporalOptions(trust_radius=0.05)
+    J = [so.solve_spatiotemporal(prob.replace(params=set_param(prob.params, "act.kappa", k)),
+                                 np.zeros(2), temporal=inner, options=bx.SOLVER_OPTIONS,
+                                 progress=False).cost for k in grid]
+    best = int(np.argmin(J))
+    r = cd.solve_codesign(prob, free_params=("act.kappa",),
+                          param_bounds={"act.kappa": (400.0, 1400.0)},
+                          options=bx.SOLVER_OPTIONS)
+    k = r.params["act.kappa"]
+    assert grid[max(best - 1, 0)] <= k <= grid[min(best + 1, len(grid) - 1)]
+    assert r.cost <= min(J) + 1e-9
+    assert r.success and abs(r.gradient["act.kappa"]) * k < 1e-3 * r.cost
+    sweep_tasks._listen()
+    n0 = sweep_tasks._counts()[0]
+    start = prob.replace(params=set_param(prob.params, "act.kappa", 900.0))
+    r2 = cd.solve_codesign(start, free_params=("act.kappa",), max_iter=3,
+                           param_bounds={"act.kappa": (400.0, 1400.0)},
+                           options=bx.SOLVER_OPTIONS)
+    assert sweep_tasks._counts()[0] == n0
+    assert r2.evaluations >= 3
+
+
+def test_weighted_tasks_sum_gradients_and_costs(swing60):
+    """Two targets: F and dF are the weighted sums of the single-task values."""
+    data = [swing60.data(params={**swing60.params, "target": np.array([d, 0.0, 0, 0])})
+            for d in (0.44, 0.48)]
+    r = cd.solve_codesign(swing60, data, [0.25, 0.75], free_params=("act.kappa",),
+                          max_iter=1, temporal=INNER, options=TIGHT)
+    first = r.history[0]
+    var = OuterVariables((), ("act.kappa",), ("act.kappa",))
+    singles = []
+    for d in data:
+        s = so.solve_spatiotemporal(swing60.replace(params=d.params), np.zeros(2),
+                                    temporal=INNER, options=TIGHT, progress=False)
+        singles.append((s.cost, cd.task_gradient(swing60, var, s, swing60.x0)[0]))
+    np.testing.assert_allclose(first["costs"], [c for c, _ in singles], rtol=1e-9)
+    np.testing.assert_allclose(first["gradient"][0],
+                               0.25 * singles[0][1] + 0.75 * singles[1][1], rtol=1e-7)
+
+
+def test_codesign_rejects_bad_arguments(swing60):
+    for kw, word in [(dict(free_params=("robot.l2",)), "initial state"),
+                     (dict(free_params=("act.u1_max",)), "control bounds"),
+                     (dict(free_params=()), "free_params"),
+                     (dict(free_params=("act.kappa",), weights=[-1.0]), "weights"),
+                     (dict(free_params=("act.kappa",), log_params=("act.B",)), "log_params"),
+                     (dict(free_params=("u2",), temporal=so.TemporalOptions(
+                         free_params=("u2",))), "temporal.free_params")]:
+        with pytest.raises(ValueError, match=word):
+            cd.solve_codesign(swing60, **kw)
