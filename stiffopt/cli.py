@@ -25,12 +25,16 @@ def parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     rp = sub.add_parser("reproduce", help="run a paper experiment and write results/figures")
-    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping", "all"])
+    rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping",
+                                           "design", "all"])
     rp.add_argument("--out", required=True, help="output directory")
     rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
     rp.add_argument("--reanalyze", action="store_true",
                     help="multiswing: no optimization, re-run the simulations and the mismatch "
                          "study on the solutions saved in --out")
+    rp.add_argument("--workers", type=int, default=None,
+                    help="design: Dask worker processes of its sweeps (0: in this process; "
+                         "default one per core)")
     _add_verbosity(rp)
 
     sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
@@ -92,7 +96,8 @@ def _fail(msg):
 def _cmd_reproduce(a):
     from .report import reproduce
     reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
-              echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze)
+              echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze,
+              workers=a.workers)
     return 0
 
 

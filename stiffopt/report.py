@@ -12,7 +12,9 @@ from . import plots
 from .experiments import swing
 from .io import save_solution, versions, write_json
 
-EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping")
+EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping", "design")
+TAKES_WORKERS = ("design",)
+"""Runners that take ``workers`` (their tasks go through :mod:`stiffopt.sweep` on Dask)."""
 
 
 def _rel(ours, paper):
@@ -128,8 +130,12 @@ def rows_hopping(res):
              "recovered" if res["push_recovered"] else "fell", "")]
 
 
-def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False):
+def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False,
+              workers=None):
     """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``.
+
+    ``workers`` (``design`` only): Dask worker processes of its sweeps (``0``: in-process,
+    ``None``: one per core).
 
     ``reanalyze`` (multiswing only): no optimization; re-run the simulations and the
     mismatch study on the solutions already saved in ``out_dir``.
@@ -148,7 +154,8 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     for nm in names:
         sub = out / nm if name == "all" else out
         t0 = time.perf_counter()
-        res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose)
+        kw = {"workers": workers} if nm in TAKES_WORKERS else {}
+        res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose, **kw)
         elapsed = time.perf_counter() - t0
         text = table(rows)
         echo(f"\n== {nm} ({elapsed:.0f} s, results in {sub}) ==\n{text}")
@@ -242,8 +249,18 @@ def rows_multiswing(res):
     return rows
 
 
+def reproduce_design(out: Path, quick=False, verbose=False, workers=None):
+    from .design_study import reproduce_design as run
+    return run(out, quick=quick, verbose=verbose, workers=workers)
+
+
+def rows_design(res):
+    from .design_study import rows_design as rows
+    return rows(res)
+
+
 ROWS = {"swing": rows_swing, "stiffness": rows_stiffness, "range": rows_range,
-        "hopping": rows_hopping, "multiswing": rows_multiswing}
+        "hopping": rows_hopping, "multiswing": rows_multiswing, "design": rows_design}
 
 
 def collect(root, dest, names=EXPERIMENTS, note=""):
@@ -314,7 +331,8 @@ def _html(out: Path, md: str):
 
 
 RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
-           "hopping": reproduce_hopping, "multiswing": reproduce_multiswing}
+           "hopping": reproduce_hopping, "multiswing": reproduce_multiswing,
+           "design": reproduce_design}
 """The registry of :func:`reproduce`: experiment name -> runner ``(out, quick, verbose) ->
 (results, table rows)``."""
 
