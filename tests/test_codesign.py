@@ -131,3 +131,22 @@ def test_codesign_rejects_bad_arguments(swing60):
                          free_params=("u2",))), "temporal.free_params")]:
         with pytest.raises(ValueError, match=word):
             cd.solve_codesign(swing60, **kw)
+
+
+@pytest.mark.slow
+def test_bilevel_codesign_agrees_with_algorithm_1_over_parameters_and_duration():
+    """Two independent outer methods on one task (kappa, B, T free, N = 100): L-BFGS-B over
+    re-solved J*(kappa, B) and Algorithm 1's trust-region loop with kappa, B as free
+    parameters (exact Hessian) reach one optimum."""
+    prob = bx.swing_problem(N=100)
+    bounds = {"act.kappa": (200.0, 3000.0), "act.B": (0.01, 0.06)}
+    r = cd.solve_codesign(prob, free_params=NAMES, param_bounds=bounds,
+                          options=bx.SOLVER_OPTIONS, max_iter=60)
+    joint = so.solve_spatiotemporal(prob, np.zeros(2), options=bx.SOLVER_OPTIONS, progress=False,
+                                    temporal=so.TemporalOptions(
+                                        trust_radius=0.05, max_outer=80, free_params=NAMES,
+                                        log_params=NAMES, param_bounds=bounds))
+    assert joint.cost == pytest.approx(r.cost, rel=1e-4)
+    assert joint.params["act"].kappa == pytest.approx(r.params["act.kappa"], rel=5e-3)
+    assert joint.params["act"].B == pytest.approx(r.params["act.B"], rel=5e-3)
+    assert joint.durations[0] == pytest.approx(r.durations[0, 0], rel=1e-3)
