@@ -22,11 +22,14 @@ Definitions (our choices; the paper only reports the range at the nominal design
   reachable). The **reachable range** of a cell is ``[min, max]`` of its reachable grid
   targets (resolution 0.025 m); a cell whose reachable set has holes is marked ``*``.
 * Start at the bar 0.42 m away (the paper's), N = 100 RK4 steps (the sweep's throughput
-  setting: at N = 100 the optimal costs are within a few % of N = 400, see
-  docs/discretization.md), nominal duration 0.8 s, solver settings of
+  setting: for the nominal swing RK4 at N = 100 gives J* 2.9797 against 2.9778 at N = 400
+  and the same final error, docs/discretization.md), nominal duration 0.8 s, settings of
   :mod:`stiffopt.problems.brachiation`.
 * The cost of a design is the solve's own :math:`J^*` (eq. 38): a missed bar shows as a
   large terminal term (:math:`10^4` per m\ :sup:`2`).
+* :math:`J^*` and reachability are those of the optimum Algorithm 1 reaches from
+  ``u = 0``, ``T = 0.8`` s: a local optimum (at stiff springs a second, slower swing family
+  with a ~5x higher cost appears, docs/codesign.md); no multi-start.
 
 The full run has 650 + 90 sweep tasks and two co-designs; ``quick`` a few of each.
 """
