@@ -141,6 +141,9 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     mismatch study on the solutions already saved in ``out_dir``.
     """
     out = Path(out_dir)
+    if workers is not None and name not in TAKES_WORKERS + ("all",):
+        raise ValueError(f"--workers: only for {', '.join(TAKES_WORKERS)} (or all), received "
+                         f"experiment {name!r}")
     if reanalyze:
         if name != "multiswing":
             raise ValueError(f"--reanalyze: only for multiswing, received {name!r}")

@@ -150,3 +150,33 @@ def test_bilevel_codesign_agrees_with_algorithm_1_over_parameters_and_duration()
     assert joint.params["act"].kappa == pytest.approx(r.params["act.kappa"], rel=5e-3)
     assert joint.params["act"].B == pytest.approx(r.params["act.B"], rel=5e-3)
     assert joint.durations[0] == pytest.approx(r.durations[0, 0], rel=1e-3)
+
+
+@pytest.mark.slow
+def test_exact_hessian_in_log_kappa_matches_differences_of_resolved_gradients(swing60):
+    """Algorithm 1's exact Hessian of J*(log T, log kappa) (augmented model through the
+    nested, log-packed parameter): its Schur complement H_kk - H_kT^2 / H_TT, the curvature
+    of J* with T re-optimized, equals central differences of the envelope gradient of
+    re-solved problems; the adjoint gradient equals reverse mode."""
+    import types
+
+    from stiffopt.temporal import sensitivities as sens
+    var = OuterVariables((0,), ("act.kappa",), ("act.kappa",))
+
+    def derivatives(s):
+        data = swing60.data(durations=s.durations, params=s.params)
+        data = data._replace(params=with_floats(data.params, var.param_names))
+        v = pack(var, data)
+        st = types.SimpleNamespace(xs=tuple(s.x), us=tuple(s.u))
+        g, H, _ = sens.optimal_cost_derivatives(swing60, var, v, data, st, mu=0.0)
+        return np.asarray(g), np.asarray(H), np.asarray(
+            sens.outer_gradient(swing60, var, v, data, tuple(s.u)))
+
+    g, H, g_rev = derivatives(_solve(swing60))
+    np.testing.assert_allclose(g, g_rev, rtol=1e-9, atol=1e-10)
+    h = 2e-3
+    gp = derivatives(_solve(swing60, kappa=771 * np.exp(h)))[2]
+    gm = derivatives(_solve(swing60, kappa=771 * np.exp(-h)))[2]
+    fd = (gp[1] - gm[1]) / (2 * h)
+    assert H[1, 1] - H[0, 1] ** 2 / H[0, 0] == pytest.approx(fd, rel=1e-2)
+    assert abs(H[0, 1]) > 1.0               # the coupling is not negligible (36.7 measured)

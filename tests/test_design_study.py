@@ -47,6 +47,9 @@ def test_cli_design_rejects_bad_workers_before_running(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--workers" in err[0]
     assert not (tmp_path / "d").exists()
+    assert cli.main(["reproduce", "swing", "--quick", "--out", str(tmp_path / "s"),
+                     "--workers", "2"]) == 2
+    assert "--workers: only for design" in capsys.readouterr().err
 
 
 @pytest.mark.slow
