@@ -119,6 +119,12 @@ def test_weighted_tasks_sum_gradients_and_costs(swing60):
     np.testing.assert_allclose(first["costs"], [c for c, _ in singles], rtol=1e-9)
     np.testing.assert_allclose(first["gradient"][0],
                                0.25 * singles[0][1] + 0.75 * singles[1][1], rtol=1e-7)
+    from stiffopt.hybrid import batch_data
+    batched = batch_data(data[0], 2)
+    batched.params["target"] = np.stack([d.params["target"] for d in data])
+    rb = cd.solve_codesign(swing60, batched, [0.25, 0.75], free_params=("act.kappa",),
+                           max_iter=1, temporal=INNER, options=TIGHT)
+    np.testing.assert_allclose(rb.history[0]["costs"], first["costs"], rtol=1e-9)
 
 
 def test_codesign_rejects_bad_arguments(swing60):
