@@ -37,6 +37,7 @@ from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402
                        solve_spatiotemporal_batch)
 from .sequential import solve_sequential  # noqa: E402
 from .multistart import LocalOptimum, MultistartResult, solve_multistart  # noqa: E402
+from .codesign import CodesignResult, solve_codesign  # noqa: E402
 from .io import load, save_solution  # noqa: E402
 from . import calibrate  # noqa: E402  (the module: calibrate.calibrate, .Evaluation, ...)
 from .mpc import MPCController, MPCOptions  # noqa: E402
@@ -47,6 +48,5 @@ __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown
            "total_cost", "trajectory_cost", "switching_times", "ILQROptions", "Status",
            "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
            "solve_spatiotemporal_batch", "solve_sequential", "solve_multistart",
-           "MultistartResult", "LocalOptimum", "load", "save_solution", "calibrate",
-           "MPCController", "MPCOptions",
-           "__version__"]
+           "MultistartResult", "LocalOptimum", "solve_codesign", "CodesignResult", "load",
+           "save_solution", "calibrate", "MPCController", "MPCOptions", "__version__"]

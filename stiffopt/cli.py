@@ -34,12 +34,15 @@ def parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("reproduce", help="run a paper experiment and write results/figures")
     rp.add_argument("experiment", choices=["swing", "stiffness", "range", "multiswing", "hopping",
-                                           "calibrate", "robustness", "all"])
+                                           "calibrate", "robustness", "design", "all"])
     rp.add_argument("--out", required=True, help="output directory")
     rp.add_argument("--quick", action="store_true", help="coarse settings (for tests)")
     rp.add_argument("--reanalyze", action="store_true",
                     help="multiswing: no optimization, re-run the simulations and the mismatch "
                          "study on the solutions saved in --out")
+    rp.add_argument("--workers", type=int, default=None,
+                    help="design: Dask worker processes of its sweeps (0: in this process; "
+                         "default one per core)")
     _add_verbosity(rp)
 
     sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
@@ -121,7 +124,8 @@ def _cmd_reproduce(a):
     from .report import reproduce
     check_writable(a.out)
     reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
-              echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze)
+              echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze,
+              workers=a.workers)
     return 0
 
 

@@ -14,7 +14,9 @@ from .errors import InputError
 from .experiments import swing
 from .io import atomic_write, check_writable, save_solution, versions, write_json
 
-EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping", "calibrate")
+EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping", "calibrate", "design")
+TAKES_WORKERS = ("design",)
+"""Runners that take ``workers`` (their tasks go through :mod:`stiffopt.sweep` on Dask)."""
 
 
 def _rel(ours, paper):
@@ -145,13 +147,20 @@ def rows_hopping(res):
              {True: "yes", False: "no", None: "not measured"}[res.get("push_gait_resumed")], "")]
 
 
-def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False):
+def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False,
+              workers=None):
     """Run experiment ``name`` (or ``"all"``), write results under ``out_dir``.
+
+    ``workers`` (``design`` only): Dask worker processes of its sweeps (``0``: in-process,
+    ``None``: one per core).
 
     ``reanalyze`` (multiswing only): no optimization; re-run the simulations and the
     mismatch study on the solutions already saved in ``out_dir``.
     """
     out = check_writable(out_dir)
+    if workers is not None and name not in TAKES_WORKERS + ("all",):
+        raise InputError(f"--workers: only for {', '.join(TAKES_WORKERS)} (or all), received "
+                         f"experiment {name!r}")
     if reanalyze:
         if name != "multiswing":
             raise InputError(f"--reanalyze: only for multiswing, received {name!r}")
@@ -165,7 +174,8 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     for nm in names:
         sub = out / nm if name == "all" else out
         t0 = time.perf_counter()
-        res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose)
+        kw = {"workers": workers} if nm in TAKES_WORKERS else {}
+        res, rows = RUNNERS[nm](sub, quick=quick, verbose=verbose, **kw)
         elapsed = time.perf_counter() - t0
         headers = {"calibrate": CALIBRATE_HEADERS, "robustness": ROBUSTNESS_HEADERS}
         text = table(rows, *[headers[nm]] if nm in headers else [])
@@ -326,8 +336,20 @@ def _all_converged(statuses):
 CALIBRATE_HEADERS = ("quantity", "paper", "ours", "fitted weights")
 
 
+
+def reproduce_design(out: Path, quick=False, verbose=False, workers=None):
+    from .design_study import reproduce_design as run
+    return run(out, quick=quick, verbose=verbose, workers=workers)
+
+
+def rows_design(res):
+    from .design_study import rows_design as rows
+    return rows(res)
+
+
 ROWS = {"swing": rows_swing, "stiffness": rows_stiffness, "range": rows_range,
-        "hopping": rows_hopping, "multiswing": rows_multiswing, "calibrate": rows_calibrate}
+        "hopping": rows_hopping, "multiswing": rows_multiswing, "calibrate": rows_calibrate,
+        "design": rows_design}
 
 
 def collect(root, dest, names=EXPERIMENTS, note=""):
@@ -451,7 +473,8 @@ def _rows_hopping_mpc(h):
 
 RUNNERS = {"swing": reproduce_swing, "stiffness": reproduce_stiffness, "range": reproduce_range,
            "hopping": reproduce_hopping, "multiswing": reproduce_multiswing,
-           "calibrate": reproduce_calibrate, "robustness": reproduce_robustness}
+           "calibrate": reproduce_calibrate, "robustness": reproduce_robustness,
+           "design": reproduce_design}
 """The registry of :func:`reproduce`: experiment name -> runner ``(out, quick, verbose) ->
 (results, table rows)``."""
 
