@@ -237,8 +237,7 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
         params=to_theta(z), cost=best["F"], costs=np.array([s.cost for s in sols]),
         gradient={nm: float(best["g"][i] / dz[i]) for i, nm in enumerate(names)},
         durations=np.array([np.asarray(s.durations) for s in sols]), solutions=sols,
-        success=bool(res.success) and all(s.status in (Status.CONVERGED, Status.NO_PROGRESS)
-                                          for s in sols),
+        success=bool(res.success) and all(s.status == Status.CONVERGED for s in sols),
         message=str(res.message), evaluations=len(history), history=history)
 
 
