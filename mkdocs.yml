@@ -60,12 +60,17 @@ nav:
       - "Your own robot: a pendulum swing-up": tutorials/pendulum.md
       - A hop with an impact: tutorials/hopping.md
       - Validating a plan: tutorials/validation.md
+      - "Re-planning with MPC": tutorials/mpc.md
+      - "A sweep on Dask, then co-design": tutorials/sweep.md
   - How-to:
       - Choose N and the integrator: howto/discretization.md
-      - Initial guesses: howto/initial-guesses.md
+      - Initial guesses and multi-start: howto/initial-guesses.md
+      - Calibrating unstated weights: howto/calibration.md
       - Bounds: howto/bounds.md
       - Export to a robot at 1 kHz: howto/export.md
       - Save and load: howto/save-load.md
+      - "Sweeps on Dask: choices and measurements": sweep.md
+      - Co-design and the design study: codesign.md
   - The paper:
       - Experiments, paper vs ours: paper.md
       - Findings: findings.md

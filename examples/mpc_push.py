@@ -120,10 +120,11 @@ def main(argv=None):
          "replan_max_ms": timing["max"], "budget_exhausted": timing["budget_exhausted"],
          "simulation_wall_s": wall, "period": period, "tol": TOL}
     print(f"plan: T* = {T:.4f} s; push {push[1]:+.2f} m/s at t = {push[0]:.4f} s")
-    print(f"{'':>22} {'final |error|':>14} {'T [s]':>8}")
-    print(f"{'feedback, no push':>22} {r['final_error_nominal']:14.5f} {T:8.4f}")
-    print(f"{'feedback (time-index)':>22} {err_fb:14.5f} {r['T_feedback']:8.4f}")
-    print(f"{'MPC':>22} {err_mpc:14.5f} {r['T_mpc']:8.4f}")
+    print(f"{'':>22} {'x(T) [m]':>9} {'v(T) [m/s]':>10} {'max error':>10} {'T [s]':>7}")
+    for name, x, t in (("feedback, no push", x_nopush, t_nopush),
+                       ("feedback (time-index)", x_fb, t_fb), ("MPC", x_mpc, t_mpc)):
+        print(f"{name:>22} {x[-1, 0]:9.5f} {x[-1, 1]:10.5f} "
+              f"{np.abs(x[-1] - TARGET).max():10.5f} {t[-1]:7.4f}")
     print(f"MPC: {ctrl.status}; max {timing['max']:.1f} ms; period {period} s; "
           f"closed loop simulated in {wall:.2f} s")
     out = Path(a.out)

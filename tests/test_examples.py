@@ -3,7 +3,9 @@
 Each test runs a script's ``main`` in this process and checks what its tutorial page
 claims: the pendulum ends upright at a stationary final time, the hop's optimal phase
 durations are the closed-form ones, the validation finds the feedback law robust where the
-open-loop commands are not.
+open-loop commands are not, MPC absorbs a push that the time-indexed law cannot, and a sweep
+gives the same rows in this process and on two Dask workers, its best cell agreeing with
+the co-design optimum.
 """
 import sys
 from pathlib import Path
@@ -77,3 +79,32 @@ def test_validation_feedback_is_robust_open_loop_is_not(tmp_path):
     assert rates["feedback, state-triggered"] == 1.0
     assert rates["open loop, time-based"] < 0.5
     _png(tmp_path / "validate_hop.png")
+
+
+def test_mpc_absorbs_a_push_the_time_indexed_feedback_cannot(tmp_path):
+    import mpc_push as ex
+    r = ex.main(["--quick", "--out", str(tmp_path)])
+    assert r["status"] == "CONVERGED"
+    assert r["final_error_nominal"] < ex.TOL          # without the push the law arrives
+    assert r["final_error_feedback"] > ex.TOL         # after it, it runs out of time
+    assert r["final_error_mpc"] < ex.TOL              # re-planned: it arrives, later
+    assert r["T_mpc"] > r["T_plan"] + 0.1
+    assert r["replans"] >= 5 and r["replan_median_ms"] > 0
+    _png(tmp_path / "mpc_push.png")
+
+
+def test_sweep_rows_equal_in_process_and_on_dask_and_codesign_beats_the_grid(tmp_path):
+    import sweep_dask as ex
+    r = ex.main(["--quick", "--out", str(tmp_path), "--workers", "2"])
+    assert len(r["workers_dask"]) >= 1 and all(r["workers_dask"])
+    assert r["status"] == r["status_dask"] and set(r["status"]) == {"CONVERGED"}
+    # the same deterministic solves, whichever process ran them
+    np.testing.assert_allclose(r["J_dask"], r["J"], rtol=1e-9)
+    np.testing.assert_allclose(r["durations_dask"], r["durations"], rtol=1e-9)
+    # the co-design optimum: between the best grid cell's neighbours, no worse than it
+    kappa, J = np.array(r["kappa"]), np.array(r["J"])
+    best = int(np.argmin(J))
+    assert kappa[max(best - 1, 0)] <= r["kappa_codesign"] <= kappa[min(best + 1, len(J) - 1)]
+    assert r["codesign_success"]
+    assert r["J_codesign"] <= J.min() + 1e-9
+    _png(tmp_path / "sweep_dask.png")
