@@ -67,12 +67,12 @@ def codesign(N: int, bounds):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="N = 40, 3 values (for CI)")
+    ap.add_argument("--quick", action="store_true", help="3 values of kappa (for CI)")
     ap.add_argument("--out", default="examples/out", help="folder for the figure and sweeps")
     ap.add_argument("--workers", type=int, default=2, help="Dask worker processes")
     a = ap.parse_args(argv)
     out = Path(a.out)
-    N = 40 if a.quick else 100
+    N = 100   # --quick too: the structure CI's other swing tests compile (their cache)
     kappa = [500.0, 800.0, 1100.0] if a.quick else [400.0, 600.0, 800.0, 1000.0, 1200.0]
     rows = {}
     seconds = {}
