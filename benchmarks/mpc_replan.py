@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stiffopt.experiments import hopping as H
+from stiffopt.problems import hopping as H
 from stiffopt.experiments import multiswing as ms
 from stiffopt.experiments import robustness as R
 from stiffopt.io import atomic_write

@@ -21,7 +21,7 @@ import numpy as np
 
 import stiffopt as so
 from stiffopt import ilqr
-from stiffopt.experiments import brachiation as bx
+from stiffopt.problems import brachiation as bx
 from stiffopt.io import atomic_write, write_outputs
 from stiffopt.solver import initial_controls, traced_options
 
@@ -121,7 +121,7 @@ def compile_times():
     loaded from disk, as in a second run of a script)."""
     import tempfile
 
-    from stiffopt.experiments import hopping, multiswing
+    from stiffopt.problems import hopping, multiswing
     cases = {"single swing, free T (N 400)": (bx.swing_problem(N=400), None),
              "fixed stiffness, free T and u2 (N 400)": (
                  bx.swing_problem(N=400, fixed_stiffness=True),

@@ -11,7 +11,6 @@ from pathlib import Path
 from . import plots
 from .config import write_task
 from .errors import InputError
-from .experiments import swing
 from .io import atomic_write, check_writable, save_solution, versions, write_json
 
 EXPERIMENTS = ("swing", "stiffness", "range", "multiswing", "hopping", "calibrate", "design")
@@ -31,6 +30,7 @@ def table(rows, headers=("quantity", "paper", "stiffopt", "difference")) -> str:
 
 
 def reproduce_swing(out: Path, quick=False, verbose=False):
+    from .experiments import swing
     data = swing.run_swing(quick=quick, verbose=verbose)
     res = data["results"]
     save_solution(out, data["solution"])
@@ -69,6 +69,7 @@ def rows_swing(res):
 
 
 def reproduce_stiffness(out: Path, quick=False, verbose=False):
+    from .experiments import swing
     data = swing.run_stiffness(quick=quick, verbose=verbose)
     res = data["results"]
     save_solution(out, data["variable"], name="variable")
@@ -88,6 +89,7 @@ def rows_stiffness(res):
 
 
 def reproduce_range(out: Path, quick=False, verbose=False):
+    from .experiments import swing
     data = swing.run_range(quick=quick)
     res = data["results"]
     write_json(out / "results.json", {**res, "versions": versions()})

@@ -40,8 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from ..calibrate import Evaluation, calibrate, cost_parameter_gradient
+from ..problems import hopping as hop
 from ..temporal import TemporalOptions
-from . import hopping as hop
 from . import multiswing as ms
 
 MS_TARGETS = {"J_sequential": 101.053, "J_multiphase": 50.228,

@@ -43,9 +43,9 @@ import numpy as np
 from ..models import brachiator as br
 from ..models import hopper as hp
 from ..mpc import MPCController, MPCOptions, replan_summary
+from ..problems import brachiation as bx
+from ..problems import hopping as H
 from ..simulate import EventPhase, simulate_events
-from . import brachiation as bx
-from . import hopping as H
 from . import multiswing as ms
 
 SPREADS = (0.005, 0.01, 0.02, 0.05)
