@@ -2,7 +2,9 @@
 config) and the validation of a :class:`~stiffopt.HybridProblem`.
 
 Bad input raises :class:`ValueError` before anything is traced, with one message shape:
-``"<argument>: expected <what>, received <value>"``.
+``"<argument>: expected <what>, received <value>"`` (:func:`invalid`). A value a user wrote
+(a task file's key, a command-line flag) is refused by :func:`not_allowed` in the shape of
+the command line's one-line errors: ``"<key>: value <value> is not allowed: expected <what>"``.
 """
 from __future__ import annotations
 
@@ -14,6 +16,12 @@ import numpy as np
 def invalid(name: str, expected, received) -> ValueError:
     """The :class:`ValueError` for argument ``name`` (to ``raise``)."""
     return ValueError(f"{name}: expected {expected}, received {received}")
+
+
+def not_allowed(key: str, value, expected: str, error: type = ValueError) -> ValueError:
+    """The error for a user's value ``value`` of ``key`` (to ``raise``); ``error``: a
+    :class:`ValueError` subclass such as :class:`~stiffopt.config.ConfigError`."""
+    return error(f"{key}: value {value!r} is not allowed: expected {expected}")
 
 
 def validate_problem(problem):

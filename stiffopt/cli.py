@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import not_allowed
 from .errors import InputError
 
 
@@ -196,7 +197,7 @@ def _cmd_export(a):
     from .io import load
     from .io import check_writable
     if a.rate <= 0 or not np.isfinite(a.rate):
-        raise InputError(f"--rate: value {a.rate} is not allowed: expected a rate > 0 Hz")
+        raise not_allowed("--rate", a.rate, "a rate > 0 Hz", InputError)
     sol = load(a.dir)
     path = Path(a.output) if a.output else Path(a.dir) / f"commands_{a.rate:g}Hz.csv"
     check_writable(path.parent, "--output" if a.output else "DIR")
@@ -210,8 +211,7 @@ def _parse_push(s):
         t0, dur, idx, val = s.split(":")
         return float(t0), float(dur), int(idx), float(val)
     except ValueError:
-        raise InputError(f"--push: value {s!r} is not allowed: expected T0:DUR:INDEX:VALUE") \
-            from None
+        raise not_allowed("--push", s, "T0:DUR:INDEX:VALUE", InputError) from None
 
 
 def _cmd_simulate(a):
@@ -266,8 +266,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
     from .io import write_json
     from .simulate import EventPhase, simulate_events
     if not (0 < a.grasp_radius < 0.2):
-        raise InputError(f"--grasp-radius: value {a.grasp_radius} is not allowed: expected "
-                         f"0 < r < 0.2 m")
+        raise not_allowed("--grasp-radius", a.grasp_radius, "0 < r < 0.2 m", InputError)
     p = prob.params
 
     def guard(x, q):

@@ -2,7 +2,8 @@
 
 Every value is checked on load against :data:`SCHEMA`: unknown keys, wrong types,
 non-finite numbers and out-of-range or non-physical values raise :class:`ConfigError`
-with a one-line message naming the key, the value and what is allowed.
+with a one-line message naming the key, the value and what is allowed (the shared
+helpers :func:`stiffopt.checks.not_allowed` and :func:`~stiffopt.checks.invalid`).
 
 Example ``task.toml``::
 
@@ -21,11 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import invalid, not_allowed
 from .errors import InputError
 
 
 class ConfigError(InputError):
     """A configuration value is not allowed (message names key, value, rule)."""
+
+
+def refuse(key: str, value, expected: str) -> ConfigError:
+    """The :class:`ConfigError` for ``value`` of ``key`` (to ``raise``)."""
+    return not_allowed(key, value, expected, ConfigError)
 
 
 def _num(lo=None, hi=None, lo_open=False, integer=False):
@@ -55,30 +62,28 @@ SCHEMA = {
 
 def _check_number(key, v, kind, lo, hi, lo_open):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{key}: value {v!r} is not allowed: expected "
-                          f"{'an integer' if kind == 'int' else 'a number'}")
+        raise refuse(key, v, "an integer" if kind == "int" else "a number")
     if kind == "int" and not isinstance(v, int):
-        raise ConfigError(f"{key}: value {v!r} is not allowed: expected an integer")
+        raise refuse(key, v, "an integer")
     if not math.isfinite(v):
-        raise ConfigError(f"{key}: value {v!r} is not allowed: expected a finite number")
+        raise refuse(key, v, "a finite number")
     if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise ConfigError(f"{key}: value {v!r} is not allowed: expected "
-                          f"{'>' if lo_open else '>='} {lo}")
+        raise refuse(key, v, f"{'>' if lo_open else '>='} {lo}")
     if hi is not None and v > hi:
-        raise ConfigError(f"{key}: value {v!r} is not allowed: expected <= {hi}")
+        raise refuse(key, v, f"<= {hi}")
     return float(v) if kind == "float" else int(v)
 
 
 def validate(cfg: dict) -> dict:
     """Check a nested config dict against :data:`SCHEMA`; returns a normalized copy."""
     if not isinstance(cfg, dict):
-        raise ConfigError(f"config: expected a table of sections, received {type(cfg).__name__}")
+        raise invalid("config", "a table of sections", type(cfg).__name__, ConfigError)
     out = {}
     for sec, table in cfg.items():
         if sec not in SCHEMA:
             raise ConfigError(f"{sec}: unknown section; allowed: {', '.join(SCHEMA)}")
         if not isinstance(table, dict):
-            raise ConfigError(f"{sec}: value {table!r} is not allowed: expected a table")
+            raise refuse(sec, table, "a table")
         out[sec] = {}
         for k, v in table.items():
             key = f"{sec}.{k}"
@@ -87,19 +92,17 @@ def validate(cfg: dict) -> dict:
             rule = SCHEMA[sec][k]
             if rule[0] == "choice":
                 if v not in rule[1]:
-                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected one of "
-                                      f"{list(rule[1])}")
+                    raise refuse(key, v, f"one of {list(rule[1])}")
                 out[sec][k] = v
             elif rule[0] == "bool":
                 if not isinstance(v, bool):
-                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected true or false")
+                    raise refuse(key, v, "true or false")
                 out[sec][k] = v
             elif rule[0] == "list":
                 n, lo = rule[1], rule[2]
                 strict = len(rule) > 3 and rule[3]
                 if not isinstance(v, list) or len(v) != n:
-                    raise ConfigError(f"{key}: value {v!r} is not allowed: expected a list of "
-                                      f"{n} numbers")
+                    raise refuse(key, v, f"a list of {n} numbers")
                 out[sec][k] = [_check_number(f"{key}[{i}]", x, "float", lo, None, strict)
                                for i, x in enumerate(v)]
             else:
@@ -117,15 +120,14 @@ def _check_physical(cfg):
     for i in (1, 2):
         lc, ln = getattr(rp, f"lc{i}"), getattr(rp, f"l{i}")
         if lc > ln:
-            raise ConfigError(f"robot.lc{i}: value {lc!r} is not allowed: expected <= "
-                              f"robot.l{i} = {ln}")
+            raise refuse(f"robot.lc{i}", lc, f"<= robot.l{i} = {ln}")
     if ap.C <= ap.B:
-        raise ConfigError(f"actuator.C: value {ap.C!r} is not allowed: expected > actuator.B "
-                          f"= {ap.B} (spring rest length C - B must be positive)")
+        raise refuse("actuator.C", ap.C, f"> actuator.B = {ap.B} (spring rest length C - B "
+                     "must be positive)")
     for k in ("d_start", "d_target"):
         if k in t and t[k] >= rp.l1 + rp.l2:
-            raise ConfigError(f"task.{k}: value {t[k]!r} is not allowed: expected < l1 + l2 = "
-                              f"{rp.l1 + rp.l2} (the bars must be within reach)")
+            raise refuse(f"task.{k}", t[k], f"< l1 + l2 = {rp.l1 + rp.l2} (the bars must be "
+                         "within reach)")
 
 
 def load_toml(path) -> dict:

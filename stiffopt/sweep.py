@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from . import sweep_tasks
-from .config import SCHEMA, ConfigError, validate
+from .config import SCHEMA, ConfigError, refuse, validate
 from .io import atomic_write
 
 MODES = ("grid", "zip")
@@ -109,12 +109,10 @@ def _range(name: str, rule, r: dict) -> list:
     for k in ("start", "stop"):
         v = r[k]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ConfigError(f"sweep.{name}.{k}: value {v!r} is not allowed: expected a "
-                              f"finite number")
+            raise refuse(f"sweep.{name}.{k}", v, "a finite number")
     num = r["num"]
     if isinstance(num, bool) or not isinstance(num, int) or num < 1:
-        raise ConfigError(f"sweep.{name}.num: value {num!r} is not allowed: expected an "
-                          f"integer >= 1")
+        raise refuse(f"sweep.{name}.num", num, "an integer >= 1")
     vals = np.linspace(float(r["start"]), float(r["stop"]), num).tolist()
     if rule[0] == "int":
         if any(abs(v - round(v)) > 1e-9 for v in vals):
@@ -127,12 +125,11 @@ def _range(name: str, rule, r: dict) -> list:
 def parse_sweep(table) -> tuple:
     """``(mode, [(column, section, key, values)])`` of a ``[sweep]`` table."""
     if not isinstance(table, dict):
-        raise ConfigError(f"sweep: value {table!r} is not allowed: expected a table")
+        raise refuse("sweep", table, "a table")
     table = dict(table)
     mode = table.pop("mode", "grid")
     if mode not in MODES:
-        raise ConfigError(f"sweep.mode: value {mode!r} is not allowed: expected one of "
-                          f"{list(MODES)}")
+        raise refuse("sweep.mode", mode, f"one of {list(MODES)}")
     axes = []
     for name, v in _flatten(table):
         sec, k = _resolve(name)
@@ -141,11 +138,9 @@ def parse_sweep(table) -> tuple:
         elif isinstance(v, list):
             vals = v
         else:
-            raise ConfigError(f"sweep.{name}: value {v!r} is not allowed: expected a list of "
-                              f"values or a range {{start, stop, num}}")
+            raise refuse(f"sweep.{name}", v, "a list of values or a range {start, stop, num}")
         if not vals:
-            raise ConfigError(f"sweep.{name}: value [] is not allowed: expected at least one "
-                              f"value")
+            raise refuse(f"sweep.{name}", [], "at least one value")
         axes.append((name, sec, k, vals))
     if mode == "zip" and len({len(a[3]) for a in axes}) > 1:
         raise ConfigError("sweep.mode: value 'zip' is not allowed: the lists have different "
@@ -231,13 +226,12 @@ def _check_run_args(workers, scheduler, chunk):
         raise ConfigError("--workers and --scheduler: give one of them, not both")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
                                 or workers < 0):
-        raise ConfigError(f"--workers: value {workers!r} is not allowed: expected an integer "
-                          f">= 0 (0: in this process)")
+        raise refuse("--workers", workers, "an integer >= 0 (0: in this process)")
     if scheduler is not None and "://" not in str(scheduler):
-        raise ConfigError(f"--scheduler: value {scheduler!r} is not allowed: expected a Dask "
-                          f"scheduler address such as tcp://host:8786")
+        raise refuse("--scheduler", scheduler, "a Dask scheduler address such as "
+                     "tcp://host:8786")
     if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
-        raise ConfigError(f"--chunk: value {chunk!r} is not allowed: expected an integer >= 1")
+        raise refuse("--chunk", chunk, "an integer >= 1")
 
 
 def default_workers() -> int:

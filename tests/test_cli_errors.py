@@ -10,6 +10,7 @@ import pytest
 from stiffopt import Status, cli, config, io, plots, report
 from stiffopt.errors import InputError
 from stiffopt.experiments import brachiation as bx
+from stiffopt.experiments import swing
 from stiffopt.solution import Solution
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -90,7 +91,7 @@ def test_simulate_works_on_a_folder_written_by_reproduce_swing(tmp_path, capsys,
     settings = {"N": 20, "integrator": "rk4", "d_start": bx.D_START, "d_target": bx.D_TARGET,
                 "T_nominal": bx.T_NOMINAL, "QT": list(bx.QT), "R1": list(bx.R1), "R2": bx.R2}
     sol = _fake_swing_solution()
-    monkeypatch.setattr(report.swing, "run_swing", lambda **k: {
+    monkeypatch.setattr(swing, "run_swing", lambda **k: {
         "results": {"settings": settings, "T_opt": 0.8}, "solution": sol,
         "problem": bx.swing_problem(N=20, integrator="rk4")})
     for name in ("save", "swing_figure", "cost_curve_figure", "swing_animation"):
