@@ -1,0 +1,113 @@
+"""Table rows of the calibration (issue 18) and robustness (issue 16) reports: each turns an
+experiment's results dict (``results.json``) into ``(quantity, paper or target, ours,
+note)`` rows. :mod:`stiffopt.report` names them in its ``ROWS`` registry and reads no
+experiment module at import time.
+"""
+from __future__ import annotations
+
+def rows_calibrate(res):
+    """Paper, ours and fitted weights side by side (issue 18); the ``difference`` column
+    holds the fitted figure and the solve status behind it."""
+    h, m = res["hopping"], res["multiswing"]
+    ho, mo = h["ours"], m["ours"]
+    f4 = lambda v: f"{v:.4f}"  # noqa: E731
+    rows = []
+    for k, lab in (("T1", "hopping T1 [s]"), ("T_f", "hopping T_f [s]"), ("J", "hopping J"),
+                   ("T1_ind", "hopping T1, individual [s]"),
+                   ("T_stance_ind", "hopping stance, individual [s]"),
+                   ("J_ind", "hopping J, individual")):
+        rows.append((lab, h["paper"][{"J": "J_complete", "J_ind": "J_individual"}.get(k, k)],
+                     f4(ho[k]), f"{f4(h[k])} ({h['statuses'][k]})"))
+    hops = lambda r, c: f"{r['cycles_' + c]}{' (fell)' if r[c + '_failed'] else ''}"  # noqa
+    rows += [(f"hops in {h['horizon_s']:.0f} s, complete", "stable", hops(ho, "complete"),
+              hops(h, "complete")),
+             (f"hops in {h['horizon_s']:.0f} s, individual", "fell after 25",
+              hops(ho, "individual"), hops(h, "individual"))]
+    rows += [(f"hopping weight {k}", "-", f"{h['weights_ours'][k]:.4g}", f"{v:.4g}")
+             for k, v in h["weights"].items()]
+    pp = m["paper"]
+    for k, paper in (("J_sequential", pp["sequential"]["J"]),
+                     ("J_multiphase", pp["multiphase"]["J"]),
+                     ("final_error_sequential_m", pp["sequential"]["final_error_m"]),
+                     ("final_error_multiphase_m", pp["multiphase"]["final_error_m"])):
+        rows.append((f"multi-swing fixed times: {k}", paper, f4(mo[k]),
+                     f"{f4(m[k])} ({m['statuses'][k]})"))
+    rows += [("multi-swing temporal: T1, T2, Tf [s]",
+              f"{pp['T_switch'][0]}, {pp['T_switch'][1]}, {pp['T_f']}", "see multiswing",
+              ", ".join(f"{v:.3f}" for v in m["T_switch"] + [m["T_f"]])),
+             ("multi-swing temporal: J", pp["J"], "see multiswing",
+              f"{m['J_temporal']:.3f} ({m['temporal_status']}, inner "
+              f"{m['temporal_inner_status']})"),
+             ("multi-swing weight w_q", "-", f"{m['weights_ours']['w_q']:g}",
+              f"{m['weights']['w_q']:.4g}")]
+    for g in m.get("grid_dt_reported", []):
+        f = g["figures"]
+        rows.append((f"multi-swing dt {1e3 * m['dt_reported']:g} ms, w_q = {g['w_q']:.4g}: J seq / "
+                     "multi, final errors seq / multi [m]", "-", "-",
+                     f"{f['J_sequential']:.2f} / {f['J_multiphase']:.2f}, "
+                     f"{f['final_error_sequential_m']:.4f} / {f['final_error_multiphase_m']:.4f}"
+                     f" (cost {g['cost']:.3g}; {_all_converged(g['statuses'])})"))
+    for nm, fit in (("hopping", h["fit"]),
+                    (f"multi-swing (dt {1e3 * m['dt_reported']:g} ms)", m["fit"])):
+        rows.append((f"{nm} fit: cost (start), singular values", "-",
+                     f"{fit['start_cost']:.4g}",
+                     f"{fit['cost']:.4g}; " + ", ".join(f"{v:.3g}" for v in
+                                                      fit["singular_values"])))
+    return rows
+
+
+def _all_converged(statuses):
+    return "CONVERGED" if set(statuses.values()) == {"CONVERGED"} else "not all converged"
+
+
+CALIBRATE_HEADERS = ("quantity", "paper", "ours", "fitted weights")
+
+
+ROBUSTNESS_HEADERS = ("quantity", "target (issue 16)", "measured", "note")
+
+
+def rows_robustness(res):
+    r = res["replan_ms"]
+    pct = lambda v: "-" if v is None else f"{100 * v:.1f} %"  # noqa: E731
+    rows = []
+    if "multiswing" in res:
+        rows += _rows_multiswing_mpc(res["multiswing"], pct)
+    if "hopping" in res:
+        rows += _rows_hopping_mpc(res["hopping"])
+    if "single_swing" in res:
+        s = res["single_swing"]
+        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
+                     "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
+                         "open_loop", "feedback", "mpc", "mpc_delayed")),
+                     f"{s['samples']} / {s['mpc_samples']} samples"))
+    for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
+        if t["count"]:
+            rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
+                         f"{t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}",
+                         f"{t['count']} re-plans, {100 * t['budget_exhausted']:.0f} % cut by "
+                         "the budget"))
+    return rows
+
+
+def _rows_multiswing_mpc(m, pct):
+    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
+             "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
+             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
+             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
+    rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
+        f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
+        "feedback column above: state-triggered grasps, as MPC"))
+    t = m["timing_errors"]
+    rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",
+                 f"{pct(t['open_loop'])} / {pct(t['feedback'])}", "MPC: not run"))
+    return rows
+
+
+def _rows_hopping_mpc(h):
+    rows = [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
+              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
+              f"{h['pushes_total']}", "")]
+    for k, v in sorted(h["uneven"].items()):
+        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
+                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
+    return rows
