@@ -121,9 +121,7 @@ def _fail(msg):
 
 
 def _cmd_reproduce(a):
-    from .io import check_writable
     from .report import reproduce
-    check_writable(a.out)
     reproduce(a.experiment, a.out, quick=a.quick, verbose=a.verbose,
               echo=(lambda *x: None) if a.quiet else print, reanalyze=a.reanalyze,
               workers=a.workers)

@@ -130,16 +130,21 @@ def _check_physical(cfg):
                          "within reach)")
 
 
+def read_toml(path, what: str = "config") -> dict:
+    """The tables of TOML file ``path``, not yet validated; a missing file or bad TOML is a
+    :class:`ConfigError` that starts with ``what``."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{what}: file {str(p)!r} does not exist")
+    try:
+        return tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what}: {str(p)!r} is not valid TOML: {exc}") from None
+
+
 def load_toml(path) -> dict:
     """Read and validate a TOML task file."""
-    p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"config: file {str(p)!r} does not exist")
-    try:
-        cfg = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config: {str(p)!r} is not valid TOML: {exc}") from None
-    return validate(cfg)
+    return validate(read_toml(path))
 
 
 def write_task(path, cfg: dict):

@@ -156,8 +156,8 @@ def run_design(out: Path, quick=False, workers=None, verbose=False) -> dict:
         ConfigError: ``workers`` not an integer >= 0 (before anything runs).
     """
     from .driver import bars_enabled
-    from .sweep import _check_run_args
-    _check_run_args(workers, None, None)
+    from .sweep import check_run_args
+    check_run_args(workers, None, None)
     s = QUICK if quick else FULL
     progress = bars_enabled()
     t0 = time.perf_counter()

@@ -257,15 +257,21 @@ def cycles_figure(sims: dict):
     return fig
 
 
+def push_map(a, ok, phases, magnitudes, name: str):
+    """Draw on axes ``a`` a push-recovery map: ``ok (M, P)`` (recovered or not) for the push
+    magnitudes ``(M,)`` [N] and the push times ``(P,)`` [fraction of the cycle]."""
+    ok = np.asarray(ok, dtype=float)
+    a.imshow(ok, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
+    a.set_xticks(range(len(phases)), [f"{p:.2f}" for p in phases])
+    a.set_yticks(range(len(magnitudes)), [f"{m:g}" for m in magnitudes])
+    a.set_xlabel("push time within the cycle [fraction of T_f]")
+    a.set_title(f"{name}: recovered {int(ok.sum())}/{ok.size}")
+
+
 def robustness_figure(rob: dict):
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for a, name in zip(axes, ("complete", "individual")):
-        ok = np.asarray(rob[name], dtype=float)
-        a.imshow(ok, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
-        a.set_xticks(range(len(rob["phases"])), [f"{p:.2f}" for p in rob["phases"]])
-        a.set_yticks(range(len(rob["magnitudes_N"])), [f"{m:g}" for m in rob["magnitudes_N"]])
-        a.set_xlabel("push time within the cycle [fraction of T_f]")
-        a.set_title(f"{name}: recovered {int(ok.sum())}/{ok.size}")
+        push_map(a, rob[name], rob["phases"], rob["magnitudes_N"], name)
     axes[0].set_ylabel("push force F_x [N] (0.05 s)")
     fig.tight_layout()
     return fig

@@ -31,13 +31,20 @@ def table(rows, headers=("quantity", "paper", "stiffopt", "difference")) -> str:
     return "\n".join(lines)
 
 
+def _write_results(out: Path, res: dict, data=None, solutions=()):
+    """Save the solutions ``data[name]`` (``name`` in ``solutions``) and ``results.json``."""
+    for nm in solutions:
+        save_solution(out, data[nm], name=nm)
+    write_json(out / "results.json", {**res, "versions": versions()})
+
+
 def reproduce_swing(out: Path, quick=False, verbose=False):
     from .experiments import swing
     data = swing.run_swing(quick=quick, verbose=verbose)
     res = data["results"]
     save_solution(out, data["solution"])
     write_task(out / "task.toml", swing_task(res["settings"]))
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res)
     plots.save(plots.swing_figure(data), out / "fig3_swing.png")
     plots.save(plots.cost_curve_figure(res), out / "cost_vs_T.png")
     p = data["problem"].params
@@ -74,9 +81,7 @@ def reproduce_stiffness(out: Path, quick=False, verbose=False):
     from .experiments import swing
     data = swing.run_stiffness(quick=quick, verbose=verbose)
     res = data["results"]
-    save_solution(out, data["variable"], name="variable")
-    save_solution(out, data["fixed"], name="fixed")
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res, data, ("variable", "fixed"))
     plots.save(plots.stiffness_figure(data), out / "variable_vs_fixed.png")
     return res, rows_stiffness(res)
 
@@ -94,7 +99,7 @@ def reproduce_range(out: Path, quick=False, verbose=False):
     from .experiments import swing
     data = swing.run_range(quick=quick)
     res = data["results"]
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res)
     plots.save(plots.range_figure(res), out / "reachable_range.png")
     return res, rows_range(res)
 
@@ -113,9 +118,7 @@ def reproduce_hopping(out: Path, quick=False, verbose=False):
     from .experiments import hopping
     data = hopping.run_hopping(quick=quick, verbose=verbose)
     res = data["results"]
-    save_solution(out, data["complete"], name="complete")
-    save_solution(out, data["individual"], name="individual")
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res, data, ("complete", "individual"))
     plots.save(plots.hopping_figure(data["push"], hopping.PUSHES,
                                     title="(complete-cycle controller, pushes shaded)"),
                out / "fig10_hopping_push.png")
@@ -164,6 +167,9 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     if workers is not None and name not in TAKES_WORKERS + ("all",):
         raise InputError(f"--workers: only for {', '.join(TAKES_WORKERS)} (or all), received "
                          f"experiment {name!r}")
+    if workers is not None:
+        from .sweep import check_run_args
+        check_run_args(workers, None, None)
     out = check_writable(out_dir)
     if reanalyze:
         if name != "multiswing":
@@ -193,9 +199,7 @@ def reproduce_multiswing(out: Path, quick=False, verbose=False):
     from .experiments import multiswing as ms
     data = ms.run_multiswing(quick=quick, verbose=verbose)
     res = data["results"]
-    for nm in ("full", "multi", "sequential"):
-        save_solution(out, data[nm], name=nm)
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res, data, ("full", "multi", "sequential"))
     plots.save(plots.multiswing_figure(data, ms.D_BARS), out / "fig5_multiswing.png")
     plots.multiswing_animation(data, ms.D_BARS, out / "multiswing.gif")
     plots.save(plots.mismatch_figure(res["robustness"], data["robustness_raw"]),
@@ -277,7 +281,7 @@ def rows_multiswing(res):
 def reproduce_calibrate(out: Path, quick=False, verbose=False):
     from .experiments.calibration import run_calibration
     res = run_calibration(out, quick=quick, verbose=verbose)
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res)
     return res, rows_calibrate(res)
 
 
@@ -355,7 +359,7 @@ def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
     replans = res.pop("_replans")
     studies = [k for k in ("multiswing", "hopping", "single_swing") if k in res]
     res["replan_ms_by_study"] = {k: res[k]["replan_ms"] for k in studies}
-    write_json(out / "results.json", {**res, "versions": versions()})
+    _write_results(out, res)
     figures = {"multiswing": (rp.multiswing_figure, "multiswing_success.png"),
                "hopping": (rp.hopping_figure, "hopping_robustness.png"),
                "single_swing": (rp.single_swing_figure, "single_swing_success.png")}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import plt
+from .plots import plt, push_map
 
 CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
                ("feedback", "time-indexed feedback", "C0", "o"), ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
@@ -31,12 +31,7 @@ def multiswing_figure(m: dict):
 def hopping_figure(h: dict):
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), gridspec_kw={"width_ratios": [1, 1, 0.8]})
     for a, key, name in zip(axes, ("map_feedback", "map_mpc"), ("time-indexed feedback", "MPC")):
-        ok = np.asarray(h[key], dtype=float)
-        a.imshow(ok, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto", origin="lower")
-        a.set_xticks(range(len(h["phases"])), [f"{p:.2f}" for p in h["phases"]])
-        a.set_yticks(range(len(h["magnitudes_N"])), [f"{v:g}" for v in h["magnitudes_N"]])
-        a.set_xlabel("push time within the cycle [fraction of T_f]")
-        a.set_title(f"{name}: recovered {int(ok.sum())}/{ok.size}")
+        push_map(a, h[key], h["phases"], h["magnitudes_N"], name)
     axes[0].set_ylabel("push force F_x [N] (0.05 s)")
     names = sorted(h["uneven"])
     vals = [h["uneven"][n]["hops"] for n in names]

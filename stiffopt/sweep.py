@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from . import sweep_tasks
-from .config import SCHEMA, ConfigError, refuse, validate
+from .config import SCHEMA, ConfigError, read_toml, refuse, validate
 from .io import atomic_write
 
 MODES = ("grid", "zip")
@@ -196,14 +196,7 @@ def expand(spec: dict) -> list:
 
 def load_tasks(path) -> list:
     """Read, expand and validate ``TASKS.toml`` (:func:`expand`)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"sweep: file {str(p)!r} does not exist")
-    try:
-        spec = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"sweep: {str(p)!r} is not valid TOML: {exc}") from None
-    return expand(spec)
+    return expand(read_toml(path, "sweep"))
 
 
 def structure(cfg: dict) -> tuple:
@@ -221,7 +214,7 @@ def chunks(tasks: list, size: int) -> list:
 
 
 # ---------------------------------------------------------------------- running
-def _check_run_args(workers, scheduler, chunk):
+def check_run_args(workers, scheduler, chunk):
     if workers is not None and scheduler is not None:
         raise ConfigError("--workers and --scheduler: give one of them, not both")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
@@ -324,7 +317,7 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     from tqdm.auto import tqdm
 
     from .sweep_results import ResultStore
-    _check_run_args(workers, scheduler, chunk)
+    check_run_args(workers, scheduler, chunk)
     tasks = load_tasks(tasks_path)
     out = Path(out)
     if out.exists() and not out.is_dir():
