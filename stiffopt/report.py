@@ -115,17 +115,18 @@ def rows_range(res):
 
 
 def reproduce_hopping(out: Path, quick=False, verbose=False):
+    from . import plots_hopping as ph
     from .experiments import hopping
     data = hopping.run_hopping(quick=quick, verbose=verbose)
     res = data["results"]
     _write_results(out, res, data, ("complete", "individual"))
-    plots.save(plots.hopping_figure(data["push"], hopping.PUSHES,
-                                    title="(complete-cycle controller, pushes shaded)"),
+    plots.save(ph.hopping_figure(data["push"], hopping.PUSHES,
+                                 title="(complete-cycle controller, pushes shaded)"),
                out / "fig10_hopping_push.png")
-    plots.save(plots.cycles_figure(data["sims"]), out / "cycles.png")
-    plots.hopping_animation(data["push"], out / "hopping.gif")
+    plots.save(ph.cycles_figure(data["sims"]), out / "cycles.png")
+    ph.hopping_animation(data["push"], out / "hopping.gif")
     if "robustness" in res:
-        plots.save(plots.robustness_figure(res["robustness"]), out / "robustness_map.png")
+        plots.save(ph.robustness_figure(res["robustness"]), out / "robustness_map.png")
     return res, rows_hopping(res)
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .plots import plt, push_map
+from .plots import plt
+from .plots_hopping import push_map
 
 CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
                ("feedback", "time-indexed feedback", "C0", "o"), ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))

@@ -42,7 +42,6 @@ import json
 import math
 import os
 import time
-import tomllib
 from pathlib import Path
 
 import numpy as np
