@@ -22,8 +22,24 @@ The small matrices of one node (products, the factorization of :math:`Q_{uu}`) a
 with :mod:`stiffopt.linalg`, which XLA fuses into a few loops instead of a library call per
 product; the box QP runs only at nodes where the unconstrained step leaves the box.
 
-Convergence: relative cost change below ``tol`` after an accepted step, or an expected
-reduction below ``tol * |J|``. The output is Algorithm 1's feedback law
+Termination (beyond the paper; :mod:`stiffopt.status` names the test that fired):
+
+* ``CONVERGED`` -- first-order stationarity: the reduction the local model predicts along
+  the step (:func:`stationarity`; without regularization the expected reduction of the full
+  step, half the squared Newton decrement :math:`\sum_k Q_u^T Q_{uu}^{-1} Q_u`, of the
+  box-constrained step where controls are clamped: Crocoddyl's stopping criterion) is below
+  ``tol * |J|``.
+  Relative to ``|J|`` it is scale-free: multiplying the cost by any constant leaves the
+  iterates and the test unchanged. A small change of the cost alone is not taken for
+  stationarity (a tiny step also changes it little).
+* ``STALLED`` -- stagnation: ``stall_iter`` accepted steps in a row each lowered the cost
+  by less than ``stall_tol * |J|`` (tiny steps or a flat descent), without the
+  stationarity test firing. On a smooth problem this is slow convergence at the
+  precision of the cost; on a cost with a discontinuity (e.g. an angle wrapped into
+  :math:`[0, 2\pi)`) it is the typical end: the local model extends across the jump, its
+  full step keeps predicting a large reduction that only ever smaller steps realize, so
+  the point reached is stationary only from one side of the jump.
+* ``LINE_SEARCH_FAILED``, ``MAX_ITERATIONS``, ``NON_FINITE`` as before. The output is Algorithm 1's feedback law
 :math:`u(x, t) = u_{opt}(t) + L_{opt}(t)(x(t) - x_{opt}(t))`, with gains recomputed at the
 final trajectory.
 """
@@ -66,6 +82,9 @@ class ILQROptions(NamedTuple):
             trajectory, so that ``state.L`` is the feedback law there (Algorithm 1's
             output). The outer loop's inner solves skip it; with ``max_iter = 0`` (internal
             use) the solve only evaluates the gains at its initial trajectory.
+        stall_tol: a step that lowers the cost by less than ``stall_tol * |J|`` makes no
+            progress; ``stall_iter`` of them in a row end the solve with ``STALLED``.
+        stall_iter: see ``stall_tol``.
     """
 
     max_iter: int = 200
@@ -81,6 +100,8 @@ class ILQROptions(NamedTuple):
     early_tol: float = 0.0
     early_below: float = 0.0
     final_gains: bool = True
+    stall_tol: float = 1e-8
+    stall_iter: int = 10
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
@@ -124,7 +145,8 @@ class ILQRState(NamedTuple):
         feedforward of the last backward pass; L: per phase ``(N_j, m, n)`` gains;
         cost: ``()``; mu, delta: regularization and its factor; iteration: ``()`` int;
         status: ``()`` int (``RUNNING`` = -1 while iterating); expected: expected reduction
-        of the last step; alpha: last accepted step; dcost: last cost reduction.
+        of the last step; alpha: last accepted step; dcost: last cost reduction;
+        stalled: ``()`` int, accepted steps in a row without progress (``stall_tol``).
     """
 
     xs: tuple
@@ -139,6 +161,7 @@ class ILQRState(NamedTuple):
     expected: jnp.ndarray
     alpha: jnp.ndarray
     dcost: jnp.ndarray
+    stalled: jnp.ndarray = 0
 
 
 def _typed(state: ILQRState) -> ILQRState:
@@ -148,7 +171,8 @@ def _typed(state: ILQRState) -> ILQRState:
     return state._replace(cost=jnp.asarray(state.cost, f), mu=jnp.asarray(state.mu, f),
                           delta=jnp.asarray(state.delta, f), iteration=jnp.asarray(state.iteration, i),
                           status=jnp.asarray(state.status, i), expected=jnp.asarray(state.expected, f),
-                          alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f))
+                          alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f),
+                          stalled=jnp.asarray(state.stalled, i))
 
 
 # ------------------------------------------------------------------------ local models
@@ -329,7 +353,7 @@ def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions
                        int(Status.NON_FINITE))
     f = jnp.asarray
     return _typed(ILQRState(xs, us, l, L, cost, f(options.mu_init), f(1.0), f(0), f(status),
-                            f(0.0), f(0.0), f(0.0)))
+                            f(0.0), f(0.0), f(0.0), f(0)))
 
 
 def _regularized_backward(problem, data, d, state, options):
@@ -382,11 +406,27 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
                              int(Status.INDEFINITE_GAINS), state.status))))
 
 
+def stationarity(dV1, dV2):
+    r"""The stationarity measure of the backward pass: the largest reduction the local model
+    predicts along the step direction, :math:`\max_{\alpha \ge 0} -(\alpha\, dV_1 +
+    \alpha^2 dV_2) = dV_1^2 / (4\, dV_2)` (``inf`` where the model is unbounded along it).
+
+    Without regularization and inside the box it is the expected reduction of the full step,
+    half the squared Newton decrement :math:`\sum_k Q_u^T Q_{uu}^{-1} Q_u / 2`; unlike that
+    reduction it does not shrink as the regularization :math:`\mu` grows (a large
+    :math:`\mu` shortens the step, :math:`k \approx -Q_u/\mu`, but the model's decrease
+    along it stays :math:`|Q_u|^2 / (2 h)` for a curvature :math:`h`), so a solve whose line
+    search keeps failing is not taken for stationary."""
+    return jnp.where(dV2 > 0, dV1 * dV1 / (4.0 * jnp.where(dV2 > 0, dV2, 1.0)),
+                     jnp.where(dV1 < 0, jnp.inf, 0.0))
+
+
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
     """Line search on the new policy, regularization schedule and convergence test."""
     expected_full = -(dV1 + dV2)
+    decrement = stationarity(dV1, dV2)
     scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
-    small_expected = (~failed) & (expected_full <= options.tol * scale)
+    small_expected = (~failed) & (decrement <= options.tol * scale)
 
     # Backtracking over alpha = 1, 1/2, 1/4, ... in rounds of LINE_SEARCH_WIDTH step sizes
     # whose rollouts run together (vmap); the largest accepted alpha of a round is taken,
@@ -431,26 +471,29 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     early = (options.early_tol > 0) & (new_cost < options.early_below) & (
         ((~failed) & (expected_full <= options.early_tol * scale))
         | (accepted & (dcost <= options.early_tol * scale)))
-    converged = small_expected | (accepted & (dcost <= options.tol * scale)) | early
+    converged = small_expected | early
+    # stagnation: accepted steps without progress in a row (rejections neither count nor reset)
+    stalled = jnp.where(accepted, jnp.where(dcost <= options.stall_tol * scale,
+                                            state.stalled + 1, 0), state.stalled)
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
-             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))
+             jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
+             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING))))
     keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
         lambda a, b: jnp.where(accepted, a, b), new, old)
     return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
-                            jnp.asarray(status), jnp.where(run_ls, expected, expected_full),
-                            jnp.where(accepted, alpha, 0.0), dcost))
+                            jnp.asarray(status), jnp.where(run_ls, expected, decrement),
+                            jnp.where(accepted, alpha, 0.0), dcost, stalled))
 
 
 def converged_to(state: ILQRState, tol):
-    """Whether a finished state met the convergence test of :func:`ilqr_step` at ``tol``
-    (not only a looser ``early_tol``): an expected reduction, or the reduction of its
-    accepted last step, below ``tol`` times the cost before that step."""
-    scale = jnp.maximum(jnp.abs(state.cost + state.dcost), 1e-12)
-    return (state.status == int(Status.CONVERGED)) & (
-        ((state.alpha == 0.0) & (state.expected <= tol * scale))
-        | ((state.alpha > 0.0) & (state.dcost <= tol * scale)))
+    """Whether a finished state met the stationarity test of :func:`ilqr_step` at ``tol``
+    (not only a looser ``early_tol``): its last iteration took no step because the expected
+    reduction of the full step was below ``tol`` times the cost."""
+    scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
+    return (state.status == int(Status.CONVERGED)) & (state.alpha == 0.0) & (
+        state.expected <= tol * scale)
 
 
 def gains_are_current(state: ILQRState):

@@ -1,7 +1,10 @@
 """Outcome of a solve: :class:`Status` and its readable messages, in one place.
 
-``NO_PROGRESS`` (Algorithm 1's outer loop only) tells a stop by trust-radius collapse from a
-stationary timing (``CONVERGED``); ``INDEFINITE_GAINS`` flags feedback gains computed with
+``CONVERGED`` always means a stationary point (for iLQR: the expected reduction of the
+full step below ``tol * |J|``; for the outer loop: a step below its ``tol``); ``STALLED``
+(iLQR) a stop after many accepted steps without progress. ``NO_PROGRESS`` (Algorithm 1's
+outer loop only) tells a stop by trust-radius collapse from a stationary timing
+(``CONVERGED``); ``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
 
@@ -24,13 +27,15 @@ class Status(enum.IntEnum):
     INTERRUPTED = 4
     NO_PROGRESS = 5
     INDEFINITE_GAINS = 6
+    STALLED = 7
 
 
 RUNNING = -1
 """Status code of a solve still iterating (never returned to the user)."""
 
 MESSAGES = {
-    Status.CONVERGED: "converged: relative cost change or expected reduction below tolerance",
+    Status.CONVERGED: ("converged: stationary point (the expected reduction of the full "
+                       "step, the Newton decrement, is below tol * |J|)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),
@@ -45,4 +50,8 @@ MESSAGES = {
                               "Q_uu that was not positive definite even at the largest "
                               "regularization (replaced by the identity): the feedback law "
                               "is not the optimal one"),
+    Status.STALLED: ("stalled: stall_iter accepted steps in a row each lowered the cost by "
+                     "less than stall_tol * |J| while the expected reduction stayed above "
+                     "tol * |J| (slow convergence, or a non-smooth cost such as a wrapped "
+                     "angle); the result is the last iterate, not shown stationary"),
 }

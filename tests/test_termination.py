@@ -1,0 +1,95 @@
+"""Termination of iLQR (issue 15 item 1): stationarity (``CONVERGED``), stagnation
+(``STALLED``), both scale-free."""
+import jax.numpy as jnp
+import numpy as np
+
+import stiffopt as so
+from stiffopt import ilqr
+from lq import random_params, switched_problem
+
+COST_KEYS = ("Q", "R", "q", "Qf", "Qv")
+
+
+def _lq(scale=1.0, seed=3):
+    rng = np.random.default_rng(seed)
+    p = random_params(rng, 3, 2)
+    p = {k: (v * scale if k in COST_KEYS else v) for k, v in p.items()}
+    return switched_problem(p, rng.normal(size=3))
+
+
+def test_lq_converges_after_one_step_and_the_stationarity_test():
+    """An LQ problem (two phases, a jump and a via point): the first step reaches the
+    optimum, the second iteration finds its expected reduction zero and stops."""
+    sol = so.solve(_lq(), np.ones(2) * 3.0)
+    assert sol.status == so.Status.CONVERGED
+    assert sol.iterations == 2
+    assert sol.history[1]["alpha"] == 1.0 and sol.history[2]["alpha"] == 0.0
+    assert sol.history[2]["expected"] <= 1e-8 * abs(sol.cost)
+
+
+def test_scaled_costs_stop_after_the_same_iterations():
+    """Multiplying every cost term by 1e5 or 1e-2 changes neither the iterates nor the
+    iteration at which the test fires (no absolute threshold in the default options)."""
+    base = so.solve(_lq(), np.ones(2) * 3.0)
+    for s in (1e5, 1e-2):
+        sol = so.solve(_lq(s), np.ones(2) * 3.0)
+        assert sol.status == so.Status.CONVERGED
+        assert sol.iterations == base.iterations
+        np.testing.assert_allclose(sol.u[1], base.u[1], rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(sol.cost, s * base.cost, rtol=1e-9)
+
+
+def test_stationarity_measure_is_independent_of_the_regularization():
+    """Along k = -(h + mu)^-1 g the model's largest reduction is g^2 / (2 h) for every mu,
+    whereas the full step's expected reduction -(dV1 + dV2) shrinks like 1/mu."""
+    g, h = 0.7, 2.5
+    for mu in (0.0, 1.0, 1e3, 1e8):
+        k = -g / (h + mu)
+        dV1, dV2 = k * g, 0.5 * h * k * k
+        np.testing.assert_allclose(float(ilqr.stationarity(dV1, dV2)), g * g / (2 * h),
+                                   rtol=1e-12)
+    assert float(ilqr.stationarity(-1.0, -0.5)) == np.inf    # unbounded model: not stationary
+    assert float(ilqr.stationarity(0.0, 0.0)) == 0.0
+
+
+def _integrator(x, u, p):
+    return u
+
+
+def _effort(x, u, p):
+    return p["r"] * u @ u
+
+
+def _wrapped_terminal(x, p):
+    """(a + 1)^2 with a = (x - pi) mod 2 pi: smallest at a = 0, the edge of the jump
+    (x = -pi from above), where its slope is 2: no stationary point on this branch."""
+    a = x[0] - jnp.pi
+    a = a - 2 * jnp.pi * jnp.floor(a / (2 * jnp.pi))
+    return p["w"] * (a + 1.0) ** 2
+
+
+def _kink_problem(w=10.0):
+    return so.HybridProblem([so.Phase(_integrator, _effort, 10, 1.0)], [], _wrapped_terminal,
+                            1, 1, x0=np.array([0.2]), params={"r": 0.01, "w": w},
+                            integrator="euler")
+
+
+def test_a_minimum_at_a_jump_of_the_cost_stalls_instead_of_running_to_the_cap():
+    """The full step keeps crossing the jump; accepted steps get ever shorter: the solve
+    ends STALLED (or at a failed line search), well before the cap, at the jump; scaling
+    the cost changes nothing."""
+    opts = so.ILQROptions(max_iter=500)
+    sols = [so.solve(_kink_problem(w), np.zeros(1), options=opts) for w in (10.0, 1e5)]
+    for sol in sols:
+        assert sol.status in (so.Status.STALLED, so.Status.LINE_SEARCH_FAILED), sol.status
+        assert sol.iterations < 200
+        assert -np.pi < sol.x[0][-1, 0] < -np.pi + 1e-2        # at the jump, from above
+    assert sols[0].status == sols[1].status
+
+
+def test_termination_options_are_traced():
+    prob = _lq()
+    so.solve(prob, options=so.ILQROptions(max_iter=3))
+    before = ilqr.jit_step._cache_size()
+    so.solve(prob, options=so.ILQROptions(max_iter=3, stall_tol=1e-3, stall_iter=2, tol=1e-6))
+    assert ilqr.jit_step._cache_size() == before
