@@ -73,10 +73,10 @@ class ILQROptions(NamedTuple):
         reg_control: weight of the control-space regularization :math:`\mu I`.
         reg_state: weight of the state-space regularization :math:`\mu B^T B`,
             :math:`\mu B^T A` (Tassa et al. 2012), which also damps the feedback gains.
-        early_tol: a looser tolerance (0: off) that ends the solve as soon as the cost is
-            also below ``early_below``; the outer loop of Algorithm 1 uses it to stop an
-            inner solve early once it beats the current timing's cost (see
-            :mod:`stiffopt.temporal`).
+        early_tol: a looser tolerance (0: off) on the expected or the actual reduction that
+            ends the solve as soon as the cost is also below ``early_below``; the outer loop
+            of Algorithm 1 uses it to stop an inner solve early once it beats the current
+            timing's cost (see :mod:`stiffopt.temporal`).
         early_below: the cost threshold of ``early_tol``.
         final_gains: end the solve with one more local model and backward pass at the final
             trajectory, so that ``state.L`` is the feedback law there (Algorithm 1's
@@ -452,7 +452,9 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
 
     init = (jnp.asarray(0), jnp.asarray(False), state.xs, state.us, state.cost,
             jnp.asarray(0.0), jnp.asarray(0.0))
-    run_ls = (~failed) & (~small_expected)
+    # the step is taken also where the test fires (its direction is already computed): the
+    # result is then one Newton step more accurate than the point that passed the test
+    run_ls = ~failed
     _, accepted, xs, us, cost, alpha, expected = jax.lax.cond(
         run_ls, lambda c: jax.lax.while_loop(ls_cond, ls_body, c), lambda c: c, init)
     accepted = accepted & run_ls
@@ -468,6 +470,7 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     dcost = jnp.where(accepted, state.cost - cost, 0.0)
     it = state.iteration + 1
     new_cost = jnp.where(accepted, cost, state.cost)
+    # the looser test of the outer loop's inner solves (early_tol, a schedule of its own)
     early = (options.early_tol > 0) & (new_cost < options.early_below) & (
         ((~failed) & (expected_full <= options.early_tol * scale))
         | (accepted & (dcost <= options.early_tol * scale)))
@@ -483,17 +486,17 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
         lambda a, b: jnp.where(accepted, a, b), new, old)
     return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
-                            jnp.asarray(status), jnp.where(run_ls, expected, decrement),
+                            jnp.asarray(status),
+                            jnp.where(converged | ~run_ls, decrement, expected),
                             jnp.where(accepted, alpha, 0.0), dcost, stalled))
 
 
 def converged_to(state: ILQRState, tol):
     """Whether a finished state met the stationarity test of :func:`ilqr_step` at ``tol``
-    (not only a looser ``early_tol``): its last iteration took no step because the expected
-    reduction of the full step was below ``tol`` times the cost."""
-    scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
-    return (state.status == int(Status.CONVERGED)) & (state.alpha == 0.0) & (
-        state.expected <= tol * scale)
+    (not only a looser ``early_tol``): the stationarity measure of its last iteration (kept
+    in ``state.expected``) was below ``tol`` times the cost before that iteration's step."""
+    scale = jnp.maximum(jnp.abs(state.cost + state.dcost), 1e-12)
+    return (state.status == int(Status.CONVERGED)) & (state.expected <= tol * scale)
 
 
 def gains_are_current(state: ILQRState):
