@@ -38,18 +38,20 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "cartpole_free": "issue 15 item 1: the inner solves run to the iteration cap "
-                     "(MAX_ITERATIONS) without a stationarity test",
-    "trajax_cartpole": "issue 15 item 1: stops at the 200-iteration cap (MAX_ITERATIONS) "
-                       "far from trajax's optimum, with tiny steps",
+    "cartpole_free": "issue 15 items 3-4: the outer loop reaches its 40-iteration cap, its "
+                     "inner solves at their 200-iteration cap while still lowering J",
+    "trajax_cartpole": "issue 15 item 1, open: at the 200-iteration cap still lowering J by "
+                       "~1e-3 per step with steps of 2^-10 near the wrapped-angle jump (with "
+                       "max_iter 1000 it ends STALLED at J 97.2 after 978 iterations)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 3: the outer loop stops about 2 % above IPOPT's optimum "
                 "at nearly the same T",
     "acrobot": "issue 15 items 3-4: the outer loop leaves T at its start (3.0 s); IPOPT "
                "finds a better optimum at T = 4.7 s",
-    "cartpole_free": "issue 15 items 1, 3-4: ends at a worse J and T than IPOPT's",
-    "trajax_cartpole": "issue 15 item 1: J 1587 at the iteration cap against trajax's 101",
+    "cartpole_free": "issue 15 items 3-4: ends at a worse J and T than IPOPT's",
+    "trajax_cartpole": "issue 15 item 1, open: J 1587 at the 200-iteration cap against "
+                       "trajax's 101 (stiffopt's path is slower from iteration 30 on)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
 
