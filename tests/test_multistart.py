@@ -61,8 +61,8 @@ def test_multistart_finds_both_valleys_and_returns_the_better():
 def test_multistart_other_start_values_do_not_recompile():
     prob = _problem()
     so.solve_multistart(prob, starts=np.array([[0.4], [2.5]]))
-    fns = (temporal._jit_inner, temporal._jit_derivatives, temporal._jit_propose,
-           temporal._jit_accept)
+    from stiffopt.temporal import loop
+    fns = (loop.inner_solve, loop.jit_outer_derivatives, loop.propose, loop.accept)
     before = [f._cache_size() for f in fns]
     res = so.solve_multistart(prob, starts=np.array([[0.5], [2.0]]),
                               u_init=np.full(1, 0.1))
