@@ -77,7 +77,10 @@ class ILQROptions(NamedTuple):
             ends the solve as soon as the cost is also below ``early_below``; the outer loop
             of Algorithm 1 uses it to stop an inner solve early once it beats the current
             timing's cost (see :mod:`stiffopt.temporal`).
-        early_below: the cost threshold of ``early_tol``.
+        early_below: the cost threshold of ``early_tol``; above it (with ``early_tol`` set)
+            the solve stops as ``ABOVE_REFERENCE`` once its stationarity measure is below
+            :data:`HOPELESS` times the gap: the outer step that asked for it is rejected
+            on the inner solve's own measure of what it can still gain.
         final_gains: end the solve with one more local model and backward pass at the final
             trajectory, so that ``state.L`` is the feedback law there (Algorithm 1's
             output). The outer loop's inner solves skip it; with ``max_iter = 0`` (internal
@@ -107,6 +110,10 @@ class ILQROptions(NamedTuple):
 _ALPHAS = 0.5 ** jnp.arange(16)
 UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran no faster (benchmarks, CPU)
 LINE_SEARCH_WIDTH = 4
+HOPELESS = 0.1
+"""With ``early_tol`` set, an inner solve whose cost is above ``early_below`` stops
+(``ABOVE_REFERENCE``) once its stationarity measure is below ``HOPELESS`` times the gap to
+``early_below``: its own model says it will not close the gap (issue 15 item 3)."""
 """Step sizes tried together per line-search round (must divide 16). On CPU the rollout of a
 small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
 
@@ -475,19 +482,26 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
         ((~failed) & (expected_full <= options.early_tol * scale))
         | (accepted & (dcost <= options.early_tol * scale)))
     converged = small_expected | early
+    # an inner solve of the outer loop that will not get below early_below: the reduction
+    # its model still predicts is small against the gap (its outer step is rejected
+    # without solving it to the full tolerance)
+    hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
+        new_cost > options.early_below) & (
+        decrement <= HOPELESS * (new_cost - options.early_below))
     # stagnation: accepted steps without progress in a row (rejections neither count nor reset)
     stalled = jnp.where(accepted, jnp.where(dcost <= options.stall_tol * scale,
                                             state.stalled + 1, 0), state.stalled)
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
+             jnp.where(hopeless, int(Status.ABOVE_REFERENCE),
              jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
-             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING))))
+             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))))
     keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
         lambda a, b: jnp.where(accepted, a, b), new, old)
     return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
                             jnp.asarray(status),
-                            jnp.where(converged | ~run_ls, decrement, expected),
+                            jnp.where(converged | hopeless | ~run_ls, decrement, expected),
                             jnp.where(accepted, alpha, 0.0), dcost, stalled))
 
 

@@ -28,6 +28,7 @@ class Status(enum.IntEnum):
     NO_PROGRESS = 5
     INDEFINITE_GAINS = 6
     STALLED = 7
+    ABOVE_REFERENCE = 8
 
 
 RUNNING = -1
@@ -54,4 +55,8 @@ MESSAGES = {
                      "less than stall_tol * |J| while the expected reduction stayed above "
                      "tol * |J| (slow convergence, or a non-smooth cost such as a wrapped "
                      "angle); the result is the last iterate, not shown stationary"),
+    Status.ABOVE_REFERENCE: ("an inner solve of the outer loop stopped above the cost it had "
+                             "to beat once the reduction its model still predicts was small "
+                             "against the gap: the outer step is rejected (internal to "
+                             "Algorithm 1's loop, never a final status)"),
 }

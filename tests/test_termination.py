@@ -93,3 +93,35 @@ def test_termination_options_are_traced():
     before = ilqr.jit_step._cache_size()
     so.solve(prob, options=so.ILQROptions(max_iter=3, stall_tol=1e-3, stall_iter=2, tol=1e-6))
     assert ilqr.jit_step._cache_size() == before
+
+
+def _sine(x, u, p):
+    return jnp.sin(x) + u
+
+
+def _to_two(x, p):
+    return p["w"] * (x[0] - 2.0) ** 2
+
+
+def _sine_problem():
+    return so.HybridProblem([so.Phase(_sine, _effort, 20, 2.0)], [], _to_two, 1, 1,
+                            x0=np.array([0.1]), params={"r": 0.5, "w": 50.0})
+
+
+def test_an_inner_solve_that_cannot_beat_its_reference_stops_early():
+    """With early_tol set (the outer loop's inner solves), a solve whose cost stays above
+    early_below stops ABOVE_REFERENCE once its own stationarity measure is small against
+    the gap, in fewer iterations than the full solve and above the reference; a reachable
+    reference changes nothing."""
+    prob = _sine_problem()
+    u0 = np.full(1, -1.0)
+    full = so.solve(prob, u0)
+    assert full.status == so.Status.CONVERGED and full.iterations > 3
+    ref = 0.5 * full.cost
+    cut = so.solve(prob, u0, options=so.ILQROptions(early_tol=1e-12, early_below=ref))
+    assert cut.status == so.Status.ABOVE_REFERENCE
+    assert cut.iterations < full.iterations and cut.cost > ref
+    assert cut.history[-1]["expected"] <= ilqr.HOPELESS * (cut.cost - ref)
+    easy = so.solve(prob, u0, options=so.ILQROptions(early_tol=1e-12,
+                                                      early_below=2.0 * full.cost))
+    assert easy.status == so.Status.CONVERGED

@@ -19,8 +19,10 @@ are static). The unbatched solve calls them from Python (:func:`solve_from_pytho
 Inner solves (beyond the paper): each is warm-started from the closed-loop rollout of the
 previous feedback law at the new durations, and solved to the tolerance
 ``min(inexact_tol, |step|^2)`` as soon as its cost is below the current timing's (so the
-step is accepted), and to the full ``tol`` otherwise (so a rejection is decided on a
-converged solve); the loop stops only after a step below its ``tol``, solved to full
+step is accepted), and otherwise until its own model says it will not get there (the
+reduction it still predicts, :func:`~stiffopt.ilqr.stationarity`, below
+:data:`~stiffopt.ilqr.HOPELESS` times the gap: ``ABOVE_REFERENCE``, the step is rejected)
+or to the full ``tol``; the loop stops only after a step below its ``tol``, solved to full
 precision. On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same
 optimum (benchmarks/RESULTS.md).
 
@@ -108,8 +110,10 @@ def inner_options(update, opts: ILQROptions, s, settings: OuterSettings,
     """Options of an inner solve reached by the outer step ``s`` from a timing of cost
     ``cost_ref``: the solve may stop at the looser tolerance ``min(inexact_tol, |s|^2)``
     once its cost is below ``cost_ref`` (the step will be accepted: the inner solve only
-    lowers the cost further); otherwise it runs to the full ``tol``, so that a rejection is
-    decided on a converged solve. Far from the optimal timing the controls are only a warm
+    lowers the cost further); above it, it stops as ``ABOVE_REFERENCE`` once the reduction
+    its model still predicts is below ``HOPELESS`` times the gap to ``cost_ref`` (the step
+    is rejected on the solve's own measure, not after a full solve), else at the full
+    ``tol``. Far from the optimal timing the controls are only a warm
     start; as the steps shrink the loose tolerance reaches ``tol``, and the outer loop stops
     only after a step below its own ``tol``, whose inner solve ran at the full precision.
     Rules with ``inexact_inner = False`` (the paper's gradient step) keep exact solves."""
