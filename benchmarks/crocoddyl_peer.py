@@ -25,7 +25,7 @@ cost, total solve time (median of repeats, after a warm-up that compiles stiffop
 step) and time per iteration per node. An iteration is one pass of the solver's loop (local
 models, backward pass, line search); Crocoddyl's ``iter`` counts one fewer on convergence
 (it stops inside the pass after its last step), so its passes are ``iter + 1`` there. Crocoddyl's FDDP / BoxFDDP stop on their own
-criterion (``th_stop``), stiffopt on the relative cost change: the iteration counts are
+criterion (``th_stop``), stiffopt on its stationarity test (issue 15 item 1): the iteration counts are
 each solver's own, the costs show whether they reached the same optimum.
 
     python benchmarks/crocoddyl_peer.py [--N 100 400] [--repeats 5]

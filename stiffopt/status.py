@@ -33,8 +33,10 @@ RUNNING = -1
 """Status code of a solve still iterating (never returned to the user)."""
 
 MESSAGES = {
-    Status.CONVERGED: ("converged: stationary point (the expected reduction of the full "
-                       "step, the Newton decrement, is below tol * |J|)"),
+    Status.CONVERGED: ("converged: stationary point (the reduction the local model "
+                       "predicts along the step, the Newton decrement without "
+                       "regularization, is below tol * |J|; for the outer loop: its step "
+                       "or trust radius below its tol)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),
