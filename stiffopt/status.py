@@ -1,6 +1,9 @@
 """Outcome of a solve: :class:`Status` and its readable messages, in one place.
 
-``INDEFINITE_GAINS`` flags feedback gains computed with
+For iLQR ``CONVERGED`` means a stationary point (the reduction the local model predicts
+along the step below ``tol * |J|``); ``STALLED`` a stop after many accepted steps without
+progress; ``ABOVE_REFERENCE`` an inner solve of the outer loop stopped above the cost its
+step had to beat (internal). ``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
 
@@ -22,13 +25,18 @@ class Status(enum.IntEnum):
     NON_FINITE = 3
     INTERRUPTED = 4
     INDEFINITE_GAINS = 6
+    STALLED = 7
+    ABOVE_REFERENCE = 8
 
 
 RUNNING = -1
 """Status code of a solve still iterating (never returned to the user)."""
 
 MESSAGES = {
-    Status.CONVERGED: "converged: relative cost change or expected reduction below tolerance",
+    Status.CONVERGED: ("converged: stationary point (the reduction the local model "
+                       "predicts along the step, the Newton decrement without "
+                       "regularization, is below tol * |J|; for the outer loop: its step "
+                       "or trust radius below its tol)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),
@@ -39,4 +47,12 @@ MESSAGES = {
                               "Q_uu that was not positive definite even at the largest "
                               "regularization (replaced by the identity): the feedback law "
                               "is not the optimal one"),
+    Status.STALLED: ("stalled: stall_iter accepted steps in a row each lowered the cost by "
+                     "less than stall_tol * |J| while the expected reduction stayed above "
+                     "tol * |J| (slow convergence, or a non-smooth cost such as a wrapped "
+                     "angle); the result is the last iterate, not shown stationary"),
+    Status.ABOVE_REFERENCE: ("an inner solve of the outer loop stopped above the cost it had "
+                             "to beat once the reduction its model still predicts was small "
+                             "against the gap: the outer step is rejected (internal to "
+                             "Algorithm 1's loop, never a final status)"),
 }

@@ -38,19 +38,21 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "cartpole_free": "issue 15 item 1: the inner solves run to the iteration cap "
-                     "(MAX_ITERATIONS) without a stationarity test",
-    "trajax_cartpole": "issue 15 item 1: stops at the 200-iteration cap (MAX_ITERATIONS) "
-                       "far from trajax's optimum, with tiny steps",
+    "cartpole_free": "issue 15 items 3-4: the outer loop reaches its 40-iteration cap, its "
+                     "inner solves at their 200-iteration cap while still lowering J",
+    "trajax_cartpole": "issue 15 item 1, open: at the 200-iteration cap still lowering J by "
+                       "~1e-3 per step with steps of 2^-10 near the wrapped-angle jump (with "
+                       "max_iter 1000 it ends STALLED at J 97.2 after 978 iterations)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
                 "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
     "acrobot": "issue 15 items 2, 4: a local optimum next to the start T = 3.0 s; IPOPT "
                "reaches J 9.26 at T 4.67 s from the same guess",
-    "cartpole_free": "issue 15 items 1, 4: the iteration cap, and a worse local optimum in T "
-                     "than IPOPT's",
-    "trajax_cartpole": "issue 15 item 1: J 1587 at the iteration cap against trajax's 101",
+    "cartpole_free": "issue 15 items 3-4: the outer loop's iteration cap, and a worse local "
+                     "optimum in T than IPOPT's",
+    "trajax_cartpole": "issue 15 item 1, open: J 1587 at the 200-iteration cap against "
+                       "trajax's 101 (stiffopt's path is slower from iteration 30 on)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
 
