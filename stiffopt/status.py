@@ -2,7 +2,8 @@
 
 For iLQR ``CONVERGED`` means a stationary point (the reduction the local model predicts
 along the step below ``tol * |J|``); ``STALLED`` a stop after many accepted steps without
-progress; ``ABOVE_REFERENCE`` an inner solve of the outer loop stopped above the cost its
+progress; ``NO_PROGRESS`` the outer loop's step or trust radius collapsed away from a
+stationary timing; ``ABOVE_REFERENCE`` an inner solve of the outer loop stopped above the cost its
 step had to beat (internal). ``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
@@ -24,6 +25,7 @@ class Status(enum.IntEnum):
     LINE_SEARCH_FAILED = 2
     NON_FINITE = 3
     INTERRUPTED = 4
+    NO_PROGRESS = 5
     INDEFINITE_GAINS = 6
     STALLED = 7
     ABOVE_REFERENCE = 8
@@ -36,13 +38,19 @@ MESSAGES = {
     Status.CONVERGED: ("converged: stationary point (the reduction the local model "
                        "predicts along the step, the Newton decrement without "
                        "regularization, is below tol * |J|; for the outer loop: its step "
-                       "or trust radius below its tol)"),
+                       "or trust radius below its tol at a timing whose quasi-Newton step is "
+                       "small)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),
     Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
                         "cost); fix the initial guess or the model"),
     Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
+    Status.NO_PROGRESS: ("the outer loop made no further progress: its step or trust radius "
+                         "shrank below tol on rejected steps at a timing not shown stationary "
+                         "(its quasi-Newton step or its gradient still large: see "
+                         "info['gradient']); the result is that timing, re-solved at the full "
+                         "inner tolerance"),
     Status.INDEFINITE_GAINS: ("the feedback gains at the final trajectory come from some "
                               "Q_uu that was not positive definite even at the largest "
                               "regularization (replaced by the identity): the feedback law "

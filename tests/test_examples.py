@@ -108,3 +108,21 @@ def test_sweep_rows_equal_in_process_and_on_dask_and_codesign_beats_the_grid(tmp
     assert r["codesign_success"]
     assert r["J_codesign"] <= J.min() + 1e-9
     _png(tmp_path / "sweep_dask.png")
+
+
+def test_a_collapsed_trust_radius_away_from_the_optimum_is_not_converged():
+    """Issue 14 item 3: from these durations the outer loop's radius collapsed with the
+    stance duration unmoved (dJ/dlog tau_stance = -0.71, J 2.479 vs the closed form's 2.284)
+    and the solve said CONVERGED. It must say NO_PROGRESS; a CONVERGED temporal solve has a
+    gradient below STATIONARY_GRADIENT * |J|."""
+    import stiffopt as so
+    from stiffopt.temporal.updates import STATIONARY_GRADIENT
+    import hopping_point_mass as ex
+    prob = ex.make_problem((20, 40, 20))
+    stuck = so.solve_spatiotemporal(prob, durations=[0.218, 0.348, 0.261])
+    g = np.abs(stuck.info["gradient"])
+    assert g.max() > 0.1 and stuck.status == so.Status.NO_PROGRESS, (stuck.status, g)
+    good = so.solve_spatiotemporal(prob)
+    assert good.status == so.Status.CONVERGED
+    assert np.abs(good.info["gradient"]).max() <= STATIONARY_GRADIENT * abs(good.cost)
+    assert good.cost < stuck.cost

@@ -40,6 +40,19 @@ from . import variables as var
 METHODS = ("quasi-newton", "gradient")
 
 
+STATIONARY_STEPS = 100.0
+"""A stop of the quasi-Newton outer loop is ``CONVERGED`` only if the full step its model asks
+for from the kept point is below ``STATIONARY_STEPS * tol`` (log-duration units: with the
+default ``tol = 1e-5`` the durations would move by less than 0.1 %)."""
+
+STATIONARY_GRADIENT = 1e-2
+"""... and only if the gradient in log units is below ``STATIONARY_GRADIENT * |J|``: no
+duration (or parameter) whose 1 % change would lower J by more than 1e-4 of it to first
+order. A safety net against a wrong quasi-Newton matrix, loose enough for the gradient's
+own accuracy at inexact inner solves (the quick swing ends at 2.2e-3 * |J| with steps of
+5e-6; the hop that stopped with an unmoved stance duration had 0.28 * |J|)."""
+
+
 def _max_abs(s):
     return jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
 
@@ -125,11 +138,21 @@ class QuasiNewton:
         Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
         radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, settings.radius_max),
                            0.25 * jnp.minimum(state.radius, step))
-        # a radius below tol after rejected steps also stops (CONVERGED, as the tests of the
-        # outer optimum expect); the result is then re-solved at the full inner tolerance
-        # (loop.final_solve)
-        stop = jnp.where((step <= settings.tol) | (radius <= settings.tol), int(Status.CONVERGED),
-                         RUNNING)
+        # A step or radius below tol stops. It is CONVERGED only where the kept point is
+        # stationary: the full quasi-Newton step from it, -Hinv g, is itself below
+        # STATIONARY_STEPS * tol and the gradient in log units below STATIONARY_GRADIENT * |J|
+        # (the quasi-Newton matrix alone can be wrong where the first, exact Hessian was
+        # taken far from the optimum and later steps never moved that direction); otherwise the radius collapsed on rejected steps away from a
+        # stationary timing (e.g. inner solves too inexact for the step) and the status says
+        # NO_PROGRESS. Either way the result is re-solved at the full inner tolerance
+        # (loop.final_solve).
+        g_kept = jnp.where(accept, g_new, g)
+        cost_kept = jnp.where(accept, cost_new, cost)
+        stationary = (_max_abs(Hinv @ g_kept) <= STATIONARY_STEPS * settings.tol) & (
+            _max_abs(g_kept) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost_kept), 1e-12))
+        small = (step <= settings.tol) | (radius <= settings.tol)
+        stop = jnp.where(small, jnp.where(stationary, int(Status.CONVERGED),
+                                          int(Status.NO_PROGRESS)), RUNNING)
         return accept, TrustRegion(Hinv, jnp.asarray(radius, jnp.float64)), stop
 
 
