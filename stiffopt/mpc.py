@@ -255,10 +255,12 @@ class MPCController:
         return rec
 
     def _done_durations(self, j):
-        """Durations of the finished phases of this cycle (as seen; planned ones where the
-        controller did not see them, e.g. a re-plan called directly)."""
+        """Durations of the finished phases of this cycle (as seen; the plan's where the
+        controller did not see them, e.g. a re-plan called directly: not the problem's
+        initial guesses, which would charge the duration cost on the wrong total)."""
         seen = self._durations_seen
-        return np.asarray(seen[:j]) if len(seen) >= j else np.asarray(self.problem.durations[:j])
+        return np.asarray(seen[:j]) if len(seen) >= j else \
+            np.asarray(self.plan.durations[:j], dtype=float)
 
     # ------------------------------------------------------------------ the law
     def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:

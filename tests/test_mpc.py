@@ -168,3 +168,32 @@ def test_quick_robustness_study_writes_the_interface_keys(tmp_path):
         assert isinstance(r["hopping"][k], int)
     assert r["replan_ms"]["median"] > 0 and r["replan_ms"]["max"] >= r["replan_ms"]["p95"]
     assert (tmp_path / "report.md").exists() and (tmp_path / "multiswing_success.png").exists()
+
+
+def lq_time(d, p):
+    return 1.0 * jnp.sum(d) ** 2       # nonlinear in the total: the elapsed offsets matter
+
+
+def test_a_replan_from_the_plans_own_state_reproduces_its_remainder():
+    """At the start of phase 1, from the plan's own state, the shortened problem (suffix 1:
+    its running cost, the terminal cost and the duration cost on the whole movement's
+    durations) has the plan's remainder as its optimum: the re-plan returns it."""
+    rng = np.random.default_rng(11)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(9, 7))
+    prob = prob.replace(duration_cost=lq_time)
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(tol=1e-9, max_outer=200))
+    assert sol.converged
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=100, max_outer=50))
+    rec = ctrl.replan(1, 0.0, sol.x[1][0])
+    new = ctrl._pending[-1].sol
+    ct = sol.cost_terms
+    remainder = ct["terminal"] + ct["running"][1] + ct["duration"]
+    assert rec.warm_cost == pytest.approx(remainder, rel=1e-9)
+    assert rec.cost == pytest.approx(remainder, rel=1e-5)   # both optima to solver tol
+    np.testing.assert_allclose(new.durations, sol.durations[1:], rtol=1e-3)  # flat in d
+    np.testing.assert_allclose(new.u[0], sol.u[1], atol=1e-3 * np.abs(sol.u[1]).max())
+    np.testing.assert_allclose(new.gains[0], sol.gains[1], atol=1e-2 * np.abs(sol.gains[1]).max())
+    # a wrong elapsed time (the duration cost charged on the suffix alone) moves the optimum
+    ctrl._durations_seen = [0.0]
+    ctrl.replan(1, 0.0, sol.x[1][0])
+    assert abs(ctrl._pending[-1].sol.durations[0] / sol.durations[1] - 1) > 1e-2
