@@ -78,7 +78,11 @@ class MPCOptions(NamedTuple):
             indices re-plans only when those phases start.
         apply_delay: apply each new plan only after its measured compute time.
         min_remaining: the current phase's remaining duration is at least this fraction of
-            its planned duration (a phase running late keeps a short horizon to re-time).
+            its planned duration (a phase running late keeps a short horizon to re-time);
+            a periodic re-plan due when less than that is left, and the phase is not yet
+            late, is skipped: stretching the few steps left to that floor would move the
+            coming event (measured on the multi-swing: a re-plan 88 ms before the planned
+            grasp got a 0.56 s horizon, its cost 5311 against the plan's 43).
         trust_radius: outer trust radius (log-duration units) of the re-plans.
         solver: base :class:`~stiffopt.ILQROptions` (``max_iter`` is replaced).
     """
@@ -214,7 +218,7 @@ class MPCController:
         src, lj, off = self._source(j)
         planned = float(src.sol.durations[lj])
         t_local = t - off
-        remaining = max(planned - t_local, o.min_remaining * float(self.problem.durations[j]))
+        remaining = max(planned - t_local, self._floor(j))
         us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining)
         sp = self.suffix(j)
         done = np.zeros(self.problem.num_phases)
@@ -254,6 +258,16 @@ class MPCController:
             self._pending.append(_Plan(sol, j, self._cycle, t, ready, rec))
         return rec
 
+    def _floor(self, j):
+        """The shortest horizon of phase ``j`` a re-plan gets [s] (``min_remaining`` of its
+        planned duration)."""
+        return self.options.min_remaining * float(self.plan.durations[j])
+
+    def _left(self, j, t):
+        """Planned time left in phase ``j`` at ``t`` into it [s] (negative: running late)."""
+        src, lj, off = self._source(j)
+        return off + float(src.sol.durations[lj]) - t
+
     def _done_durations(self, j):
         """Durations of the finished phases of this cycle (as seen; the plan's where the
         controller did not see them, e.g. a re-plan called directly: not the problem's
@@ -285,7 +299,8 @@ class MPCController:
         elif o.replan_period is not None and \
                 t_in_phase - self._last_replan >= float(o.replan_period) - 1e-9:
             self._last_replan = t_in_phase
-            self.replan(phase, t_in_phase, x)
+            if not 0 < self._left(phase, t_in_phase) < self._floor(phase):
+                self.replan(phase, t_in_phase, x)
         self._t_last = t_in_phase
         clock = self._phase_start + t_in_phase
         while self._pending and self._pending[0].ready <= clock + 1e-12:

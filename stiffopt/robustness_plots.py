@@ -7,13 +7,16 @@ import numpy as np
 from .plots import plt
 
 CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
-               ("feedback", "time-indexed feedback", "C0", "o"), ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
+               ("feedback", "time-indexed feedback", "C0", "o"),
+               ("feedback_event", "time-indexed feedback, MPC's simulator and samples", "C1",
+                "D"),
+               ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
 
 
 def multiswing_figure(m: dict):
     fig, ax = plt.subplots(figsize=(6.5, 4))
     s = 100 * np.asarray(m["mismatch"])
-    for key, label, color, marker in CONTROLLERS:
+    for key, label, color, marker in (c for c in CONTROLLERS if c[0] in m):
         ax.plot(s, 100 * np.asarray(m[key]), marker=marker, color=color, label=label)
     ax.set_xscale("log")
     ax.set_xticks(s, [f"{v:g}" for v in s])

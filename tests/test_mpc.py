@@ -167,7 +167,12 @@ def test_quick_robustness_study_writes_the_interface_keys(tmp_path):
               "hops_uneven_feedback", "hops_uneven_mpc"):
         assert isinstance(r["hopping"][k], int)
     assert r["replan_ms"]["median"] > 0 and r["replan_ms"]["max"] >= r["replan_ms"]["p95"]
-    assert (tmp_path / "report.md").exists() and (tmp_path / "multiswing_success.png").exists()
+    assert len(m["feedback_event"]) == len(m["mismatch"])
+    s = r["single_swing"]
+    assert all(0 <= s[k] <= 1 for k in ("open_loop", "feedback", "feedback_event", "mpc"))
+    for f in ("report.md", "multiswing_success.png", "hopping_robustness.png",
+              "single_swing_success.png", "replan_times.png"):
+        assert (tmp_path / f).stat().st_size > 0
 
 
 def lq_time(d, p):
@@ -197,3 +202,17 @@ def test_a_replan_from_the_plans_own_state_reproduces_its_remainder():
     ctrl._durations_seen = [0.0]
     ctrl.replan(1, 0.0, sol.x[1][0])
     assert abs(ctrl._pending[-1].sol.durations[0] / sol.durations[1] - 1) > 1e-2
+
+
+def test_a_periodic_replan_close_to_the_planned_event_is_skipped_unless_late(di_plan):
+    prob, sol = di_plan
+    T = float(sol.durations[0])
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=2, max_outer=1, replan_period=0.05,
+                                               min_remaining=0.1))
+    x = sol.x[0][0]
+    for t in (0.0, 0.5 * T, 0.95 * T):        # 0.05 T left: below the 0.1 T floor
+        ctrl.policy(0, t, x)
+    assert [round(r.t_in_phase / T, 2) for r in ctrl.replans] == [0.5]
+    ctrl.policy(0, 1.05 * T, x)               # late: re-timed with the floor's horizon
+    assert len(ctrl.replans) == 2
+    assert ctrl.phase_end(0) == pytest.approx(1.05 * T + 0.1 * T, rel=0.06)

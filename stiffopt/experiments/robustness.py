@@ -49,6 +49,13 @@ from . import hopping as H
 from . import multiswing as ms
 
 SPREADS = (0.005, 0.01, 0.02, 0.05)
+#: control period of the event-based brachiation runs [s] (every controller): a re-planned
+#: phase keeps its step count on a shorter horizon, so its grid is finer than the first
+#: plan's; sampled at the first plan's rate its saturated (bang-bang) commands alias
+#: (single swing N = 100, +-5 %, the same 8 samples: MPC grasped 4 at the plan's 8 ms, 5 at
+#: 2 ms, 6 at 1 ms; the feedback law 6 at all three: weak evidence, few samples; docs/
+#: findings.md). 2 ms is a servo-loop rate a robot keeps.
+CONTROL_DT = 2e-3
 TOL = ms.GRASP_RADIUS
 CELL = 0.1
 
@@ -79,6 +86,12 @@ def swing_plan(N):
     prob = bx.swing_problem(N=N)
     return prob, solve_spatiotemporal(prob, np.zeros(2), temporal=TEMPORAL,
                                       options=bx.SOLVER_OPTIONS)
+
+
+def _law_only(prob, sol):
+    """The plan's time-indexed law through the controller (no re-plans): the feedback
+    baseline in the same event-based simulator, on the same samples, as the MPC."""
+    return MPCController(prob, sol, MPCOptions(replan_at_events=False))
 
 
 def _controller(prob, sol, opts, delay=False, cyclic=False):
@@ -133,7 +146,7 @@ def multiswing_event_run(mp, sol, policy, params):
     guards = ms.grasp_guards(TOL, "closest")
     phases = [EventPhase(mp.phases[j].dynamics, guards[j], 1.0, ms.handhold if j < 2 else None)
               for j in range(3)]
-    dts = sol.durations / np.asarray(mp.num_steps)
+    dts = np.minimum(sol.durations / np.asarray(mp.num_steps), CONTROL_DT)
     sim = simulate_events(phases, np.asarray(mp.x0, float), policy, params,
                           t_end=1.3 * sol.final_time, max_events=3, control_dt=tuple(dts),
                           arm_after=tuple(0.5 * sol.durations))
@@ -146,14 +159,15 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     of each spread run under MPC, with and without the compute delay."""
     mpc_samples = samples if mpc_samples is None else mpc_samples
     ctrl = {d: _controller(mp, sol, opts, d) for d in (False, True)}
-    rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "mpc",
-                            "mpc_delayed")}
+    ctrl[None] = _law_only(mp, sol)
+    rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "feedback_event",
+                            "mpc", "mpc_delayed")}
     replans = []
     for i, s in enumerate(spreads):
         pb = _mismatched(mp.params, s, samples, seed + i)
         for k, v in _batched_rates(mp, sol, pb).items():
             rows[k].append(v)
-        for d, key in ((False, "mpc"), (True, "mpc_delayed")):
+        for d, key in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed")):
             ok = []
             for b in range(mpc_samples):
                 c = ctrl[d]
@@ -281,7 +295,8 @@ def swing_run(prob, sol, ctrl, params, disturbance=None):
     ph = [EventPhase(prob.phases[0].dynamics, _swing_guard, 1.0, None)]
     x0 = np.asarray(initial_state(prob, prob.data()), float)
     sim = simulate_events(ph, x0, ctrl.policy, params, t_end=1.3 * sol.final_time,
-                          max_events=1, control_dt=float(sol.durations[0] / prob.num_steps[0]),
+                          max_events=1,
+                          control_dt=min(float(sol.durations[0] / prob.num_steps[0]), CONTROL_DT),
                           arm_after=0.5 * sol.final_time, disturbance=disturbance)
     ok = len(sim["events"]) == 1
     return {"grasped": ok, "t_grasp": sim["events"][0][0] if ok else None,
@@ -307,8 +322,8 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
             e = np.where(fired, np.minimum(e, TOL), np.maximum(e, np.nextafter(TOL, 1)))
         rates[name] = success_rate(e, TOL)
     replans = []
-    for d, key in ((False, "mpc"), (True, "mpc_delayed")):
-        c = _controller(prob, sol, opts, d)
+    for d, key in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed")):
+        c = _law_only(prob, sol) if d is None else _controller(prob, sol, opts, d)
         ok = []
         for b in range(mpc_samples):
             n0 = len(c.replans)
