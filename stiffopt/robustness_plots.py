@@ -54,10 +54,11 @@ def hopping_figure(h: dict):
 
 
 def single_swing_figure(s: dict):
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    import textwrap
+    fig, ax = plt.subplots(figsize=(7, 3.6))
     keys = [k for k in CONTROLLERS if k[0] in s]
     ax.bar(range(len(keys)), [100 * s[k[0]] for k in keys], color=[k[2] for k in keys])
-    ax.set_xticks(range(len(keys)), [k[1].replace(", ", "\n") for k in keys], fontsize=8)
+    ax.set_xticks(range(len(keys)), [textwrap.fill(k[1], 16) for k in keys], fontsize=7)
     ax.set_ylabel("grasp within 1 cm [%]")
     ax.set_ylim(0, 105)
     ax.set_title(f"single swing, +-{100 * s['mismatch']:g} % mismatch")
