@@ -24,8 +24,11 @@ def multiswing_figure(m: dict):
     ax.set_xlabel("parameter mismatch +-s [%]")
     ax.set_ylabel("all three grasps within 1 cm [%]")
     ax.set_ylim(-3, 103)
+    plan = m.get("plan", {}).get("grasp_errors_m")
+    note = "" if plan is None else ("\nthe plan's own grasp errors on its model: " + " / ".join(
+        f"{1e3 * e:.1f}" for e in plan) + " mm (success: all < 10 mm)")
     ax.set_title(f"multi-swing ({m['samples']} samples open loop / feedback, "
-                 f"{m['mpc_samples']} MPC)", fontsize=10)
+                 f"{m['mpc_samples']} MPC){note}", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return fig
