@@ -8,13 +8,16 @@ from .plots import plt
 from .plots_hopping import push_map
 
 CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
-               ("feedback", "time-indexed feedback", "C0", "o"), ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
+               ("feedback", "time-indexed feedback", "C0", "o"),
+               ("feedback_event", "time-indexed feedback, MPC's simulator and samples", "C1",
+                "D"),
+               ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
 
 
 def multiswing_figure(m: dict):
     fig, ax = plt.subplots(figsize=(6.5, 4))
     s = 100 * np.asarray(m["mismatch"])
-    for key, label, color, marker in CONTROLLERS:
+    for key, label, color, marker in (c for c in CONTROLLERS if c[0] in m):
         ax.plot(s, 100 * np.asarray(m[key]), marker=marker, color=color, label=label)
     ax.set_xscale("log")
     ax.set_xticks(s, [f"{v:g}" for v in s])
@@ -22,8 +25,11 @@ def multiswing_figure(m: dict):
     ax.set_xlabel("parameter mismatch +-s [%]")
     ax.set_ylabel("all three grasps within 1 cm [%]")
     ax.set_ylim(-3, 103)
+    plan = m.get("plan", {}).get("grasp_errors_m")
+    note = "" if plan is None else ("\nthe plan's own grasp errors on its model: " + " / ".join(
+        f"{1e3 * e:.1f}" for e in plan) + " mm (success: all < 10 mm)")
     ax.set_title(f"multi-swing ({m['samples']} samples open loop / feedback, "
-                 f"{m['mpc_samples']} MPC)", fontsize=10)
+                 f"{m['mpc_samples']} MPC){note}", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     return fig
@@ -47,10 +53,11 @@ def hopping_figure(h: dict):
 
 
 def single_swing_figure(s: dict):
-    fig, ax = plt.subplots(figsize=(5, 3.2))
+    import textwrap
+    fig, ax = plt.subplots(figsize=(7, 3.6))
     keys = [k for k in CONTROLLERS if k[0] in s]
     ax.bar(range(len(keys)), [100 * s[k[0]] for k in keys], color=[k[2] for k in keys])
-    ax.set_xticks(range(len(keys)), [k[1].replace(", ", "\n") for k in keys], fontsize=8)
+    ax.set_xticks(range(len(keys)), [textwrap.fill(k[1], 16) for k in keys], fontsize=7)
     ax.set_ylabel("grasp within 1 cm [%]")
     ax.set_ylim(0, 105)
     ax.set_title(f"single swing, +-{100 * s['mismatch']:g} % mismatch")
