@@ -43,6 +43,9 @@ STATUS_XFAIL = {
     "trajax_cartpole": "issue 15 item 1, open: at the 200-iteration cap still lowering J by "
                        "~1e-3 per step with steps of 2^-10 near the wrapped-angle jump (with "
                        "max_iter 1000 it ends STALLED at J 97.2 after 978 iterations)",
+    "acrobot": "issue 15 items 2-3: NO_PROGRESS, not stationary: at T = 3.0 s dJ/dlog T = -54 "
+               "(J 11.7) but every longer-T step is rejected (the inner swing-up solves land "
+               "in worse local optima); it used to be called CONVERGED (issue 14 item 3)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "

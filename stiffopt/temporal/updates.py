@@ -146,10 +146,16 @@ class QuasiNewton:
         # stationary timing (e.g. inner solves too inexact for the step) and the status says
         # NO_PROGRESS. Either way the result is re-solved at the full inner tolerance
         # (loop.final_solve).
+        # (projected on the variables' box: at a bound only the inward part counts)
+        v_kept = jnp.where(accept, v_new, v)
         g_kept = jnp.where(accept, g_new, g)
         cost_kept = jnp.where(accept, cost_new, cost)
-        stationary = (_max_abs(Hinv @ g_kept) <= STATIONARY_STEPS * settings.tol) & (
-            _max_abs(g_kept) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost_kept), 1e-12))
+        outward = ((v_kept >= settings.hi - 1e-9) & (g_kept < 0)) | (
+            (v_kept <= settings.lo + 1e-9) & (g_kept > 0))
+        g_free = jnp.where(outward, 0.0, g_kept)
+        newton = jnp.clip(v_kept - Hinv @ g_kept, settings.lo, settings.hi) - v_kept
+        stationary = (_max_abs(newton) <= STATIONARY_STEPS * settings.tol) & (
+            _max_abs(g_free) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost_kept), 1e-12))
         small = (step <= settings.tol) | (radius <= settings.tol)
         stop = jnp.where(small, jnp.where(stationary, int(Status.CONVERGED),
                                           int(Status.NO_PROGRESS)), RUNNING)
