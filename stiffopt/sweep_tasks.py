@@ -83,16 +83,6 @@ def _counts():
         return _COUNTS["lowered"], _COUNTS["seconds"], _COUNTS["cache_hits"]
 
 
-def brachiation_module():
-    """The brachiation problem module (``stiffopt.problems`` or, before the restructuring,
-    ``stiffopt.experiments``): solver settings and the gripper error of ``stiffopt solve``."""
-    try:
-        from .problems import brachiation
-    except ImportError:
-        from .experiments import brachiation
-    return brachiation
-
-
 def worker_name() -> str:
     """The Dask worker's name, or ``"local"`` outside a Dask worker."""
     try:
@@ -105,7 +95,7 @@ def worker_name() -> str:
 def _solve(cfg: dict, replay: bool) -> dict:
     from . import solve, solve_spatiotemporal      # the public API (stable across refactors)
     from .simulate import replay as replay_fn
-    bx = brachiation_module()
+    from .problems import brachiation as bx
     prob, temporal, u0 = build(cfg)
     entry = _STRUCTURES.setdefault(prob, [prob, 0])
     entry[1] += 1
