@@ -276,7 +276,7 @@ def _simulate_event_based(a, prob, sol, dist, d):
 
     def policy(j, t, x):
         if a.feedback:
-            return np.clip(sol.policy(0, t, x), lo, hi)
+            return sol.policy(0, t, x, bounds=(lo, hi))
         k = min(int(t / dt + 1e-9), len(sol.u[0]) - 1)
         return sol.u[0][k]
     x0 = np.asarray(initial_state(prob, prob.data()), dtype=float)

@@ -35,6 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+# the discretization lives in stiffopt.phases; re-exported here for existing imports
+from .phases import (CostBreakdown, apply_reset, discrete_step, initial_state,  # noqa: F401
+                     phase_models, rollout_phases, time_steps, trajectory_cost)
+
 Array = Any
 
 INTEGRATORS = ("euler", "rk4")
@@ -221,50 +225,9 @@ def _all_numeric(v) -> bool:
 
 
 # ---------------------------------------------------------------------- discretization
-def discrete_step(f: Callable, integrator: str) -> Callable:
-    """Discrete dynamics ``F(x, u, dt, params)`` of ``f`` (eq. 14 for Euler)."""
-    if integrator == "euler":
-        def F(x, u, dt, p):
-            return x + dt * f(x, u, p)
-    else:
-        # The four stages run as one loop (``lax.scan``) over a single traced copy of ``f``:
-        # the step's compiled graph and every derivative of it (Jacobians in the local
-        # models, the second derivatives of the exact outer Hessian) hold ``f`` once
-        # instead of four times. With this change alone the swing's first temporal solve
-        # compiled in 20 s instead of 34 s and ran 6 % slower (2-core CPU).
-        def F(x, u, dt, p):
-            def stage(carry, cb):
-                k, acc = carry
-                k = f(x + (cb[0] * dt) * k, u, p)
-                return (k, acc + cb[1] * k), None
-
-            zero = jnp.zeros_like(x)
-            (_, acc), _ = jax.lax.scan(stage, (zero, zero), _RK4_TABLEAU)
-            return x + dt * acc
-    return F
-
-
-# RK4's nodes c_i and weights b_i, one row per stage (k_i = f(x + c_i dt k_{i-1}, u)).
-_RK4_TABLEAU = (np.array([0.0, 0.5, 0.5, 1.0]), np.array([1.0, 2.0, 2.0, 1.0]) / 6.0)
-
-
-def time_steps(problem: HybridProblem, durations: Array) -> Array:
-    """``(K+1,)`` step lengths :math:`\\Delta t_j = \\tau_j / N_j`."""
-    return durations / jnp.asarray(problem.num_steps, dtype=jnp.float64)
-
-
-def initial_state(problem: HybridProblem, data: ProblemData) -> Array:
-    if problem.initial_state is None:
-        return data.x0
-    return problem.initial_state(data.x0, data.params)
-
-
-def apply_reset(tr: Transition, x: Array, params) -> Array:
-    return x if tr.reset is None else tr.reset(x, params)
-
-
 def rollout(problem: HybridProblem, data: ProblemData, us: Sequence[Array]) -> tuple:
-    """Open-loop rollout of the hybrid dynamics (eqs. 7-8, discretized).
+    """Open-loop rollout of the hybrid dynamics (eqs. 7-8, discretized; the controls are
+    not clipped): :func:`stiffopt.phases.rollout_phases` without a feedback law.
 
     Args:
         us: per phase ``(N_j, m)`` controls.
@@ -272,57 +235,7 @@ def rollout(problem: HybridProblem, data: ProblemData, us: Sequence[Array]) -> t
     Returns:
         tuple of per-phase ``(N_j + 1, n)`` states.
     """
-    dts = time_steps(problem, data.durations)
-    x = initial_state(problem, data)
-    xs = []
-    for j, ph in enumerate(problem.phases):
-        if j > 0:
-            x = apply_reset(problem.transitions[j - 1], x, data.params)
-        F = discrete_step(ph.dynamics, problem.integrator)
-
-        def body(xk, uk, F=F, dt=dts[j]):
-            xn = F(xk, uk, dt, data.params)
-            return xn, xn
-
-        x_end, traj = jax.lax.scan(body, x, us[j])
-        xs.append(jnp.concatenate([x[None], traj], axis=0))
-        x = x_end
-    return tuple(xs)
-
-
-class CostBreakdown(NamedTuple):
-    """Terms of the composite cost (eq. 9).
-
-    Attributes:
-        total: ``()`` the whole cost J.
-        terminal: ``()`` :math:`\\phi(x(T_f))`.
-        via: ``(K,)`` via-point costs :math:`\\psi^j(x(T_j^-))`.
-        running: ``(K+1,)`` running cost integrated over each phase.
-        duration: ``()`` the duration cost :math:`c(\\tau)` (0 if none).
-    """
-
-    total: Array
-    terminal: Array
-    via: Array
-    running: Array
-    duration: Array
-
-
-def trajectory_cost(problem: HybridProblem, data: ProblemData, xs, us) -> CostBreakdown:
-    """The composite cost (eq. 9) of a discretized hybrid trajectory."""
-    dts = time_steps(problem, data.durations)
-    p = data.params
-    running = jnp.stack([
-        jnp.sum(jax.vmap(ph.running_cost, in_axes=(0, 0, None))(xs[j][:-1], us[j], p)) * dts[j]
-        for j, ph in enumerate(problem.phases)])
-    via = jnp.stack([jnp.asarray(0.0) if tr.via_cost is None else tr.via_cost(xs[j][-1], p)
-                     for j, tr in enumerate(problem.transitions)]) \
-        if problem.transitions else jnp.zeros((0,))
-    terminal = problem.terminal_cost(xs[-1][-1], p)
-    dur = jnp.asarray(0.0) if problem.duration_cost is None \
-        else problem.duration_cost(data.durations, p)
-    total = terminal + jnp.sum(via) + jnp.sum(running) + dur
-    return CostBreakdown(total, terminal, via, running, dur)
+    return rollout_phases(phase_models(problem, data), initial_state(problem, data), us)[0]
 
 
 def total_cost(problem: HybridProblem, data: ProblemData, us) -> Array:

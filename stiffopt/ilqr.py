@@ -11,7 +11,7 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
    respect :math:`u_{min} \le u \le u_{max}`; feedback gains of clamped controls are 0.
    :math:`H = Q_{uu}` is regularized as :math:`H + \mu I` with Tassa et al.'s (2012)
    adaptive schedule.
-4. :func:`forward_pass`: the closed-loop rollout
+4. :func:`~stiffopt.phases.forward_pass`: the closed-loop rollout
    :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
    backtracking line search on the true cost, accepted when the actual reduction is at
    least ``c1`` times the expected one. The step sizes are tried in rounds of
@@ -54,8 +54,9 @@ import jax.numpy as jnp
 from .status import MESSAGES, RUNNING, Status  # noqa: F401 (re-exported)
 from .boxqp import box_qp, masked_inverse_apply
 from .linalg import cholesky, cholesky_solve, mm
-from .hybrid import (HybridProblem, ProblemData, apply_reset, discrete_step, initial_state,
-                     rollout, time_steps, trajectory_cost)
+from .hybrid import HybridProblem, ProblemData, rollout
+from .phases import (Derivatives, derivatives, finite_cost, forward_pass,  # noqa: F401
+                     linearize, quadratize, trajectory_cost)
 
 
 class ILQROptions(NamedTuple):
@@ -118,32 +119,6 @@ HOPELESS = 0.1
 small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
 
 
-class Derivatives(NamedTuple):
-    """Local models along the nominal trajectory; per-phase tuples.
-
-    Attributes:
-        A: ``(N_j, n, n)``; B: ``(N_j, n, m)`` (eq. 14).
-        lx: ``(N_j, n)``; lu: ``(N_j, m)``; lxx: ``(N_j, n, n)``; luu: ``(N_j, m, m)``;
-            lux: ``(N_j, m, n)`` derivatives of the step cost :math:`h\\,\\Delta t_j`.
-        Gamma: ``(K, n, n)`` reset Jacobians (eq. 15).
-        psi_x: ``(K, n)``; psi_xx: ``(K, n, n)`` via-point cost derivatives.
-        phi_x: ``(n,)``; phi_xx: ``(n, n)`` terminal cost derivatives.
-    """
-
-    A: tuple
-    B: tuple
-    lx: tuple
-    lu: tuple
-    lxx: tuple
-    luu: tuple
-    lux: tuple
-    Gamma: tuple
-    psi_x: tuple
-    psi_xx: tuple
-    phi_x: jnp.ndarray
-    phi_xx: jnp.ndarray
-
-
 class ILQRState(NamedTuple):
     """Iteration state (all arrays; per-phase tuples for trajectories).
 
@@ -180,60 +155,6 @@ def _typed(state: ILQRState) -> ILQRState:
                           status=jnp.asarray(state.status, i), expected=jnp.asarray(state.expected, f),
                           alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f),
                           stalled=jnp.asarray(state.stalled, i))
-
-
-# ------------------------------------------------------------------------ local models
-def linearize(problem: HybridProblem, data: ProblemData, xs, us):
-    """``(A, B, Gamma)``: step Jacobians per phase (eq. 14) and reset Jacobians (eq. 15)."""
-    dts = time_steps(problem, data.durations)
-    p = data.params
-    A, B = [], []
-    for j, ph in enumerate(problem.phases):
-        F = discrete_step(ph.dynamics, problem.integrator)
-        jac = jax.vmap(jax.jacfwd(F, argnums=(0, 1)), in_axes=(0, 0, None, None))
-        a, b = jac(xs[j][:-1], us[j], dts[j], p)
-        A.append(a)
-        B.append(b)
-    Gamma = tuple(jnp.eye(problem.state_dim) if tr.reset is None
-                  else jax.jacfwd(tr.reset)(xs[j][-1], p)
-                  for j, tr in enumerate(problem.transitions))
-    return tuple(A), tuple(B), Gamma
-
-
-def quadratize(problem: HybridProblem, data: ProblemData, xs, us):
-    """Derivatives of the composite cost (eq. 16), as the cost fields of Derivatives."""
-    n = problem.state_dim
-    dts = time_steps(problem, data.durations)
-    p = data.params
-    lx, lu, lxx, luu, lux = [], [], [], [], []
-    for j, ph in enumerate(problem.phases):
-        def step_cost(z, dt=dts[j], h=ph.running_cost):
-            return h(z[:n], z[n:], p) * dt
-
-        z = jnp.concatenate([xs[j][:-1], us[j]], axis=1)
-        g = jax.vmap(jax.grad(step_cost))(z)
-        H = jax.vmap(jax.hessian(step_cost))(z)
-        lx.append(g[:, :n])
-        lu.append(g[:, n:])
-        lxx.append(H[:, :n, :n])
-        luu.append(H[:, n:, n:])
-        lux.append(H[:, n:, :n])
-    zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
-    psi_x, psi_xx = [], []
-    for j, tr in enumerate(problem.transitions):
-        psi = tr.via_cost or zero
-        psi_x.append(jax.grad(psi)(xs[j][-1], p))
-        psi_xx.append(jax.hessian(psi)(xs[j][-1], p))
-    phi_x = jax.grad(problem.terminal_cost)(xs[-1][-1], p)
-    phi_xx = jax.hessian(problem.terminal_cost)(xs[-1][-1], p)
-    return (tuple(lx), tuple(lu), tuple(lxx), tuple(luu), tuple(lux), tuple(psi_x),
-            tuple(psi_xx), phi_x, phi_xx)
-
-
-def derivatives(problem: HybridProblem, data: ProblemData, xs, us) -> Derivatives:
-    A, B, Gamma = linearize(problem, data, xs, us)
-    lx, lu, lxx, luu, lux, psi_x, psi_xx, phi_x, phi_xx = quadratize(problem, data, xs, us)
-    return Derivatives(A, B, lx, lu, lxx, luu, lux, Gamma, psi_x, psi_xx, phi_x, phi_xx)
 
 
 # ------------------------------------------------------------------------ backward pass
@@ -303,37 +224,6 @@ def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us,
     return tuple(ls), tuple(Ls), dV1, dV2, failed
 
 
-# ------------------------------------------------------------------------ forward pass
-def forward_pass(problem: HybridProblem, data: ProblemData, xs, us, l, L, alpha):
-    """Closed-loop rollout with step ``alpha``; returns ``(xs_new, us_new, cost)``.
-
-    A non-finite rollout returns cost ``inf`` (and is then rejected by the line search).
-    """
-    dts = time_steps(problem, data.durations)
-    p = data.params
-    x = initial_state(problem, data)
-    xs_new, us_new = [], []
-    for j, ph in enumerate(problem.phases):
-        if j > 0:
-            x = apply_reset(problem.transitions[j - 1], x, p)
-        F = discrete_step(ph.dynamics, problem.integrator)
-
-        def body(xk, inp, F=F, dt=dts[j]):
-            xb, ub, lk, Lk = inp
-            uk = jnp.clip(ub + alpha * lk + Lk @ (xk - xb), data.u_min, data.u_max)
-            xn = F(xk, uk, dt, p)
-            return xn, (xn, uk)
-
-        x_end, (traj, uj) = jax.lax.scan(body, x, (xs[j][:-1], us[j], l[j], L[j]))
-        xs_new.append(jnp.concatenate([x[None], traj], axis=0))
-        us_new.append(uj)
-        x = x_end
-    xs_new, us_new = tuple(xs_new), tuple(us_new)
-    cost = trajectory_cost(problem, data, xs_new, us_new).total
-    finite = jnp.isfinite(cost) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in xs_new]))
-    return xs_new, us_new, jnp.where(finite, cost, jnp.inf)
-
-
 # ------------------------------------------------------------------------ iteration
 def _zeros_like_policy(problem, us):
     n = problem.state_dim
@@ -346,9 +236,7 @@ def ilqr_init(problem: HybridProblem, data: ProblemData, us, options: ILQROption
     """Initial state: open-loop rollout of ``us`` (clipped to the bounds)."""
     us = tuple(jnp.clip(u, data.u_min, data.u_max) for u in us)
     xs = rollout(problem, data, us)
-    cost = trajectory_cost(problem, data, xs, us).total
-    finite = jnp.isfinite(cost) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in xs]))
-    return init_from_rollout(problem, xs, us, jnp.where(finite, cost, jnp.inf), options)
+    return init_from_rollout(problem, xs, us, finite_cost(problem, data, xs, us), options)
 
 
 def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions) -> ILQRState:
@@ -519,17 +407,6 @@ def gains_are_current(state: ILQRState):
     return state.alpha == 0.0
 
 
-def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
-                   options: ILQROptions):
-    """Gains :math:`L_{opt}` and feedforward at the current trajectory (Algorithm 1 output),
-    as a function of its own (a solve gets them from its last step instead, see
-    :func:`ilqr_step`)."""
-    d = derivatives(problem, data, state.xs, state.us)
-    (l, L, _, _, _), _, _ = _regularized_backward(problem, data, d, state._replace(
-        mu=jnp.maximum(state.mu, 0.0)), options)
-    return l, L
-
-
 def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
               options: ILQROptions) -> ILQRState:
     """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final, then
@@ -550,7 +427,6 @@ def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
 
 jit_init = jax.jit(ilqr_init, static_argnums=0)
 jit_step = jax.jit(ilqr_step, static_argnums=0)
-jit_gains = jax.jit(feedback_gains, static_argnums=0)
 
 
 @partial(jax.jit, static_argnums=0)

@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, apply_reset, discrete_step, initial_state, time_steps
+from .hybrid import HybridProblem
+from .phases import feedback_law, initial_state, phase_models, through_phases
 from .solution import Solution
 
 
@@ -38,31 +39,28 @@ BISECTIONS = 40
 def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, data, plan,
               params_b, shifts_b, feedback):
     us, xs, Ls = plan
-    dts = time_steps(problem, data.durations)
 
     def one(params, shifts):
-        x = initial_state(problem, data._replace(params=params))
-        ends, steps, hits = [], [], []
-        for j, ph in enumerate(problem.phases):
-            if j > 0:
-                x = apply_reset(problem.transitions[j - 1], x, params)
-            F = discrete_step(ph.dynamics, "rk4")
+        d = data._replace(params=params)
+        models = phase_models(problem, d, integrator="rk4")
+
+        def run_phase(j, model, x):
             N = problem.num_steps[j]
-            h = dts[j] / substeps
+            h = model.dt / substeps
             g = None if guards is None else guards[j]
 
-            def flow(x0, u, theta, F=F, h=h):
+            def flow(x0, u, theta):
                 """The state a fraction ``theta`` into a control interval from ``x0``."""
-                return jax.lax.fori_loop(0, substeps, lambda _, z: F(z, u, h * theta, params),
-                                         x0)
+                return jax.lax.fori_loop(0, substeps,
+                                         lambda _, z: model.F(z, u, h * theta, params), x0)
 
-            def body(carry, k, F=F, N=N, j=j, g=g, flow=flow):
+            def body(carry, k):
                 x, done, n_done, x_pre, u_pre = carry
                 i = jnp.minimum(k, N - 1)
                 # past the planned end the last step's law is held: its command, gain and
                 # reference state (as Solution.policy does)
-                u = us[j][i] + feedback * (Ls[j][i] @ (x - xs[j][i]))
-                u = jnp.clip(u, data.u_min, data.u_max)
+                u = feedback_law(us[j][i], xs[j][i], feedback * Ls[j][i], x, data.u_min,
+                                 data.u_max)
                 xn = flow(x, u, 1.0)
                 if g is None:       # time-based switching, possibly shifted
                     stop = k >= N + shifts[j]
@@ -90,7 +88,7 @@ def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, dat
                 # control interval; linear interpolation of the state, used before, could put
                 # the switch most of an interval off for a guard that jumps (the "closest
                 # approach" grasp guard is -1 outside the hand's reach)
-                def bisect(_, lohi, x_pre=x_pre, u_pre=u_pre, g=g, flow=flow):
+                def bisect(_, lohi):
                     lo, hi = lohi
                     mid = 0.5 * (lo + hi)
                     up = g(flow(x_pre, u_pre, mid), params) >= 0
@@ -99,9 +97,9 @@ def _rollouts(problem: HybridProblem, max_shift: int, substeps: int, guards, dat
                 _, th = jax.lax.fori_loop(0, BISECTIONS, bisect, (jnp.asarray(0.0),
                                                                     jnp.asarray(1.0)))
                 x = jnp.where(hit, flow(x_pre, u_pre, th), x)
-            ends.append(x)
-            steps.append(n)
-            hits.append(hit)
+            return x, (x, n, hit)
+
+        ends, steps, hits = zip(*through_phases(models, initial_state(problem, d), run_phase))
         return jnp.stack(ends), jnp.stack(steps), jnp.stack(hits)
 
     return jax.vmap(one)(params_b, shifts_b)

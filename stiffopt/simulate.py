@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from .hybrid import HybridProblem, apply_reset, initial_state
+from .hybrid import HybridProblem
+from .phases import feedback_law, initial_state, phase_models, through_phases
 from .solution import Solution
 
 
@@ -75,20 +76,18 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     """
     p = sol.params if params is None else params
     n = problem.state_dim
-    x = np.asarray(initial_state(problem, problem.data(params=p)), dtype=float)
-    ts, xs, us, running, via = [], [], [], [], []
-    for j, ph in enumerate(problem.phases):
-        if j > 0:
-            tr = problem.transitions[j - 1]
-            via.append(0.0 if tr.via_cost is None else float(tr.via_cost(jnp.asarray(x), p)))
-            x = np.asarray(apply_reset(tr, jnp.asarray(x), p), dtype=float)
-        f = _numpy_fn(ph.dynamics, p)
-        hfun = _numpy_fn(ph.running_cost, p)
+    lo, hi = problem.bounds()
+    models = phase_models(problem, problem.data(durations=sol.durations)._replace(params=p))
+
+    def run_phase(j, model, x):
+        x = np.asarray(x, dtype=float)
+        f = _numpy_fn(model.dynamics, p)
+        hfun = _numpy_fn(model.running_cost, p)
         tg = sol.t[j]
         traj, uj, run = [x.copy()], [], 0.0
         for k in range(len(tg) - 1):
-            u = sol.u[j][k] + (sol.gains[j][k] @ (x - sol.x[j][k]) if feedback else 0.0)
-            u = np.clip(u, *problem.bounds())
+            u = feedback_law(sol.u[j][k], sol.x[j][k], sol.gains[j][k], x, lo, hi) \
+                if feedback else np.clip(sol.u[j][k], lo, hi)
 
             def rhs(t, z, u=u):
                 dx = f(z[:n], u)
@@ -102,16 +101,17 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
             run += r.y[n, -1]
             traj.append(x.copy())
             uj.append(u)
-        ts.append(np.asarray(tg))
-        xs.append(np.asarray(traj))
-        us.append(np.asarray(uj))
-        running.append(run)
+        return jnp.asarray(x), (np.asarray(tg), np.asarray(traj), np.asarray(uj), run)
+
+    x0 = initial_state(problem, problem.data(params=p))
+    ts, xs, us, running = zip(*through_phases(models, x0, run_phase))
+    via = [float(m.via(jnp.asarray(x[-1]))) for m, x in zip(models[1:], xs[:-1])]
+    x = xs[-1][-1]
     terminal = float(problem.terminal_cost(jnp.asarray(x), p))
     dur = 0.0 if problem.duration_cost is None else float(
         problem.duration_cost(jnp.asarray(sol.durations), p))
     total = terminal + float(np.sum(via)) + float(np.sum(running)) + dur
-    return Replay(tuple(ts), tuple(xs), tuple(us), total, terminal, np.asarray(via),
-                  np.asarray(running))
+    return Replay(ts, xs, us, total, terminal, np.asarray(via), np.asarray(running))
 
 
 @dataclass

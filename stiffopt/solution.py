@@ -13,6 +13,7 @@ from typing import Any, Optional
 import numpy as np
 
 from .hybrid import switching_times
+from .phases import feedback_law
 from .status import MESSAGES, Status
 
 
@@ -68,8 +69,10 @@ class Solution:
     def converged(self) -> bool:
         return self.status == Status.CONVERGED
 
-    def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:
-        """Feedback law of phase ``phase`` at time ``t_in_phase`` since the phase began.
+    def policy(self, phase: int, t_in_phase: float, x, bounds=None) -> np.ndarray:
+        """Feedback law of phase ``phase`` at time ``t_in_phase`` since the phase began
+        (:func:`stiffopt.phases.feedback_law`), clipped to ``bounds = (u_min, u_max)``
+        where given.
 
         Past the planned end of the phase the last gain and control are held.
         """
@@ -78,7 +81,9 @@ class Solution:
         # a time on a grid point up to round-off belongs to the step that starts there
         eps = 1e-6 * (tj[1] - tj[0])
         k = int(np.clip(np.searchsorted(tj, t_in_phase + eps, side="right") - 1, 0, N - 1))
-        return self.u[phase][k] + self.gains[phase][k] @ (np.asarray(x) - self.x[phase][k])
+        lo, hi = (None, None) if bounds is None else bounds
+        return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k],
+                            np.asarray(x), lo, hi)
 
     def concatenated(self):
         """``(t, x, u)`` stacked over phases: t ``(sum N_j + K + 1,)``, x likewise,

@@ -17,6 +17,7 @@ import numpy as np
 
 from .driver import History, IterationTable, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
+from .checks import invalid
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
                    jit_cost_breakdown, jit_init, jit_step)
 from .solution import Solution
@@ -58,21 +59,25 @@ def initial_controls(problem: HybridProblem, u_init=None) -> tuple:
 
 
 def check_options(options: Optional[ILQROptions]) -> ILQROptions:
+    """``options`` (default :class:`~stiffopt.ILQROptions`), checked before tracing.
+
+    Raises:
+        ValueError: naming the option, the expected and the received value
+            (:func:`stiffopt.checks.invalid`).
+    """
     options = ILQROptions() if options is None else options
     if not isinstance(options, ILQROptions):
-        raise ValueError(f"options: expected stiffopt.ILQROptions, received "
-                         f"{type(options).__name__}")
+        raise invalid("options", "stiffopt.ILQROptions", type(options).__name__)
     if int(options.max_iter) < 1:
-        raise ValueError(f"options.max_iter: expected an integer >= 1, received {options.max_iter}")
+        raise invalid("options.max_iter", "an integer >= 1", options.max_iter)
     for nm in ("tol", "mu_min", "mu_max", "mu_factor", "c1", "min_alpha"):
         v = float(getattr(options, nm))
         if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"options.{nm}: expected a finite number > 0, received {v}")
+            raise invalid(f"options.{nm}", "a finite number > 0", v)
     if float(options.mu_factor) <= 1:
-        raise ValueError(f"options.mu_factor: expected > 1, received {options.mu_factor}")
+        raise invalid("options.mu_factor", "> 1", options.mu_factor)
     if not np.isfinite(options.mu_init) or options.mu_init < 0:
-        raise ValueError(f"options.mu_init: expected a finite number >= 0, received "
-                         f"{options.mu_init}")
+        raise invalid("options.mu_init", "a finite number >= 0", options.mu_init)
     return options
 
 
@@ -161,19 +166,40 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
 
 
-def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
-           status: Status) -> ILQRState:
-    """``state`` with the final ``status`` and the gains at its trajectory: one more call of
-    the compiled iLQR step, which on a finished state only recomputes the gains (no code of
-    its own to compile). A state whose last step took no step has them already. The
-    returned state's status is the final one (``INDEFINITE_GAINS`` where that pass had to
-    replace some :math:`Q_{uu}` by the identity)."""
-    if status == Status.NON_FINITE:
+def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> ILQRState:
+    """The one route to a result's feedback gains (Algorithm 1's output): ``state`` with the
+    final ``status`` and the gains ``l, L`` at its own trajectory.
+
+    Args:
+        status: the final :class:`Status` (a ``NON_FINITE`` state is returned as it is).
+        gains_at: a compiled function that, on a finished state, only recomputes the gains
+            at its trajectory -- :func:`~stiffopt.ilqr.ilqr_step` (the fixed-time solve) or the temporal
+            loop's inner solve with ``max_iter = 0`` -- so the gains need no code of their own.
+        reuse: keep the gains of a last step that moved nothing (they were computed at
+            this trajectory, with the same regularization ``gains_at`` would use); the
+            temporal route recomputes them at the initial regularization and never reuses.
+
+    Returns:
+        the state, its status ``INDEFINITE_GAINS`` where the gains' pass had to replace
+        some :math:`Q_{uu}` by the identity.
+    """
+    if int(status) == int(Status.NON_FINITE):
         return state
     state = state._replace(status=jnp.asarray(int(status), jnp.int32))
-    if int(state.iteration) > 0 and bool(gains_are_current(state)):   # last step moved nothing
+    if reuse and int(state.iteration) > 0 and bool(gains_are_current(state)):
         return state
-    return jit_step(problem, data, state, opts)
+    out = gains_at(state)
+    flagged = int(out.status) == int(Status.INDEFINITE_GAINS)
+    return state._replace(l=out.l, L=out.L, alpha=jnp.zeros_like(state.alpha),
+                          status=out.status if flagged else state.status)
+
+
+def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
+           status: Status) -> ILQRState:
+    """``state`` with the final ``status`` and the gains at its trajectory
+    (:func:`with_final_gains`): one more call of the compiled iLQR step,
+    which on a finished state only recomputes the gains (no code of its own to compile)."""
+    return with_final_gains(state, status, lambda s: jit_step(problem, data, s, opts))
 
 
 def _to_numpy(p):

@@ -152,7 +152,8 @@ def test_solutions_carry_the_gains_of_their_final_trajectory():
                            traced_options(so.ILQROptions()))
         np.testing.assert_allclose(np.concatenate([a.ravel() for a in st.xs]),
                                    np.concatenate([a.ravel() for a in sol.x]), atol=1e-12)
-        _, L = ilqr.jit_gains(prob, data, st, traced_options(so.ILQROptions()))  # mu = 0
+        d = ilqr.derivatives(prob, data, st.xs, st.us)       # a separate backward pass, mu = 0
+        _, L, *_ = ilqr.backward_pass(prob, data, d, st.us, st.l, 0.0)
         for a, b in zip(L, sol.gains):
             assert np.max(np.abs(b)) > 0
             np.testing.assert_allclose(b, np.asarray(a), rtol=1e-6, atol=1e-9)

@@ -261,5 +261,5 @@ def cycle_problem(gait=None, N=(N_FLIGHT, N_STANCE), p=hp.HopperParams()) -> Hyb
 def policy_of(sol):
     """Time-indexed feedback law per phase, re-indexed at each event (holds past the end)."""
     def pol(j, t, x):
-        return np.clip(sol.policy(j, t, x), hp.U_MIN, hp.U_MAX)
+        return sol.policy(j, t, x, bounds=(hp.U_MIN, hp.U_MAX))
     return pol

@@ -43,6 +43,7 @@ import jax.numpy as jnp
 
 from ..ilqr import (ILQROptions, ILQRState, converged_to, forward_pass, ilqr_init, ilqr_loop,
                     init_from_rollout)
+from ..solver import with_final_gains
 from ..status import RUNNING, Status
 from .options import OuterSettings
 from .sensitivities import jit_outer_derivatives
@@ -212,11 +213,9 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
     if not resolve or bool(converged_to(inner, opts.tol)):
         gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
                                    final_gains=jnp.asarray(True))
-        fin = inner_solve(problem, variables, state.v, data, inner.us, gains_only,
-                          *zero_policy(problem, inner.us))
-        flagged = int(fin.status) == int(Status.INDEFINITE_GAINS)
-        return inner._replace(l=fin.l, L=fin.L,
-                              status=fin.status if flagged else inner.status), 0
+        gains_at = lambda s: inner_solve(problem, variables, state.v, data, s.us,  # noqa: E731
+                                         gains_only, *zero_policy(problem, s.us))
+        return with_final_gains(inner, int(inner.status), gains_at, reuse=False), 0
     full = opts._replace(final_gains=jnp.asarray(True))
     again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs, inner.L)
     return again, int(again.iteration)

@@ -30,7 +30,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ..hybrid import discrete_step, initial_state, time_steps, total_cost
+from ..hybrid import initial_state, total_cost
+from ..phases import phase_models
 from ..ilqr import Derivatives, ILQROptions, ILQRState, backward_pass
 from .variables import OuterVariables, unpack
 
@@ -55,29 +56,25 @@ class _AugmentedModel(NamedTuple):
 def _augmented_model(problem, variables: OuterVariables, v, data, xs, us) -> _AugmentedModel:
     r"""Local models of the problem with the outer variables as constant extra states,
     :math:`z = (x, v)`, :math:`v_{k+1} = v_k`: every step, cost, reset and via point
-    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters."""
+    depends on ``v`` through :math:`\Delta t_j(v)` and the free parameters: the phase models
+    (:func:`stiffopt.phases.phase_models`) at ``v``."""
     n, nv = problem.state_dim, v.shape[0]
     eye_v = jnp.eye(nv)
 
-    def at(vv):
-        d = unpack(variables, vv, data)
-        return time_steps(problem, d.durations), d.params
+    def models_at(vv):      # the phase models at the outer variables vv
+        return phase_models(problem, unpack(variables, vv, data))
 
     def block(Jx, Jv):  # [[Jx, Jv], [0, I]] for one node
         top = jnp.concatenate([Jx, Jv], axis=1)
         return jnp.concatenate([top, jnp.concatenate([jnp.zeros((nv, n)), eye_v], axis=1)])
 
     steps, A, B, lx, lu = [], [], [], [], []
-    for j, ph in enumerate(problem.phases):
-        F = discrete_step(ph.dynamics, problem.integrator)
+    for j in range(problem.num_phases):
+        def step(z, u, j=j):
+            return models_at(z[n:])[j].step(z[:n], u)
 
-        def step(z, u, j=j, F=F):
-            dts, p = at(z[n:])
-            return F(z[:n], u, dts[j], p)
-
-        def cost(z, u, j=j, h=ph.running_cost):
-            dts, p = at(z[n:])
-            return h(z[:n], u, p) * dts[j]
+        def cost(z, u, j=j):
+            return models_at(z[n:])[j].cost(z[:n], u)
 
         z = jnp.concatenate([xs[j][:-1], jnp.broadcast_to(v, (xs[j].shape[0] - 1, nv))], axis=1)
         Fz, Fu = jax.vmap(jax.jacfwd(step, argnums=(0, 1)))(z, us[j])
@@ -87,16 +84,13 @@ def _augmented_model(problem, variables: OuterVariables, v, data, xs, us) -> _Au
         lx.append(gz)
         lu.append(gu)
         steps.append((step, cost, z, us[j]))
-    zero = lambda x, p: jnp.asarray(0.0)  # noqa: E731
     resets, Gamma, psi_x = [], [], []
-    for j, tr in enumerate(problem.transitions):
-        reset = tr.reset or (lambda x, p: x)
-        rz = lambda z, reset=reset: reset(z[:n], at(z[n:])[1])  # noqa: E731
-        ze = jnp.concatenate([xs[j][-1], v])
+    for j in range(1, problem.num_phases):      # the switch into phase j
+        rz = lambda z, j=j: models_at(z[n:])[j].enter(z[:n])  # noqa: E731
+        ze = jnp.concatenate([xs[j - 1][-1], v])
         Gz = jax.jacfwd(rz)(ze)
         Gamma.append(block(Gz[:, :n], Gz[:, n:]))
-        psi = tr.via_cost or zero
-        pz = lambda z, psi=psi: psi(z[:n], at(z[n:])[1])  # noqa: E731
+        pz = lambda z, j=j: models_at(z[n:])[j].via(z[:n])  # noqa: E731
         psi_x.append(jax.grad(pz)(ze))
         resets.append((rz, pz, ze))
 
