@@ -10,7 +10,15 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
    box-constrained QP of control-limited DDP (Tassa et al. 2014), so that the new controls
    respect :math:`u_{min} \le u \le u_{max}`; feedback gains of clamped controls are 0.
    :math:`H = Q_{uu}` is regularized as :math:`H + \mu I` with Tassa et al.'s (2012)
-   adaptive schedule.
+   adaptive schedule, made scale-free (beyond the paper): its onset ``mu_init``, floor
+   ``mu_min`` and ceiling ``mu_max`` are measured in units of the :func:`curvature` of
+   :math:`Q_{uu}` along the step, so that multiplying the cost by any constant leaves every
+   iterate unchanged (absolute values, as the paper's ``mu_min = 1e-3``, suit one cost
+   scale only: costs from 1e-2 to 1e5 must work untuned). As in Levenberg-Marquardt, an
+   accepted step shorter than ``reg_alpha`` raises :math:`\mu` like a rejection: with
+   :math:`\mu` decreasing after every accepted step (Tassa's rule) it reached 0 and the
+   Newton steps then held only at lengths of 1e-3, for hundreds of iterations (the swing,
+   trajax's cart-pole; benchmarks/regularization.py).
 4. :func:`forward_pass`: the closed-loop rollout
    :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
    backtracking line search on the true cost, accepted when the actual reduction is at
@@ -64,8 +72,10 @@ class ILQROptions(NamedTuple):
     Attributes:
         max_iter: maximum number of iterations.
         tol: relative tolerance on the cost change and on the expected reduction.
-        mu_init: initial regularization of :math:`Q_{uu}`.
-        mu_min: below this the regularization is set to 0.
+        mu_init: initial regularization of :math:`Q_{uu}` (with ``mu_relative``, like
+            ``mu_min`` and ``mu_max``, in units of the :func:`curvature` of :math:`Q_{uu}`
+            along the step, measured by the first backward pass of a solve).
+        mu_min: below this the regularization is set to 0; the value it jumps to from 0.
         mu_max: above this the solve stops with ``LINE_SEARCH_FAILED``.
         mu_factor: Tassa's :math:`\\Delta_0` (growth factor of the regularization).
         c1: sufficient-decrease ratio of actual to expected reduction.
@@ -73,8 +83,10 @@ class ILQROptions(NamedTuple):
         reg_control: weight of the control-space regularization :math:`\mu I`.
         reg_state: weight of the state-space regularization :math:`\mu B^T B`,
             :math:`\mu B^T A` (Tassa et al. 2012), which also damps the feedback gains.
-        early_tol: a looser tolerance (0: off) on the expected or the actual reduction that
-            ends the solve as soon as the cost is also below ``early_below``; the outer loop
+        early_tol: a looser tolerance (0: off) on the stationarity measure
+            (:func:`stationarity`, relative to the cost) that ends the solve as soon as the
+            cost is also below ``early_below`` (a small decrease of the cost alone is not
+            taken for it: a short step also changes it little); the outer loop
             of Algorithm 1 uses it to stop an inner solve early once it beats the current
             timing's cost (see :mod:`stiffopt.temporal`).
         early_below: the cost threshold of ``early_tol``; above it (with ``early_tol`` set)
@@ -88,12 +100,21 @@ class ILQROptions(NamedTuple):
         stall_tol: a step that lowers the cost by less than ``stall_tol * |J|`` makes no
             progress; ``stall_iter`` of them in a row end the solve with ``STALLED``.
         stall_iter: see ``stall_tol``.
+        mu_relative: measure ``mu_init``, ``mu_min`` and ``mu_max`` in units of
+            :math:`Q_{uu}`'s curvature (scale-free, default); ``False``: absolute numbers
+            (Tassa's schedule as published).
+        reg_alpha: an accepted step with line-search step below it raises the
+            regularization as a rejected one does (0: never; Tassa's schedule).
+
+    The defaults (relative ``mu_init = 1e-2``, ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
+    chosen on the whole benchmark suite (``benchmarks/regularization.py``; the table is in
+    docs/findings.md).
     """
 
     max_iter: int = 200
     tol: float = 1e-8
-    mu_init: float = 0.0
-    mu_min: float = 1e-6
+    mu_init: float = 1e-2
+    mu_min: float = 1e-3
     mu_max: float = 1e10
     mu_factor: float = 1.6
     c1: float = 1e-4
@@ -105,6 +126,8 @@ class ILQROptions(NamedTuple):
     final_gains: bool = True
     stall_tol: float = 1e-8
     stall_iter: int = 10
+    mu_relative: bool = True
+    reg_alpha: float = 0.3
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
@@ -363,30 +386,63 @@ def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions
                             f(0.0), f(0.0), f(0.0), f(0)))
 
 
+def curvature(l, dV2):
+    r"""The scale of :math:`Q_{uu}` seen by the step of a backward pass: its mean curvature
+    along the feedforward step, :math:`|2\, dV_2| / \sum_k |l_k|^2 = |\sum_k l_k^T Q_{uu,k}
+    l_k| / \sum_k l_k^T l_k` (a Rayleigh quotient of the unregularized :math:`Q_{uu}`;
+    1 where the step is 0 or not finite). Multiplying the cost by :math:`c` multiplies it by
+    :math:`c`; a large :math:`\mu` shortens the step but leaves it the curvature along the
+    gradient direction."""
+    ll = sum(jnp.sum(a * a) for a in l)
+    h = jnp.abs(2.0 * dV2) / jnp.where(ll > 0, ll, 1.0)
+    return jnp.where((ll > 0) & jnp.isfinite(h) & (h > 0), h, 1.0)
+
+
+def _mu_unit(options, l, dV2):
+    """The unit of ``mu_init``, ``mu_min`` and ``mu_max``: :func:`curvature` where
+    ``options.mu_relative``, else 1 (absolute, Tassa's)."""
+    return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
+
+
 def _regularized_backward(problem, data, d, state, options):
     """Backward pass, increasing mu until every H is positive definite (or mu > mu_max).
 
-    The pass is traced once, inside the loop (the first trip uses the current mu).
+    The pass is traced once, inside the loop (the first trip uses the current mu). With
+    ``mu_relative`` the first iteration of a solve (``state.iteration == 0``) with
+    ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
+    :math:`Q_{uu}`, then one at ``mu_init`` times it.
     """
 
     def run(mu):
         return backward_pass(problem, data, d, state.us, state.l, mu,
                              (options.reg_control, options.reg_state))
 
+    rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
+        options.mu_init > 0)
+
+    def unit(out):
+        return _mu_unit(options, out[0], out[3])
+
     def cond(c):
-        return c[3] | (c[0][4] & (c[1] <= options.mu_max))
+        out, mu, _, trip = c
+        return (trip == 0) | (rel_init & (trip == 1)) | (
+            out[4] & (mu <= options.mu_max * unit(out)))
 
     def body(c):
-        _, mu, delta, first = c
+        out, mu, delta, trip = c
         grow = jnp.maximum(options.mu_factor, delta * options.mu_factor)
-        delta = jnp.where(first, delta, grow)
-        mu = jnp.where(first, mu, jnp.maximum(options.mu_min, mu * grow))
-        return run(mu), mu, delta, jnp.asarray(False)
+        init_now = rel_init & (trip == 1)
+        delta = jnp.where((trip == 0) | init_now, delta, grow)
+        mu = jnp.where(trip == 0, mu, jnp.where(
+            init_now, options.mu_init * unit(out),
+            jnp.maximum(options.mu_min * unit(out), mu * grow)))
+        return run(mu), mu, delta, trip + 1
 
-    out = jax.eval_shape(run, state.mu)
+    start_mu = jnp.where(rel_init, 0.0, state.mu)
+    out = jax.eval_shape(run, start_mu)
     dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
-    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, state.mu, state.delta,
-                                                        jnp.asarray(True)))
+    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
+                                                        jnp.asarray(0)))
     return out, mu, delta
 
 
@@ -430,7 +486,6 @@ def stationarity(dV1, dV2):
 
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
     """Line search on the new policy, regularization schedule and convergence test."""
-    expected_full = -(dV1 + dV2)
     decrement = stationarity(dV1, dV2)
     scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
     small_expected = (~failed) & (decrement <= options.tol * scale)
@@ -466,21 +521,25 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
         run_ls, lambda c: jax.lax.while_loop(ls_cond, ls_body, c), lambda c: c, init)
     accepted = accepted & run_ls
 
-    # Tassa et al. (2012) regularization schedule.
+    # Tassa et al. (2012) regularization schedule, its floor and ceiling in units of Q_uu's
+    # curvature (mu_relative); an accepted step shorter than reg_alpha raises mu as a
+    # rejection does (Levenberg-Marquardt: the model is trusted less where only a short step
+    # of it held).
+    unit = _mu_unit(options, l, dV2)
     dec = jnp.minimum(1.0 / options.mu_factor, delta / options.mu_factor)
-    mu_dec = jnp.where(mu * dec > options.mu_min, mu * dec, 0.0)
+    mu_dec = jnp.where(mu * dec > options.mu_min * unit, mu * dec, 0.0)
     inc = jnp.maximum(options.mu_factor, delta * options.mu_factor)
-    mu_inc = jnp.maximum(options.mu_min, mu * inc)
-    new_mu = jnp.where(accepted | small_expected, mu_dec, mu_inc)
-    new_delta = jnp.where(accepted | small_expected, dec, inc)
+    mu_inc = jnp.maximum(options.mu_min * unit, mu * inc)
+    good = (accepted & (alpha >= options.reg_alpha)) | small_expected
+    new_mu = jnp.where(good, mu_dec, mu_inc)
+    new_delta = jnp.where(good, dec, inc)
 
     dcost = jnp.where(accepted, state.cost - cost, 0.0)
     it = state.iteration + 1
     new_cost = jnp.where(accepted, cost, state.cost)
     # the looser test of the outer loop's inner solves (early_tol, a schedule of its own)
-    early = (options.early_tol > 0) & (new_cost < options.early_below) & (
-        ((~failed) & (expected_full <= options.early_tol * scale))
-        | (accepted & (dcost <= options.early_tol * scale)))
+    early = (options.early_tol > 0) & (new_cost < options.early_below) & (~failed) & (
+        decrement <= options.early_tol * scale)
     converged = small_expected | early
     # an inner solve of the outer loop that will not get below early_below: the reduction
     # its model still predicts is small against the gap (its outer step is rejected
@@ -492,7 +551,8 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     stalled = jnp.where(accepted, jnp.where(dcost <= options.stall_tol * scale,
                                             state.stalled + 1, 0), state.stalled)
     status = jnp.where(converged, int(Status.CONVERGED),
-             jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
+             jnp.where((~accepted) & (new_mu > options.mu_max * unit),
+                       int(Status.LINE_SEARCH_FAILED),
              jnp.where(hopeless, int(Status.ABOVE_REFERENCE),
              jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
              jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))))

@@ -70,6 +70,9 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
             raise ValueError(f"options.{nm}: expected a finite number > 0, received {v}")
     if float(options.mu_factor) <= 1:
         raise ValueError(f"options.mu_factor: expected > 1, received {options.mu_factor}")
+    if not 0 <= float(options.reg_alpha) <= 1:
+        raise ValueError(f"options.reg_alpha: expected a number in [0, 1], received "
+                         f"{options.reg_alpha}")
     if not np.isfinite(options.mu_init) or options.mu_init < 0:
         raise ValueError(f"options.mu_init: expected a finite number >= 0, received "
                          f"{options.mu_init}")

@@ -105,23 +105,38 @@ def inner_solve(problem, variables: OuterVariables, v, data, us, opts: ILQROptio
     return ilqr_loop(problem, d, first, opts)
 
 
-def inner_options(update, opts: ILQROptions, s, settings: OuterSettings,
-                  cost_ref) -> ILQROptions:
+INNER_ACCURACY = 0.1
+"""An inner solve of an outer step ``s`` from a timing with gradient ``g`` may stop once the
+reduction its model still predicts is below ``INNER_ACCURACY * |g . s|``, the first-order
+change of :math:`J^*` the step is expected to make: the outer loop then compares costs (and
+takes gradients) that are accurate for the decision it makes with them (issue 15 item 3)."""
+
+
+def inner_options(update, opts: ILQROptions, s, settings: OuterSettings, cost_ref,
+                  g=None) -> ILQROptions:
     """Options of an inner solve reached by the outer step ``s`` from a timing of cost
-    ``cost_ref``: the solve may stop at the looser tolerance ``min(inexact_tol, |s|^2)``
-    once its cost is below ``cost_ref`` (the step will be accepted: the inner solve only
-    lowers the cost further); above it, it stops as ``ABOVE_REFERENCE`` once the reduction
-    its model still predicts is below ``HOPELESS`` times the gap to ``cost_ref`` (the step
-    is rejected on the solve's own measure, not after a full solve), else at the full
-    ``tol``. Far from the optimal timing the controls are only a warm
-    start; as the steps shrink the loose tolerance reaches ``tol``, and the outer loop stops
-    only after a step below its own ``tol``, whose inner solve ran at the full precision.
+    ``cost_ref`` and gradient ``g``: once its cost is below ``cost_ref`` (the step will be
+    accepted: the inner solve only lowers the cost further) the solve may stop at the looser
+    tolerance ``min(inexact_tol, INNER_ACCURACY |g . s| / |cost_ref|)`` on its stationarity
+    measure (relative to its cost), i.e. once what it can still gain is a small fraction of
+    the outer step's predicted first-order change; above ``cost_ref``, it stops as
+    ``ABOVE_REFERENCE`` once the reduction its model still predicts is below ``HOPELESS``
+    times the gap (the step is rejected on the solve's own measure, not after a full solve),
+    else at the full ``tol``. Far from the optimal timing the controls are only a warm
+    start; as the steps and the gradient shrink the loose tolerance reaches ``tol``, and the
+    outer loop stops only after a step below its own ``tol``, whose inner solve ran at the
+    full precision. Without ``g`` (the first solve) the tolerance is ``inexact_tol``.
     Rules with ``inexact_inner = False`` (the paper's gradient step) keep exact solves."""
     opts = opts._replace(final_gains=jnp.asarray(False))   # the outer loop needs no gains
     if not update.inexact_inner:
         return opts
-    step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
-    loose = jnp.minimum(settings.inexact, step ** 2)
+    if s.shape[0] == 0:
+        loose = jnp.asarray(0.0)
+    elif g is None:
+        loose = jnp.asarray(settings.inexact, jnp.float64)
+    else:
+        ref = jnp.maximum(jnp.abs(cost_ref), 1e-300)
+        loose = jnp.minimum(settings.inexact, INNER_ACCURACY * jnp.abs(g @ s) / ref)
     return opts._replace(early_tol=jnp.where(loose > opts.tol, loose, 0.0),
                          early_below=jnp.asarray(cost_ref, jnp.float64))
 
@@ -178,7 +193,8 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing)."""
     v_new = propose(update, variables, state, settings)
     inner = inner_solve(problem, variables, v_new, data, state.inner.us,
-                        inner_options(update, opts, v_new - state.v, settings, state.cost),
+                        inner_options(update, opts, v_new - state.v, settings, state.cost,
+                                      state.grad),
                         state.inner.xs, state.inner.L)
     g_new, _, _ = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new, data,
                                         inner, opts, jnp.asarray(False))

@@ -1,0 +1,85 @@
+"""The regularization of iLQR is scale-free (issue 15): ``mu`` is measured in units of the
+curvature of :math:`Q_{uu}` along the step, so multiplying the cost by any constant leaves
+the iterates unchanged; an absolute ``mu`` (``mu_relative=False``) does not."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import ilqr
+
+
+def _pendulum(x, u, p):
+    return jnp.array([x[1], -9.81 * jnp.sin(x[0]) - 0.1 * x[1] + u[0]])
+
+
+def _effort(x, u, p):
+    return p["c"] * 0.1 * u @ u
+
+
+def _upright(x, p):
+    return p["c"] * 100.0 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2)
+
+
+def _swing_up(N=30):
+    """A torque-limited pendulum swing-up (|u| <= 3 against m g l = 9.81: it must pump), its
+    every cost term multiplied by ``params["c"]`` (traced: one compiled solver)."""
+    return so.HybridProblem([so.Phase(_pendulum, _effort, N, 3.0)], [], _upright, 2, 1,
+                            x0=np.zeros(2), params={"c": 1.0}, u_min=np.array([-3.0]),
+                            u_max=np.array([3.0]))
+
+
+def _solve(prob, c, **kw):
+    return so.solve(prob, np.zeros(1), params={"c": c}, options=so.ILQROptions(**kw))
+
+
+def test_scaled_costs_take_the_same_iterations_to_the_same_argmin():
+    """A nonlinear solve whose regularization engages (line-search steps below 1, mu > 0):
+    with the cost multiplied by 1e-2 and 1e4 it takes the same iterations, the same steps
+    and reaches the same controls."""
+    prob = _swing_up()
+    base = _solve(prob, 1.0)
+    assert base.status == so.Status.CONVERGED
+    assert max(h["mu"] for h in base.history[1:]) > 0
+    for c in (1e-2, 1e4):
+        sol = _solve(prob, c)
+        assert sol.status == base.status
+        assert sol.iterations == base.iterations
+        assert [h["alpha"] for h in sol.history[1:]] == [h["alpha"] for h in base.history[1:]]
+        np.testing.assert_allclose(sol.u[0], base.u[0], rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(sol.cost, c * base.cost, rtol=1e-9)
+        mus = np.array([h["mu"] for h in sol.history[1:]])
+        np.testing.assert_allclose(mus, c * np.array([h["mu"] for h in base.history[1:]]),
+                                   rtol=1e-6)
+
+
+def test_an_absolute_mu_is_not_scale_free():
+    """The same three solves with the absolute schedule (``mu_relative=False``, the same
+    numbers as absolute mu): the iterations differ with the scale, which is what the
+    relative rule removes."""
+    prob = _swing_up()
+    its = {_solve(prob, c, mu_relative=False).iterations for c in (1e-2, 1.0, 1e4)}
+    assert len(its) > 1, its
+
+
+def test_curvature_is_the_rayleigh_quotient_of_quu_along_the_step():
+    """For one node, dV2 = l' Q l / 2: curvature = l' Q l / l' l, scaling with Q; 1 for a
+    zero step."""
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(3, 3))
+    Q = M @ M.T + np.eye(3)
+    l = rng.normal(size=(5, 3))
+    dV2 = 0.5 * np.einsum("ki,ij,kj->", l, Q, l)
+    expect = 2 * dV2 / np.sum(l * l)
+    assert float(ilqr.curvature((jnp.asarray(l),), dV2)) == pytest.approx(expect, rel=1e-12)
+    assert float(ilqr.curvature((jnp.asarray(l),), 1e4 * dV2)) == pytest.approx(1e4 * expect,
+                                                                             rel=1e-12)
+    assert float(ilqr.curvature((jnp.zeros((5, 3)),), 0.0)) == 1.0
+
+
+def test_regularization_options_are_traced():
+    prob = _swing_up(12)
+    _solve(prob, 1.0, max_iter=3)
+    before = ilqr.jit_step._cache_size()
+    _solve(prob, 1.0, max_iter=3, mu_relative=False, mu_min=1e-2, mu_init=0.5, reg_alpha=0.1)
+    assert ilqr.jit_step._cache_size() == before
