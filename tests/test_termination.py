@@ -19,8 +19,9 @@ def _lq(scale=1.0, seed=3):
 
 def test_lq_converges_after_one_step_and_the_stationarity_test():
     """An LQ problem (two phases, a jump and a via point): the first step reaches the
-    optimum, the second iteration finds its expected reduction zero and stops."""
-    sol = so.solve(_lq(), np.ones(2) * 3.0)
+    optimum, the second iteration finds its expected reduction zero and stops. (Unregularized
+    start: the default ``mu_init`` damps the first steps, which then take 4 iterations.)"""
+    sol = so.solve(_lq(), np.ones(2) * 3.0, options=so.ILQROptions(mu_init=0.0))
     assert sol.status == so.Status.CONVERGED
     assert sol.iterations == 2
     assert sol.history[1]["alpha"] == 1.0
@@ -83,7 +84,7 @@ def test_a_minimum_at_a_jump_of_the_cost_stalls_instead_of_running_to_the_cap():
     for sol in sols:
         assert sol.status in (so.Status.STALLED, so.Status.LINE_SEARCH_FAILED), sol.status
         assert sol.iterations < 200
-        assert -np.pi < sol.x[0][-1, 0] < -np.pi + 1e-2        # at the jump, from above
+        assert -np.pi - 1e-12 < sol.x[0][-1, 0] < -np.pi + 1e-2  # at the jump (to rounding)
     assert sols[0].status == sols[1].status
 
 
