@@ -76,13 +76,13 @@ def _pendulum_problem(seed):
     return prob, rng.normal(size=(50, 1)) * 3
 
 
-@pytest.mark.xfail(strict=True, reason="found by this test (issue 14): a CONVERGED solve "
-                   "returns zero feedback gains at every node of phase 0, free controls "
-                   "(u = -2.45, 4.99) included; no NaN is involved (final gains pass, refactor "
-                   "branch)")
 def test_free_controls_of_a_converged_solve_have_a_feedback_law():
     """L_k = -Quu^-1 Qux on the free controls; with a terminal cost on the state it is not
-    zero (Vxx > 0 and du moves the state). Seed 1 of the property test above."""
+    zero (Vxx > 0 and du moves the state). Seed 1 of the property test above. (It was a
+    strict xfail until the scale-free regularization: that solve now converges in 26
+    iterations to a point with one free control per phase, both with gains; the old
+    schedule, ``ILQROptions(mu_relative=False, mu_init=0, mu_min=1e-6, reg_alpha=0)``, ends
+    at the 60-iteration cap with zero gains at 5 near-bound free controls of phase 0.)"""
     prob, u0 = _pendulum_problem(1)
     sol = so.solve(prob, u0, options=so.ILQROptions(max_iter=60))
     assert sol.status == so.Status.CONVERGED

@@ -38,24 +38,25 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "cartpole_free": "issue 15 items 3-4: the outer loop reaches its 40-iteration cap, its "
-                     "inner solves at their 200-iteration cap while still lowering J",
-    "trajax_cartpole": "issue 15 item 1, open: at the 200-iteration cap still lowering J by "
-                       "~1e-3 per step with steps of 2^-10 near the wrapped-angle jump (with "
-                       "max_iter 1000 it ends STALLED at J 97.2 after 978 iterations)",
-    "acrobot": "issue 15 items 2-3: NO_PROGRESS, not stationary: at T = 3.0 s dJ/dlog T = -54 "
-               "(J 11.7) but every longer-T step is rejected (the inner swing-up solves land "
-               "in worse local optima); it used to be called CONVERGED (issue 14 item 3)",
+    "cartpole_free": "issue 15 items 2, 4: NO_PROGRESS after 39 outer iterations (544 inner) "
+                     "at J 51.2, T 3.16 s: the first inner solve (u = 0, T = 2 s) lands in a "
+                     "poor swing-up; longer-T steps are rejected",
+    "trajax_cartpole": "issue 15 item 1: STALLED after 25 iterations at J 47429, where the "
+                       "wrapped-angle cost's jump stops every damped step (Crocoddyl stops at "
+                       "J 46009); only undamped Newton steps of 2^-10 crept past it "
+                       "(ILQROptions(mu_init=0, reg_alpha=0): J 1587 at the cap)",
+    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 700 inner iterations at J 48.2, T 3.0 s: "
+               "the first inner solve reaches its 200-iteration cap in a poor local optimum "
+               "and the outer steps from it are rejected",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
                 "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
     "acrobot": "issue 15 items 2, 4: a local optimum next to the start T = 3.0 s; IPOPT "
                "reaches J 9.26 at T 4.67 s from the same guess",
-    "cartpole_free": "issue 15 items 3-4: the outer loop's iteration cap, and a worse local "
-                     "optimum in T than IPOPT's",
-    "trajax_cartpole": "issue 15 item 1, open: J 1587 at the 200-iteration cap against "
-                       "trajax's 101 (stiffopt's path is slower from iteration 30 on)",
+    "cartpole_free": "issue 15 items 2, 4: a worse local optimum in T and u than IPOPT's",
+    "trajax_cartpole": "issue 15 item 1: J 47429 at a jump of the wrapped-angle cost against "
+                       "trajax's 101 (see STATUS_XFAIL)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
 
