@@ -38,7 +38,10 @@ D_TARGET = 0.46
 T_NOMINAL = 0.8
 N_STEPS = 400
 INTEGRATOR = "rk4"
-SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=300)
+SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=300, mu_relative=False,
+                             reg_alpha=0.0)
+"""The absolute schedule the paper experiment was tuned with (its results are kept; the
+library default is the scale-free one, :class:`~stiffopt.ILQROptions`)."""
 
 
 # ---- callables at module level (stable identities: compiled code is shared) -------------

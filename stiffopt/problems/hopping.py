@@ -55,7 +55,8 @@ Q_TF = np.array([0.0, 1000.0, 1000.0, 1000.0, 1000.0, 100.0, 100.0, 100.0, 100.0
 Q_FOOT, Q_MU = 1e4, 10.0
 R = np.array([1e-2, 1e-2, 1e-3, 1e-7])
 N_FLIGHT, N_STANCE = 100, 40
-SOLVER_OPTIONS = ILQROptions(max_iter=300, mu_min=1e-6)
+SOLVER_OPTIONS = ILQROptions(max_iter=300, mu_min=1e-6, mu_init=0.0, mu_relative=False,
+                             reg_alpha=0.0)   # the absolute schedule it was tuned with
 
 
 # ------------------------------------------------------------------ passive periodic gait

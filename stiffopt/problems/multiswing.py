@@ -31,7 +31,8 @@ PAPER = {"T_switch": [5.259, 6.033], "T_f": 6.835, "J": 37.815,
          "multiphase": {"J": 50.228, "final_error_m": 0.0020, "max_error_m": 0.0109}}
 Q2_MAX = 1.745
 W_Q = 300.0
-SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=400)
+SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=400, mu_relative=False,
+                             reg_alpha=0.0)   # the absolute schedule it was tuned with
 
 
 def dyn_hand1(x, u, p):
