@@ -76,6 +76,8 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
             raise invalid(f"options.{nm}", "a finite number > 0", v)
     if float(options.mu_factor) <= 1:
         raise invalid("options.mu_factor", "> 1", options.mu_factor)
+    if not 0 <= float(options.reg_alpha) <= 1:
+        raise invalid("options.reg_alpha", "a number in [0, 1]", options.reg_alpha)
     if not np.isfinite(options.mu_init) or options.mu_init < 0:
         raise invalid("options.mu_init", "a finite number >= 0", options.mu_init)
     return options
