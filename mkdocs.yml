@@ -65,6 +65,7 @@ nav:
   - How-to:
       - Choose N and the integrator: howto/discretization.md
       - Initial guesses and multi-start: howto/initial-guesses.md
+      - "Infeasible starts: a state guess (multiple shooting)": howto/infeasible-starts.md
       - Calibrating unstated weights: howto/calibration.md
       - Bounds: howto/bounds.md
       - Export to a robot at 1 kHz: howto/export.md

@@ -33,6 +33,7 @@ from .ilqr import ILQROptions  # noqa: E402
 from .status import Status  # noqa: E402
 from .solution import Solution  # noqa: E402
 from .solver import solve, solve_batch  # noqa: E402
+from .shooting import straight_line_guess  # noqa: E402
 from .temporal import (TemporalOptions, solve_spatiotemporal,  # noqa: E402
                        solve_spatiotemporal_batch)
 from .sequential import solve_sequential  # noqa: E402
@@ -46,7 +47,8 @@ __version__ = "0.1.0"
 
 __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown", "rollout",
            "total_cost", "trajectory_cost", "switching_times", "ILQROptions", "Status",
-           "Solution", "solve", "solve_batch", "TemporalOptions", "solve_spatiotemporal",
-           "solve_spatiotemporal_batch", "solve_sequential", "solve_multistart",
-           "MultistartResult", "LocalOptimum", "solve_codesign", "CodesignResult", "load",
-           "save_solution", "calibrate", "MPCController", "MPCOptions", "__version__"]
+           "Solution", "solve", "solve_batch", "straight_line_guess", "TemporalOptions",
+           "solve_spatiotemporal", "solve_spatiotemporal_batch", "solve_sequential",
+           "solve_multistart", "MultistartResult", "LocalOptimum", "solve_codesign",
+           "CodesignResult", "load", "save_solution", "calibrate", "MPCController",
+           "MPCOptions", "__version__"]

@@ -5,8 +5,8 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
 1. :func:`linearize`: :math:`A_k, B_k` of the discrete step (eq. 14, by ``jax.jacfwd``)
    and :math:`\Gamma_{k_j}` of each reset (eq. 15).
 2. :func:`quadratize`: the local quadratic model of the composite cost (eq. 16).
-3. :func:`backward_pass`: the Riccati recursion (eqs. 20-24) with the jump update
-   (eqs. 25-26) at each switch. The minimization over :math:`\delta u_k` is the
+3. :func:`~stiffopt.riccati.backward_pass`: the Riccati recursion (eqs. 20-24) with the
+   jump update (eqs. 25-26) at each switch. The minimization over :math:`\delta u_k` is the
    box-constrained QP of control-limited DDP (Tassa et al. 2014), so that the new controls
    respect :math:`u_{min} \le u \le u_{max}`; feedback gains of clamped controls are 0.
    :math:`H = Q_{uu}` is regularized as :math:`H + \mu I` with Tassa et al.'s (2012)
@@ -17,6 +17,11 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
    least ``c1`` times the expected one. The step sizes are tried in rounds of
    ``LINE_SEARCH_WIDTH`` rollouts run together (``vmap``); the largest accepted one is
    taken, the same step as one-at-a-time backtracking.
+
+From a state guess (``x_init``, :mod:`stiffopt.shooting`) the state also carries the gaps
+of multiple shooting: the backward pass accounts for them, the forward pass closes the
+fraction ``alpha`` of each, and the line search uses FDDP's expected improvement and
+acceptance while they are open (Mastalli et al. 2020); no convergence with gaps open.
 
 The small matrices of one node (products, the factorization of :math:`Q_{uu}`) are written
 with :mod:`stiffopt.linalg`, which XLA fuses into a few loops instead of a library call per
@@ -46,17 +51,17 @@ final trajectory.
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 
 from .status import MESSAGES, RUNNING, Status  # noqa: F401 (re-exported)
-from .boxqp import box_qp, masked_inverse_apply
-from .linalg import cholesky, cholesky_solve, mm
 from .hybrid import HybridProblem, ProblemData, rollout
-from .phases import (Derivatives, derivatives, finite_cost, forward_pass,  # noqa: F401
-                     linearize, quadratize, trajectory_cost)
+from .phases import (Derivatives, accepts_with_gaps, derivatives, expected_reduction,  # noqa: F401
+                     finite_cost, forward_pass, gaps_closed, linearize, quadratize,
+                     trajectory_cost)
+from .riccati import UNROLL, backward_pass  # noqa: F401 (re-exported)
 
 
 class ILQROptions(NamedTuple):
@@ -109,7 +114,6 @@ class ILQROptions(NamedTuple):
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)
-UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran no faster (benchmarks, CPU)
 LINE_SEARCH_WIDTH = 4
 HOPELESS = 0.1
 """With ``early_tol`` set, an inner solve whose cost is above ``early_below`` stops
@@ -128,7 +132,9 @@ class ILQRState(NamedTuple):
         cost: ``()``; mu, delta: regularization and its factor; iteration: ``()`` int;
         status: ``()`` int (``RUNNING`` = -1 while iterating); expected: expected reduction
         of the last step; alpha: last accepted step; dcost: last cost reduction;
-        stalled: ``()`` int, accepted steps in a row without progress (``stall_tol``).
+        stalled: ``()`` int, accepted steps in a row without progress (``stall_tol``);
+        gaps: per phase ``(N_j+1, n)`` multiple-shooting gaps (:mod:`stiffopt.shooting`),
+        ``None`` for a single-shooting solve (then no gap term is traced at all).
     """
 
     xs: tuple
@@ -144,6 +150,7 @@ class ILQRState(NamedTuple):
     alpha: jnp.ndarray
     dcost: jnp.ndarray
     stalled: jnp.ndarray = 0
+    gaps: Optional[tuple] = None
 
 
 def _typed(state: ILQRState) -> ILQRState:
@@ -155,73 +162,6 @@ def _typed(state: ILQRState) -> ILQRState:
                           status=jnp.asarray(state.status, i), expected=jnp.asarray(state.expected, f),
                           alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f),
                           stalled=jnp.asarray(state.stalled, i))
-
-
-# ------------------------------------------------------------------------ backward pass
-def backward_pass(problem: HybridProblem, data: ProblemData, d: Derivatives, us, l_prev, mu,
-                  options_reg=(1.0, 0.0), return_value: bool = False):
-    """Riccati recursion with jumps (eqs. 20-26) and the box-QP control step.
-
-    Returns:
-        ``(l, L, dV1, dV2, failed)``: per-phase feedforward ``(N_j, m)`` and gains
-        ``(N_j, m, n)``, the linear and quadratic terms of the expected cost change
-        :math:`\\Delta J(\\alpha) = \\alpha\\, dV_1 + \\alpha^2 dV_2`, and whether some
-        :math:`Q_{uu} + \\mu I` was not positive definite. With ``return_value`` also the
-        value function's gradient and Hessian at the first node, ``(Vx, Vxx)``.
-    """
-    m = problem.control_dim
-    eye = jnp.eye(m)
-
-    def step(carry, inp):
-        Vx, Vxx, dV1, dV2, failed = carry
-        A, B, lx, lu, lxx, luu, lux, u, lp = inp
-        At, Bt = A.T, B.T
-        VA, VB = mm(Vxx, A), mm(Vxx, B)
-        Qx = lx + mm(At, Vx)
-        Qu = lu + mm(Bt, Vx)
-        Qxx = lxx + mm(At, VA)
-        Quu = luu + mm(Bt, VB)
-        Qux = lux + mm(Bt, VA)
-        # Regularization (Tassa et al. 2012): control-space mu*I and/or state-space
-        # mu*B'B in H with mu*B'A in G (equivalent to V_xx + mu*I in the Q terms).
-        H = 0.5 * (Quu + Quu.T) + mu * (options_reg[0] * eye + options_reg[1] * mm(Bt, B))
-        Qux_r = Qux + mu * options_reg[1] * mm(Bt, A)
-        # Unconstrained step and gains from one factorization, H [k K] = -[Qu Qux];
-        # the box QP runs only where k leaves the control box.
-        chol = cholesky(H)
-        bad = ~jnp.all(jnp.isfinite(jnp.diagonal(chol)))
-        H = jnp.where(bad, eye, H)
-        chol = jnp.where(bad, eye, chol)
-        z = -cholesky_solve(chol, jnp.concatenate([Qu[:, None], Qux_r], axis=1))
-        lo, hi = data.u_min - u, data.u_max - u
-        inside = jnp.all((z[:, 0] >= lo) & (z[:, 0] <= hi))
-
-        def clamped(_):
-            sol = box_qp(H, Qu, lo, hi, lp)
-            return sol.x, -masked_inverse_apply(H, sol.free, Qux_r)
-
-        k, K = jax.lax.cond(inside, lambda _: (z[:, 0], z[:, 1:]), clamped, None)
-        Kt, Quu_k = K.T, mm(Quu, k)
-        Vx = Qx + mm(Kt, Quu_k) + mm(Kt, Qu) + mm(Qux.T, k)          # eq. 21
-        Vxx = Qxx + mm(Kt, mm(Quu, K)) + mm(Kt, Qux) + mm(Qux.T, K)   # eq. 20
-        Vxx = 0.5 * (Vxx + Vxx.T)
-        return (Vx, Vxx, dV1 + mm(k, Qu), dV2 + 0.5 * mm(k, Quu_k), failed | bad), (k, K)
-
-    carry = (d.phi_x, d.phi_xx, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(False))
-    ls, Ls = [None] * problem.num_phases, [None] * problem.num_phases
-    for j in reversed(range(problem.num_phases)):
-        inp = (d.A[j], d.B[j], d.lx[j], d.lu[j], d.lxx[j], d.luu[j], d.lux[j], us[j], l_prev[j])
-        carry, (ls[j], Ls[j]) = jax.lax.scan(step, carry, inp, reverse=True, unroll=UNROLL)
-        if j > 0:  # jump update at the switch k_j (eqs. 25-26)
-            Vx, Vxx, dV1, dV2, failed = carry
-            G = d.Gamma[j - 1]
-            Vx = d.psi_x[j - 1] + G.T @ Vx
-            Vxx = d.psi_xx[j - 1] + G.T @ Vxx @ G
-            carry = (Vx, 0.5 * (Vxx + Vxx.T), dV1, dV2, failed)
-    Vx, Vxx, dV1, dV2, failed = carry
-    if return_value:
-        return tuple(ls), tuple(Ls), dV1, dV2, failed, Vx, Vxx
-    return tuple(ls), tuple(Ls), dV1, dV2, failed
 
 
 # ------------------------------------------------------------------------ iteration
@@ -289,11 +229,14 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     that pass sets the status to ``INDEFINITE_GAINS``.
     """
     d = derivatives(problem, data, state.xs, state.us)
-    (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(problem, data, d, state, options)
+    if state.gaps is not None:
+        d = d._replace(gaps=state.gaps)
+    out, mu, delta = _regularized_backward(problem, data, d, state, options)
+    l, L, dV1, dV2, failed = out[:5]
     return jax.lax.cond(
         state.status == RUNNING,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
-                                    delta),
+                                    delta, out[5] if state.gaps is not None else None),
         lambda: _typed(state._replace(
             l=l, L=L, alpha=jnp.asarray(0.0),
             # gains from a Q_uu replaced by the identity are flagged, never returned silently
@@ -316,8 +259,11 @@ def stationarity(dV1, dV2):
                      jnp.where(dV1 < 0, jnp.inf, 0.0))
 
 
-def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta):
-    """Line search on the new policy, regularization schedule and convergence test."""
+def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta,
+                        gap_terms=None):
+    """Line search on the new policy, regularization schedule and convergence test; with
+    gaps (``gap_terms`` of the backward pass) FDDP's expected reduction and acceptance while
+    they are open, and no convergence before they are closed (:mod:`stiffopt.shooting`)."""
     expected_full = -(dV1 + dV2)
     decrement = stationarity(dV1, dV2)
     scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
@@ -333,24 +279,34 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
         return (~accepted) & (r * W < _ALPHAS.shape[0]) & \
             (_ALPHAS[jnp.minimum(r * W, _ALPHAS.shape[0] - 1)] >= options.min_alpha)
 
+    shooting = gap_terms is not None
+    feasible = gaps_closed(state.gaps, state.xs) if shooting else True
+
     def ls_body(c):
         r = c[0]
         a = jax.lax.dynamic_slice(_ALPHAS, (r * W,), (W,))
-        xn, un, cn = jax.vmap(lambda al: forward_pass(problem, data, state.xs, state.us, l, L,
-                                                      al))(a)
+        trial = jax.vmap(lambda al: forward_pass(problem, data, state.xs, state.us, l, L, al,
+                                                 state.gaps))(a)
+        xn, un, cn = trial[:3]
         expected = -(a * dV1 + a * a * dV2)
         ok = jnp.isfinite(cn) & (state.cost - cn > options.c1 * jnp.maximum(expected, 0.0)) \
             & (cn < state.cost) & (a >= options.min_alpha)
+        if shooting:        # FDDP while gaps are open (they may cost)
+            expected = jax.vmap(lambda al, x: expected_reduction(
+                al, dV1, dV2, gap_terms, state.gaps, x, state.xs))(a, xn)
+            ok = jnp.where(feasible, ok, jnp.isfinite(cn) & (a >= options.min_alpha)
+                           & accepts_with_gaps(expected, state.cost - cn, options.c1))
         i = jnp.argmax(ok)
         pick = lambda t: jax.tree_util.tree_map(lambda z: z[i], t)  # noqa: E731
-        return (r + 1, jnp.any(ok), pick(xn), pick(un), cn[i], a[i], expected[i])
+        return (r + 1, jnp.any(ok), pick(xn), pick(un), cn[i], a[i], expected[i]) + \
+            tuple(pick(t) for t in trial[3:])
 
     init = (jnp.asarray(0), jnp.asarray(False), state.xs, state.us, state.cost,
-            jnp.asarray(0.0), jnp.asarray(0.0))
+            jnp.asarray(0.0), jnp.asarray(0.0)) + ((state.gaps,) if shooting else ())
     # the step is taken also where the test fires (its direction is already computed): the
     # result is then one Newton step more accurate than the point that passed the test
     run_ls = ~failed
-    _, accepted, xs, us, cost, alpha, expected = jax.lax.cond(
+    _, accepted, xs, us, cost, alpha, expected, *gaps = jax.lax.cond(
         run_ls, lambda c: jax.lax.while_loop(ls_cond, ls_body, c), lambda c: c, init)
     accepted = accepted & run_ls
 
@@ -369,15 +325,15 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     early = (options.early_tol > 0) & (new_cost < options.early_below) & (
         ((~failed) & (expected_full <= options.early_tol * scale))
         | (accepted & (dcost <= options.early_tol * scale)))
-    converged = small_expected | early
+    converged = (small_expected | early) & feasible     # never with gaps open
     # an inner solve of the outer loop that will not get below early_below: the reduction
     # its model still predicts is small against the gap (its outer step is rejected
     # without solving it to the full tolerance)
     hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
         new_cost > options.early_below) & (
-        decrement <= HOPELESS * (new_cost - options.early_below))
+        decrement <= HOPELESS * (new_cost - options.early_below)) & feasible
     # stagnation: accepted steps without progress in a row (rejections neither count nor reset)
-    stalled = jnp.where(accepted, jnp.where(dcost <= options.stall_tol * scale,
+    stalled = jnp.where(accepted, jnp.where((dcost <= options.stall_tol * scale) & feasible,
                                             state.stalled + 1, 0), state.stalled)
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max), int(Status.LINE_SEARCH_FAILED),
@@ -390,7 +346,8 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
                             jnp.asarray(status),
                             jnp.where(converged | hopeless | ~run_ls, decrement, expected),
-                            jnp.where(accepted, alpha, 0.0), dcost, stalled))
+                            jnp.where(accepted, alpha, 0.0), dcost, stalled,
+                            keep(gaps[0], state.gaps) if shooting else None))
 
 
 def converged_to(state: ILQRState, tol):

@@ -263,6 +263,44 @@ def max_gap(gaps) -> Array:
     return jnp.max(jnp.stack([jnp.max(jnp.abs(g)) for g in gaps]))
 
 
+GAP_TOL = 1e-12
+"""Gaps count as closed when every one is below ``GAP_TOL * max(1, max |x|)``: round-off of
+the states' own size (a full step closes them exactly, to 0)."""
+
+
+def gaps_closed(gaps, xs) -> Array:
+    """``()`` bool: every gap below :data:`GAP_TOL` relative to the states' size."""
+    scale = jnp.maximum(1.0, jnp.max(jnp.stack([jnp.max(jnp.abs(x)) for x in xs])))
+    return max_gap(gaps) <= GAP_TOL * scale
+
+
+ACCEPT_INCREASE = 2.0
+"""FDDP's ``th_acceptnegstep``: a step whose model predicts a cost *increase* (closing gaps
+can cost) is accepted while the actual increase is below this many times the predicted."""
+
+
+def expected_reduction(alpha, dV1, dV2, gap_terms, gaps, xs_try, xs) -> Array:
+    r"""FDDP's expected cost reduction of a step ``alpha`` from a trajectory with gaps
+    (Mastalli et al. 2020; Crocoddyl's ``SolverFDDP::expectedImprovement``):
+    :math:`lpha (d_1 + d_v) + 	frac12 lpha^2 (d_2 - 2 d_v)` with
+    :math:`d_1 = -dV_1 + G_1`, :math:`d_2 = -2 dV_2 + G_2` from the backward pass
+    (:func:`stiffopt.riccati.backward_pass`) and :math:`d_v = \sum ar f^T V_{xx}
+    (\hat x - x)` over the nodes of the trial trajectory ``xs_try``. Without gaps it is
+    iLQR's :math:`-(lpha\, dV_1 + lpha^2 dV_2)`; at :math:`lpha = 1` it is the local
+    model's exact reduction (its cost change along a full step)."""
+    G1, G2, w = gap_terms
+    dv = sum(jnp.sum(wj * (a - b)) for wj, a, b in zip(w, xs_try, xs))
+    return alpha * (-dV1 + G1 + dv) + 0.5 * alpha * alpha * (-2.0 * dV2 + G2 - 2.0 * dv)
+
+
+def accepts_with_gaps(expected, reduction, c1) -> Array:
+    """FDDP's acceptance of a step from a trajectory with open gaps: a predicted reduction
+    must be realized to the fraction ``c1``; a predicted increase may be exceeded up to
+    :data:`ACCEPT_INCREASE` times."""
+    return jnp.where(expected > 0, reduction > c1 * expected,
+                     reduction > ACCEPT_INCREASE * expected)
+
+
 class Derivatives(NamedTuple):
     """Local models along the nominal trajectory; per-phase tuples.
 
@@ -273,6 +311,7 @@ class Derivatives(NamedTuple):
         Gamma: ``(K, n, n)`` reset Jacobians (eq. 15).
         psi_x: ``(K, n)``; psi_xx: ``(K, n, n)`` via-point cost derivatives.
         phi_x: ``(n,)``; phi_xx: ``(n, n)`` terminal cost derivatives.
+        gaps: per phase ``(N_j+1, n)`` gaps of a multiple-shooting trajectory, or ``None``.
     """
 
     A: tuple
@@ -287,6 +326,7 @@ class Derivatives(NamedTuple):
     psi_xx: tuple
     phi_x: jnp.ndarray
     phi_xx: jnp.ndarray
+    gaps: Optional[tuple] = None
 
 
 

@@ -20,6 +20,8 @@ from .hybrid import HybridProblem, ProblemData, time_grids
 from .checks import invalid
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
                    jit_cost_breakdown, jit_init, jit_step)
+from .phases import max_gap
+from .shooting import gap_report, initial_states, jit_init_guess
 from .solution import Solution
 from .status import MESSAGES, Status
 
@@ -147,6 +149,9 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         (state.L, breakdown, state.xs, state.us, state.iteration))
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains)
+    info = dict(info or {})
+    if state.gaps is not None and status != Status.NON_FINITE:
+        status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
@@ -163,7 +168,22 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
         status=status, message=message,
         iterations=int(iteration) if iterations is None else iterations,
-        history=history, beta=beta, params=_to_numpy(data.params), info=info or {})
+        history=history, beta=beta, params=_to_numpy(data.params), info=info)
+
+
+def _with_gaps(status, message, gaps, xs, info):
+    """``(status, message)`` of a multiple-shooting solve: ``INFEASIBLE`` where its gaps are
+    still open (an interrupted solve keeps ``INTERRUPTED`` and says so); ``info["max_gap"]``
+    the largest gap."""
+    closed, largest, (j, k) = gap_report(gaps, xs)
+    info["max_gap"] = largest
+    if closed:
+        return status, message
+    where = f"largest |gap| {largest:.3g} at phase {j}, node {k}"
+    if status == Status.INTERRUPTED:
+        return status, f"{message}; the multiple-shooting gaps are still open ({where})"
+    return Status.INFEASIBLE, (f"{MESSAGES[Status.INFEASIBLE]}; {where}; the iteration ended "
+                               f"as {status.name}: {message}")
 
 
 def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> ILQRState:
@@ -216,22 +236,30 @@ def _row(s: ILQRState) -> str:
 
 def _summary(state: ILQRState) -> dict:
     """The history row of an iteration (the first has only its cost)."""
-    return {"iteration": state.iteration, "cost": state.cost, "expected": state.expected,
-            "mu": state.mu, "alpha": state.alpha}
+    row = {"iteration": state.iteration, "cost": state.cost, "expected": state.expected,
+           "mu": state.mu, "alpha": state.alpha}
+    if state.gaps is not None:
+        row["max_gap"] = max_gap(state.gaps)
+    return row
 
 
 class _FixedTimeHistory(History):
     def first(self, state, row):
-        self.append({"iteration": row["iteration"], "cost": row["cost"]})
+        self.append({k: row[k] for k in ("iteration", "cost", "max_gap") if k in row})
 
 
-def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions] = None,
-          durations=None, params=None, verbose: bool = False, callbacks=()) -> Solution:
+def solve(problem: HybridProblem, u_init=None, *, x_init=None,
+          options: Optional[ILQROptions] = None, durations=None, params=None,
+          verbose: bool = False, callbacks=()) -> Solution:
     """Optimize the controls of a hybrid problem for fixed phase durations (eqs. 12-27).
 
     Args:
         problem: the :class:`~stiffopt.HybridProblem`.
         u_init: initial control guess (see :func:`initial_controls`).
+        x_init: initial state trajectory guess, one ``(N_j+1, n)`` array per phase (e.g.
+            :func:`~stiffopt.straight_line_guess`): a multiple-shooting start whose gaps the
+            iterations close (FDDP, :mod:`stiffopt.shooting`); ``None`` (default) starts from
+            the rollout of ``u_init``.
         options: :class:`~stiffopt.ILQROptions`.
         durations: ``(K+1,)`` phase durations overriding the nominal ones.
         params: parameters overriding ``problem.params``.
@@ -246,11 +274,14 @@ def solve(problem: HybridProblem, u_init=None, *, options: Optional[ILQROptions]
     options = check_options(options)
     data = problem.data(durations=durations, params=params)
     us0 = initial_controls(problem, u_init)
+    xs0 = initial_states(problem, x_init)
     opts = traced_options(options)
     t0 = time.perf_counter()
     history = _FixedTimeHistory()
     cbs = [history] + ([IterationTable(HEADER, lambda s, row: _row(s))] if verbose else [])
-    state, status = drive(lambda us: jit_init(problem, data, us, opts),
+    init = (lambda us: jit_init(problem, data, us, opts)) if xs0 is None else \
+        (lambda us: jit_init_guess(problem, data, us, xs0, opts))
+    state, status = drive(init,
                           lambda s: jit_step(problem, data, s, opts), us0,
                           cbs + list(callbacks), _summary)
     state = finish(problem, data, state, opts, status)

@@ -4,7 +4,8 @@ For iLQR ``CONVERGED`` means a stationary point (the reduction the local model p
 along the step below ``tol * |J|``); ``STALLED`` a stop after many accepted steps without
 progress; ``NO_PROGRESS`` the outer loop's step or trust radius collapsed away from a
 stationary timing; ``ABOVE_REFERENCE`` an inner solve of the outer loop stopped above the cost its
-step had to beat (internal). ``INDEFINITE_GAINS`` flags feedback gains computed with
+step had to beat (internal); ``INFEASIBLE`` a multiple-shooting solve (``x_init``) stopped
+with gaps open (:mod:`stiffopt.shooting`). ``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
 
@@ -29,6 +30,7 @@ class Status(enum.IntEnum):
     INDEFINITE_GAINS = 6
     STALLED = 7
     ABOVE_REFERENCE = 8
+    INFEASIBLE = 9
 
 
 RUNNING = -1
@@ -63,4 +65,8 @@ MESSAGES = {
                              "to beat once the reduction its model still predicts was small "
                              "against the gap: the outer step is rejected (internal to "
                              "Algorithm 1's loop, never a final status)"),
+    Status.INFEASIBLE: ("a multiple-shooting solve (x_init) stopped with gaps between its "
+                        "shooting nodes still open: the states are not a rollout of the "
+                        "controls, so the result is no feasible trajectory (more iterations, "
+                        "or a guess closer to the dynamics)"),
 }

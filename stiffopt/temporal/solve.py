@@ -11,7 +11,7 @@ import numpy as np
 from ..driver import EachStep, History, IterationTable, ProgressBar, bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
-from ..solver import check_options, initial_controls, make_solution, traced_options
+from ..solver import check_options, initial_controls, make_solution, solve, traced_options
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .options import TemporalOptions, resolve
@@ -41,7 +41,7 @@ def _table(variables) -> IterationTable:
                           + ("  params" if variables.param_names else ""), line)
 
 
-def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
+def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
                          temporal: Optional[TemporalOptions] = None,
                          options: Optional[ILQROptions] = None, durations=None, params=None,
                          verbose: bool = False, progress=None, callbacks=()):
@@ -50,6 +50,12 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
     Args:
         problem: the :class:`~stiffopt.HybridProblem` (nominal durations are the start).
         u_init: initial control guess.
+        x_init: initial state trajectory guess (per phase ``(N_j+1, n)``, e.g.
+            :func:`~stiffopt.straight_line_guess`): a fixed-time multiple-shooting solve at
+            the nominal durations closes its gaps first, and Algorithm 1 starts from that
+            solve's controls (:mod:`stiffopt.shooting`: the outer sensitivities assume a
+            feasible trajectory). If it ends with gaps open, its ``INFEASIBLE`` solution is
+            returned.
         temporal: :class:`TemporalOptions` (method, free durations, bounds, ...).
         options: :class:`~stiffopt.ILQROptions` of the inner solves.
         durations, params: override the problem's nominal durations / parameters.
@@ -73,8 +79,15 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
     t, variables, update, settings = resolve(problem, temporal, data)
     data = data._replace(params=with_floats(data.params, variables.param_names))
     opts = traced_options(options)
-    us = initial_controls(problem, u_init)
     t0 = time.perf_counter()
+    feasibility = None
+    if x_init is not None:      # close the gaps at the nominal timing first
+        feasibility = solve(problem, u_init, x_init=x_init, options=options,
+                            durations=durations, params=params)
+        if feasibility.status in (Status.INFEASIBLE, Status.NON_FINITE, Status.INTERRUPTED):
+            return feasibility
+        u_init = feasibility.u
+    us = initial_controls(problem, u_init)
     history = History()
     cbs = [history]
     if verbose:
@@ -103,6 +116,12 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *,
             "inner_status": inner_status.name, "integrator": problem.integrator,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist()}
+    if feasibility is not None:
+        extra += feasibility.iterations
+        info["feasibility_solve"] = {"iterations": feasibility.iterations,
+                                     "cost": feasibility.cost,
+                                     "status": feasibility.status.name,
+                                     "max_gap": feasibility.info.get("max_gap")}
     return make_solution(problem, final, inner, options, status, list(history), beta=beta,
                          info=info, iterations=int(st.inner_iterations) + extra)
 

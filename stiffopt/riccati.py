@@ -1,0 +1,131 @@
+r"""The backward pass of iLQR with jumps (paper eqs. 20-26), single or multiple shooting.
+
+:func:`backward_pass` runs the Riccati recursion phase by phase from the terminal cost, with
+the jump update :math:`V_x^- = \psi_x + \Gamma^T V_x^+`, :math:`V_{xx}^- = \psi_{xx} +
+\Gamma^T V_{xx}^+ \Gamma` at each switch (eqs. 25-26). The minimization over
+:math:`\delta u_k` is the box-constrained QP of control-limited DDP (Tassa et al. 2014), so
+that the new controls respect :math:`u_{min} \le u \le u_{max}`; feedback gains of clamped
+controls are 0. :math:`H = Q_{uu}` is regularized as :math:`H + \mu I` (and/or
+:math:`\mu B^T B`) by the caller's schedule.
+
+Multiple shooting (FDDP, Mastalli et al. 2020; :mod:`stiffopt.phases` defines the gaps):
+where the local model carries gaps (``Derivatives.gaps``), the linearized dynamics are
+:math:`\delta x_{k+1} = A_k \delta x_k + B_k \delta u_k + \bar f_{k+1}`, so the value
+gradient at every node is shifted by the gap that arrives there before it is used,
+:math:`V_x \leftarrow V_x + V_{xx} \bar f` (at the nodes inside a phase, at each phase's
+first node before the jump update, and at the initial state). The pass then also returns
+the gap terms of FDDP's expected improvement (:func:`stiffopt.phases.expected_reduction`):
+:math:`G_1 = -\sum V_x^T \bar f` (with the shifted :math:`V_x`), :math:`G_2 = \sum \bar
+f^T V_{xx} \bar f` over the nodes and, per node, :math:`V_{xx} \bar f`. Without gaps none
+of this is traced: the single-shooting pass is the same computation as before multiple shooting existed.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .boxqp import box_qp, masked_inverse_apply
+from .linalg import cholesky, cholesky_solve, mm
+
+UNROLL = 1  # lax.scan unrolling: 4 compiled 40 % slower and ran no faster (benchmarks, CPU)
+
+
+def _shift_by_gap(carry, gap):
+    """The value at a node whose incoming gap is ``gap``: :math:`V_x + V_{xx} \bar f`, with
+    the gap terms of the expected change accumulated (module docstring)."""
+    Vx, Vxx, dV1, dV2, failed, G1, G2 = carry
+    w = mm(Vxx, gap)
+    Vx = Vx + w
+    return (Vx, Vxx, dV1, dV2, failed, G1 - mm(Vx, gap), G2 + mm(gap, w)), w
+
+
+def backward_pass(problem, data, d, us, l_prev, mu, options_reg=(1.0, 0.0),
+                  return_value: bool = False):
+    """Riccati recursion with jumps (eqs. 20-26) and the box-QP control step.
+
+    Args:
+        d: the local model (:class:`~stiffopt.phases.Derivatives`); with ``d.gaps`` (per
+            phase ``(N_j+1, n)``) the multiple-shooting pass of the module docstring.
+        us: per phase ``(N_j, m)`` nominal controls; l_prev: the previous feedforward (the
+            box QP's warm start); mu: ``()`` regularization;
+        options_reg: weights of the control- and state-space regularization.
+
+    Returns:
+        ``(l, L, dV1, dV2, failed)``: per-phase feedforward ``(N_j, m)`` and gains
+        ``(N_j, m, n)``, the linear and quadratic terms of the expected cost change
+        :math:`\\Delta J(\\alpha) = \\alpha\\, dV_1 + \\alpha^2 dV_2` of the control step, and
+        whether some :math:`Q_{uu} + \\mu I` was not positive definite. With gaps also
+        ``(G1, G2, w)``: the gap terms and per phase the ``(N_j+1, n)`` products
+        :math:`V_{xx} \\bar f` at the nodes. With ``return_value`` also the value function's
+        gradient and Hessian at the first node, ``(Vx, Vxx)``.
+    """
+    m = problem.control_dim
+    eye = jnp.eye(m)
+    gaps = getattr(d, "gaps", None)
+
+    def step(carry, inp):
+        w = None
+        if gaps is not None:     # the gap arriving at node k+1 shifts its value gradient
+            carry, w = _shift_by_gap(carry, inp[-1])
+        Vx, Vxx, dV1, dV2, failed = carry[:5]
+        A, B, lx, lu, lxx, luu, lux, u, lp = inp[:9]
+        At, Bt = A.T, B.T
+        VA, VB = mm(Vxx, A), mm(Vxx, B)
+        Qx = lx + mm(At, Vx)
+        Qu = lu + mm(Bt, Vx)
+        Qxx = lxx + mm(At, VA)
+        Quu = luu + mm(Bt, VB)
+        Qux = lux + mm(Bt, VA)
+        # Regularization (Tassa et al. 2012): control-space mu*I and/or state-space
+        # mu*B'B in H with mu*B'A in G (equivalent to V_xx + mu*I in the Q terms).
+        H = 0.5 * (Quu + Quu.T) + mu * (options_reg[0] * eye + options_reg[1] * mm(Bt, B))
+        Qux_r = Qux + mu * options_reg[1] * mm(Bt, A)
+        # Unconstrained step and gains from one factorization, H [k K] = -[Qu Qux];
+        # the box QP runs only where k leaves the control box.
+        chol = cholesky(H)
+        bad = ~jnp.all(jnp.isfinite(jnp.diagonal(chol)))
+        H = jnp.where(bad, eye, H)
+        chol = jnp.where(bad, eye, chol)
+        z = -cholesky_solve(chol, jnp.concatenate([Qu[:, None], Qux_r], axis=1))
+        lo, hi = data.u_min - u, data.u_max - u
+        inside = jnp.all((z[:, 0] >= lo) & (z[:, 0] <= hi))
+
+        def clamped(_):
+            sol = box_qp(H, Qu, lo, hi, lp)
+            return sol.x, -masked_inverse_apply(H, sol.free, Qux_r)
+
+        k, K = jax.lax.cond(inside, lambda _: (z[:, 0], z[:, 1:]), clamped, None)
+        Kt, Quu_k = K.T, mm(Quu, k)
+        Vx = Qx + mm(Kt, Quu_k) + mm(Kt, Qu) + mm(Qux.T, k)          # eq. 21
+        Vxx = Qxx + mm(Kt, mm(Quu, K)) + mm(Kt, Qux) + mm(Qux.T, K)   # eq. 20
+        Vxx = 0.5 * (Vxx + Vxx.T)
+        new = (Vx, Vxx, dV1 + mm(k, Qu), dV2 + 0.5 * mm(k, Quu_k), failed | bad) + carry[5:]
+        return new, ((k, K) if w is None else (k, K, w))
+
+    carry = (d.phi_x, d.phi_xx, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(False))
+    if gaps is not None:
+        carry = carry + (jnp.asarray(0.0), jnp.asarray(0.0))
+    K1 = problem.num_phases
+    ls, Ls, ws = [None] * K1, [None] * K1, [None] * K1
+    for j in reversed(range(K1)):
+        inp = (d.A[j], d.B[j], d.lx[j], d.lu[j], d.lxx[j], d.luu[j], d.lux[j], us[j], l_prev[j])
+        if gaps is not None:
+            inp = inp + (gaps[j][1:],)
+        carry, out = jax.lax.scan(step, carry, inp, reverse=True, unroll=UNROLL)
+        ls[j], Ls[j] = out[0], out[1]
+        if gaps is not None:     # the gap into the phase's first node (reset or x0)
+            carry, w0 = _shift_by_gap(carry, gaps[j][0])
+            ws[j] = jnp.concatenate([w0[None], out[2]], axis=0)
+        if j > 0:  # jump update at the switch k_j (eqs. 25-26)
+            Vx, Vxx = carry[:2]
+            G = d.Gamma[j - 1]
+            Vx = d.psi_x[j - 1] + G.T @ Vx
+            Vxx = d.psi_xx[j - 1] + G.T @ Vxx @ G
+            carry = (Vx, 0.5 * (Vxx + Vxx.T)) + carry[2:]
+    Vx, Vxx, dV1, dV2, failed = carry[:5]
+    out = (tuple(ls), tuple(Ls), dV1, dV2, failed)
+    if gaps is not None:
+        out = out + ((carry[5], carry[6], tuple(ws)),)
+    if return_value:
+        return out + (Vx, Vxx)
+    return out
