@@ -69,6 +69,48 @@ def test_box_limits_reset_and_via_point_from_a_straight_line():
     assert all(np.all((u >= -0.4 - 1e-12) & (u <= 0.5 + 1e-12)) for u in sol.u)
 
 
+def _ball(x, u, p):
+    """A point mass with thrust and quadratic drag (nonlinear)."""
+    sp = jnp.sqrt(x[2] ** 2 + x[3] ** 2 + 1e-4)
+    return jnp.array([x[2], x[3], u[0] - p["drag"] * sp * x[2],
+                      u[1] - p["drag"] * sp * x[3] - 9.81])
+
+
+def _effort(x, u, p):
+    return 0.5 * u @ u
+
+
+def _bounce(x, p):
+    return jnp.array([x[0], x[1], x[2], -0.8 * x[3]])
+
+
+def _floor(x, p):
+    return 100.0 * ((x[0] - 1.0) ** 2 + x[1] ** 2)
+
+
+def _catch(x, p):
+    return 100.0 * jnp.sum((x - p["goal"]) ** 2)
+
+
+def test_nonlinear_bounce_from_a_straight_line_matches_the_feasible_start():
+    """Nonlinear (drag) two-phase problem with an impact reset, a via point on the floor and
+    active thrust limits: the straight-line start closes its gaps (the reset's included)
+    and ends at the optimum of the zero-control start."""
+    goal = np.array([2.0, 0.5, 1.0, 0.0])
+    phases = [so.Phase(_ball, _effort, 12, 0.5), so.Phase(_ball, _effort, 12, 0.5)]
+    prob = so.HybridProblem(phases, [so.Transition(_bounce, _floor)], _catch, 4, 2,
+                            x0=np.array([0.0, 1.0, 1.0, 0.0]),
+                            params={"drag": 0.3, "goal": jnp.asarray(goal)}, u_min=-4.0,
+                            u_max=4.0)
+    ref = so.solve(prob)
+    sol = so.solve(prob, x_init=so.straight_line_guess(prob, goal))
+    assert ref.converged and sol.status == so.Status.CONVERGED
+    assert sol.history[0]["max_gap"] > 0.1 and sol.info["max_gap"] == 0.0
+    assert sum(np.sum(np.isclose(np.abs(u), 4.0)) for u in sol.u) > 10     # limits act
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+    _close(sol.u, ref.u, 1e-5)
+
+
 def test_open_gaps_are_infeasible_never_converged():
     """Stopped before its gaps are closed, a solve is INFEASIBLE with the largest gap named;
     the iteration itself never declares convergence while gaps are open."""
