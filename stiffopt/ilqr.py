@@ -58,9 +58,9 @@ import jax.numpy as jnp
 
 from .status import MESSAGES, RUNNING, Status  # noqa: F401 (re-exported)
 from .hybrid import HybridProblem, ProblemData, rollout
-from .phases import (Derivatives, accepts_with_gaps, derivatives, expected_reduction,  # noqa: F401
-                     finite_cost, forward_pass, gaps_closed, linearize, quadratize,
-                     trajectory_cost)
+from .phases import (Derivatives, accepts_with_gaps, derivatives,  # noqa: F401 (re-exported)
+                     expected_reduction, finite_cost, forward_pass, gaps_closed, linearize,
+                     quadratize, trajectory_cost)
 from .riccati import UNROLL, backward_pass  # noqa: F401 (re-exported)
 
 
