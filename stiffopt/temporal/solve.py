@@ -1,4 +1,10 @@
-"""Public entry points of the temporal optimization: one problem, or a batch of them."""
+"""Public entry points of the temporal optimization: one problem, or a batch of them.
+
+From a state guess (``x_init``, multiple shooting) the outer loop starts only once the gaps
+are closed: its exact sensitivities (:mod:`~stiffopt.temporal.sensitivities`) are those of
+a feasible rollout, so a fixed-time FDDP solve at the nominal durations closes the gaps
+first and Algorithm 1 starts from its controls (:mod:`stiffopt.shooting`).
+"""
 from __future__ import annotations
 
 import time
