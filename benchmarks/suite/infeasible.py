@@ -17,7 +17,6 @@ Writes ``DIR/infeasible.json`` and ``DIR/infeasible.md`` and prints the table.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import stiffopt as so  # noqa: E402
+from stiffopt.io import atomic_write, write_json  # noqa: E402
 
 from suite import problems  # noqa: E402
 
@@ -88,10 +88,9 @@ def main(argv=None):
     a = ap.parse_args(argv)
     rows = [r for sp in cases(a.quick) for r in run_case(sp, a.repeats)]
     out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "infeasible.json").write_text(json.dumps(rows, indent=1))
     md = table(rows)
-    (out / "infeasible.md").write_text(md + "\n")
+    write_json(out / "infeasible.json", rows)
+    atomic_write(out / "infeasible.md", md + "\n")
     print(md)
     return 0
 
