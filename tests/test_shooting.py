@@ -36,7 +36,9 @@ def test_lq_from_an_infeasible_start_converges_in_one_step():
     ref = so.solve(prob)
     assert ref.converged
     x_init = _guess(prob)
-    one = so.solve(prob, x_init=x_init, options=so.ILQROptions(max_iter=1))
+    # the undamped Newton step (mu_init = 0; the default starts regularized, relative to
+    # Q_uu's curvature, and then needs a few more steps even on an LQ problem)
+    one = so.solve(prob, x_init=x_init, options=so.ILQROptions(max_iter=1, mu_init=0.0))
     assert one.iterations == 1 and one.history[0]["max_gap"] > 0.1
     assert one.info["max_gap"] == 0.0                  # closed exactly by the full step
     assert one.status == so.Status.MAX_ITERATIONS      # (not INFEASIBLE: no gap is open)
