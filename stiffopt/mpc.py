@@ -47,6 +47,16 @@ clock is the sum of the phases' elapsed times as seen by the policy; an event is
 the simulator, but the controller sees it at its next sample, so the clock may lag by less
 than one control period per event.
 
+Horizon of a repeating movement (``horizon_cycles``, hopping): with one cycle, a re-plan at
+touch-down has only the stance left and its periodicity cost due at the planned end of the
+stance, while the real lift-off is the event ``r = r0``: after a push the re-planned stance
+lifted off 25 ms early in a state far from the orbit, and the MPC lost pushes that the
+time-indexed law recovers (docs/findings.md). With ``horizon_cycles = 2`` every re-plan
+also plans the next cycle (the wrap transition between them carries the lift-off map and
+a via-point cost that puts the planned lift-off where the real one happens), so the
+periodicity cost is due one cycle later and the first lift-off need not be perfect; the
+cost is a problem twice as long (re-plan time about doubles).
+
 Why these choices: re-planning at events is where a time-indexed law loses its phase (a
 touch-down early or late, a grasp at a different instant); within a long phase (the 5 s
 multi-swing pumping) a fixed rate lets the plan re-time the rest before the error has grown.
@@ -60,9 +70,10 @@ from typing import Any, List, NamedTuple, Optional
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem
+from .hybrid import HybridProblem, Transition
 from .ilqr import ILQROptions, Status
-from .shortened import _with_x0, closed_loop_controls, shift_plan, suffix_problem
+from .shortened import (_with_x0, closed_loop_controls, repeated_problem, shift_plan,
+                        suffix_problem)
 from .solution import Solution
 
 
@@ -153,6 +164,14 @@ class MPCController:
             cycle (the simulator's phase index wraps around).
         params: the parameters the controller plans with (default ``problem.params``: the
             nominal model, whatever the simulated robot is).
+        horizon_cycles: a repeating movement (``cyclic``) is planned this many cycles ahead:
+            a re-plan in phase ``j`` solves phases ``j..K`` of this cycle and all phases of
+            the next ``horizon_cycles - 1`` (:func:`~stiffopt.shortened.repeated_problem`),
+            warm-started with the periodic plan for the cycles the previous plan did not
+            reach; the part of a plan past this cycle is the law of the next cycle until
+            that cycle's first re-plan is applied.
+        wrap: the :class:`~stiffopt.Transition` from phase ``K`` to phase 0 of the next cycle
+            (its reset and via-point cost), needed when ``horizon_cycles > 1``.
 
     ``policy(phase, t_in_phase, x)`` is the control; ``replans`` the records;
     :meth:`timing` the compute-time summary.
@@ -163,6 +182,8 @@ class MPCController:
     options: MPCOptions = MPCOptions()
     cyclic: bool = False
     params: Any = None
+    horizon_cycles: int = 1
+    wrap: Optional[Transition] = None
     replans: List[Replan] = field(default_factory=list)
 
     def __post_init__(self):
@@ -183,6 +204,13 @@ class MPCController:
             raise ValueError(f"plan: expected {self.problem.num_phases} phases, received "
                              f"{len(self.plan.u)}")
         self.params = self.problem.params if self.params is None else self.params
+        if not isinstance(self.horizon_cycles, (int, np.integer)) or self.horizon_cycles < 1 \
+                or (self.horizon_cycles > 1 and not self.cyclic):
+            raise ValueError(f"horizon_cycles: expected an integer >= 1 (> 1 only with "
+                             f"cyclic=True), received {self.horizon_cycles!r} (cyclic="
+                             f"{self.cyclic})")
+        self._planning = self.problem if self.horizon_cycles == 1 else \
+            repeated_problem(self.problem, self.wrap, self.horizon_cycles)
         self._suffix = {}
         self._lo, self._hi = self.problem.bounds()
         self.reset()
@@ -200,16 +228,44 @@ class MPCController:
     # ------------------------------------------------------------------ planning
     def suffix(self, j: int) -> HybridProblem:
         if j not in self._suffix:
-            self._suffix[j] = suffix_problem(self.problem, j)
+            self._suffix[j] = suffix_problem(self._planning, j)
         return self._suffix[j]
+
+    def _local(self, pl: _Plan, j: int):
+        """Where plan ``pl`` holds phase ``j`` of the current cycle: ``(local phase, time
+        offset of its local time in phase j)``, or ``None``."""
+        K1 = self.problem.num_phases
+        if pl.cycle == self._cycle and pl.j0 <= j:
+            lj = j - pl.j0
+        elif pl.cycle < self._cycle:
+            lj = (K1 - pl.j0) + (self._cycle - pl.cycle - 1) * K1 + j
+        else:
+            return None
+        if lj >= len(pl.sol.u):
+            return None
+        return lj, (pl.t0 if lj == 0 else 0.0)
 
     def _source(self, j: int):
         """The newest plan that covers phase ``j`` of the current cycle: ``(plan, local
         phase, time offset of its local time in phase j)``."""
         for pl in reversed([self._active] + self._pending):
-            if pl.cycle == self._cycle and pl.j0 <= j:
-                return pl, j - pl.j0, (pl.t0 if j == pl.j0 else 0.0)
+            where = self._local(pl, j)
+            if where is not None:
+                return (pl,) + where
         return _Plan(self.plan, 0, self._cycle, 0.0), j, 0.0
+
+    def _extend(self, us, xs, Ls, d, j, need):
+        """The shifted plan continued with the periodic plan's cycles up to ``need``
+        phases (a horizon past the end of the previous plan)."""
+        us, xs, Ls, d = list(us), list(xs), list(Ls), list(d)
+        K1, p = self.problem.num_phases, self.plan
+        while len(us) < need:
+            k = (j + len(us)) % K1      # its phase index within its cycle
+            us.append(np.asarray(p.u[k]))
+            xs.append(np.asarray(p.x[k]))
+            Ls.append(np.asarray(p.gains[k]))
+            d.append(float(p.durations[k]))
+        return tuple(us), tuple(xs), tuple(Ls), np.asarray(d, dtype=float)
 
     def replan(self, j: int, t: float, x) -> Replan:
         """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j``."""
@@ -221,7 +277,8 @@ class MPCController:
         remaining = max(planned - t_local, self._floor(j))
         us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining)
         sp = self.suffix(j)
-        done = np.zeros(self.problem.num_phases)
+        us, xs, Ls, d = self._extend(us, xs, Ls, d, j, sp.num_phases)
+        done = np.zeros(self._planning.num_phases)
         done[:j] = self._done_durations(j)
         done[j] = t
         params = (self.params, jnp.asarray(done))
@@ -305,7 +362,7 @@ class MPCController:
         clock = self._phase_start + t_in_phase
         while self._pending and self._pending[0].ready <= clock + 1e-12:
             pl = self._pending.pop(0)
-            if pl.cycle == self._cycle:     # a plan for a finished cycle is dropped
+            if self._local(pl, phase) is not None:   # a plan of a finished horizon: dropped
                 self._active = pl
                 pl.record.applied_at = clock
         pl, lj, off = self._law(phase)
@@ -313,9 +370,9 @@ class MPCController:
         return np.clip(u, self._lo, self._hi)
 
     def _law(self, j):
-        a = self._active
-        if a.cycle == self._cycle and a.j0 <= j:
-            return a, j - a.j0, (a.t0 if j == a.j0 else 0.0)
+        where = self._local(self._active, j)
+        if where is not None:
+            return (self._active,) + where
         return _Plan(self.plan, 0, self._cycle, 0.0), j, 0.0
 
     def phase_end(self, j: int) -> float:
@@ -358,5 +415,5 @@ def replan_summary(replans) -> dict:
             "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
 
 
-__all__ = ["MPCController", "MPCOptions", "Replan", "suffix_problem", "shift_plan",
-           "closed_loop_controls", "replan_summary"]
+__all__ = ["MPCController", "MPCOptions", "Replan", "suffix_problem", "repeated_problem",
+           "shift_plan", "closed_loop_controls", "replan_summary"]

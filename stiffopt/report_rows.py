@@ -104,10 +104,16 @@ def _rows_multiswing_mpc(m, pct):
 
 
 def _rows_hopping_mpc(h):
-    rows = [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
-              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
-              f"{h['pushes_total']}", "")]
-    for k, v in sorted(h["uneven"].items()):
-        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
-                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
+    ks = [k for k in ("feedback", "mpc", "mpc_delayed") if f"pushes_recovered_{k}" in h]
+    rows = [("hopping pushes recovered: " + " / ".join(k.replace("_", " ") for k in ks),
+             ">= 36 (MPC)", " / ".join(str(h[f"pushes_recovered_{k}"]) for k in ks) +
+             f" of {h['pushes_total']}", "6 s runs, recovered: no fall")]
+    amps = sorted({v.get("amplitude_m") for v in h["uneven"].values()} - {None})
+    for A in amps:
+        runs = [v for v in h["uneven"].values() if v.get("amplitude_m") == A]
+        rows.append((f"hops before a fall, +-{100 * A:g} cm ground (fewest over seeds "
+                     f"{h.get('seeds', [0])}): " + " / ".join(k.replace("_", " ") for k in ks),
+                     f"{h['hops_target']}" if A < 0.05 else f"{h['hops_target']} (MPC)",
+                     " / ".join(str(min(v["hops"] for v in runs if v["controller"] == k))
+                                for k in ks), f"of {h['hops_target']} asked"))
     return rows

@@ -36,18 +36,24 @@ def multiswing_figure(m: dict):
 
 
 def hopping_figure(h: dict):
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), gridspec_kw={"width_ratios": [1, 1, 0.8]})
-    for a, key, name in zip(axes, ("map_feedback", "map_mpc"), ("time-indexed feedback", "MPC")):
+    maps = [(k, n) for k, n in (("map_feedback", "time-indexed feedback"), ("map_mpc", "MPC"),
+                                ("map_mpc_delayed", "MPC, compute delay")) if k in h]
+    fig, axes = plt.subplots(1, len(maps) + 1, figsize=(4.3 * len(maps) + 4, 3.8),
+                             gridspec_kw={"width_ratios": [1] * len(maps) + [1.0]})
+    for a, (key, name) in zip(axes, maps):
         push_map(a, h[key], h["phases"], h["magnitudes_N"], name)
     axes[0].set_ylabel("push force F_x [N] (0.05 s)")
     names = sorted(h["uneven"])
     vals = [h["uneven"][n]["hops"] for n in names]
-    colors = ["C2" if n.startswith("mpc") else "C0" for n in names]
-    axes[2].barh(range(len(names)), vals, color=colors)
-    axes[2].set_yticks(range(len(names)), [n.replace("_", ", +-") for n in names])
-    axes[2].axvline(h["hops_target"], color="k", ls="--", lw=1)
-    axes[2].set_xlabel(f"hops before a fall (of {h['hops_target']})")
-    axes[2].set_title("uneven ground")
+    colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0" for n in names]
+    b = axes[-1]
+    b.barh(range(len(names)), vals, color=colors)
+    b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
+        "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
+        for n in names], fontsize=6)
+    b.axvline(h["hops_target"], color="k", ls="--", lw=1)
+    b.set_xlabel(f"hops before a fall (of {h['hops_target']})")
+    b.set_title("uneven ground (touch-down on a new height)", fontsize=9)
     fig.tight_layout()
     return fig
 

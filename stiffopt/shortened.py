@@ -71,6 +71,24 @@ def suffix_problem(problem: HybridProblem, j: int) -> HybridProblem:
                          duration_cost=dc, initial_state=None)
 
 
+def repeated_problem(problem: HybridProblem, wrap: Transition, cycles: int) -> HybridProblem:
+    """``cycles`` copies of a repeating movement back to back (phases ``0..K, 0..K, ...``),
+    ``wrap`` the transition from phase ``K`` of one cycle to phase 0 of the next, the
+    terminal cost at the end of the last: the horizon of a receding-horizon controller that
+    plans past the end of the current cycle. No duration cost (it would be charged on one
+    cycle's durations)."""
+    if int(cycles) < 1:
+        raise ValueError(f"cycles: expected an integer >= 1, received {cycles}")
+    if problem.duration_cost is not None and int(cycles) > 1:
+        raise ValueError("problem: expected no duration_cost for a horizon of several cycles, "
+                         "received one")
+    if not isinstance(wrap, Transition):
+        raise ValueError(f"wrap: expected a stiffopt.Transition, received "
+                         f"{type(wrap).__name__}")
+    trs = (list(problem.transitions) + [wrap]) * (int(cycles) - 1) + list(problem.transitions)
+    return problem.replace(phases=list(problem.phases) * int(cycles), transitions=trs)
+
+
 def _with_x0(problem: HybridProblem, x0) -> HybridProblem:
     """A shallow copy with another ``x0`` (a number: same equality and hash, no validation)."""
     p = copy.copy(problem)
@@ -149,4 +167,4 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls):
     return tuple(np.asarray(a) for a in u), float(J)
 
 
-__all__ = ["suffix_problem", "shift_plan", "closed_loop_controls"]
+__all__ = ["suffix_problem", "repeated_problem", "shift_plan", "closed_loop_controls"]

@@ -216,3 +216,54 @@ def test_a_periodic_replan_close_to_the_planned_event_is_skipped_unless_late(di_
     ctrl.policy(0, 1.05 * T, x)               # late: re-timed with the floor's horizon
     assert len(ctrl.replans) == 2
     assert ctrl.phase_end(0) == pytest.approx(1.05 * T + 0.1 * T, rel=0.06)
+
+
+def test_a_two_cycle_horizon_plans_into_the_next_cycle_and_its_law_runs_there():
+    """horizon_cycles = 2 (hopping, issue 16): a re-plan in the last phase solves it plus
+    the whole next cycle (the wrap transition between them); the next cycle starts with
+    that plan's second part, not the periodic plan; no recompilation in later cycles. The
+    one-cycle controller starts the next cycle with the periodic plan."""
+    from lq import psi, reset
+    from stiffopt.mpc import repeated_problem
+    rng = np.random.default_rng(5)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 5))
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
+    wrap = so.Transition(reset, psi)
+    two = repeated_problem(prob, wrap, 2)
+    assert two.num_phases == 4 and two.transitions[1] == wrap
+    # the two-cycle cost of the periodic controls twice, from x0: the plan's own cycle
+    # (without its terminal cost), the wrap's via cost at its end, the cycle from there
+    d = two.data(durations=np.tile(sol.durations, 2))
+    J2 = float(so.total_cost(two, d, tuple(sol.u) * 2))
+    x_mid = sol.x[1][-1]
+    second = float(so.total_cost(prob, prob.data(durations=sol.durations,
+                                                 x0=reset(x_mid, prob.params)), tuple(sol.u)))
+    first = sol.cost - sol.cost_terms["terminal"]
+    assert J2 == pytest.approx(first + float(psi(x_mid, prob.params)) + second, rel=1e-9)
+    with pytest.raises(ValueError, match="horizon_cycles"):
+        MPCController(prob, sol, horizon_cycles=2, wrap=wrap)       # not cyclic
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    opts = MPCOptions(max_iter=5, max_outer=2, replan_at_events=(1,))
+    laws = {}
+    for cycles in (1, 2):
+        c = MPCController(prob, sol, opts, cyclic=True, horizon_cycles=cycles,
+                          wrap=wrap if cycles > 1 else None)
+        x1 = sol.x[1][0] + 0.3
+        c.policy(0, 0.0, sol.x[0][0])
+        c.policy(1, 0.0, x1)                         # re-plans phases 1 (+ 0, 1 next cycle)
+        plan = c._active.sol
+        assert len(plan.u) == 1 + 2 * (cycles - 1)
+        x = sol.x[0][0] + 0.1
+        laws[cycles] = (c.policy(0, 0.0, x), plan, x)    # the next cycle starts
+        before = len(lowered)
+        for k in range(3):
+            c.policy(1, 0.0, x1 + 0.05 * k)
+            c.policy(0, 0.0, x)
+        assert lowered[before:] == [] and c.replans[-1].cycle == 3
+    u2, plan2, x = laws[2]
+    np.testing.assert_allclose(u2, np.clip(plan2.policy(1, 0.0, x), *prob.bounds()))
+    np.testing.assert_allclose(laws[1][0], np.clip(sol.policy(0, 0.0, x), *prob.bounds()))
+    assert np.abs(u2 - laws[1][0]).max() > 1e-6
+

@@ -16,16 +16,8 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   DOP853) with the same grasp guards. Grasp timing errors (every grasp moved by whole
   control steps within +-10 ms) are run for open loop and feedback only: the event-based
   simulator switches on guards, not on times.
-* **Hopping** (Sect. 6): the push map of :func:`stiffopt.experiments.hopping.robustness_map`
-  (8 magnitudes x 5 phases of the cycle, 6 s runs) and runs over uneven ground.
+* **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`.
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
-
-Uneven ground (our model; the issue leaves it open): the ground is a sequence of cells
-0.1 m wide, each with a height drawn uniformly in ``+-A``; a stride is about 1 m, so every
-touch-down lands on a new random height. The flight guard is the foot's height above the
-cell under it. Both controllers measure the hip height relative to the ground under the
-last contact (the foot's height at touch-down, as a robot knows it from its leg), so the
-planner's ground stays at 0; what changes is *when* the touch-down comes.
 
 Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
 initialization chain of :mod:`~stiffopt.experiments.multiswing` (a 5 ms plan takes most of an
@@ -41,10 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..models import brachiator as br
-from ..models import hopper as hp
 from ..mpc import MPCController, MPCOptions, replan_summary
 from ..problems import brachiation as bx
-from ..problems import hopping as H
 from ..simulate import EventPhase, simulate_events
 from . import multiswing as ms
 
@@ -57,27 +47,29 @@ SPREADS = (0.005, 0.01, 0.02, 0.05)
 #: findings.md). 2 ms is a servo-loop rate a robot keeps.
 CONTROL_DT = 2e-3
 TOL = ms.GRASP_RADIUS
-CELL = 0.1
 
 
 # ---------------------------------------------------------------------- plans
-def multiswing_plan(dt, max_outer):
+def multiswing_plan(dt, max_outer, fine_outer=5):
+    """Algorithm 1 on the multi-swing at step ``dt``: from the initialization chain at
+    dt = 10 ms (``max_outer`` timing steps); for ``dt`` < 10 ms that optimum, its controls
+    held over the finer steps (:func:`~stiffopt.experiments.multiswing.refine_controls`),
+    starts ``fine_outer`` timing steps at ``dt`` (coarse to fine, as ``reproduce
+    multiswing``)."""
     from ..temporal import TemporalOptions, solve_spatiotemporal
-    mp, _, multi = ms.solve_chain(dt)
+    coarse = max(dt, 0.01)
+    mp, _, multi = ms.solve_chain(coarse)
     sol = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS,
                                temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
                                                         max_outer=max_outer))
+    if dt < coarse - 1e-12:
+        fine = ms.multiswing_problem(dt, ms.W_Q)
+        sol = solve_spatiotemporal(fine, ms.refine_controls(sol.u, mp, fine),
+                                   durations=sol.durations, options=ms.SOLVER_OPTIONS,
+                                   temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
+                                                            max_outer=fine_outer))
+        mp = fine
     return mp, sol
-
-
-def hopping_plan():
-    from ..temporal import TemporalOptions, solve_spatiotemporal
-    gait = H.passive_gait()
-    prob = H.cycle_problem(gait)
-    u0 = np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])
-    sol = solve_spatiotemporal(prob, u0, temporal=TemporalOptions(trust_radius=0.05, tol=1e-5),
-                               options=H.SOLVER_OPTIONS)
-    return prob, sol, gait
 
 
 def swing_plan(N):
@@ -94,10 +86,8 @@ def _law_only(prob, sol):
     return MPCController(prob, sol, MPCOptions(replan_at_events=False))
 
 
-def _controller(prob, sol, opts, delay=False, cyclic=False):
-    c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic)
-    c.warmup()
-    return c
+from .robustness_hopping import (CELL, HOP_WRAP, H, _controller, hop_run,  # noqa: E402
+                                 hopping_plan, hopping_study, liftoff_cost)
 
 
 # ---------------------------------------------------------------------- multi-swing
@@ -192,93 +182,6 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
                 "dt": dt, "grasp_errors_m": ms.grasp_errors(sol, mp)}}, replans
 
 
-# ---------------------------------------------------------------------- hopping
-def _terrain_phases():
-    def guard(x, q):
-        f = hp.foot(x)
-        i = jnp.clip(jnp.floor(f[0] / CELL).astype(int) + 5, 0, q["ground"].shape[0] - 1)
-        return hp.touchdown_guard(x, q["hop"]) - q["ground"][i]
-    ph = H.event_phases()
-    return [EventPhase(ph[0].dynamics, guard, -1.0, ph[0].reset), ph[1]]
-
-
-def _relative(policy):
-    """The policy fed the hip height relative to the ground of the last contact."""
-    state = {"h": 0.0, "phase": 0}
-
-    def pol(j, t, x):
-        if j == 1 and state["phase"] == 0:
-            state["h"] = float(hp.foot(jnp.asarray(x))[1])
-        state["phase"] = j
-        z = np.array(x, float)
-        z[1] -= state["h"]
-        return policy(j, t, z)
-    return pol
-
-
-def hop_run(policy, x0, t_end, ground=None, pushes=()):
-    """Event-based hopping (control at the plan's rate); ``ground``: cell heights (None:
-    flat). Returns ``(hops before a fall, fell)``."""
-    p = hp.HopperParams()
-    if ground is None:
-        sim = H.run_cycles(policy, x0, t_end, pushes=pushes)
-        return sim["cycles"], sim["failed"]
-    params = {"hop": p, "ground": jnp.asarray(ground)}
-    sim = simulate_events(_terrain_phases(), x0, _relative(policy), params, t_end=t_end,
-                          control_dt=(4e-3, 2e-3), failure=lambda x: H.fallen(x, p),
-                          # a foot that left a step's edge may be below the next cell at
-                          # once: the touch-down guard is watched from 0.1 s into the flight
-                          arm_after=(0.1, 0.0),
-                          max_events=10 ** 6)
-    return sum(1 for _, j in sim["events"] if j == 0), sim["failed"]
-
-
-def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0.05), seed=0,
-                  progress=None):
-    ctrl = _controller(prob, sol, opts, cyclic=True)
-    fb = H.policy_of(sol)
-    ok = {"feedback": np.zeros((len(mags), len(phases)), bool)}
-    ok["mpc"] = ok["feedback"].copy()
-    replans = []
-    for i, fx in enumerate(mags):
-        for j, ph in enumerate(phases):
-            push = ((1.0 + ph * sol.final_time, 0.05, float(fx)),)
-            ok["feedback"][i, j] = not hop_run(fb, gait["x0"], 6.0, pushes=push)[1]
-            ctrl.reset()
-            n0 = len(ctrl.replans)
-            ok["mpc"][i, j] = not hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)[1]
-            replans += ctrl.replans[n0:]
-            if progress:
-                progress(f"push {fx:+.0f} N at phase {ph}: fb {ok['feedback'][i, j]}, "
-                         f"mpc {ok['mpc'][i, j]}")
-    uneven = {}
-    horizon = 0.55 * hops
-    rng = np.random.default_rng(seed)
-    for A in amplitudes:
-        ground = rng.uniform(-A, A, int(horizon * 3.0 / CELL) + 20)
-        ground[:10] = 0.0
-        for name, pol in (("feedback", fb), ("mpc", ctrl.policy)):
-            ctrl.reset()
-            n0 = len(ctrl.replans)
-            t0 = time.perf_counter()
-            n, fell = hop_run(pol, gait["x0"], horizon, ground=ground)
-            if name == "mpc":
-                replans += ctrl.replans[n0:]
-            uneven[f"{name}_{100 * A:g}cm"] = {"hops": min(n, hops), "fell": bool(fell),
-                                              "wall_s": time.perf_counter() - t0}
-            if progress:
-                progress(f"uneven +-{100 * A:g} cm {name}: {n} hops, fell {fell}")
-    big = f"{100 * max(amplitudes):g}cm"
-    return {"pushes_total": int(ok["feedback"].size),
-            "pushes_recovered_feedback": int(ok["feedback"].sum()),
-            "pushes_recovered_mpc": int(ok["mpc"].sum()),
-            "hops_uneven_feedback": uneven[f"feedback_{big}"]["hops"],
-            "hops_uneven_mpc": uneven[f"mpc_{big}"]["hops"], "hops_target": hops,
-            "uneven": uneven, "magnitudes_N": list(map(float, mags)),
-            "phases": list(map(float, phases)), "map_feedback": ok["feedback"].tolist(),
-            "map_mpc": ok["mpc"].tolist(), "replan_ms": replan_summary(replans)}, replans
-
-
 # ---------------------------------------------------------------------- single swing
 def _swing_guard(x, p):
     y = br.gripper(x, p["robot"])
@@ -340,11 +243,13 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 FULL = {"ms_dt": 0.01, "ms_outer": 8, "ms_samples": 200, "ms_mpc_samples": 200,
         "spreads": SPREADS, "ms_replan_period": 0.5,
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
-        "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000, "swing_N": 200,
+        "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
+        "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
+        "hop_max_outer": 1, "hop_cycles": 2, "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
          "spreads": (0.01, 0.05), "ms_replan_period": 1.0, "magnitudes": (-300.0, 300.0),
-         "push_phases": (0.0, 0.5), "hops": 10, "swing_N": 100, "swing_samples": 8,
+         "push_phases": (0.0, 0.5), "hops": 10, "hop_seeds": (0,), "swing_N": 100, "swing_samples": 8,
          "swing_mpc_samples": 3}
 STUDIES = ("multiswing", "hopping", "single_swing")
 
@@ -369,15 +274,17 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         res["mpc_options_multiswing"] = _opts(opts)
         replans += r
     if "hopping" in studies:
-        # re-plans at lift-off only: re-planning the remaining stance at touch-down (one
-        # phase left, the periodicity cost due at its end) lost pushes that the feedback
-        # law recovers (docs/findings.md)
-        opts = MPCOptions(max_iter=5, max_outer=1, replan_at_events=(0,),
-                          solver=H.SOLVER_OPTIONS)
+        # re-plans at touch-down and lift-off (docs/findings.md, session mpc3: re-planning
+        # at lift-off only fell after 13 hops over +-5 cm ground where the time-indexed law
+        # and the MPC re-planning at both events went on)
+        opts = MPCOptions(max_iter=cfg["hop_max_iter"], max_outer=cfg["hop_max_outer"],
+                          replan_at_events=True, solver=H.SOLVER_OPTIONS)
         prob, hsol, gait = hopping_plan()
         res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
                                           np.asarray(cfg["push_phases"]), hops=cfg["hops"],
-                                          progress=progress)
+                                          amplitudes=tuple(cfg["hop_amplitudes"]),
+                                          seeds=tuple(cfg["hop_seeds"]),
+                                          cycles=cfg["hop_cycles"], progress=progress)
         res["mpc_options_hopping"] = _opts(opts)
         replans += r
     if "single_swing" in studies:

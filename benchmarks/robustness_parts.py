@@ -1,0 +1,100 @@
+"""The robustness study (issue 16) in parts, for runs too long for one process.
+
+``stiffopt reproduce robustness --out DIR`` runs every study at the sizes of
+:data:`stiffopt.experiments.robustness.FULL` in one process (hours on a 2-core CPU). This
+script runs one study with some sizes overridden, so that parts run side by side, and then
+merges the parts into the same ``results.json``, figures and report:
+
+    python benchmarks/robustness_parts.py run NAME STUDY [key=value ...]   # -> PARTS/NAME.pkl
+    python benchmarks/robustness_parts.py report OUT NAME ...            # merge, write OUT
+
+``STUDY``: multiswing, hopping or single_swing; ``key=value``: entries of ``FULL`` as Python
+literals (e.g. ``"magnitudes=(100.0, 200.0)"``, ``hop_amplitudes=(0.05,)``). Parts of one
+study (e.g. halves of the push map) are merged by :func:`merge_hopping`. ``PARTS`` is the
+folder of the ``--parts`` option (default ``robustness_parts``).
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+
+from stiffopt.experiments import robustness as R
+
+
+def merge_hopping(parts):
+    """Hopping results of parts (push-map rows, terrains) as one study."""
+    from stiffopt.mpc import replan_summary
+    hs = [p["hopping"] for p in parts]
+    keys = [k[len("map_"):] for k in hs[0] if k.startswith("map_")]
+    with_map = [h for h in hs if h["magnitudes_N"]]
+    out = {"magnitudes_N": [m for h in with_map for m in h["magnitudes_N"]],
+           "phases": with_map[0]["phases"] if with_map else [],
+           "hops_target": max(h["hops_target"] for h in hs if h["uneven"]) if any(
+               h["uneven"] for h in hs) else hs[0]["hops_target"],
+           "uneven": {k: v for h in hs for k, v in h["uneven"].items()},
+           "seeds": sorted({s for h in hs if h["uneven"] for s in h["seeds"]})}
+    order = np.argsort(out["magnitudes_N"])
+    out["magnitudes_N"] = [out["magnitudes_N"][i] for i in order]
+    for k in keys:
+        rows = [r for h in with_map for r in h[f"map_{k}"]]
+        out[f"map_{k}"] = [rows[i] for i in order]
+        out[f"pushes_recovered_{k}"] = int(np.sum(rows))
+        runs = [v for v in out["uneven"].values() if v["controller"] == k]
+        amps = sorted({v["amplitude_m"] for v in runs})
+        for A in amps:
+            out[f"hops_uneven_{k}_{100 * A:g}cm"] = min(v["hops"] for v in runs
+                                                        if v["amplitude_m"] == A)
+        if amps:
+            out[f"hops_uneven_{k}"] = out[f"hops_uneven_{k}_{100 * max(amps):g}cm"]
+    out["pushes_total"] = int(np.size(out["map_feedback"])) if with_map else 0
+    replans = [r for p in parts for r in p["_replans"]]
+    out["replan_ms"] = replan_summary(replans)
+    return {"hopping": out, "_replans": replans, "wall_s": max(p["wall_s"] for p in parts),
+            "settings": {"hopping_parts": [p["settings"] for p in parts]},
+            "mpc_options_hopping": parts[0]["mpc_options_hopping"], "quick": False}
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--parts", default="robustness_parts")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run")
+    r.add_argument("name")
+    r.add_argument("study", choices=R.STUDIES)
+    r.add_argument("settings", nargs="*")
+    w = sub.add_parser("report")
+    w.add_argument("out")
+    w.add_argument("names", nargs="+")
+    a = ap.parse_args()
+    parts = Path(a.parts)
+    if a.cmd == "run":
+        kw = {k: ast.literal_eval(v) for k, v in (s.split("=", 1) for s in a.settings)}
+        res = R.run_robustness(studies=(a.study,), progress=lambda m: print(
+            time.strftime("%H:%M:%S"), m, flush=True), **kw)
+        parts.mkdir(parents=True, exist_ok=True)
+        (parts / f"{a.name}.pkl").write_bytes(pickle.dumps(res))
+        print(f"wrote {parts / a.name}.pkl ({res['wall_s']:.0f} s)")
+        return
+    from stiffopt.report import reproduce_robustness
+    loaded = [pickle.loads((parts / f"{n}.pkl").read_bytes()) for n in a.names]
+    hop = [p for p in loaded if "hopping" in p]
+    rest = [p for p in loaded if "hopping" not in p]
+    if hop:
+        rest.append(merge_hopping(hop))
+    res = R.merge(rest)
+    res["settings"] = {k: v for p in rest for k, v in p.get("settings", {}).items()}
+    res["parts"] = list(a.names)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    _, rows = reproduce_robustness(out, res=res)
+    for row in rows:
+        print(" | ".join(map(str, row)))
+
+
+if __name__ == "__main__":
+    main()
