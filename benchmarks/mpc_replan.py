@@ -1,6 +1,8 @@
 """Re-plan compute time of the receding-horizon controller (stiffopt.mpc) on this CPU.
 
-One hopping cycle (flight + stance, N = 100 + 40, RK4) and the remaining multi-swing
+One hopping cycle (flight + stance, N = 100 + 40, RK4), the two-cycle horizon the hopping
+study re-plans (``horizon_cycles = 2``: the rest of this cycle and the next), and the
+remaining multi-swing
 (dt = 10 ms, N = 520 + 70 + 80), re-planned from perturbed states at several points of the
 movement with the studies' budget (5 iLQR iterations, 1 timing iteration) and a larger
 one. Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
@@ -23,8 +25,9 @@ from stiffopt.io import atomic_write
 from stiffopt.mpc import MPCController, MPCOptions, replan_summary
 
 
-def replans(prob, sol, opts, points, rng, scale):
-    c = MPCController(prob, sol, opts)
+def replans(prob, sol, opts, points, rng, scale, cycles=1):
+    c = MPCController(prob, sol, opts, cyclic=cycles > 1, horizon_cycles=cycles,
+                      wrap=R.HOP_WRAP if cycles > 1 else None)
     c.warmup()
     for j, frac in points:
         k = int(frac * (len(sol.t[j]) - 1))
@@ -48,15 +51,18 @@ def main():
         rows[f"hopping cycle, {it} iter / {outer} outer"] = replans(
             prob, sol, MPCOptions(max_iter=it, max_outer=outer, solver=H.SOLVER_OPTIONS), pts,
             rng, 1e-3)
+    rows["hopping, two cycles ahead (the studies'), 5 iter / 1 outer"] = replans(
+        prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS), pts, rng, 1e-3,
+        cycles=2)
     if not a.quick:
         mp, msol = R.multiswing_plan(0.01, 8)
         pts = [(j, f) for j in (0, 1, 2) for f in np.linspace(0.0, 0.8, reps)]
         rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
             mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,
             1e-3)
-    print(f"{'case':45s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
+    print(f"{'case':58s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
     for k, r in rows.items():
-        print(f"{k:45s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")
+        print(f"{k:58s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "mpc_replan.json", json.dumps(rows, indent=1))

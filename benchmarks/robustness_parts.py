@@ -36,7 +36,8 @@ def merge_hopping(parts):
            "phases": with_map[0]["phases"] if with_map else [],
            "hops_target": max(h["hops_target"] for h in hs if h["uneven"]) if any(
                h["uneven"] for h in hs) else hs[0]["hops_target"],
-           "uneven": {k: v for h in hs for k, v in h["uneven"].items()},
+           "uneven": {k: {"hops_asked": h["hops_target"], **v} for h in hs
+                      for k, v in h["uneven"].items()},
            "seeds": sorted({s for h in hs if h["uneven"] for s in h["seeds"]})}
     order = np.argsort(out["magnitudes_N"])
     out["magnitudes_N"] = [out["magnitudes_N"][i] for i in order]

@@ -80,6 +80,8 @@ def rows_robustness(res):
                      "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
                          "open_loop", "feedback", "mpc", "mpc_delayed")),
                      f"{s['samples']} / {s['mpc_samples']} samples"))
+    rows.append(("study sizes run", "issue: 200 MPC samples / level, 40 pushes, 1000 hops",
+                 _sizes(res), "results.json settings"))
     for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
         if t["count"]:
             rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
@@ -112,8 +114,28 @@ def _rows_hopping_mpc(h):
     for A in amps:
         runs = [v for v in h["uneven"].values() if v.get("amplitude_m") == A]
         rows.append((f"hops before a fall, +-{100 * A:g} cm ground (fewest over seeds "
-                     f"{h.get('seeds', [0])}): " + " / ".join(k.replace("_", " ") for k in ks),
-                     f"{h['hops_target']}" if A < 0.05 else f"{h['hops_target']} (MPC)",
+                     f"{sorted({v.get('seed', 0) for v in runs})}): " + " / ".join(k.replace("_", " ") for k in ks),
+                     "1000 (MPC, +-5 cm)" if A >= 0.05 else "-",
                      " / ".join(str(min(v["hops"] for v in runs if v["controller"] == k))
-                                for k in ks), f"of {h['hops_target']} asked"))
+                                for k in ks) + ("" if any(v["fell"] for v in runs) else
+                                                " (no fall)"),
+                     f"of {max(v.get('hops_asked', h['hops_target']) for v in runs)} asked "
+                     f"on {len(runs) // len(ks)} terrain(s)"))
     return rows
+
+
+def _sizes(res):
+    """The sizes of the studies in ``res`` (multi-swing samples, pushes, hops, swing samples)."""
+    out = []
+    if "multiswing" in res:
+        m = res["multiswing"]
+        out.append(f"multi-swing {m['samples']} batched / {m['mpc_samples']} event-based per level")
+    if "hopping" in res:
+        h = res["hopping"]
+        asked = sorted({v.get("hops_asked", h["hops_target"]) for v in h["uneven"].values()})
+        out.append(f"{h['pushes_total']} pushes, {'/'.join(map(str, asked))} hops asked "
+                   f"on {len(h['uneven'])} runs")
+    if "single_swing" in res:
+        s = res["single_swing"]
+        out.append(f"single swing {s['samples']} / {s['mpc_samples']}")
+    return "; ".join(out)

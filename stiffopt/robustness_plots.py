@@ -48,6 +48,9 @@ def hopping_figure(h: dict):
     colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0" for n in names]
     b = axes[-1]
     b.barh(range(len(names)), vals, color=colors)
+    for i, n in enumerate(names):
+        b.text(vals[i], i, f" {vals[i]}{' fell' if h['uneven'][n]['fell'] else ''}",
+               va="center", fontsize=6)
     b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
         "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
         for n in names], fontsize=6)

@@ -146,7 +146,8 @@ def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0
                 t0 = time.perf_counter()
                 n, fell = run(d, gait["x0"], horizon, ground=ground)
                 uneven[f"{k}_{100 * A:g}cm_seed{seed}"] = {
-                    "hops": min(n, hops), "fell": bool(fell), "amplitude_m": float(A),
+                    "hops": min(n, hops), "hops_asked": int(hops), "fell": bool(fell),
+                    "amplitude_m": float(A),
                     "seed": int(seed), "controller": k, "wall_s": time.perf_counter() - t0}
                 if progress:
                     progress(f"uneven +-{100 * A:g} cm seed {seed} {k}: {n} hops, fell {fell}")
