@@ -88,7 +88,8 @@ def main():
     if hop:
         rest.append(merge_hopping(hop))
     res = R.merge(rest)
-    res["settings"] = {k: v for p in rest for k, v in p.get("settings", {}).items()}
+    # each part's settings (the full configuration with its overrides), by part
+    res["settings"] = {n: p["settings"] for n, p in zip(a.names, loaded)}
     res["parts"] = list(a.names)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -76,10 +76,11 @@ def rows_robustness(res):
         rows += _rows_hopping_mpc(res["hopping"])
     if "single_swing" in res:
         s = res["single_swing"]
-        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
-                     "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
-                         "open_loop", "feedback", "mpc", "mpc_delayed")),
-                     f"{s['samples']} / {s['mpc_samples']} samples"))
+        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / "
+                     "feedback (event-based) / MPC / MPC delayed", "-", " / ".join(
+                         pct(s.get(k)) for k in ("open_loop", "feedback", "feedback_event",
+                                                 "mpc", "mpc_delayed")),
+                     f"{s['samples']} batched / {s['mpc_samples']} event-based samples"))
     rows.append(("study sizes run", "issue: 200 MPC samples / level, 40 pushes, 1000 hops",
                  _sizes(res), "results.json settings"))
     for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
@@ -92,10 +93,13 @@ def rows_robustness(res):
 
 
 def _rows_multiswing_mpc(m, pct):
-    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
+    ks = [k for k in ("open_loop", "feedback", "feedback_event", "mpc", "mpc_delayed") if k in m]
+    rows = [(f"multi-swing +-{100 * e:g} %: " + " / ".join(
+        {"feedback_event": "feedback (event-based)"}.get(k, k.replace("_", " ")) for k in ks),
              "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
-             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
-             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
+             " / ".join(pct(m[k][i]) for k in ks),
+             f"{m['samples']} batched / {m['mpc_samples']} event-based samples")
+            for i, e in enumerate(m["mismatch"])]
     rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
         f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
         "feedback column above: state-triggered grasps, as MPC"))

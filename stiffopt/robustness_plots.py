@@ -69,7 +69,9 @@ def single_swing_figure(s: dict):
     ax.set_xticks(range(len(keys)), [textwrap.fill(k[1], 16) for k in keys], fontsize=7)
     ax.set_ylabel("grasp within 1 cm [%]")
     ax.set_ylim(0, 105)
-    ax.set_title(f"single swing, +-{100 * s['mismatch']:g} % mismatch")
+    ax.set_title(f"single swing, +-{100 * s['mismatch']:g} % mismatch ({s['samples']} batched "
+                 f"samples: first two bars; {s['mpc_samples']} event-based: the others)",
+                 fontsize=9)
     return fig
 
 

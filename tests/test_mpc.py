@@ -267,3 +267,19 @@ def test_a_two_cycle_horizon_plans_into_the_next_cycle_and_its_law_runs_there():
     np.testing.assert_allclose(laws[1][0], np.clip(sol.policy(0, 0.0, x), *prob.bounds()))
     assert np.abs(u2 - laws[1][0]).max() > 1e-6
 
+
+
+@pytest.mark.slow
+def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_after():
+    """The hopping study's -400 N push at 75 % of the cycle (6 s run): the time-indexed law
+    falls, the MPC re-planning at touch-down and lift-off two cycles ahead hops on."""
+    from stiffopt.experiments import robustness as R
+    from stiffopt.problems import hopping as H
+    prob, sol, gait = R.hopping_plan()
+    push = ((1.0 + 0.75 * sol.final_time, 0.05, -400.0),)
+    _, fell_fb = R.hop_run(H.policy_of(sol), gait["x0"], 6.0, pushes=push)
+    ctrl = R._controller(prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS),
+                         cyclic=True, cycles=2)
+    hops, fell = R.hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)
+    assert fell_fb and not fell and hops >= 10
+    assert {r.phase for r in ctrl.replans} == {0, 1}
