@@ -54,8 +54,9 @@ lifted off 25 ms early in a state far from the orbit, and the MPC lost pushes th
 time-indexed law recovers (docs/findings.md). With ``horizon_cycles = 2`` every re-plan
 also plans the next cycle (the wrap transition between them carries the lift-off map and
 a via-point cost that puts the planned lift-off where the real one happens), so the
-periodicity cost is due one cycle later and the first lift-off need not be perfect; the
-cost is a problem twice as long (re-plan time about doubles).
+periodicity cost is due one cycle later and the first lift-off need not be perfect. The
+price is a problem twice as long: on the hopper a re-plan took a median 160 ms against 26 ms
+for one cycle (``benchmarks/mpc_replan.py --quick``, loaded 2-core CPU).
 
 Why these choices: re-planning at events is where a time-indexed law loses its phase (a
 touch-down early or late, a grasp at a different instant); within a long phase (the 5 s
