@@ -76,10 +76,13 @@ def rows_robustness(res):
         rows += _rows_hopping_mpc(res["hopping"])
     if "single_swing" in res:
         s = res["single_swing"]
-        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / MPC / "
-                     "MPC delayed", "-", " / ".join(pct(s[k]) for k in (
-                         "open_loop", "feedback", "mpc", "mpc_delayed")),
-                     f"{s['samples']} / {s['mpc_samples']} samples"))
+        rows.append((f"single swing +-{100 * s['mismatch']:g} %: open loop / feedback / "
+                     "feedback (event-based) / MPC / MPC delayed", "-", " / ".join(
+                         pct(s.get(k)) for k in ("open_loop", "feedback", "feedback_event",
+                                                 "mpc", "mpc_delayed")),
+                     f"{s['samples']} batched / {s['mpc_samples']} event-based samples"))
+    rows.append(("study sizes run", "issue: 200 MPC samples / level, 40 pushes, 1000 hops",
+                 _sizes(res), "results.json settings"))
     for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
         if t["count"]:
             rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
@@ -90,10 +93,13 @@ def rows_robustness(res):
 
 
 def _rows_multiswing_mpc(m, pct):
-    rows = [(f"multi-swing +-{100 * e:g} %: open loop / feedback / MPC / MPC delayed",
+    ks = [k for k in ("open_loop", "feedback", "feedback_event", "mpc", "mpc_delayed") if k in m]
+    rows = [(f"multi-swing +-{100 * e:g} %: " + " / ".join(
+        {"feedback_event": "feedback (event-based)"}.get(k, k.replace("_", " ")) for k in ks),
              "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
-             " / ".join(pct(m[k][i]) for k in ("open_loop", "feedback", "mpc", "mpc_delayed")),
-             f"{m['samples']} / {m['mpc_samples']} samples") for i, e in enumerate(m["mismatch"])]
+             " / ".join(pct(m[k][i]) for k in ks),
+             f"{m['samples']} batched / {m['mpc_samples']} event-based samples")
+            for i, e in enumerate(m["mismatch"])]
     rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
         f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
         "feedback column above: state-triggered grasps, as MPC"))
@@ -104,10 +110,36 @@ def _rows_multiswing_mpc(m, pct):
 
 
 def _rows_hopping_mpc(h):
-    rows = [("hopping pushes recovered: feedback / MPC", ">= 36 (MPC)",
-              f"{h['pushes_recovered_feedback']} / {h['pushes_recovered_mpc']} of "
-              f"{h['pushes_total']}", "")]
-    for k, v in sorted(h["uneven"].items()):
-        rows.append((f"hops over uneven ground, {k.replace('_', ' +-')}", f"{h['hops_target']}",
-                     f"{v['hops']}{' (fell)' if v['fell'] else ''}", f"{v['wall_s']:.0f} s wall"))
+    ks = [k for k in ("feedback", "mpc", "mpc_delayed") if f"pushes_recovered_{k}" in h]
+    rows = [("hopping pushes recovered: " + " / ".join(k.replace("_", " ") for k in ks),
+             ">= 36 (MPC)", " / ".join(str(h[f"pushes_recovered_{k}"]) for k in ks) +
+             f" of {h['pushes_total']}", "6 s runs, recovered: no fall")]
+    amps = sorted({v.get("amplitude_m") for v in h["uneven"].values()} - {None})
+    for A in amps:
+        runs = [v for v in h["uneven"].values() if v.get("amplitude_m") == A]
+        rows.append((f"hops before a fall, +-{100 * A:g} cm ground (fewest over seeds "
+                     f"{sorted({v.get('seed', 0) for v in runs})}): " + " / ".join(k.replace("_", " ") for k in ks),
+                     "1000 (MPC, +-5 cm)" if A >= 0.05 else "-",
+                     " / ".join(str(min(v["hops"] for v in runs if v["controller"] == k))
+                                for k in ks) + ("" if any(v["fell"] for v in runs) else
+                                                " (no fall)"),
+                     f"of {max(v.get('hops_asked', h['hops_target']) for v in runs)} asked "
+                     f"on {len(runs) // len(ks)} terrain(s)"))
     return rows
+
+
+def _sizes(res):
+    """The sizes of the studies in ``res`` (multi-swing samples, pushes, hops, swing samples)."""
+    out = []
+    if "multiswing" in res:
+        m = res["multiswing"]
+        out.append(f"multi-swing {m['samples']} batched / {m['mpc_samples']} event-based per level")
+    if "hopping" in res:
+        h = res["hopping"]
+        asked = sorted({v.get("hops_asked", h["hops_target"]) for v in h["uneven"].values()})
+        out.append(f"{h['pushes_total']} pushes, {'/'.join(map(str, asked))} hops asked "
+                   f"on {len(h['uneven'])} runs")
+    if "single_swing" in res:
+        s = res["single_swing"]
+        out.append(f"single swing {s['samples']} / {s['mpc_samples']}")
+    return "; ".join(out)
