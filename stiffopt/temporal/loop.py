@@ -137,6 +137,9 @@ def inner_options(update, opts: ILQROptions, s, settings: OuterSettings, cost_re
     else:
         ref = jnp.maximum(jnp.abs(cost_ref), 1e-300)
         loose = jnp.minimum(settings.inexact, INNER_ACCURACY * jnp.abs(g @ s) / ref)
+        # warm-started from the previous solution: no damping onset (mu starts at 0; the
+        # first solve from the user's guess keeps mu_init)
+        opts = opts._replace(mu_init=jnp.zeros_like(opts.mu_init))
     return opts._replace(early_tol=jnp.where(loose > opts.tol, loose, 0.0),
                          early_below=jnp.asarray(cost_ref, jnp.float64))
 
@@ -220,8 +223,9 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
     tolerance, e.g. when the outer loop ended by a trust-radius collapse or its iteration cap
     after rejected steps) it is solved again at the kept timing to the full tolerance,
     warm-started from its own feedback law: the result never comes from a loose inner solve
-    (``resolve = False``, after Ctrl-C, skips that solve). The same compiled inner solve
-    serves both (no code of its own)."""
+    (``resolve = False``, after Ctrl-C, skips that solve); like the outer loop's warm-started
+    solves it starts undamped (``mu_init = 0``). The same compiled inner solve serves both
+    (no code of its own)."""
     inner = state.inner
     if int(inner.status) == int(Status.NON_FINITE):
         return inner, 0
@@ -233,7 +237,7 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
         flagged = int(fin.status) == int(Status.INDEFINITE_GAINS)
         return inner._replace(l=fin.l, L=fin.L,
                               status=fin.status if flagged else inner.status), 0
-    full = opts._replace(final_gains=jnp.asarray(True))
+    full = opts._replace(final_gains=jnp.asarray(True), mu_init=jnp.zeros_like(opts.mu_init))
     again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs, inner.L)
     return again, int(again.iteration)
 
