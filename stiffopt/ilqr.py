@@ -404,21 +404,24 @@ def _mu_unit(options, l, dV2):
     return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
 
 
-def _regularized_backward(problem, data, d, state, options):
+def _regularized_backward(problem, data, d, state, options, gains_only=False):
     """Backward pass, increasing mu until every H is positive definite (or mu > mu_max).
 
     The pass is traced once, inside the loop (the first trip uses the current mu). With
     ``mu_relative`` the first iteration of a solve (``state.iteration == 0``) with
     ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
-    :math:`Q_{uu}`, then one at ``mu_init`` times it.
+    :math:`Q_{uu}`, then one at ``mu_init`` times it. With ``gains_only`` (the feedback law
+    of a finished solve, Algorithm 1's output) it starts at mu = 0: the gains are those of
+    the unregularized model wherever it is positive definite.
     """
 
     def run(mu):
         return backward_pass(problem, data, d, state.us, state.l, mu,
                              (options.reg_control, options.reg_state))
 
+    gains_only = jnp.asarray(gains_only, bool)
     rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
-        options.mu_init > 0)
+        options.mu_init > 0) & ~gains_only
 
     def unit(out):
         return _mu_unit(options, out[0], out[3])
@@ -438,7 +441,7 @@ def _regularized_backward(problem, data, d, state, options):
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
         return run(mu), mu, delta, trip + 1
 
-    start_mu = jnp.where(rel_init, 0.0, state.mu)
+    start_mu = jnp.where(rel_init | gains_only, 0.0, state.mu)
     out = jax.eval_shape(run, start_mu)
     dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
     out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
@@ -457,7 +460,8 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     that pass sets the status to ``INDEFINITE_GAINS``.
     """
     d = derivatives(problem, data, state.xs, state.us)
-    (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(problem, data, d, state, options)
+    (l, L, dV1, dV2, failed), mu, delta = _regularized_backward(
+        problem, data, d, state, options, gains_only=state.status != RUNNING)
     return jax.lax.cond(
         state.status == RUNNING,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
@@ -585,8 +589,8 @@ def feedback_gains(problem: HybridProblem, data: ProblemData, state: ILQRState,
     as a function of its own (a solve gets them from its last step instead, see
     :func:`ilqr_step`)."""
     d = derivatives(problem, data, state.xs, state.us)
-    (l, L, _, _, _), _, _ = _regularized_backward(problem, data, d, state._replace(
-        mu=jnp.maximum(state.mu, 0.0)), options)
+    (l, L, _, _, _), _, _ = _regularized_backward(problem, data, d, state, options,
+                                                  gains_only=True)
     return l, L
 
 

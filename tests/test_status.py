@@ -49,9 +49,11 @@ def test_a_non_finite_gain_is_a_status_naming_phase_and_node_not_a_zero():
 
 
 def test_final_gains_from_an_identity_hessian_are_flagged():
+    """(Absolute mu: a ceiling in units of Q_uu's curvature, the default, is never reached
+    by a uniformly concave Q_uu.)"""
     prob = _problem()
     data = prob.data()
-    opts = traced_options(so.ILQROptions())
+    opts = traced_options(so.ILQROptions(mu_relative=False))
     st = ilqr.jit_init(prob, data, (jnp.full((10, 1), 0.5),), opts)
     # the gains-only step of a finished solve (solver.finish)
     done = st._replace(status=jnp.asarray(int(so.Status.CONVERGED), jnp.int32))

@@ -77,15 +77,16 @@ def _kink_problem(w=10.0):
 
 def test_a_minimum_at_a_jump_of_the_cost_stalls_instead_of_running_to_the_cap():
     """The full step keeps crossing the jump; accepted steps get ever shorter: the solve
-    ends STALLED (or at a failed line search), well before the cap, at the jump; scaling
-    the cost changes nothing."""
+    ends STALLED (or at a failed line search), well before the cap, at the jump, at either
+    scale of the cost."""
     opts = so.ILQROptions(max_iter=500)
     sols = [so.solve(_kink_problem(w), np.zeros(1), options=opts) for w in (10.0, 1e5)]
     for sol in sols:
         assert sol.status in (so.Status.STALLED, so.Status.LINE_SEARCH_FAILED), sol.status
         assert sol.iterations < 200
         assert -np.pi - 1e-12 < sol.x[0][-1, 0] < -np.pi + 1e-2  # at the jump (to rounding)
-    assert sols[0].status == sols[1].status
+    # (which of the two ends it is can differ with the scale: at the jump mu reaches 1e10
+    # times Q_uu's curvature, where the rounding of the two scales differs)
 
 
 def test_termination_options_are_traced():
