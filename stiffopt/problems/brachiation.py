@@ -12,8 +12,12 @@ discrete cost matches the replayed one to well under 1 %.
 
 Initial guess: ``u = [0, 0]`` (equilibrium servo at the straight elbow, spring relaxed);
 nominal duration 0.8 s. Solver settings: control-space regularization with
-``mu_min = 1e-3`` (the control cost per step, ``2 R_1 dt ~ 4e-7``, is far below Tassa's
-default ``mu_min = 1e-6`` scale, and a larger floor cuts the iterations by a third).
+``mu_min = 1e-3``, ``mu_init = 1e-2`` (tuned as absolute numbers: the control cost per step,
+``2 R_1 dt ~ 4e-7``, is far below Tassa's ``mu_min = 1e-6`` scale, and the larger floor cut
+the iterations by a third; they are now the library's scale-free defaults, in units of
+:math:`Q_{uu}`'s curvature, which give the same T* and J* in 84 inner iterations (the previous version, with
+the absolute ones: 51), and ``CONVERGED`` where the absolute ones with this version's
+outer loop end ``NO_PROGRESS``).
 
 Fixed stiffness (Sect. 4.4): ``u2`` is one constant optimized together with ``u1(t)`` and
 ``T`` by the outer loop of Algorithm 1 (its gradient is exact by the same envelope
@@ -38,10 +42,7 @@ D_TARGET = 0.46
 T_NOMINAL = 0.8
 N_STEPS = 400
 INTEGRATOR = "rk4"
-SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=300, mu_relative=False,
-                             reg_alpha=0.0)
-"""The absolute schedule the paper experiment was tuned with (its results are kept; the
-library default is the scale-free one, :class:`~stiffopt.ILQROptions`)."""
+SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=300)
 
 
 # ---- callables at module level (stable identities: compiled code is shared) -------------
