@@ -15,9 +15,9 @@ nominal duration 0.8 s. Solver settings: control-space regularization with
 ``mu_min = 1e-3``, ``mu_init = 1e-2`` (tuned as absolute numbers: the control cost per step,
 ``2 R_1 dt ~ 4e-7``, is far below Tassa's ``mu_min = 1e-6`` scale, and the larger floor cut
 the iterations by a third; they are now the library's scale-free defaults, in units of
-:math:`Q_{uu}`'s curvature, which give the same T* and J* in 84 inner iterations (the previous version, with
-the absolute ones: 51), and ``CONVERGED`` where the absolute ones with this version's
-outer loop end ``NO_PROGRESS``).
+:math:`Q_{uu}`'s curvature, which give the same T* and J* in 84 inner iterations (the
+previous version, with the absolute ones: 51), and ``CONVERGED`` where the absolute ones
+with this version's outer loop end ``NO_PROGRESS``).
 
 Fixed stiffness (Sect. 4.4): ``u2`` is one constant optimized together with ``u1(t)`` and
 ``T`` by the outer loop of Algorithm 1 (its gradient is exact by the same envelope
