@@ -38,14 +38,11 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "cartpole_free": "issue 15 items 2, 4: NO_PROGRESS after 39 outer iterations (544 inner) "
-                     "at J 51.2, T 3.16 s: the first inner solve (u = 0, T = 2 s) lands in a "
-                     "poor swing-up; longer-T steps are rejected",
     "trajax_cartpole": "issue 15 item 1: STALLED after 25 iterations at J 47429, where the "
                        "wrapped-angle cost's jump stops every damped step (Crocoddyl stops at "
                        "J 46009); only undamped Newton steps of 2^-10 crept past it "
                        "(ILQROptions(mu_init=0, reg_alpha=0): J 1587 at the cap)",
-    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 700 inner iterations at J 48.2, T 3.0 s: "
+    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 715 inner iterations at J 48.6, T 3.0 s: "
                "the first inner solve reaches its 200-iteration cap in a poor local optimum "
                "and the outer steps from it are rejected",
 }
@@ -54,7 +51,8 @@ COST_XFAIL = {
                 "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
     "acrobot": "issue 15 items 2, 4: a local optimum next to the start T = 3.0 s; IPOPT "
                "reaches J 9.26 at T 4.67 s from the same guess",
-    "cartpole_free": "issue 15 items 2, 4: a worse local optimum in T and u than IPOPT's",
+    "cartpole_free": "issue 15 items 2, 4: CONVERGED at J 33.7, T 2.82 s, a worse local "
+                     "optimum in T and u than IPOPT's",
     "trajax_cartpole": "issue 15 item 1: J 47429 at a jump of the wrapped-angle cost against "
                        "trajax's 101 (see STATUS_XFAIL)",
 }
