@@ -17,8 +17,9 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
    scale only: costs from 1e-2 to 1e5 must work untuned). As in Levenberg-Marquardt, an
    accepted step shorter than ``reg_alpha`` raises :math:`\mu` like a rejection: with
    :math:`\mu` decreasing after every accepted step (Tassa's rule) it reached 0 and the
-   Newton steps then held only at lengths of 1e-3, for hundreds of iterations (the swing,
-   trajax's cart-pole; benchmarks/regularization.py).
+   Newton steps then held only at lengths of 1e-3, for hundreds of iterations (the swing;
+   on trajax's cart-pole, whose cost has jumps, the damping stops earlier and higher:
+   docs/findings.md; benchmarks/regularization.py).
 4. :func:`forward_pass`: the closed-loop rollout
    :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
    backtracking line search on the true cost, accepted when the actual reduction is at
