@@ -107,14 +107,17 @@ class ILQROptions(NamedTuple):
         reg_alpha: an accepted step with line-search step below it raises the
             regularization as a rejected one does (0: never; Tassa's schedule).
 
-    The defaults (relative ``mu_init = 1e-2``, ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
+    The defaults (``mu_init = 0``, relative ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
     chosen on the whole benchmark suite (``benchmarks/regularization.py``; the table is in
-    docs/findings.md).
+    docs/findings.md). An undamped start keeps the one-step solve of LQ problems and an
+    exact first inner solve of Algorithm 1, whose exact Hessian of :math:`J^*` starts the
+    outer quasi-Newton matrix (with ``mu_init = 1e-2`` the hopping point mass's outer loop
+    ran to its cap at the optimum).
     """
 
     max_iter: int = 200
     tol: float = 1e-8
-    mu_init: float = 1e-2
+    mu_init: float = 0.0
     mu_min: float = 1e-3
     mu_max: float = 1e10
     mu_factor: float = 1.6
