@@ -30,6 +30,9 @@ def _swing_up(N=30):
 
 
 def _solve(prob, c, **kw):
+    """With a damped start (``mu_init = 1e-2``: the default starts at 0, and this problem
+    then never needs mu), so that the regularization's units matter from the first step."""
+    kw = {"mu_init": 1e-2, **kw}
     return so.solve(prob, np.zeros(1), params={"c": c}, options=so.ILQROptions(**kw))
 
 

@@ -14,10 +14,10 @@ Initial guess: ``u = [0, 0]`` (equilibrium servo at the straight elbow, spring r
 nominal duration 0.8 s. Solver settings: control-space regularization with
 ``mu_min = 1e-3``, ``mu_init = 1e-2`` (tuned as absolute numbers: the control cost per step,
 ``2 R_1 dt ~ 4e-7``, is far below Tassa's ``mu_min = 1e-6`` scale, and the larger floor cut
-the iterations by a third; they are now the library's scale-free defaults, in units of
-:math:`Q_{uu}`'s curvature, which give the same T* and J* in 84 inner iterations (the
-previous version, with the absolute ones: 51), and ``CONVERGED`` where the absolute ones
-with this version's outer loop end ``NO_PROGRESS``).
+the iterations by a third; they are now read in units of :math:`Q_{uu}`'s curvature (the
+library's scale-free rule; ``mu_min`` is its default), which gives the same T* and J* in 84
+inner iterations (the previous version, with absolute ones: 51), and ``CONVERGED`` where the
+absolute ones with this version's outer loop end ``NO_PROGRESS``).
 
 Fixed stiffness (Sect. 4.4): ``u2`` is one constant optimized together with ``u1(t)`` and
 ``T`` by the outer loop of Algorithm 1 (its gradient is exact by the same envelope
