@@ -38,13 +38,13 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "trajax_cartpole": "issue 15 item 1: STALLED after 25 iterations at J 47429, where the "
+    "trajax_cartpole": "issue 15 item 1: at the 200-iteration cap at J 46835, where the "
                        "wrapped-angle cost's jump stops every damped step (Crocoddyl stops at "
                        "J 46009); only undamped Newton steps of 2^-10 crept past it "
-                       "(ILQROptions(mu_init=0, reg_alpha=0): J 1587 at the cap)",
-    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 715 inner iterations at J 48.6, T 3.0 s: "
-               "the first inner solve reaches its 200-iteration cap in a poor local optimum "
-               "and the outer steps from it are rejected",
+                       "(ILQROptions(reg_alpha=0): J 1587 at the cap)",
+    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 553 inner iterations at J 36.0, T 3.0 s: "
+               "the first inner solve lands in a poor local optimum and the outer steps "
+               "from it are rejected",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
@@ -53,7 +53,7 @@ COST_XFAIL = {
                "reaches J 9.26 at T 4.67 s from the same guess",
     "cartpole_free": "issue 15 items 2, 4: CONVERGED at J 33.7, T 2.82 s, a worse local "
                      "optimum in T and u than IPOPT's",
-    "trajax_cartpole": "issue 15 item 1: J 47429 at a jump of the wrapped-angle cost against "
+    "trajax_cartpole": "issue 15 item 1: J 46835 near a jump of the wrapped-angle cost against "
                        "trajax's 101 (see STATUS_XFAIL)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
