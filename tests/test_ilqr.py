@@ -114,8 +114,10 @@ def test_nan_dynamics_give_clean_status_and_finite_result():
     prob = so.HybridProblem([so.Phase(blowup, quad, 30, 1.0)], [], far, 2, 1,
                             x0=np.zeros(2), params={"limit": jnp.asarray(1.0)})
     sol = so.solve(prob)  # the optimum lies beyond the NaN region: steps into it are rejected
+    # (STALLED: steps ever shorter at the edge of the NaN region, the end of a minimum at a
+    # jump of the cost; the short-step regularization reaches it in 24 iterations)
     assert sol.status in (so.Status.CONVERGED, so.Status.LINE_SEARCH_FAILED,
-                          so.Status.MAX_ITERATIONS)
+                          so.Status.MAX_ITERATIONS, so.Status.STALLED)
     assert np.isfinite(sol.cost)
     # (these finiteness checks can fail only once non-finite values are no longer repaired
     # silently, issue 14 item 1; test_nonfinite_gains_are_a_status_not_zeros below)
