@@ -117,8 +117,11 @@ def test_weighted_tasks_sum_gradients_and_costs(swing60):
                                     temporal=INNER, options=TIGHT, progress=False)
         singles.append((s.cost, cd.task_gradient(swing60, var, s, swing60.x0)[0]))
     np.testing.assert_allclose(first["costs"], [c for c, _ in singles], rtol=1e-9)
+    # (rtol 1e-5: the single solves end in final_solve's full-tolerance re-solve, the
+    # co-design's batched loop at its kept inner solve; with the undamped warm starts of
+    # this version the two agree in J to 1e-9 and in this envelope gradient to 6e-6)
     np.testing.assert_allclose(first["gradient"][0],
-                               0.25 * singles[0][1] + 0.75 * singles[1][1], rtol=1e-7)
+                               0.25 * singles[0][1] + 0.75 * singles[1][1], rtol=1e-5)
     from stiffopt.hybrid import batch_data
     batched = batch_data(data[0], 2)
     batched.params["target"] = np.stack([d.params["target"] for d in data])
