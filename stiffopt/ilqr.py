@@ -17,8 +17,9 @@ One iteration, around the nominal :math:`(\bar x, \bar u)`:
    scale only: costs from 1e-2 to 1e5 must work untuned). As in Levenberg-Marquardt, an
    accepted step shorter than ``reg_alpha`` raises :math:`\mu` like a rejection: with
    :math:`\mu` decreasing after every accepted step (Tassa's rule) it reached 0 and the
-   Newton steps then held only at lengths of 1e-3, for hundreds of iterations (the swing,
-   trajax's cart-pole; benchmarks/regularization.py).
+   Newton steps then held only at lengths of 1e-3, for hundreds of iterations (the swing;
+   on trajax's cart-pole, whose cost has jumps, the damping stops earlier and higher:
+   docs/findings.md; benchmarks/regularization.py).
 4. :func:`~stiffopt.phases.forward_pass`: the closed-loop rollout
    :math:`u_k = \bar u_k + \alpha l_k + L_k (x_k - \bar x_k)` (clipped to the box), with a
    backtracking line search on the true cost, accepted when the actual reduction is at
@@ -112,14 +113,17 @@ class ILQROptions(NamedTuple):
         reg_alpha: an accepted step with line-search step below it raises the
             regularization as a rejected one does (0: never; Tassa's schedule).
 
-    The defaults (relative ``mu_init = 1e-2``, ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
+    The defaults (``mu_init = 0``, relative ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
     chosen on the whole benchmark suite (``benchmarks/regularization.py``; the table is in
-    docs/findings.md).
+    docs/findings.md). An undamped start keeps the one-step solve of LQ problems and an
+    exact first inner solve of Algorithm 1, whose exact Hessian of :math:`J^*` starts the
+    outer quasi-Newton matrix (with ``mu_init = 1e-2`` the hopping point mass's outer loop
+    ran to its cap at the optimum).
     """
 
     max_iter: int = 200
     tol: float = 1e-8
-    mu_init: float = 1e-2
+    mu_init: float = 0.0
     mu_min: float = 1e-3
     mu_max: float = 1e10
     mu_factor: float = 1.6
@@ -232,21 +236,24 @@ def _mu_unit(options, l, dV2):
     return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
 
 
-def _regularized_backward(problem, data, d, state, options):
+def _regularized_backward(problem, data, d, state, options, gains_only=False):
     """Backward pass, increasing mu until every H is positive definite (or mu > mu_max).
 
     The pass is traced once, inside the loop (the first trip uses the current mu). With
     ``mu_relative`` the first iteration of a solve (``state.iteration == 0``) with
     ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
-    :math:`Q_{uu}`, then one at ``mu_init`` times it.
+    :math:`Q_{uu}`, then one at ``mu_init`` times it. With ``gains_only`` (the feedback law
+    of a finished solve, Algorithm 1's output) it starts at mu = 0: the gains are those of
+    the unregularized model wherever it is positive definite.
     """
 
     def run(mu):
         return backward_pass(problem, data, d, state.us, state.l, mu,
                              (options.reg_control, options.reg_state))
 
+    gains_only = jnp.asarray(gains_only, bool)
     rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
-        options.mu_init > 0)
+        options.mu_init > 0) & ~gains_only
 
     def unit(out):
         return _mu_unit(options, out[0], out[3])
@@ -266,7 +273,7 @@ def _regularized_backward(problem, data, d, state, options):
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
         return run(mu), mu, delta, trip + 1
 
-    start_mu = jnp.where(rel_init, 0.0, state.mu)
+    start_mu = jnp.where(rel_init | gains_only, 0.0, state.mu)
     out = jax.eval_shape(run, start_mu)
     dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
     out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
@@ -287,7 +294,8 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     d = derivatives(problem, data, state.xs, state.us)
     if state.gaps is not None:
         d = d._replace(gaps=state.gaps)
-    out, mu, delta = _regularized_backward(problem, data, d, state, options)
+    out, mu, delta = _regularized_backward(problem, data, d, state, options,
+                                           gains_only=state.status != RUNNING)
     l, L, dV1, dV2, failed = out[:5]
     return jax.lax.cond(
         state.status == RUNNING,
