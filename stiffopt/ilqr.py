@@ -70,7 +70,7 @@ from .hybrid import HybridProblem, ProblemData, rollout
 from .phases import (Derivatives, accepts_with_gaps, derivatives,  # noqa: F401 (re-exported)
                      expected_reduction, finite_cost, forward_pass, gaps_closed, linearize,
                      quadratize, trajectory_cost)
-from .riccati import UNROLL, backward_pass  # noqa: F401 (re-exported)
+from .riccati import UNROLL, _mu_unit, backward_pass, curvature  # noqa: F401 (re-exported)
 
 
 class ILQROptions(NamedTuple):
@@ -216,24 +216,6 @@ def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions
     f = jnp.asarray
     return _typed(ILQRState(xs, us, l, L, cost, f(options.mu_init), f(1.0), f(0), f(status),
                             f(0.0), f(0.0), f(0.0), f(0)))
-
-
-def curvature(l, dV2):
-    r"""The scale of :math:`Q_{uu}` seen by the step of a backward pass: its mean curvature
-    along the feedforward step, :math:`|2\, dV_2| / \sum_k |l_k|^2 = |\sum_k l_k^T Q_{uu,k}
-    l_k| / \sum_k l_k^T l_k` (a Rayleigh quotient of the unregularized :math:`Q_{uu}`;
-    1 where the step is 0 or not finite). Multiplying the cost by :math:`c` multiplies it by
-    :math:`c`; a large :math:`\mu` shortens the step but leaves it the curvature along the
-    gradient direction."""
-    ll = sum(jnp.sum(a * a) for a in l)
-    h = jnp.abs(2.0 * dV2) / jnp.where(ll > 0, ll, 1.0)
-    return jnp.where((ll > 0) & jnp.isfinite(h) & (h > 0), h, 1.0)
-
-
-def _mu_unit(options, l, dV2):
-    """The unit of ``mu_init``, ``mu_min`` and ``mu_max``: :func:`curvature` where
-    ``options.mu_relative``, else 1 (absolute, Tassa's)."""
-    return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
 
 
 def _regularized_backward(problem, data, d, state, options, gains_only=False):

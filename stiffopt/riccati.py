@@ -17,7 +17,11 @@ first node before the jump update, and at the initial state). The pass then also
 the gap terms of FDDP's expected improvement (:func:`stiffopt.phases.expected_reduction`):
 :math:`G_1 = -\sum V_x^T \bar f` (with the shifted :math:`V_x`), :math:`G_2 = \sum \bar
 f^T V_{xx} \bar f` over the nodes and, per node, :math:`V_{xx} \bar f`. Without gaps none
-of this is traced: the single-shooting pass is the same computation as before multiple shooting existed.
+of this is traced: the single-shooting pass is the same computation as before multiple
+shooting existed.
+
+:func:`curvature` measures the scale of :math:`Q_{uu}` from a pass's own output, the unit of
+the scale-free regularization schedule of :mod:`stiffopt.ilqr`.
 """
 from __future__ import annotations
 
@@ -129,3 +133,21 @@ def backward_pass(problem, data, d, us, l_prev, mu, options_reg=(1.0, 0.0),
     if return_value:
         return out + (Vx, Vxx)
     return out
+
+
+def curvature(l, dV2):
+    r"""The scale of :math:`Q_{uu}` seen by the step of a backward pass: its mean curvature
+    along the feedforward step, :math:`|2\, dV_2| / \sum_k |l_k|^2 = |\sum_k l_k^T Q_{uu,k}
+    l_k| / \sum_k l_k^T l_k` (a Rayleigh quotient of the unregularized :math:`Q_{uu}`;
+    1 where the step is 0 or not finite). Multiplying the cost by :math:`c` multiplies it by
+    :math:`c`; a large :math:`\mu` shortens the step but leaves it the curvature along the
+    gradient direction."""
+    ll = sum(jnp.sum(a * a) for a in l)
+    h = jnp.abs(2.0 * dV2) / jnp.where(ll > 0, ll, 1.0)
+    return jnp.where((ll > 0) & jnp.isfinite(h) & (h > 0), h, 1.0)
+
+
+def _mu_unit(options, l, dV2):
+    """The unit of ``mu_init``, ``mu_min`` and ``mu_max``: :func:`curvature` where
+    ``options.mu_relative``, else 1 (absolute, Tassa's)."""
+    return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
