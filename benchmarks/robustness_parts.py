@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from stiffopt.experiments import robustness as R
+from stiffopt.io import atomic_write
 
 
 def merge_hopping(parts):
@@ -78,7 +79,7 @@ def main():
         res = R.run_robustness(studies=(a.study,), progress=lambda m: print(
             time.strftime("%H:%M:%S"), m, flush=True), **kw)
         parts.mkdir(parents=True, exist_ok=True)
-        (parts / f"{a.name}.pkl").write_bytes(pickle.dumps(res))
+        atomic_write(parts / f"{a.name}.pkl", pickle.dumps(res))
         print(f"wrote {parts / a.name}.pkl ({res['wall_s']:.0f} s)")
         return
     from stiffopt.report import reproduce_robustness
