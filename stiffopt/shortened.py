@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import (HybridProblem, Phase, Transition, apply_reset, discrete_step,
-                     time_steps, trajectory_cost)
+from .hybrid import HybridProblem, Phase, Transition, trajectory_cost
+from .phases import Law, phase_models, rollout_phases
 from .solution import Solution
 
 # ---------------------------------------------------------------------- suffix problems
@@ -133,25 +133,11 @@ def shift_plan(sol: Solution, phase: int, t: float, remaining: float):
 
 @partial(jax.jit, static_argnums=0)
 def _closed_loop(problem: HybridProblem, data, us, xs, Ls):
-    dts = time_steps(problem, data.durations)
-    x = data.x0
-    out, xs_cl = [], []
-    for j, ph in enumerate(problem.phases):
-        if j > 0:
-            x = apply_reset(problem.transitions[j - 1], x, data.params)
-        F = discrete_step(ph.dynamics, problem.integrator)
-
-        def body(xk, inp, F=F, dt=dts[j]):
-            u_ff, x_ref, L = inp
-            u = jnp.clip(u_ff + L @ (xk - x_ref), data.u_min, data.u_max)
-            xn = F(xk, u, dt, data.params)
-            return xn, (xn, u)
-
-        x_end, (x_cl, u_cl) = jax.lax.scan(body, x, (us[j], xs[j][:-1], Ls[j]))
-        xs_cl.append(jnp.concatenate([x[None], x_cl], axis=0))
-        out.append(u_cl)
-        x = x_end
-    return tuple(out), trajectory_cost(problem, data, tuple(xs_cl), tuple(out)).total
+    """The law ``(us, xs, Ls)`` from ``data.x0``: the one closed-loop rollout of
+    :func:`stiffopt.phases.rollout_phases` (no feedforward step)."""
+    law = Law(xs, None, Ls, data.u_min, data.u_max)
+    xs_cl, u_cl = rollout_phases(phase_models(problem, data), data.x0, us, law)
+    return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total
 
 
 def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls):
