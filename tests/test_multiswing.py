@@ -53,9 +53,58 @@ def chain():
 def test_multiphase_beats_sequential_at_fixed_times(chain):
     import stiffopt as so
     mp, u_init, multi = chain
-    seq, _ = so.solve_sequential(mp, u_init, options=ms.SOLVER_OPTIONS)
+    seq, parts = so.solve_sequential(mp, u_init, options=ms.SOLVER_OPTIONS)
+    # measured (dt = 10 ms): every phase's solve CONVERGED (2, 100, 15 iterations), J 73.57
+    assert [p.status for p in parts] == [so.Status.CONVERGED] * 3
+    assert seq.status == so.Status.CONVERGED
     assert multi.cost < 0.8 * seq.cost
     assert ms.grasp_errors(multi, mp)[-1] < 0.01 < ms.grasp_errors(seq, mp)[-1]
+
+
+def test_fixed_time_solves_end_converged(chain):
+    """Issue 15: the chain's inner solves end CONVERGED, at a point a restart barely improves,
+    and so do the solves at the other joint-limit weights started from it (continuation)."""
+    import stiffopt as so
+    from stiffopt import ilqr
+    mp, _, multi = chain
+    steps = multi.info["chain"]
+    assert steps["swing-up alone"]["status"] == "CONVERGED", steps
+    assert multi.status == so.Status.CONVERGED
+    # a restart (regularization back at 0) finds little more: measured 1.9e-4 |J| in 62
+    # iterations (the test fires on the regularized model's prediction, docs/findings.md)
+    again = so.solve(mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS)
+    assert again.status == so.Status.CONVERGED
+    assert 0.0 <= multi.cost - again.cost < 1e-3 * multi.cost
+    before = ilqr.jit_step._cache_size()
+    for w in (100.0, 1000.0):   # measured: CONVERGED, J 43.09 / 60.17 (309 / 222 iterations)
+        p2 = ms.multiswing_problem(dt=0.01, w_q=w)
+        sol = so.solve(p2, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS)
+        assert sol.status == so.Status.CONVERGED, (w, sol.status)
+        # a weaker penalty from the same start can only cost less (descent), a stiffer more
+        assert (sol.cost < multi.cost) == (w < ms.W_Q), (w, sol.cost)
+    assert ilqr.jit_step._cache_size() == before    # the weight is a number: no recompile
+
+
+def test_coarse_to_fine_chain_refines_the_coarse_solve():
+    """``solve_chain`` at a step finer than ``coarse``: the coarse chain's solution, held
+    over the finer steps, starts a solve at the fine step (measured at 20 -> 10 ms,
+    w_q = 1000: 193 then 72 iterations, J 61.88 -> 62.99, both CONVERGED)."""
+    import stiffopt as so
+    mq, _, coarse = ms.solve_chain(dt=0.02, w_q=1000.0)
+    mp, u_init, fine = ms.solve_chain(dt=0.01, w_q=1000.0, coarse=0.02)
+    assert mp.num_steps == ms.multiswing_problem(dt=0.01).num_steps
+    assert [u.shape[0] for u in u_init] == list(mp.num_steps)
+    steps = fine.info["chain"]
+    assert steps["dt"] == 0.02 and steps["multi-phase"]["J"] == coarse.cost
+    assert coarse.status == fine.status == so.Status.CONVERGED
+    # the refined start is the coarse motion on the finer grid: J within a few % of the
+    # coarse optimum, and the fine solve only lowers it
+    from stiffopt import hybrid, ilqr
+    us = tuple(jnp.asarray(u) for u in ms.refine_controls(coarse.u, mq, mp))
+    data = mp.data()
+    start = float(ilqr.jit_cost_breakdown(mp, data, hybrid.rollout(mp, data, us), us).total)
+    assert abs(start - coarse.cost) < 0.05 * coarse.cost
+    assert fine.cost <= start
 
 
 def test_mismatch_study_on_the_multiphase_plan(chain):

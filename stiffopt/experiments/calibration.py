@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..calibrate import Evaluation, calibrate, cost_parameter_gradient
+from ..ilqr import ILQROptions
 from ..problems import hopping as hop
 from ..temporal import TemporalOptions
 from . import multiswing as ms
@@ -54,9 +55,12 @@ HOP_OURS = {"w_per": 1000.0, "Q_foot": hop.Q_FOOT, "Q_mu": hop.Q_MU,
 HOP_BOUNDS = {"w_per": (10.0, 1e5), "Q_foot": (1e2, 1e6), "Q_mu": (0.1, 1e3),
               "R1": (1e-4, 1.0), "R2": (1e-4, 1.0), "R3": (1e-6, 0.1), "R4": (1e-10, 1e-5)}
 HOP_TEMPORAL = TemporalOptions(trust_radius=0.05, tol=1e-5)
-MS_OPTIONS = ms.SOLVER_OPTIONS._replace(max_iter=1500)
-"""Multi-swing inner solves: ``run_multiswing``'s settings with a higher iteration cap (at
-400, some sequential swing-ups near the fitted ``w_q`` stop at the cap)."""
+MS_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=1500, mu_relative=False,
+                         reg_alpha=0.0)
+"""Multi-swing inner solves: the absolute regularization ``run_multiswing`` used when the fit
+was computed (docs/findings.md), with a higher iteration cap (at 400, some sequential
+swing-ups near the fitted ``w_q`` stopped at the cap); its chain solves at ``dt`` itself
+(``solve_chain(coarse=None)``). Pinned so that the documented fit stays reproducible."""
 MS_GRID = (30.0, 40.0, 50.0, 60.0, 75.0, 100.0)
 MS_GRID_FINE = (150.0, 200.0, 300.0, 450.0, 600.0)
 """The grid at dt = 5 ms: the dt = 10 ms fit does not carry over to 5 ms (the figures jump
@@ -84,7 +88,7 @@ def multiswing_figures(w_q, dt):
         "u_init"}``.
     """
     from ..sequential import solve_sequential
-    mp, u_init, multi = ms.solve_chain(dt, float(w_q), options=MS_OPTIONS)
+    mp, u_init, multi = ms.solve_chain(dt, float(w_q), options=MS_OPTIONS, coarse=None)
     seq, _ = solve_sequential(mp, u_init, options=MS_OPTIONS)
     g = cost_parameter_gradient(mp, multi)
     figs = {"J_sequential": seq.cost, "J_multiphase": multi.cost,

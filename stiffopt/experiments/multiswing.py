@@ -1,20 +1,37 @@
-r"""Multi-phase brachiation of paper Sect. 5: the experiment (problem: :mod:`stiffopt.problems.multiswing`).
+r"""Multi-phase brachiation of paper Sect. 5: the experiment
+(problem: :mod:`stiffopt.problems.multiswing`).
 
 Initialization (no stored control sequence): the swing-up's initial controls come from
 simulating an energy-pumping law on the model, ``u1 = -(pi/2) tanh(3 dq1)``, ``u2 = 0.8``
 (it brings the link energy from -8.52 J to about -5.5 J, the energy of the grasp posture,
 in 5.2 s). The swing-up is then optimized alone (bar 1 as terminal cost), and that
 solution, with zero controls for the two swings, starts the multi-phase optimization.
+These solves run at dt = 10 ms (``COARSE_DT``); for the experiment's dt = 5 ms the
+multi-phase optimum, its controls held over two 5 ms steps each, starts a last solve at
+5 ms (coarse to fine, :func:`solve_chain`). The 1040-step swing-up's valley of J is long
+and rugged: solved at 5 ms from the pumping law the chain ran to its caps (J 71.1 after
+1000 iterations, 99.7 with the former absolute regularization after 400), coarse to fine
+it ends ``CONVERGED`` at J 47.87 (docs/findings.md). The other joint-limit weights
+(100, 1000) start from the w_q = 300 optimum (a continuation in the weight: J 43.15 /
+60.75); from their own chains they end in poorer local optima (67.93 / 69.23), also
+reported.
 
 Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2, 0.7,
 0.8 s); ``--quick`` uses dt = 10 ms.
 
 Temporal optimization (full run): two starts at dt = 5 ms, the better one is the result and
-both are reported: from the nominal times with the fixed-time multi-phase solution, and
-coarse to fine, from the dt = 10 ms temporal optimum (its durations, and its controls held
-over two 5 ms steps each). J*(T1, T2, Tf) is rugged at dt = 5 ms: from the nominal times the
-outer loop has crept to poor local minima that changed between code versions (J 48.5, 64.0,
-80.7 in three sessions), while at dt = 10 ms it finds J ~ 45 (docs/findings.md).
+both are reported: from the nominal times with the fixed-time solution, and coarse to fine,
+from the dt = 10 ms temporal optimum from the nominal times (its durations, and its
+controls held over two 5 ms steps each). J*(T1, T2, Tf) is rugged: from T1 = 5.2 s the
+dt = 10 ms outer loop lowers J from 47.7 to 41.5 in 5 iterations, then creeps along T1
+(about 1e-3 per iteration, its gradient in log T1 -1.4 to -7, far from stationary) and,
+given 400 iterations, stops ``NO_PROGRESS`` after 195 at T1 = 5.476 s, J 41.287, where the
+start from T1 = 5.4 s also ends within 40: a kink of J*, not a stationary point. That start
+is reported but not refined: refined to 5 ms it reached J 41.451 (``NO_PROGRESS``) against
+41.594 at the outer cap, at Tf = 7.106 s against 6.912 s (paper 6.835 s), and its movement
+was less robust (model mismatch +-0.5 / 1 %: 16 / 10 % against 23 / 12 % success with
+feedback; the state-triggered hand missed bar 2); 0.35 % in J does not buy that
+(docs/findings.md).
 """
 from __future__ import annotations
 
@@ -28,20 +45,48 @@ from ..hybrid import HybridProblem
 from ..models import brachiator as br
 from ..problems.brachiation import gripper_offset
 from ..problems.multiswing import *  # noqa: F401,F403 (the problem, re-exported)
-from ..problems.multiswing import (PAPER, SOLVER_OPTIONS, T_NOMINAL, W_Q, handhold, params,
-                                   grasp_errors, multiswing_problem, pumping_controls, steps,
-                                   swingup_problem)
+from ..problems.multiswing import (COARSE_DT, PAPER, SOLVER_OPTIONS, T_NOMINAL, W_Q,
+                                   grasp_errors, handhold, multiswing_problem, params,
+                                   pumping_controls, steps, swingup_problem)
 
 
-def solve_chain(dt=0.005, w_q=W_Q, verbose=False, options=SOLVER_OPTIONS):
-    """Initialization chain (module doc): pumping law -> swing-up alone -> multi-phase."""
+@lru_cache(maxsize=4)
+def _chain_at(dt, w_q, options):
+    """Pumping law -> swing-up alone -> multi-phase at step ``dt`` (no refinement); cached:
+    the full experiment starts both its fixed-time and its temporal solves from it."""
     from ..solver import solve
     sp = swingup_problem(dt, w_q)
     s0 = solve(sp, pumping_controls(sp.num_steps[0], T_NOMINAL[0]), options=options)
     mp = multiswing_problem(dt, w_q)
     u_init = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
-    multi = solve(mp, u_init, options=options, verbose=verbose)
-    return mp, u_init, multi
+    return mp, u_init, solve(mp, u_init, options=options), s0
+
+
+def solve_chain(dt=0.005, w_q=W_Q, verbose=False, options=SOLVER_OPTIONS, coarse=COARSE_DT):
+    """Initialization chain (module doc): pumping law -> swing-up alone -> multi-phase, at
+    step ``coarse`` where ``dt`` is finer (then refined to ``dt`` and solved again there:
+    coarse to fine; ``coarse=None``: every solve at ``dt``).
+
+    Returns ``(problem, u_init, solution)`` at ``dt``; ``u_init`` (the swing-up's controls
+    and zeros, refined to ``dt``) is the start the sequential comparison shares, and
+    ``solution.info["chain"]`` has the status, J and iterations of the chain's solves."""
+    from ..solver import solve
+    fine = coarse is not None and dt < coarse - 1e-12
+    mq, u_init, multi, s0 = _chain_at(coarse if fine else dt, float(w_q), options)
+    chain = {"dt": coarse if fine else dt, "swing-up alone": _brief(s0),
+             "multi-phase": _brief(multi)}
+    if fine:
+        mp = multiswing_problem(dt, w_q)
+        u_init = refine_controls(u_init, mq, mp)
+        multi = solve(mp, refine_controls(multi.u, mq, mp), options=options, verbose=verbose)
+        chain["refined multi-phase"] = _brief(multi)
+        mq = mp
+    multi.info["chain"] = chain
+    return mq, u_init, multi
+
+
+def _brief(sol):
+    return {"status": sol.status.name, "J": sol.cost, "iterations": sol.iterations}
 
 
 def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 300.0, 1000.0),
@@ -50,28 +95,31 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     state-triggered grasp simulation and the model-mismatch study.
 
     Full mode (dt = 5 ms) also reports J for several joint-limit weights at the nominal
-    times and temporal optimizations from other starting swing-up durations ``starts``; to
-    keep the run near an hour on two cores that comparison uses dt = 10 ms for all of its
-    starts (the nominal one included, so they compare with each other).
+    times and the dt = 10 ms temporal optimizations from the swing-up durations ``starts``
+    (and the nominal one), the best of which starts the coarse-to-fine temporal solve.
     """
     from ..sequential import solve_sequential
     from ..simulate import replay
+    from ..solver import solve
     from ..temporal import TemporalOptions, solve_spatiotemporal
-    dt = 0.01 if quick else 0.005
+    dt = COARSE_DT if quick else 0.005
     mp, u_init, multi = solve_chain(dt, W_Q, verbose)
     seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else 15)
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else OUTER_CAP)
     direct = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
                                   options=SOLVER_OPTIONS, verbose=verbose)
     full, coarse_run = direct, None
     if not quick:
-        # coarse to fine: the dt = 10 ms temporal optimum (from the nominal times), its
-        # controls held over two 5 ms steps each, starts a second temporal solve at dt = 5 ms;
-        # the better of the two solves is the result (both are reported)
-        mq, _, mq_multi = solve_chain(0.01, W_Q)
-        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
-        coarse_run = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u],
-                                          temporal=t_s, options=SOLVER_OPTIONS)
+        # coarse to fine: the dt = 10 ms temporal optimum from the nominal times, its
+        # controls held over two 5 ms steps each, starts a second temporal solve at
+        # dt = 5 ms; the better of the two dt = 5 ms solves is the result (all are reported,
+        # with the dt = 10 ms optima from the other swing-up durations in ``starts``)
+        mq, _, mq_multi = solve_chain(COARSE_DT, W_Q)
+        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=OUTER_CAP)
+        coarse_runs = {T1: solve_spatiotemporal(
+            mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
+            durations=(T1,) + T_NOMINAL[1:]) for T1 in sorted({T_NOMINAL[0], *starts})}
+        coarse_run = coarse_runs[T_NOMINAL[0]]     # not the lowest J of them: module doc
         fine = solve_spatiotemporal(mp, refine_controls(coarse_run.u, mq, mp),
                                     temporal=temporal, options=SOLVER_OPTIONS,
                                     durations=coarse_run.durations, verbose=verbose)
@@ -95,7 +143,8 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
                               "errors_m": grasp_errors(seq, mp), "status": seq.status.name},
                "multiphase": {"J": multi.cost, "final_error_m": grasp_errors(multi, mp)[-1],
                               "max_error_m": max(grasp_errors(multi, mp)),
-                              "errors_m": grasp_errors(multi, mp), "status": multi.status.name}},
+                              "errors_m": grasp_errors(multi, mp), "status": multi.status.name,
+                              "iterations": multi.iterations, "chain": multi.info["chain"]}},
            "grasp_servo_state": {
                "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
                "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
@@ -116,25 +165,33 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
         wq = []
         for w in weights:
             if w == W_Q:
-                wq.append({"w_q": w, "J_fixed_times": multi.cost,
-                           "errors_m": grasp_errors(multi, mp)})
+                wq.append({"w_q": w, "start": "own chain", **_fixed_row(multi, mp)})
                 continue
-            p2, _, m2 = solve_chain(dt, w)
-            wq.append({"w_q": w, "J_fixed_times": m2.cost, "errors_m": grasp_errors(m2, p2)})
+            # from the w_q = 300 optimum (a continuation in the weight), and for comparison
+            # from the weight's own initialization chain
+            p2 = multiswing_problem(dt, w)
+            m2 = solve(p2, [np.asarray(u) for u in multi.u], options=SOLVER_OPTIONS)
+            p3, _, m3 = solve_chain(dt, w)
+            wq.append({"w_q": w, "start": f"w_q = {W_Q:g} optimum", **_fixed_row(m2, p2),
+                       "own_chain": _fixed_row(m3, p3)})
         res["penalty_weights"] = wq
-        dt_s = 0.01
         alt = []
-        for T1 in starts:
-            d = (T1,) + T_NOMINAL[1:]
-            s = coarse_run if d == T_NOMINAL else solve_spatiotemporal(
-                mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
-                durations=d)
-            alt.append({"T1_start": T1, "dt": dt_s, "T_switch": s.switching_times.tolist(),
+        for T1, s in coarse_runs.items():
+            alt.append({"T1_start": T1, "dt": COARSE_DT, "T_switch": s.switching_times.tolist(),
                         "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mq),
-                        "status": s.status.name})
+                        "status": s.status.name, "refined": s is coarse_run})
         res["other_starts"] = alt
     return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp,
             "robustness_raw": rob_raw}
+
+
+OUTER_CAP = 40
+"""Outer iterations of the full run's temporal solves (each start; ``--quick``: 8)."""
+
+
+def _fixed_row(sol, prob):
+    return {"J_fixed_times": sol.cost, "status": sol.status.name,
+            "iterations": sol.iterations, "errors_m": grasp_errors(sol, prob)}
 
 
 def refine_controls(us, coarse: HybridProblem, fine: HybridProblem):

@@ -31,8 +31,19 @@ PAPER = {"T_switch": [5.259, 6.033], "T_f": 6.835, "J": 37.815,
          "multiphase": {"J": 50.228, "final_error_m": 0.0020, "max_error_m": 0.0109}}
 Q2_MAX = 1.745
 W_Q = 300.0
-SOLVER_OPTIONS = ILQROptions(mu_min=1e-3, mu_init=1e-2, max_iter=400, mu_relative=False,
-                             reg_alpha=0.0)   # the absolute schedule it was tuned with
+COARSE_DT = 0.01
+"""Step of the initialization chain's solves (the experiment refines them to dt = 5 ms)."""
+SOLVER_OPTIONS = ILQROptions(max_iter=1500, tol=1e-7)
+"""Inner solves: the library's scale-free regularization (defaults), a stationarity tolerance
+of 1e-7 and a cap the swing-up alone needs (it converges after 595-955 iterations at
+dt = 10 ms, w_q = 100-1000). ``tol * |J|`` (about 5e-6 at J ~ 48) is the largest reduction
+the local model (with the regularization of the last step) may still predict at a converged
+solve; for the grasp costs ``1e4 |e|^2`` that is what moving a gripper 3 mm off its bar by
+0.08 um would change. Measured: a restart of a converged solve (regularization back at 0)
+lowers J by 6e-10 |J| (dt = 5 ms, 1 iteration) and 1.9e-4 |J| (dt = 10 ms, 62 iterations).
+At the library's 1e-8 several of these solves (and of the swing-ups alone) end ``STALLED``
+instead: ten accepted steps in a row each lower J by less than 1e-8 |J| while the model
+still predicts more (docs/findings.md)."""
 
 
 def dyn_hand1(x, u, p):
