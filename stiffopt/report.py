@@ -238,11 +238,11 @@ def rows_multiswing(res):
             ("Tf [s]", pp["T_f"], f"{res['T_f']:.3f}", _rel(res["T_f"], pp["T_f"])),
             ("J (temporal)", pp["J"], f"{res['J']:.3f}", _rel(res["J"], pp["J"])),
             ("grasp errors, temporal [m]", "-", ", ".join(f"{v:.4f}" for v in e), ""),
-            ("fixed times: J sequential", pp["sequential"]["J"], f"{ft['sequential']['J']:.3f}",
+            ("fixed times: J sequential", pp["sequential"]["J"], _j(ft["sequential"]),
              _rel(ft["sequential"]["J"], pp["sequential"]["J"])),
             ("fixed times: final error sequential [m]", pp["sequential"]["final_error_m"],
              f"{ft['sequential']['final_error_m']:.4f}", ""),
-            ("fixed times: J multi-phase", pp["multiphase"]["J"], f"{ft['multiphase']['J']:.3f}",
+            ("fixed times: J multi-phase", pp["multiphase"]["J"], _j(ft["multiphase"]),
              _rel(ft["multiphase"]["J"], pp["multiphase"]["J"])),
             ("fixed times: final / max error multi-phase [m]",
              f"{pp['multiphase']['final_error_m']} / {pp['multiphase']['max_error_m']}",
@@ -265,18 +265,24 @@ def rows_multiswing(res):
                      "-", f"{100 * r['success_rate']:.0f} % (per grasp "
                      + ", ".join(f"{100 * v:.0f}" for v in r["grasp_success_rates"]) + " %)", ""))
     for w in res.get("penalty_weights", []):
+        own = f"; own chain {_j(w['own_chain'], 'J_fixed_times')}" if "own_chain" in w else ""
         rows.append((f"fixed times, w_q = {w['w_q']:g}: J multi-phase", "-",
-                     f"{w['J_fixed_times']:.3f}", ""))
+                     _j(w, "J_fixed_times") + own, ""))
     if "start" in res:
-        rows.append(("temporal result: start of the better solve", "-", res["start"], ""))
+        rows.append(("temporal result: start of the solve kept", "-", res["start"], ""))
     for name, t in res.get("temporal_starts", {}).items():
         rows.append((f"temporal, start {name}: T1, Tf, J (outer iterations, status)", "-",
                      f"{t['T_switch'][0]:.3f}, {t['T_f']:.3f}, {t['J']:.3f} "
                      f"({t['outer_iterations']}, {t['status']})", ""))
     for s in res.get("other_starts", []):
         rows.append((f"temporal from T1 = {s['T1_start']} s (dt {1e3 * s['dt']:g} ms): T1, Tf, J",
-                     "-", f"{s['T_switch'][0]:.3f}, {s['T_f']:.3f}, {s['J']:.3f}", ""))
+                     "-", f"{s['T_switch'][0]:.3f}, {s['T_f']:.3f}, {_j(s)}", ""))
     return rows
+
+
+def _j(d, key="J"):
+    """``J (STATUS)`` of a result dict (results without a status: ``J`` alone)."""
+    return f"{d[key]:.3f}" + (f" ({d['status']})" if "status" in d else "")
 
 
 def reproduce_calibrate(out: Path, quick=False, verbose=False):

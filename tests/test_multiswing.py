@@ -154,3 +154,36 @@ def test_refined_controls_reproduce_the_coarse_motion():
                                atol=5e-3)
     with pytest.raises(ValueError, match="divide"):
         ms.refine_controls(us, fine, ms.multiswing_problem(dt=0.015))
+
+
+@pytest.mark.slow
+def test_experiment_resolution_solves_end_converged():
+    """Issue 15 at the experiment's dt = 5 ms: the coarse-to-fine chain at w_q = 300 and the
+    continuations to w_q = 100 and 1000 end CONVERGED (measured: 240, 232 and 718
+    iterations, J 47.87 / 43.15 / 60.75; `benchmarks/multiswing_chain.py`)."""
+    import stiffopt as so
+    mp, u_init, multi = ms.solve_chain(dt=0.005)
+    assert multi.status == so.Status.CONVERGED, multi.info["chain"]
+    assert all(c["status"] == "CONVERGED" for c in multi.info["chain"].values()
+               if isinstance(c, dict)), multi.info["chain"]
+    for w in (100.0, 1000.0):
+        p2 = ms.multiswing_problem(dt=0.005, w_q=w)
+        sol = so.solve(p2, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS)
+        assert sol.status == so.Status.CONVERGED, (w, sol.status)
+        assert max(ms.grasp_errors(sol, p2)) < 0.01     # every grasp within the 1 cm hand
+    seq, parts = so.solve_sequential(mp, u_init, options=ms.SOLVER_OPTIONS)
+    assert seq.status == so.Status.CONVERGED, [p.status for p in parts]
+    assert multi.cost < seq.cost
+
+
+def test_temporal_result_prefers_a_converged_solve():
+    from types import SimpleNamespace as S
+
+    from stiffopt import Status
+    sols = {"capped": S(status=Status.MAX_ITERATIONS, cost=41.59),
+            "kink": S(status=Status.NO_PROGRESS, cost=41.45),
+            "converged": S(status=Status.CONVERGED, cost=41.70),
+            "converged, worse": S(status=Status.CONVERGED, cost=42.0)}
+    assert ms.pick_result(sols) == "converged"
+    del sols["converged"], sols["converged, worse"]
+    assert ms.pick_result(sols) == "kink"      # none converged: the lowest J

@@ -19,19 +19,20 @@ reported.
 Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2, 0.7,
 0.8 s); ``--quick`` uses dt = 10 ms.
 
-Temporal optimization (full run): two starts at dt = 5 ms, the better one is the result and
-both are reported: from the nominal times with the fixed-time solution, and coarse to fine,
-from the dt = 10 ms temporal optimum from the nominal times (its durations, and its
-controls held over two 5 ms steps each). J*(T1, T2, Tf) is rugged: from T1 = 5.2 s the
-dt = 10 ms outer loop lowers J from 47.7 to 41.5 in 5 iterations, then creeps along T1
-(about 1e-3 per iteration, its gradient in log T1 -1.4 to -7, far from stationary) and,
-given 400 iterations, stops ``NO_PROGRESS`` after 195 at T1 = 5.476 s, J 41.287, where the
-start from T1 = 5.4 s also ends within 40: a kink of J*, not a stationary point. That start
-is reported but not refined: refined to 5 ms it reached J 41.451 (``NO_PROGRESS``) against
-41.594 at the outer cap, at Tf = 7.106 s against 6.912 s (paper 6.835 s), and its movement
-was less robust (model mismatch +-0.5 / 1 %: 16 / 10 % against 23 / 12 % success with
-feedback; the state-triggered hand missed bar 2); 0.35 % in J does not buy that
-(docs/findings.md).
+Temporal optimization (full run): at dt = 5 ms from the nominal times with the fixed-time
+solution, and coarse to fine from the dt = 10 ms temporal optimum of each swing-up duration
+in ``starts`` (5.0, 5.2 = nominal, 5.4 s; its durations, and its controls held over two
+5 ms steps each). The result (:func:`pick_result`) is the lowest J among the dt = 5 ms
+solves that ended ``CONVERGED``, else the lowest J of all; all are reported. Why not simply
+the lowest J: J*(T1, T2, Tf) is rugged, and an outer loop at its cap only bounds the local
+optimum it is creeping towards. From T1 = 5.2 s the dt = 10 ms outer loop lowers J from
+47.7 to 41.5 in 5 iterations, then creeps along T1 (about 1e-3 per iteration, its gradient
+in log T1 -1.4 to -7, far from stationary) and, given 400 iterations, stops ``NO_PROGRESS``
+after 195 at T1 = 5.476 s, J 41.287, where the start from T1 = 5.4 s also ends: a kink of
+J*, not a stationary point. The start from T1 = 5.0 s converges (dt = 10 ms: J 41.555; its
+refinement: J 41.702, ``CONVERGED`` in 23 outer iterations, Tf = 6.715 s), 0.26 % above the
+lowest capped J (41.594, Tf = 6.912 s) and more robust to parameter mismatch with the
+feedback law (docs/findings.md).
 """
 from __future__ import annotations
 
@@ -95,8 +96,8 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     state-triggered grasp simulation and the model-mismatch study.
 
     Full mode (dt = 5 ms) also reports J for several joint-limit weights at the nominal
-    times and the dt = 10 ms temporal optimizations from the swing-up durations ``starts``
-    (and the nominal one), the best of which starts the coarse-to-fine temporal solve.
+    times, and refines the dt = 10 ms temporal optima from the swing-up durations ``starts``
+    (and the nominal one) to dt = 5 ms (module doc).
     """
     from ..sequential import solve_sequential
     from ..simulate import replay
@@ -108,23 +109,22 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else OUTER_CAP)
     direct = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
                                   options=SOLVER_OPTIONS, verbose=verbose)
-    full, coarse_run = direct, None
+    fines, coarse_runs = {"nominal times": direct}, {}
     if not quick:
-        # coarse to fine: the dt = 10 ms temporal optimum from the nominal times, its
-        # controls held over two 5 ms steps each, starts a second temporal solve at
-        # dt = 5 ms; the better of the two dt = 5 ms solves is the result (all are reported,
-        # with the dt = 10 ms optima from the other swing-up durations in ``starts``)
+        # coarse to fine: the dt = 10 ms temporal optimum from each swing-up duration in
+        # ``starts`` (and the nominal one), its controls held over two 5 ms steps each,
+        # starts a temporal solve at dt = 5 ms (module doc: which one is the result)
         mq, _, mq_multi = solve_chain(COARSE_DT, W_Q)
         t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=OUTER_CAP)
-        coarse_runs = {T1: solve_spatiotemporal(
-            mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
-            durations=(T1,) + T_NOMINAL[1:]) for T1 in sorted({T_NOMINAL[0], *starts})}
-        coarse_run = coarse_runs[T_NOMINAL[0]]     # not the lowest J of them: module doc
-        fine = solve_spatiotemporal(mp, refine_controls(coarse_run.u, mq, mp),
-                                    temporal=temporal, options=SOLVER_OPTIONS,
-                                    durations=coarse_run.durations, verbose=verbose)
-        if fine.cost < direct.cost:
-            full = fine
+        for T1 in sorted({T_NOMINAL[0], *starts}):
+            c = coarse_runs[T1] = solve_spatiotemporal(
+                mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
+                durations=(T1,) + T_NOMINAL[1:])
+            fines[f"coarse to fine from T1 = {T1:g} s"] = solve_spatiotemporal(
+                mp, refine_controls(c.u, mq, mp), temporal=temporal, options=SOLVER_OPTIONS,
+                durations=c.durations, verbose=verbose)
+    start = pick_result(fines)
+    full = fines[start]
     rep_ol = replay(mp, full)
     rep_fb = replay(mp, full, feedback=True)
 
@@ -149,17 +149,16 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
                "sequential": [np.asarray(seq.x[j][-1][4:8]).tolist() for j in range(3)],
                "multiphase": [np.asarray(multi.x[j][-1][4:8]).tolist() for j in range(3)]},
            "dt": dt, "w_q": W_Q, "paper": PAPER,
-           "start": "nominal times" if full is direct else "coarse to fine (dt 10 ms optimum)"}
+           "start": start}
 
     def summary(sol, prob):
         return {"T_switch": sol.switching_times.tolist(), "T_f": sol.final_time, "J": sol.cost,
                 "errors_m": grasp_errors(sol, prob), "status": sol.status.name,
                 "outer_iterations": sol.info.get("outer_iterations"),
                 "inner_iterations": sol.iterations}
-    res["temporal_starts"] = {"nominal times": summary(direct, mp)}
-    if coarse_run is not None:
-        res["temporal_starts"]["coarse to fine"] = summary(fine, mp)
-        res["temporal_starts"]["coarse (dt 10 ms)"] = summary(coarse_run, mq)
+    res["temporal_starts"] = {name: summary(sol, mp) for name, sol in fines.items()}
+    for T1, c in coarse_runs.items():
+        res["temporal_starts"][f"coarse (dt 10 ms) from T1 = {T1:g} s"] = summary(c, mq)
     res["state_triggered"], res["robustness"], rob_raw = analyze(mp, full, quick, samples)
     if not quick:
         wq = []
@@ -179,7 +178,7 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
         for T1, s in coarse_runs.items():
             alt.append({"T1_start": T1, "dt": COARSE_DT, "T_switch": s.switching_times.tolist(),
                         "T_f": s.final_time, "J": s.cost, "errors_m": grasp_errors(s, mq),
-                        "status": s.status.name, "refined": s is coarse_run})
+                        "status": s.status.name})
         res["other_starts"] = alt
     return {"results": res, "full": full, "multi": multi, "sequential": seq, "problem": mp,
             "robustness_raw": rob_raw}
@@ -187,6 +186,16 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
 
 OUTER_CAP = 40
 """Outer iterations of the full run's temporal solves (each start; ``--quick``: 8)."""
+
+
+def pick_result(solutions: dict) -> str:
+    """Name of the temporal result among ``{name: Solution}``: the lowest J of those that
+    ended ``CONVERGED`` (a verified stationary timing), else the lowest J of all (an outer
+    loop at its cap has only an upper bound of the local optimum it was still creeping
+    towards; module doc)."""
+    from ..status import Status
+    done = [n for n, s in solutions.items() if s.status == Status.CONVERGED]
+    return min(done or list(solutions), key=lambda n: solutions[n].cost)
 
 
 def _fixed_row(sol, prob):
