@@ -107,6 +107,11 @@ class ILQROptions(NamedTuple):
         stall_tol: a step that lowers the cost by less than ``stall_tol * |J|`` makes no
             progress; ``stall_iter`` of them in a row end the solve with ``STALLED``.
         stall_iter: see ``stall_tol``.
+        stall_stationary: a stall is ``CONVERGED`` where the unregularized Newton decrement
+            (:func:`stationarity` of a backward pass at :math:`\mu = 0`, run one step
+            before the stall test can fire) is below ``stall_stationary * |J|``: the point
+            is stationary to the precision of the local model, whose remaining predicted
+            reduction no step realizes; above it (e.g. at a jump of the cost) ``STALLED``.
         mu_relative: measure ``mu_init``, ``mu_min`` and ``mu_max`` in units of
             :math:`Q_{uu}`'s curvature (scale-free, default); ``False``: absolute numbers
             (Tassa's schedule as published).
@@ -134,8 +139,9 @@ class ILQROptions(NamedTuple):
     early_tol: float = 0.0
     early_below: float = 0.0
     final_gains: bool = True
-    stall_tol: float = 1e-8
+    stall_tol: float = 1e-7
     stall_iter: int = 10
+    stall_stationary: float = 1e-4
     mu_relative: bool = True
     reg_alpha: float = 0.3
 
@@ -161,7 +167,9 @@ class ILQRState(NamedTuple):
         of the last step; alpha: last accepted step; dcost: last cost reduction;
         stalled: ``()`` int, accepted steps in a row without progress (``stall_tol``);
         gaps: per phase ``(N_j+1, n)`` multiple-shooting gaps (:mod:`stiffopt.shooting`),
-        ``None`` for a single-shooting solve (then no gap term is traced at all).
+        ``None`` for a single-shooting solve (then no gap term is traced at all);
+        newton: ``()`` the Newton decrement probed at the current stall count (``inf``:
+        not probed; ``stall_stationary``).
     """
 
     xs: tuple
@@ -178,6 +186,7 @@ class ILQRState(NamedTuple):
     dcost: jnp.ndarray
     stalled: jnp.ndarray = 0
     gaps: Optional[tuple] = None
+    newton: jnp.ndarray = float("inf")
 
 
 def _typed(state: ILQRState) -> ILQRState:
@@ -188,7 +197,8 @@ def _typed(state: ILQRState) -> ILQRState:
                           delta=jnp.asarray(state.delta, f), iteration=jnp.asarray(state.iteration, i),
                           status=jnp.asarray(state.status, i), expected=jnp.asarray(state.expected, f),
                           alpha=jnp.asarray(state.alpha, f), dcost=jnp.asarray(state.dcost, f),
-                          stalled=jnp.asarray(state.stalled, i))
+                          stalled=jnp.asarray(state.stalled, i),
+                          newton=jnp.asarray(state.newton, f))
 
 
 # ------------------------------------------------------------------------ iteration
@@ -240,6 +250,13 @@ def _regularized_backward(problem, data, d, state, options, gains_only=False):
     def unit(out):
         return _mu_unit(options, out[0], out[3])
 
+    # one step before the stall test can fire, the schedule restarts from mu = 0: the
+    # stationarity measure of its first positive definite pass (the Newton decrement where
+    # Q_uu is positive definite) classifies a stall
+    # (once per stall count: a probe whose step is rejected keeps its value)
+    probe = (state.stalled >= options.stall_iter - 1) & ~jnp.isfinite(state.newton) & \
+        ~rel_init & ~gains_only
+
     def cond(c):
         out, mu, _, trip = c
         return (trip == 0) | (rel_init & (trip == 1)) | (
@@ -255,12 +272,14 @@ def _regularized_backward(problem, data, d, state, options, gains_only=False):
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
         return run(mu), mu, delta, trip + 1
 
-    start_mu = jnp.where(rel_init | gains_only, 0.0, state.mu)
+    start_mu = jnp.where(rel_init | gains_only | probe, 0.0, state.mu)
     out = jax.eval_shape(run, start_mu)
     dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
     out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
                                                         jnp.asarray(0)))
-    return out, mu, delta
+    newton = jnp.where(probe, jnp.where(out[4], jnp.inf, stationarity(out[2], out[3])),
+                       state.newton)
+    return out, mu, delta, newton
 
 
 def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
@@ -276,13 +295,13 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     d = derivatives(problem, data, state.xs, state.us)
     if state.gaps is not None:
         d = d._replace(gaps=state.gaps)
-    out, mu, delta = _regularized_backward(problem, data, d, state, options,
-                                           gains_only=state.status != RUNNING)
+    out, mu, delta, newton = _regularized_backward(problem, data, d, state, options,
+                                                   gains_only=state.status != RUNNING)
     l, L, dV1, dV2, failed = out[:5]
     return jax.lax.cond(
         state.status == RUNNING,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
-                                    delta, out[5] if state.gaps is not None else None),
+                                    delta, newton, out[5] if state.gaps is not None else None),
         lambda: _typed(state._replace(
             l=l, L=L, alpha=jnp.asarray(0.0),
             # gains from a Q_uu replaced by the identity are flagged, never returned silently
@@ -306,7 +325,7 @@ def stationarity(dV1, dV2):
 
 
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta,
-                        gap_terms=None):
+                        newton, gap_terms=None):
     """Line search on the new policy, regularization schedule and convergence test; with
     gaps (``gap_terms`` of the backward pass) FDDP's expected reduction and acceptance while
     they are open, and no convergence before they are closed (:mod:`stiffopt.shooting`)."""
@@ -374,16 +393,21 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     # the looser test of the outer loop's inner solves (early_tol, a schedule of its own)
     early = (options.early_tol > 0) & (new_cost < options.early_below) & (~failed) & (
         decrement <= options.early_tol * scale)
-    converged = (small_expected | early) & feasible     # never with gaps open
+    # stagnation: accepted steps without progress in a row (rejections neither count nor reset)
+    stalled = jnp.where(accepted, jnp.where((dcost <= options.stall_tol * scale) & feasible,
+                                            state.stalled + 1, 0), state.stalled)
+    # a stall where the unregularized Newton model (probed at mu = 0 one step before) predicts
+    # less than stall_stationary |J|: stationary to the precision of the local model
+    at_precision = (stalled >= options.stall_iter) & (newton <= options.stall_stationary * scale)
+    # kept while the stall count stands, forgotten when it moves
+    newton_kept = jnp.where(stalled == state.stalled, newton, jnp.inf)
+    converged = (small_expected | early | at_precision) & feasible     # never with gaps open
     # an inner solve of the outer loop that will not get below early_below: the reduction
     # its model still predicts is small against the gap (its outer step is rejected
     # without solving it to the full tolerance)
     hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
         new_cost > options.early_below) & (
         decrement <= HOPELESS * (new_cost - options.early_below)) & feasible
-    # stagnation: accepted steps without progress in a row (rejections neither count nor reset)
-    stalled = jnp.where(accepted, jnp.where((dcost <= options.stall_tol * scale) & feasible,
-                                            state.stalled + 1, 0), state.stalled)
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max * unit),
                        int(Status.LINE_SEARCH_FAILED),
@@ -395,9 +419,11 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,
                             jnp.where(accepted, cost, state.cost), new_mu, new_delta, it,
                             jnp.asarray(status),
-                            jnp.where(converged | hopeless | ~run_ls, decrement, expected),
+                            jnp.where(at_precision & ~(small_expected | early) & feasible,
+                                      newton, jnp.where(converged | hopeless | ~run_ls,
+                                                        decrement, expected)),
                             jnp.where(accepted, alpha, 0.0), dcost, stalled,
-                            keep(gaps[0], state.gaps) if shooting else None))
+                            keep(gaps[0], state.gaps) if shooting else None, newton_kept))
 
 
 def converged_to(state: ILQRState, tol):

@@ -86,3 +86,41 @@ def test_regularization_options_are_traced():
     before = ilqr.jit_step._cache_size()
     _solve(prob, 1.0, max_iter=3, mu_relative=False, mu_min=1e-2, mu_init=0.5, reg_alpha=0.1)
     assert ilqr.jit_step._cache_size() == before
+
+
+def _scaled_integrator(c, N=20):
+    """x' = u, J = c (int u^2 + 4 (x(T) - 1)^2 + 0.3 T), Euler: J*(T) = c (4 / (1 + 4 T) +
+    0.3 T) exactly (tests/test_sensitivity.py), every term multiplied by ``c``."""
+    return so.HybridProblem(
+        [so.Phase(lambda x, u, p: u, lambda x, u, p: p["c"] * u @ u, N, 1.0)], [],
+        lambda x, p: p["c"] * 4.0 * (x[0] - 1.0) ** 2, 1, 1, x0=np.zeros(1),
+        params={"c": c}, duration_cost=lambda d, p: p["c"] * 0.3 * jnp.sum(d),
+        integrator="euler")
+
+
+def test_the_outer_hessian_floor_is_relative_like_the_inner_schedule():
+    """The exact Hessian of J*(log T) that starts the outer quasi-Newton matrix is
+    regularized with max(mu, mu_min * unit), the unit that of the inner schedule
+    (riccati.curvature): multiplying the cost by c multiplies it by c, and at every scale it
+    is the analytic d2J*/dv2 to the accuracy the floor allows. (With mu_min taken as an
+    absolute number the cost scaled by 1e-4, Q_uu ~ 1e-5, was regularized by 1e-3.)"""
+    from stiffopt.solver import initial_controls, traced_options
+    from stiffopt.temporal import loop, options as temporal_options, sensitivities
+    opts = traced_options(so.ILQROptions(tol=1e-14, max_iter=50))
+    Hs = {}
+    for c in (1e-4, 1.0, 1e4):
+        prob = _scaled_integrator(c)
+        data = prob.data()
+        _, layout, _, _ = temporal_options.resolve(prob, so.TemporalOptions(), data)
+        v = loop.jit_pack(layout, data)
+        us = initial_controls(prob, None)
+        st = loop.inner_solve(prob, layout, v, data, us, opts, *loop.zero_policy(prob, us))
+        st = st._replace(mu=jnp.zeros_like(st.mu))      # the floor alone regularizes
+        g, H, ok = sensitivities.outer_derivatives(prob, layout, True, v, data, st, opts, True)
+        assert bool(ok)
+        Hs[c] = float(H[0, 0]) / c
+    w, T = 4.0, 1.0
+    exact = T ** 2 * 2 * w ** 3 / (1 + w * T) ** 3 + T * (-w ** 2 / (1 + w * T) ** 2 + 0.3)
+    for c, h in Hs.items():
+        assert h == pytest.approx(Hs[1.0], rel=1e-6), (c, h, Hs[1.0])
+        assert h == pytest.approx(exact, rel=1e-5), (c, h, exact)

@@ -127,3 +127,23 @@ def test_an_inner_solve_that_cannot_beat_its_reference_stops_early():
     easy = so.solve(prob, u0, options=so.ILQROptions(early_tol=1e-12,
                                                       early_below=2.0 * full.cost))
     assert easy.status == so.Status.CONVERGED
+
+
+def test_a_smooth_stall_at_the_models_precision_is_converged_and_says_so():
+    """A stall on a smooth problem where the unregularized Newton decrement (probed at
+    mu = 0 one step before the stall test fires) is below stall_stationary |J| ends
+    CONVERGED, its `expected` that decrement; with stall_stationary tiny the same stall
+    is STALLED. (stall_tol 1e-6: the two last Newton steps lower J by less; tol 1e-30 keeps
+    the stationarity test from firing first.)"""
+    prob = _sine_problem()
+    kw = dict(tol=1e-30, stall_tol=1e-6, stall_iter=2)
+    sol = so.solve(prob, np.full(1, -1.0), options=so.ILQROptions(**kw))
+    assert sol.status == so.Status.CONVERGED
+    assert sol.iterations < 20
+    newton = sol.history[-1]["expected"]
+    assert 0 < newton <= 1e-4 * abs(sol.cost)
+    strict = so.solve(prob, np.full(1, -1.0), options=so.ILQROptions(stall_stationary=1e-30,
+                                                                      **kw))
+    assert strict.status == so.Status.STALLED
+    assert strict.iterations == sol.iterations
+    np.testing.assert_allclose(strict.cost, sol.cost, rtol=1e-12)

@@ -62,6 +62,9 @@ class OuterState(NamedTuple):
         iteration: ``()`` outer iterations; inner_iterations: ``()`` their sum.
         status: ``()`` ``RUNNING`` (-1) or a :class:`~stiffopt.Status`.
         step: ``()`` last step size (inf norm).
+        refine: ``()`` bool, the next outer iteration re-solves the kept timing at the full
+            inner tolerance and restarts the update rule there (:data:`MAX_RESTARTS`).
+        restarts: ``()`` how many such restarts were made.
     """
 
     v: jnp.ndarray
@@ -73,6 +76,8 @@ class OuterState(NamedTuple):
     inner_iterations: jnp.ndarray
     status: jnp.ndarray
     step: jnp.ndarray
+    refine: jnp.ndarray = False
+    restarts: jnp.ndarray = 0
 
 
 def _typed(state: OuterState) -> OuterState:
@@ -81,7 +86,9 @@ def _typed(state: OuterState) -> OuterState:
     return state._replace(cost=jnp.asarray(state.cost, f),
                           iteration=jnp.asarray(state.iteration, i),
                           inner_iterations=jnp.asarray(state.inner_iterations, i),
-                          status=jnp.asarray(state.status, i), step=jnp.asarray(state.step, f))
+                          status=jnp.asarray(state.status, i), step=jnp.asarray(state.step, f),
+                          refine=jnp.asarray(state.refine, bool),
+                          restarts=jnp.asarray(state.restarts, i))
 
 
 def zero_policy(problem, us):
@@ -164,7 +171,7 @@ def start(problem, variables, update, data, v, inner, opts, settings) -> OuterSt
     """The outer state after the first inner solve (gradient and, for the rule's start,
     the exact Hessian of :math:`J^*`)."""
     g, H, ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v, data, inner,
-                                     opts, jnp.asarray(True))
+                                     opts, jnp.asarray(True), corrected=True)
     return _start_state(update, v, inner, g, H, ok, settings)
 
 
@@ -174,35 +181,66 @@ def propose(update, variables, state: OuterState, settings):
     return update.propose(state.update, variables, state.v, state.grad, settings)
 
 
+MAX_RESTARTS = 2
+"""Where the outer loop would stop with ``NO_PROGRESS`` (its step or trust radius collapsed at
+a timing not shown stationary), it first re-solves the kept timing at the full inner
+tolerance, takes the exact gradient (and, for rules with ``exact_hessian``, the exact
+Hessian) there and restarts the update rule from them (a fresh trust radius), at most
+``MAX_RESTARTS`` times. The collapse comes from decisions made on inaccurate information:
+gradients of inexact inner solves and a quasi-Newton matrix built from them (the swing 0.38
+-> 0.46 m: a BFGS curvature 7 times below the exact one, so every full step overshot and
+was rejected; issue 15 item 3)."""
+
+
 @partial(jax.jit, static_argnums=0)
-def accept(update, state: OuterState, v_new, inner: ILQRState, g_new,
+def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
            settings: OuterSettings) -> OuterState:
-    """Keep or reject the inner solve at ``v_new`` (the rule decides) and test the stop."""
+    """Keep or reject the inner solve at ``v_new`` (the rule decides) and test the stop.
+
+    After a refining iteration (``state.refine``: ``v_new`` is the kept timing, solved at
+    the full inner tolerance) the solve is kept and the rule restarts from its gradient
+    ``g_new`` and Hessian ``H`` (where ``H_ok``); a ``NO_PROGRESS`` stop asks for such an
+    iteration first (:data:`MAX_RESTARTS`)."""
     ok, rule_state, stop = update.update(state.update, state.v, state.grad, state.cost, v_new,
                                          inner.cost, g_new, settings)
+    refined = state.refine & jnp.isfinite(inner.cost) & (inner.cost <= state.cost)
+    pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
+        lambda x, y: jnp.where(c, x, y), a, b)
+    ok = jnp.where(state.refine, refined, ok)
+    rule_state = pick(refined, update.init(g_new, H, H_ok, settings),
+                      pick(state.refine, state.update, rule_state))
+    stop = jnp.where(state.refine, jnp.where(refined, RUNNING, int(Status.NO_PROGRESS)), stop)
     s = v_new - state.v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
-    keep = lambda a, b: jax.tree_util.tree_map(  # noqa: E731
-        lambda x, y: jnp.where(ok, x, y), a, b)
+    keep = lambda a, b: pick(ok, a, b)  # noqa: E731
     it = state.iteration + 1
+    again = (stop == int(Status.NO_PROGRESS)) & ~state.refine & (
+        state.restarts < MAX_RESTARTS) & (it < settings.max_outer)
+    stop = jnp.where(again, RUNNING, stop)
     status = jnp.where(stop != RUNNING, stop,
                        jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
     return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost),
                              keep(g_new, state.grad), rule_state, keep(inner, state.inner), it,
-                             state.inner_iterations + inner.iteration, status, step))
+                             state.inner_iterations + inner.iteration, status, step, again,
+                             state.restarts + again))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
                settings: OuterSettings) -> OuterState:
-    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing)."""
-    v_new = propose(update, variables, state, settings)
+    """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing); with
+    ``state.refine`` instead the kept timing re-solved at the full inner tolerance, with the
+    exact Hessian there (:data:`MAX_RESTARTS`)."""
+    v_new = jnp.where(state.refine, state.v, propose(update, variables, state, settings))
+    step_opts = inner_options(update, opts, v_new - state.v, settings, state.cost, state.grad)
+    full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
+                              mu_init=jnp.zeros_like(step_opts.mu_init))
     inner = inner_solve(problem, variables, v_new, data, state.inner.us,
-                        inner_options(update, opts, v_new - state.v, settings, state.cost,
-                                      state.grad),
+                        jax.tree_util.tree_map(lambda a, b: jnp.where(state.refine, a, b),
+                                               full, step_opts),
                         state.inner.xs, state.inner.L)
-    g_new, _, _ = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new, data,
-                                        inner, opts, jnp.asarray(False))
-    return accept(update, state, v_new, inner, g_new, settings)
+    g_new, H, H_ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new,
+                                           data, inner, opts, state.refine, corrected=True)
+    return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
 
 
 def outer_loop(problem, variables, update, data, us, opts, settings) -> OuterState:
@@ -264,7 +302,8 @@ def _compile_derivatives_in_background(problem, variables, update, data, us, opt
     def work():
         try:
             jit_outer_derivatives.lower(problem, variables, update.exact_hessian, v, data,
-                                        inner_shape, opts, jnp.asarray(True)).compile()
+                                        inner_shape, opts, jnp.asarray(True),
+                                        corrected=True).compile()
         except Exception:  # noqa: BLE001 - the foreground call compiles it then
             pass
 

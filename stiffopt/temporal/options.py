@@ -57,7 +57,7 @@ class TemporalOptions:
     free_params: Sequence[str] = ()
     log_params: Sequence[str] = ()
     param_bounds: dict = field(default_factory=dict)
-    max_outer: int = 40
+    max_outer: int = 100
     tol: float = 1e-5
     learning_rate: float = 0.01
     trust_radius: float = 0.1

@@ -33,6 +33,7 @@ import jax.numpy as jnp
 from ..hybrid import initial_state, total_cost
 from ..phases import phase_models
 from ..ilqr import Derivatives, ILQROptions, ILQRState, backward_pass
+from ..riccati import _mu_unit
 from .variables import OuterVariables, unpack
 
 def outer_gradient(problem, variables, v, data, us):
@@ -127,19 +128,39 @@ def _costates(m: _AugmentedModel):
     return lam, tuple(nexts), tuple(posts)
 
 
-def _second_order(m: _AugmentedModel, costates, curvature: bool) -> Derivatives:
+def _cross_only(H, n):
+    """``H`` with its ``x``-``x`` block zeroed (the entries that involve ``v`` kept)."""
+    keep = jnp.ones(H.shape, bool).at[:n, :n].set(False)
+    return jnp.where(keep, H, 0.0)
+
+
+def _second_order(m: _AugmentedModel, costates, curvature) -> Derivatives:
     r"""The augmented model with its cost Hessians; with ``curvature`` these also get the
     dynamics' and resets' curvature weighted by the costates, :math:`\lambda_{k+1}^T
-    F_{zz}` etc. (full DDP instead of iLQR's Gauss-Newton model)."""
+    F_{zz}` etc. (full DDP instead of iLQR's Gauss-Newton model); with ``curvature =
+    "outer"`` only its terms that involve ``v`` (:math:`\lambda^T F_{xv}, \lambda^T
+    F_{uv}, \lambda^T F_{vv}`): the control block stays iLQR's positive semidefinite
+    Gauss-Newton model (:func:`newton_corrected_gradient`)."""
     n = m.n
     _, nexts, posts = costates
     lxx, luu, lux = [], [], []
     for j, (step, cost, z, u) in enumerate(m.steps):
         (Hzz, _), (Huz, Huu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)))(z, u)
-        if curvature:
+        wf = lambda z, u, w, f=step: w[:n] @ f(z, u)  # noqa: E731
+        if curvature == "outer":
+            # d/dv of the costate-weighted gradient: nv forward directions per node
+            def cross(z, u, w, wf=wf):
+                grad_v = lambda vv: jax.grad(wf, argnums=(0, 1))(  # noqa: E731
+                    jnp.concatenate([z[:n], vv]), u, w)
+                Dz, Du = jax.jacfwd(grad_v)(z[n:])
+                Czz = jnp.zeros((z.shape[0],) * 2).at[:, n:].set(Dz).at[n:, :n].set(
+                    Dz[:n].T)
+                return Czz, jnp.zeros((u.shape[0], z.shape[0])).at[:, n:].set(Du)
+            Czz, Cuz = jax.vmap(cross)(z, u, nexts[j])
+            Hzz, Huz = Hzz + Czz, Huz + Cuz
+        elif curvature:
             # forward-over-forward: compiles ~35 % faster than jax.hessian's fwd-over-rev
             # for an RK4 step (benchmarks), and runs once per solve
-            wf = lambda z, u, w, f=step: w[:n] @ f(z, u)  # noqa: E731
             curv = jax.vmap(jax.jacfwd(jax.jacfwd(wf, argnums=(0, 1)), argnums=(0, 1)))
             (Czz, _), (Cuz, Cuu) = curv(z, u, nexts[j])
             Hzz, Huz, Huu = Hzz + Czz, Huz + Cuz, Huu + Cuu
@@ -150,7 +171,8 @@ def _second_order(m: _AugmentedModel, costates, curvature: bool) -> Derivatives:
     for j, (rz, pz, ze) in enumerate(m.resets):
         H = jax.hessian(pz)(ze)
         if curvature:                      # posts[j + 1]: the costate just after this jump
-            H = H + jax.hessian(lambda z, w=posts[j + 1]: w[:n] @ rz(z))(ze)
+            C = jax.hessian(lambda z, w=posts[j + 1]: w[:n] @ rz(z))(ze)
+            H = H + (_cross_only(C, n) if curvature == "outer" else C)
         psi_xx.append(H)
     return m.first._replace(lxx=tuple(lxx), luu=tuple(luu), lux=tuple(lux),
                             psi_xx=tuple(psi_xx), phi_xx=jax.hessian(m.terminal)(m.zT))
@@ -183,15 +205,33 @@ def _outer_gradient(problem, variables, v, data, st: ILQRState) -> _OuterGradien
     return _OuterGradient(S.T @ costates[0], m, costates, S, x0)
 
 
+def _floored_mu(problem, data, d, us, mu, options):
+    """``max(mu, options.mu_min * unit)`` for a backward pass of the model ``d``: the unit
+    is the inner schedule's (:func:`~stiffopt.riccati._mu_unit`, the curvature of
+    :math:`Q_{uu}` along the step of a first pass at ``mu`` where ``options.mu_relative``),
+    so that the floor scales with the cost as the inner solve's does."""
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    l, _, _, dV2, _ = backward_pass(problem, data, d, us, zeros, mu)
+    return jnp.maximum(mu, options.mu_min * _mu_unit(options, l, dV2))
+
+
 def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
-                   curvature: bool):
+                   curvature: bool, mu_floor=None):
     """``(H, failed)``: the ``vv`` block of the augmented value Hessian at the first node,
-    i.e. the Hessian of :math:`J^*(v)` (see :func:`optimal_cost_derivatives`)."""
+    i.e. the Hessian of :math:`J^*(v)` (see :func:`optimal_cost_derivatives`).
+
+    With ``mu_floor = options`` (:class:`~stiffopt.ILQROptions`) the regularization is
+    ``max(mu, options.mu_min * unit)``, the unit that of the inner solve's schedule
+    (:func:`~stiffopt.riccati._mu_unit`: the :func:`~stiffopt.riccati.curvature` of
+    :math:`Q_{uu}` along the step of a first pass at ``mu`` where ``options.mu_relative``,
+    else 1), so that the floor scales with the cost as the inner solve's does."""
     n = problem.state_dim
     d = _second_order(adjoint.model, adjoint.costates, curvature)
     zeros = tuple(jnp.zeros_like(u) for u in us)
-    *_, failed, Vz, Vzz = backward_pass(problem, unpack(variables, v, data), d, us, zeros, mu,
-                                        return_value=True)
+    dd = unpack(variables, v, data)
+    if mu_floor is not None:
+        mu = _floored_mu(problem, dd, d, us, mu, mu_floor)
+    *_, failed, Vz, Vzz = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
     H = adjoint.S.T @ Vzz @ adjoint.S + jax.hessian(lambda vv: Vz[:n] @ adjoint.x0(vv))(v)
     return 0.5 * (H + H.T), failed
 
@@ -219,37 +259,75 @@ def optimal_cost_derivatives(problem, variables, v, data, st: ILQRState, mu=0.0,
     return adjoint.g, H, failed
 
 
+def newton_corrected_gradient(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
+                              options: ILQROptions):
+    r"""The gradient of :math:`J^*(v)` from an inexact inner solve, corrected to first order
+    in its control error (issue 15 item 3).
+
+    The envelope gradient :math:`g = \partial J / \partial v` at controls :math:`U` a
+    distance :math:`\delta U` from the inner optimum is off by :math:`J_{vU} \delta U`,
+    which can dwarf :math:`g` itself (the acrobot, free T: :math:`g = +54` at a solve
+    stopped at a stationarity measure of 2e-6 |J|, -8.6 at 1e-8, -12.84 at 6e-13; the
+    finite difference of :math:`J^*` is -12.5). One Gauss-Newton Riccati pass of the
+    augmented system :math:`z = (x, v)` (iLQR's own local model, with the box QP's
+    clamping, regularized as the inner solve's last pass and floored as
+    :func:`_floored_mu`) re-optimizes the controls for a change of ``v`` as well as for the remaining
+    :math:`\delta U`: its value gradient at the first node, mapped by :math:`dz_0/dv`,
+    is :math:`g - J_{vU} J_{UU}^{-1} \nabla_U J`, which is the envelope gradient at a
+    converged solve and removes the first-order error elsewhere (the acrobot: -12.90 from
+    the 2e-6 solve). Where that pass is not positive definite or not finite, ``g``.
+
+    Returns:
+        ``(nv,)`` the corrected gradient.
+    """
+    d = _second_order(adjoint.model, adjoint.costates, "outer")
+    zeros = tuple(jnp.zeros_like(u) for u in us)
+    dd = unpack(variables, v, data)
+    mu = _floored_mu(problem, dd, d, us, mu, options)
+    *_, failed, Vz, _ = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
+    g = adjoint.S.T @ Vz
+    ok = (~failed) & jnp.all(jnp.isfinite(g))
+    return jnp.where(ok, g, adjoint.g)
+
+
 def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQRState,
-                      opts: ILQROptions, hessian):
+                      opts: ILQROptions, hessian, corrected: bool = False):
     r"""``(g, H, ok)`` for Algorithm 1's outer step at a solved inner state: the exact
     gradient :math:`dJ^*/dv` (the adjoint of the fixed-control rollout through the
-    augmented model) and, where ``hessian`` (a traced bool: one compiled function serves
-    both uses) and the static ``exact_hessian`` (the update rule's choice) ask for it, the
-    exact Hessian (regularized with the inner solve's final mu) and whether it is usable (finite, every :math:`Q_{uu}` positive
-    definite, H positive definite); otherwise ``(g, I, False)``.
+    augmented model; with the static ``corrected``, as the outer loop asks, corrected for
+    the inner solve's remaining control error, :func:`newton_corrected_gradient`) and,
+    where ``hessian`` (a traced bool: one compiled function serves both uses) and the static
+    ``exact_hessian`` (the update rule's choice) ask for it, the exact Hessian (regularized
+    with the inner solve's final mu, floored at ``mu_min`` in the units of the inner
+    schedule, :func:`_value_hessian`) and whether it is usable (finite, every
+    :math:`Q_{uu}` positive definite, H positive definite); otherwise ``(g, I, False)``.
 
     The gradient and the Hessian share one augmented model; the Hessian's terms are computed
-    only at the first solve, where they start the BFGS matrix."""
+    only at the first solve and at the outer loop's restarts, where they start the BFGS
+    matrix."""
     nv = v.shape[0]
     eye = jnp.eye(nv)
     if not nv:
         return jnp.zeros((0,)), eye, jnp.asarray(False)
     adjoint = _outer_gradient(problem, variables, v, data, st)
+    g = newton_corrected_gradient(problem, variables, v, data, adjoint, st.us, st.mu,
+                                  opts) if corrected else adjoint.g
     if not exact_hessian:
-        return adjoint.g, eye, jnp.asarray(False)
+        return g, eye, jnp.asarray(False)
 
     def exact(_):
-        H, failed = _value_hessian(problem, variables, v, data, adjoint, st.us,
-                                   jnp.maximum(st.mu, opts.mu_min), True)
+        H, failed = _value_hessian(problem, variables, v, data, adjoint, st.us, st.mu, True,
+                                   mu_floor=opts)
         finite = jnp.all(jnp.isfinite(H))
         Hs = jnp.where(finite, H, eye)
         return Hs, (~failed) & finite & (jnp.min(jnp.linalg.eigvalsh(Hs)) > 0)
 
     H, ok = jax.lax.cond(jnp.asarray(hessian, bool), exact, lambda _: (eye, jnp.asarray(False)),
                          None)
-    return adjoint.g, H, ok
+    return g, H, ok
 
 
 
-jit_outer_derivatives = jax.jit(outer_derivatives, static_argnums=(0, 1, 2))
+jit_outer_derivatives = jax.jit(outer_derivatives, static_argnums=(0, 1, 2),
+                                static_argnames=("corrected",))
 """One compiled function for the first solve (with the Hessian) and every outer step."""

@@ -1,0 +1,117 @@
+"""The outer loop is not misled by its inner solves (issue 15 item 3): the gradient of an
+inexact inner solve corrected for its remaining control error, and the restart of the outer
+loop where its step collapsed away from a stationary timing."""
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt import ilqr
+from stiffopt.solver import initial_controls, traced_options
+from stiffopt.status import RUNNING
+from stiffopt.temporal import loop, options as temporal_options, sensitivities
+
+
+def _integrator(w=4.0, c=0.3, T=1.0, N=40):
+    """x' = u, J = int u^2 + w (x(T) - 1)^2 + c T, Euler: J*(T) = w / (1 + w T) + c T."""
+    return so.HybridProblem(
+        [so.Phase(lambda x, u, p: u, lambda x, u, p: u @ u, N, T)], [],
+        lambda x, p: p["w"] * (x[0] - 1.0) ** 2, 1, 1, x0=np.zeros(1),
+        params={"w": w, "c": c}, duration_cost=lambda d, p: p["c"] * jnp.sum(d),
+        integrator="euler")
+
+
+def _sine(T=2.0, N=30):
+    """x' = sin x + u to x(T) = 2 (nonlinear dynamics), with a cost on T."""
+    return so.HybridProblem(
+        [so.Phase(lambda x, u, p: jnp.sin(x) + u, lambda x, u, p: 0.5 * u @ u, N, T)], [],
+        lambda x, p: 50.0 * (x[0] - 2.0) ** 2, 1, 1, x0=np.array([0.1]), params={},
+        duration_cost=lambda d, p: 0.2 * jnp.sum(d))
+
+
+def _setup(prob):
+    data = prob.data()
+    _, layout, update, settings = temporal_options.resolve(prob, so.TemporalOptions(), data)
+    return data, layout, update, settings, loop.jit_pack(layout, data)
+
+
+def _solve_at(prob, layout, v, data, us, **kw):
+    opts = traced_options(so.ILQROptions(**kw))
+    return loop.inner_solve(prob, layout, v, data, us, opts, *loop.zero_policy(prob, us))
+
+
+def _gradients(prob, layout, v, data, st):
+    opts = traced_options(so.ILQROptions())
+    raw = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st, opts,
+                                              jnp.asarray(False))[0]
+    fixed = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st, opts,
+                                                jnp.asarray(False), corrected=True)[0]
+    return float(raw[0]), float(fixed[0])
+
+
+@pytest.mark.parametrize("make", [_integrator, _sine])
+def test_corrected_gradient_error_is_second_order_in_the_control_error(make):
+    """Controls a distance eps from the inner optimum U*: the raw envelope gradient is off
+    by O(eps) (J_vU dU), the corrected one by O(eps^2) (analytic J*(T) for the integrator;
+    a tight solve for the nonlinear one)."""
+    prob = make()
+    data, layout, _, _, v = _setup(prob)
+    opt = _solve_at(prob, layout, v, data, initial_controls(prob, None), tol=1e-14)
+    exact = _gradients(prob, layout, v, data, opt)[0]
+    if make is _integrator:
+        w, c, T = 4.0, 0.3, 1.0
+        assert exact == pytest.approx(T * (-w ** 2 / (1 + w * T) ** 2 + c), rel=1e-9)
+    d = np.random.default_rng(0).normal(size=opt.us[0].shape)
+    errors = []
+    for eps in (1e-2, 1e-3):
+        us = (opt.us[0] + eps * d,)
+        st = ilqr.jit_init(prob, data, us, traced_options(so.ILQROptions()))
+        raw, fixed = _gradients(prob, layout, v, data, st)
+        errors.append((abs(raw - exact), abs(fixed - exact)))
+    (raw1, fix1), (raw2, fix2) = errors
+    assert 5 < raw1 / raw2 < 20                 # first order
+    assert fix1 / fix2 > 50                     # second order
+    assert fix1 < 0.1 * raw1 and fix2 < 0.01 * raw2
+
+
+def test_corrected_gradient_of_a_loose_nonlinear_solve_is_far_closer_to_the_exact_one():
+    prob = _sine()
+    data, layout, _, _, v = _setup(prob)
+    us = initial_controls(prob, None)
+    exact = _gradients(prob, layout, v, data, _solve_at(prob, layout, v, data, us, tol=1e-14))
+    assert exact[0] == pytest.approx(exact[1], rel=1e-5)
+    for it in (2, 3):
+        loose = _solve_at(prob, layout, v, data, us, max_iter=it)
+        raw, fixed = _gradients(prob, layout, v, data, loose)
+        assert abs(fixed - exact[0]) < 0.1 * abs(raw - exact[0]), (it, raw, fixed, exact)
+
+
+def test_a_collapsed_outer_step_restarts_once_from_a_full_solve_then_stops():
+    """Where the quasi-Newton rule stops on a step below tol at a timing whose gradient is
+    not small (NO_PROGRESS), the loop first re-solves that timing at the full inner
+    tolerance and restarts the rule there (exact gradient, exact Hessian, full trust
+    radius); after MAX_RESTARTS it stops NO_PROGRESS."""
+    prob = _integrator()
+    data, layout, update, settings, v = _setup(prob)
+    opts = traced_options(so.ILQROptions())
+    us = initial_controls(prob, None)
+    v0, inner = loop.first_inner_solve(prob, layout, update, data, us, opts, settings)
+    state = loop.start(prob, layout, update, data, v0, inner, opts, settings)
+    g_true = float(state.grad[0])
+    wrong = jnp.asarray([10.0 * abs(g_true) + 1.0])     # a misleading gradient at v0
+    H = jnp.eye(1)
+    stuck = loop.accept(update, state, state.v, state.inner, wrong, H, jnp.asarray(False),
+                        settings)
+    assert int(stuck.status) == RUNNING and bool(stuck.refine) and int(stuck.restarts) == 1
+    again = loop.outer_step(prob, layout, update, data, stuck, opts, settings)
+    assert int(again.status) == RUNNING and not bool(again.refine)
+    np.testing.assert_array_equal(np.asarray(again.v), np.asarray(state.v))
+    assert float(again.grad[0]) == pytest.approx(g_true, rel=1e-6)
+    assert float(again.update.radius) == float(settings.radius_max)
+    np.testing.assert_allclose(float(again.update.Hinv[0, 0]),
+                               float(state.update.Hinv[0, 0]), rtol=1e-6)
+    spent = stuck._replace(restarts=jnp.asarray(loop.MAX_RESTARTS, jnp.int32),
+                           refine=jnp.asarray(False))
+    done = loop.accept(update, spent, spent.v, spent.inner, wrong, H, jnp.asarray(False),
+                       settings)
+    assert int(done.status) == int(so.Status.NO_PROGRESS)
