@@ -48,11 +48,20 @@ Termination (beyond the paper; :mod:`stiffopt.status` names the test that fired)
   stationarity (a tiny step also changes it little).
 * ``STALLED`` -- stagnation: ``stall_iter`` accepted steps in a row each lowered the cost
   by less than ``stall_tol * |J|`` (tiny steps or a flat descent), without the
-  stationarity test firing. On a smooth problem this is slow convergence at the
-  precision of the cost; on a cost with a discontinuity (e.g. an angle wrapped into
-  :math:`[0, 2\pi)`) it is the typical end: the local model extends across the jump, its
-  full step keeps predicting a large reduction that only ever smaller steps realize, so
-  the point reached is stationary only from one side of the jump.
+  stationarity test firing. One step before the count can reach ``stall_iter`` the
+  regularization schedule restarts from :math:`\mu = 0` once, and the stationarity
+  measure of its first positive definite pass (the Newton decrement) classifies the stall:
+  below ``stall_stationary * |J|`` the point is stationary to the precision of the local
+  model (iLQR's Gauss-Newton model over-predicts what its steps realize near the optimum
+  of the swing: each step gained < 1e-8 |J| while the regularized measure stayed at
+  1e-7-6e-6 |J|; the Newton decrement there is ~1e-6 |J|) and the status is
+  ``CONVERGED``, with ``state.expected`` that decrement (:func:`converged_to` tells the
+  two tests apart); above it ``STALLED``. On a cost with a discontinuity (e.g. an angle
+  wrapped into :math:`[0, 2\pi)`) the Newton model extends across the jump and predicts a
+  large reduction (0.1-0.7 |J| on trajax's cart-pole) that only ever smaller steps realize:
+  the point is stationary only from one side of the jump, ``STALLED``. The undamped probe
+  step also lets such a solve leave the jump where the damped steps had crept (trajax's
+  cart-pole: J 46835 at iteration 20, 244 at the 200-iteration cap).
 * ``LINE_SEARCH_FAILED``, ``MAX_ITERATIONS``, ``NON_FINITE`` as before. The output is Algorithm 1's feedback law
 :math:`u(x, t) = u_{opt}(t) + L_{opt}(t)(x(t) - x_{opt}(t))`, with gains recomputed at the
 final trajectory.
@@ -70,7 +79,8 @@ from .hybrid import HybridProblem, ProblemData, rollout
 from .phases import (Derivatives, accepts_with_gaps, derivatives,  # noqa: F401 (re-exported)
                      expected_reduction, finite_cost, forward_pass, gaps_closed, linearize,
                      quadratize, trajectory_cost)
-from .riccati import UNROLL, _mu_unit, backward_pass, curvature  # noqa: F401 (re-exported)
+from .riccati import (UNROLL, _mu_unit, backward_pass, curvature,  # noqa: F401 (re-exported)
+                      regularized_backward, stationarity)
 
 
 class ILQROptions(NamedTuple):
@@ -228,60 +238,6 @@ def init_from_rollout(problem: HybridProblem, xs, us, cost, options: ILQROptions
                             f(0.0), f(0.0), f(0.0), f(0)))
 
 
-def _regularized_backward(problem, data, d, state, options, gains_only=False):
-    """Backward pass, increasing mu until every H is positive definite (or mu > mu_max).
-
-    The pass is traced once, inside the loop (the first trip uses the current mu). With
-    ``mu_relative`` the first iteration of a solve (``state.iteration == 0``) with
-    ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
-    :math:`Q_{uu}`, then one at ``mu_init`` times it. With ``gains_only`` (the feedback law
-    of a finished solve, Algorithm 1's output) it starts at mu = 0: the gains are those of
-    the unregularized model wherever it is positive definite.
-    """
-
-    def run(mu):
-        return backward_pass(problem, data, d, state.us, state.l, mu,
-                             (options.reg_control, options.reg_state))
-
-    gains_only = jnp.asarray(gains_only, bool)
-    rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
-        options.mu_init > 0) & ~gains_only
-
-    def unit(out):
-        return _mu_unit(options, out[0], out[3])
-
-    # one step before the stall test can fire, the schedule restarts from mu = 0: the
-    # stationarity measure of its first positive definite pass (the Newton decrement where
-    # Q_uu is positive definite) classifies a stall
-    # (once per stall count: a probe whose step is rejected keeps its value)
-    probe = (state.stalled >= options.stall_iter - 1) & ~jnp.isfinite(state.newton) & \
-        ~rel_init & ~gains_only
-
-    def cond(c):
-        out, mu, _, trip = c
-        return (trip == 0) | (rel_init & (trip == 1)) | (
-            out[4] & (mu <= options.mu_max * unit(out)))
-
-    def body(c):
-        out, mu, delta, trip = c
-        grow = jnp.maximum(options.mu_factor, delta * options.mu_factor)
-        init_now = rel_init & (trip == 1)
-        delta = jnp.where((trip == 0) | init_now, delta, grow)
-        mu = jnp.where(trip == 0, mu, jnp.where(
-            init_now, options.mu_init * unit(out),
-            jnp.maximum(options.mu_min * unit(out), mu * grow)))
-        return run(mu), mu, delta, trip + 1
-
-    start_mu = jnp.where(rel_init | gains_only | probe, 0.0, state.mu)
-    out = jax.eval_shape(run, start_mu)
-    dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
-    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
-                                                        jnp.asarray(0)))
-    newton = jnp.where(probe, jnp.where(out[4], jnp.inf, stationarity(out[2], out[3])),
-                       state.newton)
-    return out, mu, delta, newton
-
-
 def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
               options: ILQROptions) -> ILQRState:
     """One iLQR iteration (Algorithm 1, lines 5): local models, backward pass, line search.
@@ -295,7 +251,7 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     d = derivatives(problem, data, state.xs, state.us)
     if state.gaps is not None:
         d = d._replace(gaps=state.gaps)
-    out, mu, delta, newton = _regularized_backward(problem, data, d, state, options,
+    out, mu, delta, newton = regularized_backward(problem, data, d, state, options,
                                                    gains_only=state.status != RUNNING)
     l, L, dV1, dV2, failed = out[:5]
     return jax.lax.cond(
@@ -307,21 +263,6 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
             # gains from a Q_uu replaced by the identity are flagged, never returned silently
             status=jnp.where(failed & (state.status != int(Status.NON_FINITE)),
                              int(Status.INDEFINITE_GAINS), state.status))))
-
-
-def stationarity(dV1, dV2):
-    r"""The stationarity measure of the backward pass: the largest reduction the local model
-    predicts along the step direction, :math:`\max_{\alpha \ge 0} -(\alpha\, dV_1 +
-    \alpha^2 dV_2) = dV_1^2 / (4\, dV_2)` (``inf`` where the model is unbounded along it).
-
-    Without regularization and inside the box it is the expected reduction of the full step,
-    half the squared Newton decrement :math:`\sum_k Q_u^T Q_{uu}^{-1} Q_u / 2`; unlike that
-    reduction it does not shrink as the regularization :math:`\mu` grows (a large
-    :math:`\mu` shortens the step, :math:`k \approx -Q_u/\mu`, but the model's decrease
-    along it stays :math:`|Q_u|^2 / (2 h)` for a curvature :math:`h`), so a solve whose line
-    search keeps failing is not taken for stationary."""
-    return jnp.where(dV2 > 0, dV1 * dV1 / (4.0 * jnp.where(dV2 > 0, dV2, 1.0)),
-                     jnp.where(dV1 < 0, jnp.inf, 0.0))
 
 
 def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu, delta,

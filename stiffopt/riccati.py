@@ -21,7 +21,9 @@ of this is traced: the single-shooting pass is the same computation as before mu
 shooting existed.
 
 :func:`curvature` measures the scale of :math:`Q_{uu}` from a pass's own output, the unit of
-the scale-free regularization schedule of :mod:`stiffopt.ilqr`.
+the scale-free regularization schedule of :mod:`stiffopt.ilqr`; :func:`regularized_backward`
+runs that schedule's growth of :math:`\mu` around the pass, and :func:`stationarity` is the
+measure of its termination tests.
 """
 from __future__ import annotations
 
@@ -151,3 +153,78 @@ def _mu_unit(options, l, dV2):
     """The unit of ``mu_init``, ``mu_min`` and ``mu_max``: :func:`curvature` where
     ``options.mu_relative``, else 1 (absolute, Tassa's)."""
     return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
+
+
+def stationarity(dV1, dV2):
+    r"""The stationarity measure of the backward pass: the largest reduction the local model
+    predicts along the step direction, :math:`\max_{\alpha \ge 0} -(\alpha\, dV_1 +
+    \alpha^2 dV_2) = dV_1^2 / (4\, dV_2)` (``inf`` where the model is unbounded along it).
+
+    Without regularization and inside the box it is the expected reduction of the full step,
+    half the squared Newton decrement :math:`\sum_k Q_u^T Q_{uu}^{-1} Q_u / 2`; unlike that
+    reduction it does not shrink as the regularization :math:`\mu` grows (a large
+    :math:`\mu` shortens the step, :math:`k \approx -Q_u/\mu`, but the model's decrease
+    along it stays :math:`|Q_u|^2 / (2 h)` for a curvature :math:`h`), so a solve whose line
+    search keeps failing is not taken for stationary."""
+    return jnp.where(dV2 > 0, dV1 * dV1 / (4.0 * jnp.where(dV2 > 0, dV2, 1.0)),
+                     jnp.where(dV1 < 0, jnp.inf, 0.0))
+
+
+def regularized_backward(problem, data, d, state, options, gains_only=False):
+    """Backward pass, increasing mu until every H is positive definite (or mu > mu_max), for
+    the iLQR state ``state`` and options ``options`` of :mod:`stiffopt.ilqr`.
+
+    Returns:
+        ``(out, mu, delta, newton)``: the pass's output (:func:`backward_pass`), the mu and
+        growth factor it ran at, and the stall probe's Newton decrement (below; ``inf``
+        where none was probed).
+
+    The pass is traced once, inside the loop (the first trip uses the current mu). With
+    ``mu_relative`` the first iteration of a solve (``state.iteration == 0``) with
+    ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
+    :math:`Q_{uu}`, then one at ``mu_init`` times it. With ``gains_only`` (the feedback law
+    of a finished solve, Algorithm 1's output) it starts at mu = 0: the gains are those of
+    the unregularized model wherever it is positive definite.
+    """
+
+    def run(mu):
+        return backward_pass(problem, data, d, state.us, state.l, mu,
+                             (options.reg_control, options.reg_state))
+
+    gains_only = jnp.asarray(gains_only, bool)
+    rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
+        options.mu_init > 0) & ~gains_only
+
+    def unit(out):
+        return _mu_unit(options, out[0], out[3])
+
+    # one step before the stall test can fire, the schedule restarts from mu = 0: the
+    # stationarity measure of its first positive definite pass (the Newton decrement where
+    # Q_uu is positive definite) classifies a stall
+    # (once per stall count: a probe whose step is rejected keeps its value)
+    probe = (state.stalled >= options.stall_iter - 1) & ~jnp.isfinite(state.newton) & \
+        ~rel_init & ~gains_only
+
+    def cond(c):
+        out, mu, _, trip = c
+        return (trip == 0) | (rel_init & (trip == 1)) | (
+            out[4] & (mu <= options.mu_max * unit(out)))
+
+    def body(c):
+        out, mu, delta, trip = c
+        grow = jnp.maximum(options.mu_factor, delta * options.mu_factor)
+        init_now = rel_init & (trip == 1)
+        delta = jnp.where((trip == 0) | init_now, delta, grow)
+        mu = jnp.where(trip == 0, mu, jnp.where(
+            init_now, options.mu_init * unit(out),
+            jnp.maximum(options.mu_min * unit(out), mu * grow)))
+        return run(mu), mu, delta, trip + 1
+
+    start_mu = jnp.where(rel_init | gains_only | probe, 0.0, state.mu)
+    out = jax.eval_shape(run, start_mu)
+    dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
+    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
+                                                        jnp.asarray(0)))
+    newton = jnp.where(probe, jnp.where(out[4], jnp.inf, stationarity(out[2], out[3])),
+                       state.newton)
+    return out, mu, delta, newton

@@ -39,9 +39,10 @@ RUNNING = -1
 MESSAGES = {
     Status.CONVERGED: ("converged: stationary point (the reduction the local model "
                        "predicts along the step, the Newton decrement without "
-                       "regularization, is below tol * |J|; for the outer loop: its step "
-                       "or trust radius below its tol at a timing whose quasi-Newton step and "
-                       "gradient are small)"),
+                       "regularization, is below tol * |J|, or the steps stalled where the "
+                       "unregularized Newton decrement is below stall_stationary * |J|; for "
+                       "the outer loop: its step or trust radius below its tol at a timing "
+                       "whose quasi-Newton step and gradient are small)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),

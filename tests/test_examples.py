@@ -113,16 +113,24 @@ def test_sweep_rows_equal_in_process_and_on_dask_and_codesign_beats_the_grid(tmp
 def test_a_collapsed_trust_radius_away_from_the_optimum_is_not_converged():
     """Issue 14 item 3: from these durations the outer loop's radius collapsed with the
     stance duration unmoved (dJ/dlog tau_stance = -0.71, J 2.479 vs the closed form's 2.284)
-    and the solve said CONVERGED. It must say NO_PROGRESS; a CONVERGED temporal solve has a
-    gradient below STATIONARY_GRADIENT * |J|."""
+    and the solve said CONVERGED; since issue 15 such a collapse first restarts the outer
+    loop from a full inner solve (temporal.loop.MAX_RESTARTS, NO_PROGRESS after them,
+    tests/test_temporal_accuracy.py) and its gradients are corrected for the inner solves'
+    errors: from there it now reaches the optimum of the nominal start. Either way a
+    CONVERGED temporal solve has a gradient below STATIONARY_GRADIENT * |J|."""
     import stiffopt as so
     from stiffopt.temporal.updates import STATIONARY_GRADIENT
     import hopping_point_mass as ex
     prob = ex.make_problem((20, 40, 20))
-    stuck = so.solve_spatiotemporal(prob, durations=[0.218, 0.348, 0.261])
-    g = np.abs(stuck.info["gradient"])
-    assert g.max() > 0.1 and stuck.status == so.Status.NO_PROGRESS, (stuck.status, g)
     good = so.solve_spatiotemporal(prob)
     assert good.status == so.Status.CONVERGED
     assert np.abs(good.info["gradient"]).max() <= STATIONARY_GRADIENT * abs(good.cost)
-    assert good.cost < stuck.cost
+    was_stuck = so.solve_spatiotemporal(prob, durations=[0.218, 0.348, 0.261])
+    g = np.abs(was_stuck.info["gradient"])
+    assert was_stuck.status in (so.Status.CONVERGED, so.Status.NO_PROGRESS)
+    if was_stuck.status == so.Status.CONVERGED:
+        assert g.max() <= STATIONARY_GRADIENT * abs(was_stuck.cost)
+        assert was_stuck.cost == pytest.approx(good.cost, rel=1e-6)
+        np.testing.assert_allclose(was_stuck.durations, good.durations, rtol=1e-3)
+    else:
+        assert g.max() > STATIONARY_GRADIENT * abs(was_stuck.cost)

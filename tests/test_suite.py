@@ -38,23 +38,21 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "trajax_cartpole": "issue 15 item 1: at the 200-iteration cap at J 46835, where the "
-                       "wrapped-angle cost's jump stops every damped step (Crocoddyl stops at "
-                       "J 46009); only undamped Newton steps of 2^-10 crept past it "
-                       "(ILQROptions(reg_alpha=0): J 1587 at the cap)",
-    "acrobot": "issue 15 items 2, 4: NO_PROGRESS, 553 inner iterations at J 36.0, T 3.0 s: "
-               "the first inner solve lands in a poor local optimum and the outer steps "
-               "from it are rejected",
+    "trajax_cartpole": "issue 15 item 1: MAX_ITERATIONS at the 200-iteration cap, still "
+                       "descending (J 244; 221 at LINE_SEARCH_FAILED after 323 iterations with "
+                       "max_iter 1000): every node whose angle crosses the wrapped-angle cost's "
+                       "jump limits the steps (docs/findings.md)",
+    "acrobot": "issue 15 item 3: NO_PROGRESS after 41 outer / 1304 inner iterations at J 6.76, "
+               "T 3.86 s (below IPOPT's 9.26): J*(T) is rugged and its derivatives need inner "
+               "solves far tighter than 1e-8 (docs/findings.md)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
                 "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
-    "acrobot": "issue 15 items 2, 4: a local optimum next to the start T = 3.0 s; IPOPT "
-               "reaches J 9.26 at T 4.67 s from the same guess",
-    "cartpole_free": "issue 15 items 2, 4: CONVERGED at J 33.7, T 2.82 s, a worse local "
-                     "optimum in T and u than IPOPT's",
-    "trajax_cartpole": "issue 15 item 1: J 46835 near a jump of the wrapped-angle cost against "
-                       "trajax's 101 (see STATUS_XFAIL)",
+    "cartpole_free": "issue 15 items 2, 4: CONVERGED at J 51.2, T 3.16 s, a worse local "
+                     "optimum in T and u than IPOPT's (solve_multistart finds better ones)",
+    "trajax_cartpole": "issue 15 item 1: J 244 at the cap, against trajax's 101, limited by the "
+                       "wrapped-angle cost's jump (see STATUS_XFAIL)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
 

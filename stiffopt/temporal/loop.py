@@ -26,6 +26,14 @@ or to the full ``tol``; the loop stops only after a step below its ``tol``, solv
 precision. On the swing (N = 400) these cut the inner iterations from 233 to 52 for the same
 optimum (benchmarks/RESULTS.md).
 
+Not misled by its inner solves (issue 15 item 3): the outer gradient of every inner solve is
+corrected for that solve's remaining control error
+(:func:`~stiffopt.temporal.sensitivities.newton_corrected_gradient`; on the acrobot the
+envelope gradient of a loose solve had the wrong sign), and where the step or trust radius
+collapses at a timing not shown stationary the loop first re-solves it at the full inner
+tolerance and restarts the update rule from the exact gradient and Hessian there
+(:data:`MAX_RESTARTS`) before it says ``NO_PROGRESS``.
+
 Compiled code: one inner solve (local models, backward pass, line search and, on a finished
 state, the gains only) serves the first solve, every outer step and the final feedback law;
 one function gives the outer gradient and, at the first solve only, the exact Hessian; the

@@ -36,7 +36,8 @@ class TemporalOptions:
             physical constants: one trust radius is then a relative change of every one).
         param_bounds: ``{name: (lo, hi)}`` for ``free_params`` (in the parameter's units;
             for ``log_params`` both must be > 0).
-        max_outer: maximum outer iterations.
+        max_outer: maximum outer iterations (100: a flat :math:`J^*(\tau)` is approached
+            linearly by the quasi-Newton steps; the suite's small free-T cart-pole took 68).
         tol: stop when the outer step (in log-duration / parameter units) is below it.
         learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
         trust_radius: initial and maximum step of ``"quasi-newton"``.

@@ -205,14 +205,15 @@ def _outer_gradient(problem, variables, v, data, st: ILQRState) -> _OuterGradien
     return _OuterGradient(S.T @ costates[0], m, costates, S, x0)
 
 
-def _floored_mu(problem, data, d, us, mu, options):
+def _floored_mu(problem, data, d, us, mu, options, floor_only=False):
     """``max(mu, options.mu_min * unit)`` for a backward pass of the model ``d``: the unit
     is the inner schedule's (:func:`~stiffopt.riccati._mu_unit`, the curvature of
     :math:`Q_{uu}` along the step of a first pass at ``mu`` where ``options.mu_relative``),
     so that the floor scales with the cost as the inner solve's does."""
     zeros = tuple(jnp.zeros_like(u) for u in us)
     l, _, _, dV2, _ = backward_pass(problem, data, d, us, zeros, mu)
-    return jnp.maximum(mu, options.mu_min * _mu_unit(options, l, dV2))
+    floor = options.mu_min * _mu_unit(options, l, dV2)
+    return floor if floor_only else jnp.maximum(mu, floor)
 
 
 def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
@@ -230,8 +231,15 @@ def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
     zeros = tuple(jnp.zeros_like(u) for u in us)
     dd = unpack(variables, v, data)
     if mu_floor is not None:
-        mu = _floored_mu(problem, dd, d, us, mu, mu_floor)
+        # the floor alone where it makes the model positive definite (a regularization
+        # breaks the cancellation in H_vv - H_vU H_UU^-1 H_Uv: on the acrobot the inner
+        # solve's own mu inflated H 1e3-fold), else the inner solve's mu above it
+        floor = _floored_mu(problem, dd, d, us, mu, mu_floor, floor_only=True)
+        *_, f0, Vz0, Vzz0 = backward_pass(problem, dd, d, us, zeros, floor, return_value=True)
+        mu = jnp.maximum(mu, floor)
     *_, failed, Vz, Vzz = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
+    if mu_floor is not None:
+        Vz, Vzz, failed = (jnp.where(f0, Vz, Vz0), jnp.where(f0, Vzz, Vzz0), f0 & failed)
     H = adjoint.S.T @ Vzz @ adjoint.S + jax.hessian(lambda vv: Vz[:n] @ adjoint.x0(vv))(v)
     return 0.5 * (H + H.T), failed
 
@@ -268,14 +276,17 @@ def newton_corrected_gradient(problem, variables, v, data, adjoint: _OuterGradie
     distance :math:`\delta U` from the inner optimum is off by :math:`J_{vU} \delta U`,
     which can dwarf :math:`g` itself (the acrobot, free T: :math:`g = +54` at a solve
     stopped at a stationarity measure of 2e-6 |J|, -8.6 at 1e-8, -12.84 at 6e-13; the
-    finite difference of :math:`J^*` is -12.5). One Gauss-Newton Riccati pass of the
-    augmented system :math:`z = (x, v)` (iLQR's own local model, with the box QP's
-    clamping, regularized as the inner solve's last pass and floored as
-    :func:`_floored_mu`) re-optimizes the controls for a change of ``v`` as well as for the remaining
-    :math:`\delta U`: its value gradient at the first node, mapped by :math:`dz_0/dv`,
-    is :math:`g - J_{vU} J_{UU}^{-1} \nabla_U J`, which is the envelope gradient at a
-    converged solve and removes the first-order error elsewhere (the acrobot: -12.90 from
-    the 2e-6 solve). Where that pass is not positive definite or not finite, ``g``.
+    finite difference of :math:`J^*` is -12.5). One Riccati pass of the augmented system
+    :math:`z = (x, v)` (iLQR's Gauss-Newton model for the controls, the costate-weighted
+    curvature of the dynamics only in the terms that involve ``v``, :func:`_second_order`
+    with ``"outer"``; the box QP's clamping; regularized as the inner solve's last pass,
+    floored as :func:`_floored_mu`) re-optimizes the controls for a change of ``v`` as well
+    as for the remaining :math:`\delta U`: its value gradient at the first node, mapped by
+    :math:`dz_0/dv`, is :math:`g - J_{vU} J_{UU}^{-1} \nabla_U J`, which is the envelope
+    gradient at a converged solve and leaves an error of second order in :math:`\delta U`
+    elsewhere (tests/test_temporal_accuracy.py; the acrobot at the end of its outer loop:
+    -1.91 where the envelope gradient says -8.35 and a tight solve -2.05). Where that pass is
+    not positive definite or not finite, ``g``.
 
     Returns:
         ``(nv,)`` the corrected gradient.
