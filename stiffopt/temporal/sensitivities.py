@@ -205,15 +205,33 @@ def _outer_gradient(problem, variables, v, data, st: ILQRState) -> _OuterGradien
     return _OuterGradient(S.T @ costates[0], m, costates, S, x0)
 
 
-def _floored_mu(problem, data, d, us, mu, options, floor_only=False):
-    """``max(mu, options.mu_min * unit)`` for a backward pass of the model ``d``: the unit
-    is the inner schedule's (:func:`~stiffopt.riccati._mu_unit`, the curvature of
-    :math:`Q_{uu}` along the step of a first pass at ``mu`` where ``options.mu_relative``),
-    so that the floor scales with the cost as the inner solve's does."""
+def _floored_pass(problem, data, d, us, mu, options):
+    """The backward pass of the model ``d`` (with the value at the first node) at
+    ``max(mu, options.mu_min * unit)``: the unit is the inner schedule's
+    (:func:`~stiffopt.riccati._mu_unit`, the curvature of :math:`Q_{uu}` along the step of a
+    first pass at ``mu`` where ``options.mu_relative``), so that the floor scales with the
+    cost as the inner solve's does. Both trips run one traced pass (``fori_loop``): the
+    augmented pass compiles once.
+
+    Returns:
+        ``(out, mu)``: :func:`~stiffopt.riccati.backward_pass`'s output with
+        ``return_value`` and the mu it ran at."""
     zeros = tuple(jnp.zeros_like(u) for u in us)
-    l, _, _, dV2, _ = backward_pass(problem, data, d, us, zeros, mu)
-    floor = options.mu_min * _mu_unit(options, l, dV2)
-    return floor if floor_only else jnp.maximum(mu, floor)
+
+    def run(m):
+        return backward_pass(problem, data, d, us, zeros, m, return_value=True)
+
+    def trip(i, c):
+        m, _ = c
+        out = run(m)
+        floored = jnp.maximum(mu, options.mu_min * _mu_unit(options, out[0], out[3]))
+        return jnp.where(i == 0, floored, m), out
+
+    mu = jnp.asarray(mu, jnp.float64)
+    dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype),
+                                   jax.eval_shape(run, mu))
+    m, out = jax.lax.fori_loop(0, 2, trip, (mu, dummy))
+    return out, m
 
 
 def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
@@ -228,18 +246,12 @@ def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
     else 1), so that the floor scales with the cost as the inner solve's does."""
     n = problem.state_dim
     d = _second_order(adjoint.model, adjoint.costates, curvature)
-    zeros = tuple(jnp.zeros_like(u) for u in us)
     dd = unpack(variables, v, data)
     if mu_floor is not None:
-        # the floor alone where it makes the model positive definite (a regularization
-        # breaks the cancellation in H_vv - H_vU H_UU^-1 H_Uv: on the acrobot the inner
-        # solve's own mu inflated H 1e3-fold), else the inner solve's mu above it
-        floor = _floored_mu(problem, dd, d, us, mu, mu_floor, floor_only=True)
-        *_, f0, Vz0, Vzz0 = backward_pass(problem, dd, d, us, zeros, floor, return_value=True)
-        mu = jnp.maximum(mu, floor)
-    *_, failed, Vz, Vzz = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
-    if mu_floor is not None:
-        Vz, Vzz, failed = (jnp.where(f0, Vz, Vz0), jnp.where(f0, Vzz, Vzz0), f0 & failed)
+        (*_, failed, Vz, Vzz), _ = _floored_pass(problem, dd, d, us, mu, mu_floor)
+    else:
+        zeros = tuple(jnp.zeros_like(u) for u in us)
+        *_, failed, Vz, Vzz = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
     H = adjoint.S.T @ Vzz @ adjoint.S + jax.hessian(lambda vv: Vz[:n] @ adjoint.x0(vv))(v)
     return 0.5 * (H + H.T), failed
 
@@ -280,7 +292,7 @@ def newton_corrected_gradient(problem, variables, v, data, adjoint: _OuterGradie
     :math:`z = (x, v)` (iLQR's Gauss-Newton model for the controls, the costate-weighted
     curvature of the dynamics only in the terms that involve ``v``, :func:`_second_order`
     with ``"outer"``; the box QP's clamping; regularized as the inner solve's last pass,
-    floored as :func:`_floored_mu`) re-optimizes the controls for a change of ``v`` as well
+    floored as :func:`_floored_pass`) re-optimizes the controls for a change of ``v`` as well
     as for the remaining :math:`\delta U`: its value gradient at the first node, mapped by
     :math:`dz_0/dv`, is :math:`g - J_{vU} J_{UU}^{-1} \nabla_U J`, which is the envelope
     gradient at a converged solve and leaves an error of second order in :math:`\delta U`
@@ -292,10 +304,8 @@ def newton_corrected_gradient(problem, variables, v, data, adjoint: _OuterGradie
         ``(nv,)`` the corrected gradient.
     """
     d = _second_order(adjoint.model, adjoint.costates, "outer")
-    zeros = tuple(jnp.zeros_like(u) for u in us)
-    dd = unpack(variables, v, data)
-    mu = _floored_mu(problem, dd, d, us, mu, options)
-    *_, failed, Vz, _ = backward_pass(problem, dd, d, us, zeros, mu, return_value=True)
+    (*_, failed, Vz, _), _ = _floored_pass(problem, unpack(variables, v, data), d, us, mu,
+                                           options)
     g = adjoint.S.T @ Vz
     ok = (~failed) & jnp.all(jnp.isfinite(g))
     return jnp.where(ok, g, adjoint.g)
