@@ -93,7 +93,8 @@ def test_termination_options_are_traced():
     prob = _lq()
     so.solve(prob, options=so.ILQROptions(max_iter=3))
     before = ilqr.jit_step._cache_size()
-    so.solve(prob, options=so.ILQROptions(max_iter=3, stall_tol=1e-3, stall_iter=2, tol=1e-6))
+    so.solve(prob, options=so.ILQROptions(max_iter=3, stall_tol=1e-3, stall_iter=2, tol=1e-6,
+                                          stall_stationary=1e-2))
     assert ilqr.jit_step._cache_size() == before
 
 
