@@ -173,6 +173,15 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         history=history, beta=beta, params=_to_numpy(data.params), info=info)
 
 
+def stop_test(state: ILQRState, options) -> str:
+    """Which test ended a ``CONVERGED`` fixed-time solve (``Solution.info["stop_test"]``):
+    ``"stationarity"`` (the model's predicted reduction below ``tol * |J|``) or ``"stall at
+    model precision"`` (``stall_iter`` accepted steps without progress where the
+    unregularized Newton decrement is below ``stall_stationary * |J|``)."""
+    stalled = int(jax.device_get(state.stalled)) >= options.stall_iter
+    return "stall at model precision" if stalled else "stationarity"
+
+
 def _with_gaps(status, message, gaps, xs, info):
     """``(status, message)`` of a multiple-shooting solve: ``INFEASIBLE`` where its gaps are
     still open (an interrupted solve keeps ``INTERRUPTED`` and says so); ``info["max_gap"]``
@@ -290,7 +299,15 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     status = Status(int(state.status))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
+    if status == Status.CONVERGED:
+        info["stop_test"] = stop_test(state, options)
     sol = make_solution(problem, data, state, options, status, list(history), info=info)
+    if sol.status == Status.CONVERGED and info["stop_test"] == "stall at model precision":
+        sol.message = (
+            f"converged at the local model's precision: {options.stall_iter} accepted steps "
+            f"in a row lowered J by less than stall_tol * |J| where the unregularized Newton "
+            f"decrement is {float(state.expected):.3g} <= stall_stationary * |J| "
+            f"({options.stall_stationary:g} * {abs(sol.cost):.6g}); the tol test did not fire")
     if verbose:
         print(sol)
     return sol

@@ -143,6 +143,10 @@ def test_a_smooth_stall_at_the_models_precision_is_converged_and_says_so():
     assert sol.iterations < 20
     newton = sol.history[-1]["expected"]
     assert 0 < newton <= 1e-4 * abs(sol.cost)
+    assert sol.info["stop_test"] == "stall at model precision"      # which test ended it
+    assert "model's precision" in sol.message and "tol test did not fire" in sol.message
+    plain = so.solve(prob, np.full(1, -1.0))
+    assert plain.converged and plain.info["stop_test"] == "stationarity"
     strict = so.solve(prob, np.full(1, -1.0), options=so.ILQROptions(stall_stationary=1e-30,
                                                                       **kw))
     assert strict.status == so.Status.STALLED
