@@ -10,7 +10,8 @@ merges the parts into the same ``results.json``, figures and report:
 
 ``STUDY``: multiswing, hopping or single_swing; ``key=value``: entries of ``FULL`` as Python
 literals (e.g. ``"magnitudes=(100.0, 200.0)"``, ``hop_amplitudes=(0.05,)``). Parts of one
-study (e.g. halves of the push map) are merged by :func:`merge_hopping`. ``PARTS`` is the
+study are merged by :func:`merge_hopping` (e.g. halves of the push map) and
+:func:`merge_multiswing` (e.g. one mismatch level each). ``PARTS`` is the
 folder of the ``--parts`` option (default ``robustness_parts``).
 """
 from __future__ import annotations
@@ -61,6 +62,28 @@ def merge_hopping(parts):
             "mpc_options_hopping": parts[0]["mpc_options_hopping"], "quick": False}
 
 
+def merge_multiswing(parts):
+    """Multi-swing results of parts (e.g. one mismatch level each) as one study: the
+    per-level rows concatenated in the order of the mismatch, the rest from the first."""
+    from stiffopt.mpc import replan_summary
+    ms = [p["multiswing"] for p in parts]
+    levels = [(s, i, k) for i, m in enumerate(ms) for k, s in enumerate(m["mismatch"])]
+    levels.sort()
+    out = dict(ms[0])
+    out["mismatch"] = [s for s, _, _ in levels]
+    for key in ("open_loop", "feedback", "feedback_time_based", "feedback_event", "mpc",
+                "mpc_delayed"):
+        out[key] = [ms[i][key][k] for _, i, k in levels]
+    out["event_runs"] = {key: [ms[i]["event_runs"][key][k] for _, i, k in levels]
+                         for key in ms[0]["event_runs"]}
+    out["mpc_samples"] = "/".join(str(ms[i]["mpc_samples"]) for _, i, _ in levels)
+    out["nominal_per_part"] = [m["nominal"] for m in ms]
+    replans = [r for p in parts for r in p["_replans"]]
+    out["replan_ms"] = replan_summary(replans)
+    return {**{k: v for k, v in parts[0].items() if k not in ("multiswing", "_replans")},
+            "multiswing": out, "_replans": replans, "wall_s": max(p["wall_s"] for p in parts)}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--parts", default="robustness_parts")
@@ -85,9 +108,12 @@ def main():
     from stiffopt.report import reproduce_robustness
     loaded = [pickle.loads((parts / f"{n}.pkl").read_bytes()) for n in a.names]
     hop = [p for p in loaded if "hopping" in p]
-    rest = [p for p in loaded if "hopping" not in p]
+    msw = [p for p in loaded if "multiswing" in p]
+    rest = [p for p in loaded if "hopping" not in p and "multiswing" not in p]
     if hop:
         rest.append(merge_hopping(hop))
+    if msw:
+        rest.append(merge_multiswing(msw))
     res = R.merge(rest)
     # each part's settings (the full configuration with its overrides), by part
     res["settings"] = {n: p["settings"] for n, p in zip(a.names, loaded)}

@@ -31,8 +31,11 @@ controls and gains of the current phase looked up (zero-order hold, as the plan 
 them) at the new, shorter grid's nodes, its states interpolated linearly; later phases as
 planned. The first inner iterate is then the *closed-loop* rollout of that law from the
 measured state (:func:`closed_loop_controls`), i.e. what the time-indexed feedback law would
-do; iLQR only lowers the cost from there, so a re-plan cut short by its budget is never
-worse, on the model, than keeping the old law.
+do, or the shifted open-loop controls where their rollout costs less (on the multi-swing's
+swings, whose controls are mostly saturated, the law's rollout from a state measured
+mid-swing cost up to 17400 against the plan's 25: docs/findings.md, session msmpc); iLQR
+only lowers the cost from there, so a re-plan cut short by its budget is never worse, on
+the model, than keeping the old law.
 
 Compute budget (:class:`MPCOptions`): at most ``max_iter`` iLQR iterations per inner solve and
 ``max_outer`` outer iterations, and optionally ``time_budget_s`` seconds (checked after each
@@ -73,7 +76,7 @@ import numpy as np
 
 from .hybrid import HybridProblem, Transition
 from .ilqr import ILQROptions, Status
-from .shortened import (_with_x0, closed_loop_controls, repeated_problem, shift_plan,
+from .shortened import (_step_index, _with_x0, closed_loop_controls, repeated_problem, shift_plan,
                         suffix_problem)
 from .solution import Solution
 
@@ -97,6 +100,23 @@ class MPCOptions(NamedTuple):
             grasp got a 0.56 s horizon, its cost 5311 against the plan's 43).
         trust_radius: outer trust radius (log-duration units) of the re-plans.
         solver: base :class:`~stiffopt.ILQROptions` (``max_iter`` is replaced).
+        reference: the law's reference state between a plan's nodes when it is sampled
+            faster than its grid: ``"hold"`` (the node's state, as
+            :meth:`~stiffopt.Solution.policy`) or ``"interpolate"`` (linear between the
+            step's two nodes, :func:`sampled_law`).
+        lead: (one, or one per phase) plan from the state predicted this many seconds ahead (the newest plan's law
+            run on the model from the measured state) and apply the plan at that instant,
+            or when its computation ends if later (``None``: plan from the measured state):
+            with ``apply_delay``, a plan computed in less than ``lead`` then starts where
+            and when it was planned to, instead of from a state already ``compute`` old.
+        replan_before: ``((phase, s[, steps]), ...)``: re-plan once when the plan's time
+            left in ``phase`` falls to ``s`` seconds, the rest of the phase on ``steps``
+            steps where given (a shortened problem of its own, compiled by
+            :meth:`warmup`; without, the newest plan's step count). Late in a long phase
+            the kept step count is a fine grid, expensive to solve: the multi-swing's
+            swing-up keeps 589 steps, 1.2 s before the grasp a 2 ms grid. A periodic
+            re-plan early in it stretched 10 ms steps to 9 ms and its warm start cost 3
+            times the plan's.
     """
 
     max_iter: int = 10
@@ -108,6 +128,9 @@ class MPCOptions(NamedTuple):
     min_remaining: float = 0.1
     trust_radius: float = 0.05
     solver: ILQROptions = ILQROptions()
+    reference: str = "hold"
+    lead: Optional[float] = None
+    replan_before: tuple = ()
 
 
 @dataclass
@@ -121,7 +144,8 @@ class Replan:
         budget_exhausted: the budget ended before convergence (best iterate used);
         cost: the plan's cost; warm_cost: the cost of the shifted previous plan's closed-loop
         rollout (what keeping the old law would give on the model); applied_at: clock
-        when the plan took over (``None`` if superseded first).
+        when the plan took over (``None`` if superseded first); lead: how far ahead of
+        the request the plan starts [s] (``options.lead``; 0 where the phase ends first).
     """
 
     clock: float
@@ -134,6 +158,7 @@ class Replan:
     cost: float
     warm_cost: float
     applied_at: Optional[float] = None
+    lead: float = 0.0
 
 
 @dataclass
@@ -201,6 +226,19 @@ class MPCController:
         if not 0 < float(o.min_remaining) <= 1:
             raise ValueError(f"options.min_remaining: expected a fraction in (0, 1], received "
                              f"{o.min_remaining}")
+        if o.lead is not None and not (np.ndim(o.lead) == 0 or len(o.lead) == self.problem.num_phases) \
+                or not np.all(np.asarray(0.0 if o.lead is None else o.lead, float) >= 0):
+            raise ValueError(f"options.lead: expected None, or one or {self.problem.num_phases} "
+                             f"(one per phase) times >= 0 s, received {o.lead}")
+        bad = [e for e in o.replan_before if len(e) not in (2, 3) or not 0 <= int(e[0]) <
+               self.problem.num_phases or not float(e[1]) > 0 or (len(e) == 3 and int(e[2]) < 1)]
+        if bad:
+            raise ValueError(f"options.replan_before: expected (phase in 0.."
+                             f"{self.problem.num_phases - 1}, seconds > 0[, steps >= 1]) entries, "
+                             f"received {bad}")
+        if o.reference not in REFERENCES:
+            raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
+                             f"{o.reference!r}")
         if len(self.plan.u) != self.problem.num_phases:
             raise ValueError(f"plan: expected {self.problem.num_phases} phases, received "
                              f"{len(self.plan.u)}")
@@ -224,13 +262,18 @@ class MPCController:
         self._phase_start = 0.0   # clock at the start of the current phase
         self._last_replan = 0.0   # time into the current phase of the last re-plan
         self._busy_until = 0.0
+        self._fired = set()       # the entries of options.replan_before done in this phase
+        self._due_steps = None
         self._durations_seen: List[float] = []
 
     # ------------------------------------------------------------------ planning
-    def suffix(self, j: int) -> HybridProblem:
-        if j not in self._suffix:
-            self._suffix[j] = suffix_problem(self._planning, j)
-        return self._suffix[j]
+    def suffix(self, j: int, steps=None) -> HybridProblem:
+        """The shortened problem from phase ``j`` (on ``steps`` steps where given)."""
+        if steps == self._planning.phases[j].num_steps:
+            steps = None
+        if (j, steps) not in self._suffix:
+            self._suffix[(j, steps)] = suffix_problem(self._planning, j, steps)
+        return self._suffix[(j, steps)]
 
     def _local(self, pl: _Plan, j: int):
         """Where plan ``pl`` holds phase ``j`` of the current cycle: ``(local phase, time
@@ -268,33 +311,62 @@ class MPCController:
             d.append(float(p.durations[k]))
         return tuple(us), tuple(xs), tuple(Ls), np.asarray(d, dtype=float)
 
-    def replan(self, j: int, t: float, x) -> Replan:
-        """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j``."""
-        from .temporal import TemporalOptions, solve_spatiotemporal
-        o = self.options
+    def _warm(self, j: int, t: float, x, steps=None):
+        """The shortened problem from ``x`` at ``t`` into phase ``j`` (its remaining part on
+        ``steps`` steps, default the newest plan's), its data and the shifted plan:
+        ``(problem, data, (us, xs, Ls), durations, params)``."""
         src, lj, off = self._source(j)
-        planned = float(src.sol.durations[lj])
         t_local = t - off
-        remaining = max(planned - t_local, self._floor(j))
-        us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining)
-        sp = self.suffix(j)
+        remaining = max(float(src.sol.durations[lj]) - t_local, self._floor(j))
+        steps = int(src.sol.u[lj].shape[0]) if steps is None else int(steps)
+        us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining, steps)
+        sp = self.suffix(j, steps)
         us, xs, Ls, d = self._extend(us, xs, Ls, d, j, sp.num_phases)
         done = np.zeros(self._planning.num_phases)
         done[:j] = self._done_durations(j)
         done[j] = t
         params = (self.params, jnp.asarray(done))
         sp = _with_x0(sp, x)
-        data = sp.data(durations=d, params=params)
-        u_warm, warm_cost = closed_loop_controls(sp, data, us, xs, Ls)
-        if not all(np.all(np.isfinite(u)) for u in u_warm):    # the law diverges: open loop
-            u_warm = us
-        deadline = None if o.time_budget_s is None else time.perf_counter() + o.time_budget_s
+        return sp, sp.data(durations=d, params=params), (us, xs, Ls), d, params
+
+    def _predict(self, j: int, t: float, x, lead: float, steps=None):
+        """The state ``lead`` seconds after ``t`` into phase ``j``: the newest plan's law
+        run on the model from ``x`` (eq. 27, the shortened problem's grid, its states
+        interpolated linearly). ``None`` when the phase is planned to end first."""
+        sp, data, law, d, _ = self._warm(j, t, x, steps)
+        if lead >= float(d[0]):
+            return None
+        _, _, X = closed_loop_controls(sp, data, *law, states=True)
+        grid = np.linspace(0.0, float(d[0]), X[0].shape[0])
+        return np.array([np.interp(lead, grid, X[0][:, i]) for i in range(X[0].shape[1])])
+
+    def replan(self, j: int, t: float, x, steps=None) -> Replan:
+        """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j`` (with
+        ``options.lead``: from the state predicted ``lead`` seconds later; the rest of
+        phase ``j`` on ``steps`` steps where given, default the newest plan's)."""
+        from .temporal import TemporalOptions, solve_spatiotemporal
+        o = self.options
+        t0 = time.perf_counter()
+        clock = self._phase_start + t
+        lead = 0.0 if o.lead is None else float(np.broadcast_to(
+            np.asarray(o.lead, float), (self.problem.num_phases,))[j])
+        x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
+        if x_hat is None:
+            lead = 0.0
+        else:
+            x, t = x_hat, t + lead
+        sp, data, law, d, params = self._warm(j, t, x, steps)
+        u_warm, warm_cost = closed_loop_controls(sp, data, *law)
+        u_open, open_cost = closed_loop_controls(sp, data, law[0], law[1],
+                                                 tuple(np.zeros_like(L) for L in law[2]))
+        if not open_cost >= warm_cost:    # NaN too: the law diverges, or does worse
+            u_warm, warm_cost = law[0], open_cost
+        deadline = None if o.time_budget_s is None else t0 + o.time_budget_s
 
         def hook(_):
             if deadline is not None and time.perf_counter() > deadline:
                 raise _TimeUp
         temporal = TemporalOptions(trust_radius=o.trust_radius, tol=1e-5, max_outer=o.max_outer)
-        t0 = time.perf_counter()
         sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
                                    params=params, options=o.solver._replace(max_iter=o.max_iter),
                                    progress=hook)
@@ -305,14 +377,13 @@ class MPCController:
             raise KeyboardInterrupt
         exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
-        clock = self._phase_start + t
-        rec = Replan(clock, j, self._cycle, t, compute, sol.status, bool(exhausted), sol.cost,
-                     warm_cost)
+        rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
+                     sol.cost, warm_cost, lead=lead)
         self.replans.append(rec)
         if sol.status != Status.NON_FINITE:
             start = max(clock, self._busy_until) if o.apply_delay else clock
-            ready = start + compute if o.apply_delay else clock
-            self._busy_until = ready
+            ready = max(start + compute, clock + lead) if o.apply_delay else clock + lead
+            self._busy_until = start + compute if o.apply_delay else clock
             self._pending.append(_Plan(sol, j, self._cycle, t, ready, rec))
         return rec
 
@@ -337,7 +408,8 @@ class MPCController:
     # ------------------------------------------------------------------ the law
     def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:
         """The control at ``t_in_phase`` into ``phase`` (as :meth:`Solution.policy`),
-        re-planning when a phase starts and at the fixed rate; clipped to the bounds."""
+        re-planning when a phase starts, at the fixed rate and at ``replan_before``;
+        clipped to the bounds."""
         o = self.options
         if self._phase is None:
             self._phase = phase
@@ -350,7 +422,7 @@ class MPCController:
                                      f"{self._phase} (a repeating movement needs cyclic=True)")
                 self._cycle += 1
                 self._durations_seen = []
-            self._phase, self._last_replan = phase, 0.0
+            self._phase, self._last_replan, self._fired = phase, 0.0, set()
             if o.replan_at_events is True or (isinstance(o.replan_at_events, tuple)
                                               and phase in o.replan_at_events):
                 self.replan(phase, t_in_phase, x)
@@ -359,6 +431,8 @@ class MPCController:
             self._last_replan = t_in_phase
             if not 0 < self._left(phase, t_in_phase) < self._floor(phase):
                 self.replan(phase, t_in_phase, x)
+        elif self._due_before(phase, t_in_phase):
+            self.replan(phase, t_in_phase, x, self._due_steps)
         self._t_last = t_in_phase
         clock = self._phase_start + t_in_phase
         while self._pending and self._pending[0].ready <= clock + 1e-12:
@@ -367,8 +441,22 @@ class MPCController:
                 self._active = pl
                 pl.record.applied_at = clock
         pl, lj, off = self._law(phase)
-        u = pl.sol.policy(lj, t_in_phase - off, x)
+        if o.reference == "hold":
+            u = pl.sol.policy(lj, t_in_phase - off, x)
+        else:
+            u = sampled_law(pl.sol, lj, t_in_phase - off, x)
         return np.clip(u, self._lo, self._hi)
+
+    def _due_before(self, j, t):
+        """A re-plan of ``options.replan_before`` is due at ``t`` into phase ``j`` (each
+        entry once per phase; entries passed together give one re-plan)."""
+        due = {e for e in self.options.replan_before if int(e[0]) == j and e not in self._fired
+               and self._left(j, t) <= float(e[1])}
+        self._fired |= due
+        if due:
+            last = min(due, key=lambda e: float(e[1]))
+            self._due_steps = int(last[2]) if len(last) > 2 else None
+        return bool(due)
 
     def _law(self, j):
         where = self._local(self._active, j)
@@ -389,6 +477,13 @@ class MPCController:
         n = len(self.replans)
         for j in range(self.problem.num_phases):
             self.replan(j, 0.0, self.plan.x[j][0])
+        for e in self.options.replan_before:
+            if len(e) > 2:
+                j, p = int(e[0]), self.plan
+                t = max(float(p.durations[j]) - float(e[1]), 0.0)
+                tj = p.t[j] - p.t[j][0]
+                x = np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
+                self.replan(j, t, x, int(e[2]))
         del self.replans[n:]
         self.reset()
 
@@ -406,6 +501,35 @@ class MPCController:
                 f"compute budget (best iterate used), median {s['median']:.1f} ms")
 
 
+REFERENCES = ("hold", "interpolate")
+
+
+def sampled_law(sol: Solution, phase: int, t: float, x) -> np.ndarray:
+    r"""The plan's law (eq. 27) at any time ``t`` into ``phase``, not only at its nodes:
+    :math:`u = u_k + L_k (x - x_{ref}(t))` with :math:`u_k, L_k` of the step holding ``t``
+    (zero-order hold, as the plan applies them) and :math:`x_{ref}(t)` linear between the
+    step's nodes :math:`x_k, x_{k+1}`. At the nodes it is :meth:`Solution.policy`.
+
+    Why: a law sampled faster than its plan's grid (2 ms against the multi-swing plan's
+    10 ms) with the node's state held as reference feeds back the plan's own motion within
+    the step, :math:`L_k (x_{opt}(t) - x_{opt,k})`, on an unperturbed robot: at nominal
+    parameters the time-indexed multi-swing law then missed the second bar by 95 mm,
+    against 11 mm sampled at the plan's rate (docs/findings.md, session msmpc).
+
+    Args:
+        sol: a plan; phase: its phase index; t: time into the phase [s] (past its end the
+            last step's law, the reference held at the last node); x: ``(n,)`` state.
+
+    Returns:
+        ``(m,)`` control (not clipped).
+    """
+    tj = sol.t[phase] - sol.t[phase][0]
+    k = int(_step_index(tj, t))
+    s = float(np.clip((t - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
+    xr = (1.0 - s) * np.asarray(sol.x[phase][k]) + s * np.asarray(sol.x[phase][k + 1])
+    return np.asarray(sol.u[phase][k]) + np.asarray(sol.gains[phase][k]) @ (np.asarray(x) - xr)
+
+
 def replan_summary(replans) -> dict:
     """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``."""
     ms = np.array([1e3 * r.compute_s for r in replans])
@@ -416,5 +540,5 @@ def replan_summary(replans) -> dict:
             "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
 
 
-__all__ = ["MPCController", "MPCOptions", "Replan", "suffix_problem", "repeated_problem",
+__all__ = ["MPCController", "MPCOptions", "Replan", "sampled_law", "suffix_problem", "repeated_problem",
            "shift_plan", "closed_loop_controls", "replan_summary"]

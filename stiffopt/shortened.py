@@ -52,13 +52,19 @@ def _suffix_duration_cost(fn, j):
     return _WRAPPED[key]
 
 
-def suffix_problem(problem: HybridProblem, j: int) -> HybridProblem:
+def suffix_problem(problem: HybridProblem, j: int, steps=None) -> HybridProblem:
     """The remaining movement from phase ``j`` (phases ``j..K``), parameters
-    ``(params, offsets)``, no ``initial_state`` map (the measured state is the state)."""
+    ``(params, offsets)``, no ``initial_state`` map (the measured state is the state);
+    phase ``j`` on ``steps`` steps where given (another structure: compiled once)."""
     if not 0 <= j < problem.num_phases:
         raise ValueError(f"j: expected a phase index in 0..{problem.num_phases - 1}, received {j}")
+    if steps is not None and not int(steps) >= 1:
+        raise ValueError(f"steps: expected None or an integer >= 1, received {steps}")
     phases = [Phase(_lift(ph.dynamics, 3), _lift(ph.running_cost, 3), ph.num_steps,
                     ph.duration, ph.name) for ph in problem.phases[j:]]
+    if steps is not None:
+        phases[0] = Phase(phases[0].dynamics, phases[0].running_cost, int(steps),
+                          phases[0].duration, phases[0].name)
     trs = [Transition(_lift(tr.reset, 2), _lift(tr.via_cost, 2))
            for tr in problem.transitions[j:]]
     dc = None if problem.duration_cost is None else \
@@ -104,12 +110,12 @@ def _step_index(tj, t):
     return np.clip(np.searchsorted(tj, t + eps, side="right") - 1, 0, N - 1)
 
 
-def shift_plan(sol: Solution, phase: int, t: float, remaining: float):
+def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None):
     """``sol``'s law from time ``t`` into its phase ``phase`` on, on the suffix's grids.
 
     Args:
         sol: a plan; ``phase``: its local phase index; ``t``: time into that phase [s];
-        remaining: the new duration of that phase (its ``N`` kept).
+        remaining: the new duration of that phase (its ``N`` kept, or ``steps`` steps).
 
     Returns:
         ``(us, xs, gains, durations)``: per remaining phase ``(N_j, m)``, ``(N_j+1, n)``,
@@ -119,7 +125,7 @@ def shift_plan(sol: Solution, phase: int, t: float, remaining: float):
         the plan back.
     """
     tj = sol.t[phase] - sol.t[phase][0]
-    N = sol.u[phase].shape[0]
+    N = sol.u[phase].shape[0] if steps is None else int(steps)
     grid = t + np.linspace(0.0, remaining, N + 1)
     k = _step_index(tj, grid[:-1])
     x_new = np.stack([np.interp(grid, tj, sol.x[phase][:, i], right=sol.x[phase][-1, i])
@@ -137,20 +143,21 @@ def _closed_loop(problem: HybridProblem, data, us, xs, Ls):
     :func:`stiffopt.phases.rollout_phases` (no feedforward step)."""
     law = Law(xs, None, Ls, data.u_min, data.u_max)
     xs_cl, u_cl = rollout_phases(phase_models(problem, data), data.x0, us, law)
-    return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total
+    return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total, xs_cl
 
 
-def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls):
+def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool = False):
     """The feedback law ``(us, xs, Ls)`` run on the model from ``data.x0`` (controls clipped
     to the bounds). One compiled function per structure.
 
     Returns:
         ``(controls, cost)``: per phase ``(N_j, m)`` applied controls and the rollout's
-        cost J (eq. 9).
+        cost J (eq. 9); with ``states``, also the per-phase ``(N_j+1, n)`` states.
     """
-    u, J = _closed_loop(problem, data, tuple(jnp.asarray(u) for u in us),
-                        tuple(jnp.asarray(x) for x in xs), tuple(jnp.asarray(L) for L in Ls))
-    return tuple(np.asarray(a) for a in u), float(J)
+    u, J, X = _closed_loop(problem, data, tuple(jnp.asarray(u) for u in us),
+                           tuple(jnp.asarray(x) for x in xs), tuple(jnp.asarray(L) for L in Ls))
+    out = (tuple(np.asarray(a) for a in u), float(J))
+    return out + (tuple(np.asarray(a) for a in X),) if states else out
 
 
 __all__ = ["suffix_problem", "repeated_problem", "shift_plan", "closed_loop_controls"]

@@ -142,6 +142,58 @@ def test_replans_never_recompile_across_phases_and_cycles():
     assert lowered[before:] == []
 
 
+def test_the_sampled_law_follows_the_plan_between_its_nodes(di_plan):
+    """Sampled faster than its grid, the law with a held reference feeds back the plan's
+    own motion within a step; with the reference interpolated it is the plan's control on
+    the plan's (linear) trajectory, and the node's law at the nodes."""
+    from stiffopt.mpc import sampled_law
+    prob, sol = di_plan
+    dx = np.diff(np.asarray(sol.x[0]), axis=0)
+    k = int(np.argmax([np.abs(L @ d).max() for L, d in zip(sol.gains[0], dx)]))  # a step the law acts on
+    tk, tk1 = (float(sol.t[0][i] - sol.t[0][0]) for i in (k, k + 1))
+    for i, t in ((k, tk), (k + 1, tk1)):
+        x = sol.x[0][i] + np.array([0.03, -0.02])
+        np.testing.assert_allclose(sampled_law(sol, 0, t, x), sol.policy(0, t, x), atol=1e-12)
+    t = tk + 0.3 * (tk1 - tk)
+    x_mid = 0.7 * np.asarray(sol.x[0][k]) + 0.3 * np.asarray(sol.x[0][k + 1])
+    np.testing.assert_allclose(sampled_law(sol, 0, t, x_mid), sol.u[0][k], atol=1e-12)
+    held = sol.policy(0, t, x_mid)
+    assert np.abs(held - sol.u[0][k]).max() > 1e-3      # the held reference pushes back
+    ctrl = MPCController(prob, sol, MPCOptions(replan_at_events=False, reference="interpolate"))
+    np.testing.assert_allclose(ctrl.policy(0, t, x_mid), np.clip(sol.u[0][k], -1, 1))
+    with pytest.raises(ValueError, match="reference"):
+        MPCController(prob, sol, MPCOptions(reference="spline"))
+
+
+def test_a_lead_plans_from_the_predicted_state_and_applies_the_plan_there(di_plan):
+    prob, sol = di_plan
+    T = float(sol.durations[0])
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=3, max_outer=1, lead=0.2,
+                                               replan_before=((0, 0.6 * T),), apply_delay=True))
+    ctrl.warmup()                                 # compiled: a re-plan takes well under 0.2 s
+    ts = np.arange(0.0, 0.7 * T, 0.01)
+    tj = sol.t[0] - sol.t[0][0]
+    plan_x = lambda t: np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])  # noqa
+    for t in ts:                                  # on the plan: the predicted state is its own
+        ctrl.policy(0, float(t), plan_x(t))
+    assert len(ctrl.replans) == 1                 # once, when 0.6 T were left
+    rec, pl = ctrl.replans[0], ctrl._active
+    assert rec.lead == 0.2 and 0.4 * T <= rec.t_in_phase <= 0.4 * T + 0.01
+    assert pl.record is rec and pl.t0 == pytest.approx(rec.t_in_phase + 0.2)
+    assert rec.applied_at >= rec.clock + 0.2 - 1e-9
+    # the plan's own state 0.2 s on, up to the held controls resampled on the shifted grid
+    # (steps of 80 ms: a switch moves by less than a step, |u| <= 1)
+    np.testing.assert_allclose(pl.sol.x[0][0], plan_x(pl.t0), atol=0.02)
+    assert np.abs(pl.sol.x[0][0] - plan_x(rec.t_in_phase)).max() > 0.05   # not the state now
+    # the lead never crosses the planned end of the phase: then the plan starts now
+    late = MPCController(prob, sol, MPCOptions(max_iter=1, max_outer=1, lead=0.5 * T))
+    assert late.replan(0, 0.6 * T, plan_x(0.6 * T)).lead == 0.0
+    with pytest.raises(ValueError, match="replan_before"):
+        MPCController(prob, sol, MPCOptions(replan_before=((1, 0.1),)))
+    with pytest.raises(ValueError, match="lead"):
+        MPCController(prob, sol, MPCOptions(lead=-0.1))
+
+
 def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_plan):
     prob, _ = di_plan
     a, b = suffix_problem(prob, 0), suffix_problem(prob.replace(x0=np.ones(2)), 0)
@@ -283,3 +335,27 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
     hops, fell = R.hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)
     assert fell_fb and not fell and hops >= 10
     assert {r.phase for r in ctrl.replans} == {0, 1}
+
+
+@pytest.mark.slow
+def test_the_multiswing_mpc_catches_the_bar_the_time_indexed_law_misses_at_nominal():
+    """The study's multi-swing plan (dt = 10 ms) on the continuous robot at the nominal
+    parameters, grasps by the state: the time-indexed law catches bar 1 late (closest
+    approach) and then misses bar 2; the MPC re-planning at the grasps, before them and
+    within the swings catches all three within 1 cm, with the compute delay too."""
+    from stiffopt.experiments import multiswing as ms
+    from stiffopt.experiments import robustness as R
+    cfg = R.FULL
+    mp, sol = R.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+    opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1, solver=ms.SOLVER_OPTIONS,
+                      replan_before=cfg["ms_replan_before"], reference="interpolate")
+    p = R.planning_params(mp.params, cfg["ms_grasp_weight"])
+    law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, mp.params)
+    assert not law["success"] and law["grasped"] == 1 and law["errors_m"][1] > R.TOL
+    for delayed in (False, True):
+        o = opts._replace(replan_before=cfg["ms_replan_before_delayed"],
+                          lead=cfg["ms_lead"]) if delayed else opts
+        c = R._controller(mp, sol, o, delayed, params=p)
+        run = R.multiswing_event_run(mp, sol, c.policy, mp.params)
+        assert run["success"] and max(run["errors_m"]) < R.TOL, (delayed, run)
+        assert {r.phase for r in c.replans} == {0, 1, 2}

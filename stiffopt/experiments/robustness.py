@@ -80,10 +80,11 @@ def swing_plan(N):
                                       options=bx.SOLVER_OPTIONS)
 
 
-def _law_only(prob, sol):
+def _law_only(prob, sol, reference="hold"):
     """The plan's time-indexed law through the controller (no re-plans): the feedback
-    baseline in the same event-based simulator, on the same samples, as the MPC."""
-    return MPCController(prob, sol, MPCOptions(replan_at_events=False))
+    baseline in the same event-based simulator, on the same samples, as the MPC (and with
+    its ``reference`` between the plan's nodes)."""
+    return MPCController(prob, sol, MPCOptions(replan_at_events=False, reference=reference))
 
 
 from .robustness_hopping import (CELL, HOP_WRAP, H, _controller, hop_run,  # noqa: E402
@@ -131,8 +132,14 @@ def _batched_rates(mp, sol, params_b, shifts=None):
 
 
 def multiswing_event_run(mp, sol, policy, params):
-    """One state-triggered multi-swing run (grasp at the closest approach within 1 cm);
-    True when all three grasps happen."""
+    """One state-triggered multi-swing run (grasp at the closest approach within 1 cm).
+
+    Returns:
+        ``{"success", "grasped" (bars grasped, 0-3), "errors_m", "t"}``: per bar reached, the
+        gripper's distance from it at the grasp, or, at the first bar missed, its closest
+        approach in that phase (sampled at the control rate) and when; success when all
+        three grasps happen.
+    """
     guards = ms.grasp_guards(TOL, "closest")
     phases = [EventPhase(mp.phases[j].dynamics, guards[j], 1.0, ms.handhold if j < 2 else None)
               for j in range(3)]
@@ -140,41 +147,82 @@ def multiswing_event_run(mp, sol, policy, params):
     sim = simulate_events(phases, np.asarray(mp.x0, float), policy, params,
                           t_end=1.3 * sol.final_time, max_events=3, control_dt=tuple(dts),
                           arm_after=tuple(0.5 * sol.durations))
-    return len(sim["events"]) == 3 and not sim["failed"]
+    n = len(sim["events"])
+    errors, times = [], []
+    for j in range(min(n + 1, 3)):
+        xs = sim["event_states"][j:j + 1] if j < n else sim["x"][sim["phase"] == j]
+        ts = [sim["events"][j][0]] if j < n else sim["t"][sim["phase"] == j]
+        y = np.asarray(jax.vmap(br.gripper, (0, None))(jnp.asarray(xs),
+                                                       params[ms.ROBOT_OF_PHASE[j]]))
+        e = np.hypot(y[:, 0] - float(params["d"][j]), y[:, 1])
+        i = int(np.argmin(e))
+        errors.append(float(e[i]))
+        times.append(float(ts[i]))
+    return {"success": bool(n == 3 and not sim["failed"]), "grasped": n,
+            "errors_m": errors, "t": times}
+
+
+def planning_params(p, grasp_weight):
+    """The multi-swing's parameters with the grasp weights on the gripper's position
+    (``Q[:2]``, eq. 44's via-point and terminal costs) scaled by ``grasp_weight``: what the
+    MPC plans with (module doc)."""
+    Q = jnp.asarray(p["Q"])
+    return {**p, "Q": Q.at[:2].multiply(grasp_weight)}
+
+
+def _event_runs(mp, sol, c, pb, n, label, replans, progress):
+    runs = []
+    for b in range(n):
+        c.reset()
+        n0 = len(c.replans)
+        r = multiswing_event_run(mp, sol, c.policy, _pick(pb, b))
+        runs.append({"success": r["success"], "grasped": r["grasped"],
+                     "errors_mm": [round(1e3 * e, 3) for e in r["errors_m"]]})
+        replans += c.replans[n0:]
+        if progress:
+            progress(f"multiswing {label} {b + 1}/{n}: {sum(x['success'] for x in runs)} "
+                     f"succeeded; this one {r['grasped']} grasps, errors "
+                     f"{runs[-1]['errors_mm']} mm")
+    return runs
 
 
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
-                     timing_ms=10.0, progress=None):
+                     timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None):
     """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
-    of each spread run under MPC, with and without the compute delay."""
+    of each spread run event-based under the time-indexed law, the MPC (``opts``) and the
+    MPC with the compute delay (``opts_delayed``, default ``opts``), the MPCs planning
+    with ``plan_params`` (default the nominal ones). The samples of spread ``s`` use seed
+    ``seed + round(1000 s)`` whatever the other spreads (parts of a study run separately
+    draw the same robots). Also one event-based run per controller at the nominal
+    parameters (``nominal``: grasps and per-bar errors)."""
     mpc_samples = samples if mpc_samples is None else mpc_samples
-    ctrl = {d: _controller(mp, sol, opts, d) for d in (False, True)}
-    ctrl[None] = _law_only(mp, sol)
+    ctrl = {False: _controller(mp, sol, opts, False, params=plan_params),
+            True: _controller(mp, sol, opts if opts_delayed is None else opts_delayed, True,
+                              params=plan_params),
+            None: _law_only(mp, sol, opts.reference)}
+    keys = ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
     rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "feedback_event",
                             "mpc", "mpc_delayed")}
+    runs = {k: [] for _, k in keys}
     replans = []
-    for i, s in enumerate(spreads):
-        pb = _mismatched(mp.params, s, samples, seed + i)
+    nominal_b = _mismatched(mp.params, 0.0, 1, seed)
+    nominal = {key: _event_runs(mp, sol, ctrl[d], nominal_b, 1, f"nominal {key}", replans,
+                                progress)[0] for d, key in keys}
+    for s in spreads:
+        pb = _mismatched(mp.params, s, samples, seed + int(round(1000 * s)))
         for k, v in _batched_rates(mp, sol, pb).items():
             rows[k].append(v)
-        for d, key in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed")):
-            ok = []
-            for b in range(mpc_samples):
-                c = ctrl[d]
-                c.reset()
-                n0 = len(c.replans)
-                ok.append(multiswing_event_run(mp, sol, c.policy, _pick(pb, b)))
-                replans += c.replans[n0:]
-                if progress:
-                    progress(f"multiswing +-{100 * s:g} % {key} {b + 1}/{mpc_samples}: "
-                             f"{sum(ok)} succeeded")
-            rows[key].append(float(np.mean(ok)))
+        for d, key in keys:
+            r = _event_runs(mp, sol, ctrl[d], pb, mpc_samples, f"+-{100 * s:g} % {key}",
+                            replans, progress)
+            runs[key].append(r)
+            rows[key].append(float(np.mean([x["success"] for x in r])))
     dt = float(np.min(sol.durations / np.asarray(mp.num_steps)))
     k = int(round(timing_ms * 1e-3 / dt))
     shifts = np.random.default_rng(seed + 100).integers(-k, k + 1, size=(samples, 3))
-    nominal = _mismatched(mp.params, 0.0, samples, seed)
-    timing = _batched_rates(mp, sol, nominal, shifts)
+    timing = _batched_rates(mp, sol, _mismatched(mp.params, 0.0, samples, seed), shifts)
     return {"mismatch": list(spreads), **rows, "samples": samples, "mpc_samples": mpc_samples,
+            "event_runs": runs, "nominal": nominal,
             "timing_errors": {"ms": timing_ms, "open_loop": timing["open_loop"],
                               "feedback": timing["feedback_time_based"], "mpc": None},
             "replan_ms": replan_summary(replans), "plan": {
@@ -241,14 +289,16 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 
 # ---------------------------------------------------------------------- the whole study
 FULL = {"ms_dt": 0.01, "ms_outer": 8, "ms_samples": 200, "ms_mpc_samples": 200,
-        "spreads": SPREADS, "ms_replan_period": 0.5,
+        "spreads": SPREADS, "ms_replan_period": None, "ms_max_iter": 20, "ms_grasp_weight": 100.0,
+        "ms_replan_before": ((0, 1.2), (1, 0.4), (2, 0.4)),
+        "ms_replan_before_delayed": ((0, 2.5), (1, 0.5), (2, 0.5)), "ms_lead": (1.3, 0.25, 0.25),
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
         "hop_max_outer": 1, "hop_cycles": 2, "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
-         "spreads": (0.01, 0.05), "ms_replan_period": 1.0, "magnitudes": (-300.0, 300.0),
+         "spreads": (0.01, 0.05), "magnitudes": (-300.0, 300.0),
          "push_phases": (0.0, 0.5), "hops": 10, "hop_seeds": (0,), "swing_N": 100, "swing_samples": 8,
          "swing_mpc_samples": 3}
 STUDIES = ("multiswing", "hopping", "single_swing")
@@ -265,13 +315,18 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
     t0 = time.perf_counter()
     res, replans = {"settings": dict(cfg), "quick": quick}, []
     if "multiswing" in studies:
-        opts = MPCOptions(max_iter=5, max_outer=1, replan_period=cfg["ms_replan_period"],
-                          solver=ms.SOLVER_OPTIONS)
+        opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
+                          replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
+                          replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate")
+        delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
+                                lead=cfg["ms_lead"])
         mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
         res["multiswing"], r = multiswing_study(
             mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
-            spreads=tuple(cfg["spreads"]), progress=progress)
+            spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
+            plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]))
         res["mpc_options_multiswing"] = _opts(opts)
+        res["mpc_options_multiswing_delayed"] = _opts(delayed)
         replans += r
     if "hopping" in studies:
         # re-plans at touch-down and lift-off (docs/findings.md, session mpc3: re-planning

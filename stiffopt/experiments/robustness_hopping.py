@@ -58,8 +58,8 @@ def liftoff_cost(x, p):
 HOP_WRAP = Transition(_liftoff, liftoff_cost)
 
 
-def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1):
-    c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic,
+def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None):
+    c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic, params=params,
                       horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None)
     c.warmup()
     return c
