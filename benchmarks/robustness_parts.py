@@ -121,6 +121,10 @@ def main():
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     _, rows = reproduce_robustness(out, res=res)
+    if "multiswing" in res and "event_runs" in res["multiswing"]:
+        from stiffopt import plots
+        from stiffopt.robustness_plots import multiswing_errors_figure
+        plots.save(multiswing_errors_figure(res["multiswing"]), out / "multiswing_grasp_errors.png")
     for row in rows:
         print(" | ".join(map(str, row)))
 

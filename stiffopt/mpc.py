@@ -109,6 +109,11 @@ class MPCOptions(NamedTuple):
             or when its computation ends if later (``None``: plan from the measured state):
             with ``apply_delay``, a plan computed in less than ``lead`` then starts where
             and when it was planned to, instead of from a state already ``compute`` old.
+        delay_clock: the compute time ``apply_delay`` waits for: ``"wall"`` (elapsed
+            time) or ``"cpu"`` (the process's CPU time over the re-plan, what it takes on
+            a core of its own: on a CPU shared by several processes the wall time
+            measures the others' load; XLA threads count together, so never less than
+            the work done).
         replan_before: ``((phase, s[, steps]), ...)``: re-plan once when the plan's time
             left in ``phase`` falls to ``s`` seconds, the rest of the phase on ``steps``
             steps where given (a shortened problem of its own, compiled by
@@ -131,6 +136,7 @@ class MPCOptions(NamedTuple):
     reference: str = "hold"
     lead: Optional[float] = None
     replan_before: tuple = ()
+    delay_clock: str = "wall"
 
 
 @dataclass
@@ -145,7 +151,8 @@ class Replan:
         cost: the plan's cost; warm_cost: the cost of the shifted previous plan's closed-loop
         rollout (what keeping the old law would give on the model); applied_at: clock
         when the plan took over (``None`` if superseded first); lead: how far ahead of
-        the request the plan starts [s] (``options.lead``; 0 where the phase ends first).
+        the request the plan starts [s] (``options.lead``; 0 where the phase ends first);
+        cpu_s: the process's CPU time over the re-plan [s].
     """
 
     clock: float
@@ -159,6 +166,7 @@ class Replan:
     warm_cost: float
     applied_at: Optional[float] = None
     lead: float = 0.0
+    cpu_s: Optional[float] = None
 
 
 @dataclass
@@ -236,6 +244,9 @@ class MPCController:
             raise ValueError(f"options.replan_before: expected (phase in 0.."
                              f"{self.problem.num_phases - 1}, seconds > 0[, steps >= 1]) entries, "
                              f"received {bad}")
+        if o.delay_clock not in ("wall", "cpu"):
+            raise ValueError(f"options.delay_clock: expected 'wall' or 'cpu', received "
+                             f"{o.delay_clock!r}")
         if o.reference not in REFERENCES:
             raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
                              f"{o.reference!r}")
@@ -346,7 +357,7 @@ class MPCController:
         phase ``j`` on ``steps`` steps where given, default the newest plan's)."""
         from .temporal import TemporalOptions, solve_spatiotemporal
         o = self.options
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         clock = self._phase_start + t
         lead = 0.0 if o.lead is None else float(np.broadcast_to(
             np.asarray(o.lead, float), (self.problem.num_phases,))[j])
@@ -370,7 +381,7 @@ class MPCController:
         sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
                                    params=params, options=o.solver._replace(max_iter=o.max_iter),
                                    progress=hook)
-        compute = time.perf_counter() - t0
+        compute, cpu = time.perf_counter() - t0, time.process_time() - c0
         timed_out = sol.status == Status.INTERRUPTED and deadline is not None \
             and time.perf_counter() > deadline
         if sol.status == Status.INTERRUPTED and not timed_out:
@@ -378,8 +389,10 @@ class MPCController:
         exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
-                     sol.cost, warm_cost, lead=lead)
+                     sol.cost, warm_cost, lead=lead, cpu_s=cpu)
         self.replans.append(rec)
+        if o.delay_clock == "cpu":
+            compute = cpu
         if sol.status != Status.NON_FINITE:
             start = max(clock, self._busy_until) if o.apply_delay else clock
             ready = max(start + compute, clock + lead) if o.apply_delay else clock + lead
@@ -531,13 +544,19 @@ def sampled_law(sol: Solution, phase: int, t: float, x) -> np.ndarray:
 
 
 def replan_summary(replans) -> dict:
-    """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``."""
+    """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``, and the
+    CPU times' ``"cpu_median", "cpu_p95", "cpu_max"`` [ms] where recorded."""
     ms = np.array([1e3 * r.compute_s for r in replans])
     if not len(ms):
         return {"count": 0, "median": None, "p95": None, "max": None, "budget_exhausted": 0.0}
-    return {"count": int(len(ms)), "median": float(np.median(ms)),
-            "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
-            "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
+    out = {"count": int(len(ms)), "median": float(np.median(ms)),
+           "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
+           "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
+    cpu = np.array([1e3 * r.cpu_s for r in replans if getattr(r, "cpu_s", None) is not None])
+    if len(cpu):
+        out.update(cpu_median=float(np.median(cpu)), cpu_p95=float(np.percentile(cpu, 95)),
+                   cpu_max=float(cpu.max()))
+    return out
 
 
 __all__ = ["MPCController", "MPCOptions", "Replan", "sampled_law", "suffix_problem", "repeated_problem",

@@ -35,6 +35,36 @@ def multiswing_figure(m: dict):
     return fig
 
 
+def multiswing_errors_figure(m: dict):
+    """Per bar, the gripper's distance from it at each event-based run's grasp, or its
+    closest approach where that bar was missed (``m["event_runs"]``), against the
+    mismatch: which bar each controller loses."""
+    keys = [c for c in CONTROLLERS if c[0] in m.get("event_runs", {})]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
+    levels = 100 * np.asarray(m["mismatch"])
+    for j, ax in enumerate(axes):
+        for n, (key, label, color, marker) in enumerate(keys):
+            xs, ys = [], []
+            for s, runs in zip(levels, m["event_runs"][key]):
+                e = [r["errors_mm"][j] for r in runs if len(r["errors_mm"]) > j]
+                xs += [s * (1 + 0.08 * (n - 1))] * len(e)
+                ys += e
+            ax.scatter(xs, ys, s=14, color=color, marker=marker, alpha=0.7,
+                       label=label if j == 0 else None)
+        ax.axhline(10.0, color="k", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xticks(levels, [f"{v:g}" for v in levels])
+        ax.minorticks_off()
+        ax.set_xlabel("parameter mismatch +-s [%]")
+        ax.set_title(f"bar {j + 1}: distance at the grasp, or closest approach if missed",
+                     fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("gripper to bar [mm] (grasp: < 10 mm)")
+    axes[0].legend(fontsize=7)
+    return fig
+
+
 def hopping_figure(h: dict):
     maps = [(k, n) for k, n in (("map_feedback", "time-indexed feedback"), ("map_mpc", "MPC"),
                                 ("map_mpc_delayed", "MPC, compute delay")) if k in h]
