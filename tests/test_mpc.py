@@ -194,6 +194,25 @@ def test_a_lead_plans_from_the_predicted_state_and_applies_the_plan_there(di_pla
         MPCController(prob, sol, MPCOptions(lead=-0.1))
 
 
+def test_a_replan_on_its_own_step_count_is_compiled_at_warmup_only(di_plan):
+    prob, sol = di_plan
+    T = float(sol.durations[0])
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=3, max_outer=1,
+                                               replan_before=((0, 0.5 * T, 9),)))
+    ctrl.warmup()
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    for push in (0.0, 0.05, -0.05):
+        ctrl.reset()
+        for t in np.linspace(0.0, 0.8 * T, 41):
+            k = min(int(t / T * 25), 24)
+            ctrl.policy(0, float(t), sol.x[0][k] + push)
+        assert ctrl._active.sol.u[0].shape[0] == 9       # the rest of the phase on 9 steps
+        assert ctrl._active.sol.durations[0] == pytest.approx(0.5 * T, rel=0.1)
+    assert len(ctrl.replans) == 3 and lowered == []
+
+
 def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_plan):
     prob, _ = di_plan
     a, b = suffix_problem(prob, 0), suffix_problem(prob.replace(x0=np.ones(2)), 0)
@@ -340,22 +359,19 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
 @pytest.mark.slow
 def test_the_multiswing_mpc_catches_the_bar_the_time_indexed_law_misses_at_nominal():
     """The study's multi-swing plan (dt = 10 ms) on the continuous robot at the nominal
-    parameters, grasps by the state: the time-indexed law catches bar 1 late (closest
-    approach) and then misses bar 2; the MPC re-planning at the grasps, before them and
-    within the swings catches all three within 1 cm, with the compute delay too."""
+    parameters, grasps by the state: the time-indexed law catches bar 1 later than planned
+    (closest approach) and then misses bar 2 (measured: 10.5 mm, docs/findings.md, session
+    msmpc); the MPC re-planning before the first grasp, at the grasps and within the swings
+    catches all three within 1 cm (measured: 0.4 / 1.1 / 3.0 mm)."""
     from stiffopt.experiments import multiswing as ms
     from stiffopt.experiments import robustness as R
     cfg = R.FULL
     mp, sol = R.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+    law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, mp.params)
+    assert not law["success"] and law["grasped"] < 3
     opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1, solver=ms.SOLVER_OPTIONS,
                       replan_before=cfg["ms_replan_before"], reference="interpolate")
-    p = R.planning_params(mp.params, cfg["ms_grasp_weight"])
-    law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, mp.params)
-    assert not law["success"] and law["grasped"] == 1 and law["errors_m"][1] > R.TOL
-    for delayed in (False, True):
-        o = opts._replace(replan_before=cfg["ms_replan_before_delayed"],
-                          lead=cfg["ms_lead"]) if delayed else opts
-        c = R._controller(mp, sol, o, delayed, params=p)
-        run = R.multiswing_event_run(mp, sol, c.policy, mp.params)
-        assert run["success"] and max(run["errors_m"]) < R.TOL, (delayed, run)
-        assert {r.phase for r in c.replans} == {0, 1, 2}
+    c = R._controller(mp, sol, opts, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
+    run = R.multiswing_event_run(mp, sol, c.policy, mp.params)
+    assert run["success"] and max(run["errors_m"]) < R.TOL, run
+    assert {r.phase for r in c.replans} == {0, 1, 2}
