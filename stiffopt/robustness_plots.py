@@ -57,11 +57,14 @@ def multiswing_errors_figure(m: dict):
         ax.set_xticks(levels, [f"{v:g}" for v in levels])
         ax.minorticks_off()
         ax.set_xlabel("parameter mismatch +-s [%]")
-        ax.set_title(f"bar {j + 1}: distance at the grasp, or closest approach if missed",
-                     fontsize=9)
+        ax.set_title(f"bar {j + 1}", fontsize=10)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("gripper to bar [mm] (grasp: < 10 mm)")
-    axes[0].legend(fontsize=7)
+    fig.suptitle("multi-swing, event-based runs: the gripper's distance from each bar at its "
+                 "grasp, or its closest approach to the first bar missed", fontsize=10)
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=len(keys),
+               fontsize=8)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
     return fig
 
 
