@@ -244,6 +244,12 @@ class MPCController:
             raise ValueError(f"options.replan_before: expected (phase in 0.."
                              f"{self.problem.num_phases - 1}, seconds > 0[, steps >= 1]) entries, "
                              f"received {bad}")
+        short = [e for e in o.replan_before if float(e[1]) <= o.min_remaining *
+                 float(self.plan.durations[int(e[0])])]
+        if short:
+            raise ValueError(f"options.replan_before: expected times left above the "
+                             f"min_remaining floor ({o.min_remaining} of the phase's planned "
+                             f"duration), received {short}")
         if o.delay_clock not in ("wall", "cpu"):
             raise ValueError(f"options.delay_clock: expected 'wall' or 'cpu', received "
                              f"{o.delay_clock!r}")
@@ -343,9 +349,11 @@ class MPCController:
     def _predict(self, j: int, t: float, x, lead: float, steps=None):
         """The state ``lead`` seconds after ``t`` into phase ``j``: the newest plan's law
         run on the model from ``x`` (eq. 27, the shortened problem's grid, its states
-        interpolated linearly). ``None`` when the phase is planned to end first."""
+        interpolated linearly). ``None`` when less than the ``min_remaining`` floor would be
+        left of the phase then (the plan's end stretched to the floor: on the multi-swing
+        a 0.2 s rest of the swing-up planned over 0.59 s cost 581736 on the model)."""
         sp, data, law, d, _ = self._warm(j, t, x, steps)
-        if lead >= float(d[0]):
+        if lead >= float(d[0]) - self._floor(j):    # the plan would start in the floor zone
             return None
         _, _, X = closed_loop_controls(sp, data, *law, states=True)
         grid = np.linspace(0.0, float(d[0]), X[0].shape[0])

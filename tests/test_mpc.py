@@ -186,10 +186,12 @@ def test_a_lead_plans_from_the_predicted_state_and_applies_the_plan_there(di_pla
     np.testing.assert_allclose(pl.sol.x[0][0], plan_x(pl.t0), atol=0.02)
     assert np.abs(pl.sol.x[0][0] - plan_x(rec.t_in_phase)).max() > 0.05   # not the state now
     # the lead never crosses the planned end of the phase: then the plan starts now
-    late = MPCController(prob, sol, MPCOptions(max_iter=1, max_outer=1, lead=0.5 * T))
-    assert late.replan(0, 0.6 * T, plan_x(0.6 * T)).lead == 0.0
+    late = MPCController(prob, sol, MPCOptions(max_iter=1, max_outer=1, lead=0.35 * T))
+    assert late.replan(0, 0.6 * T, plan_x(0.6 * T)).lead == 0.0      # 0.05 T < the floor
     with pytest.raises(ValueError, match="replan_before"):
         MPCController(prob, sol, MPCOptions(replan_before=((1, 0.1),)))
+    with pytest.raises(ValueError, match="floor"):      # 0.1 of the phase: stretched
+        MPCController(prob, sol, MPCOptions(replan_before=((0, 0.05 * T),)))
     with pytest.raises(ValueError, match="lead"):
         MPCController(prob, sol, MPCOptions(lead=-0.1))
 

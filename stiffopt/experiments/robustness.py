@@ -290,8 +290,9 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 # ---------------------------------------------------------------------- the whole study
 FULL = {"ms_dt": 0.01, "ms_outer": 8, "ms_samples": 200, "ms_mpc_samples": 200,
         "spreads": SPREADS, "ms_replan_period": None, "ms_max_iter": 20, "ms_grasp_weight": 100.0,
-        "ms_replan_before": ((0, 1.2, 120), (1, 0.4), (2, 0.4)),
-        "ms_replan_before_delayed": ((0, 1.9, 120), (1, 0.6), (2, 0.6)), "ms_lead": (0.7, 0.2, 0.2),
+        "ms_replan_before": ((0, 1.2, 120), (0, 0.4, 40), (1, 0.4), (2, 0.4)),
+        "ms_replan_before_delayed": ((0, 1.9, 120), (0, 0.9, 40)), "ms_lead": (0.6, 0.2, 0.2),
+        "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu",
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
@@ -318,7 +319,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
     if "multiswing" in studies:
         opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
                           replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
-                          replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate")
+                          replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate",
+                          min_remaining=cfg["ms_min_remaining"])
         delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                                 lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
         mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
