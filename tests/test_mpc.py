@@ -372,7 +372,8 @@ def test_the_multiswing_mpc_catches_the_bar_the_time_indexed_law_misses_at_nomin
     law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, mp.params)
     assert not law["success"] and law["grasped"] < 3
     opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1, solver=ms.SOLVER_OPTIONS,
-                      replan_before=cfg["ms_replan_before"], reference="interpolate")
+                      replan_before=cfg["ms_replan_before"], reference="interpolate",
+                      min_remaining=cfg["ms_min_remaining"])
     c = R._controller(mp, sol, opts, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
     run = R.multiswing_event_run(mp, sol, c.policy, mp.params)
     assert run["success"] and max(run["errors_m"]) < R.TOL, run
