@@ -76,8 +76,8 @@ import numpy as np
 
 from .hybrid import HybridProblem, Transition
 from .ilqr import ILQROptions, Status
-from .shortened import (_step_index, _with_x0, closed_loop_controls, repeated_problem, shift_plan,
-                        suffix_problem)
+from .shortened import (REFERENCES, _with_x0, closed_loop_controls, replan_summary,
+                        repeated_problem, sampled_law, shift_plan, suffix_problem)
 from .solution import Solution
 
 
@@ -520,51 +520,6 @@ class MPCController:
         s = self.timing()
         return (f"{s['count']} re-plans, {100 * s['budget_exhausted']:.0f} % ended by the "
                 f"compute budget (best iterate used), median {s['median']:.1f} ms")
-
-
-REFERENCES = ("hold", "interpolate")
-
-
-def sampled_law(sol: Solution, phase: int, t: float, x) -> np.ndarray:
-    r"""The plan's law (eq. 27) at any time ``t`` into ``phase``, not only at its nodes:
-    :math:`u = u_k + L_k (x - x_{ref}(t))` with :math:`u_k, L_k` of the step holding ``t``
-    (zero-order hold, as the plan applies them) and :math:`x_{ref}(t)` linear between the
-    step's nodes :math:`x_k, x_{k+1}`. At the nodes it is :meth:`Solution.policy`.
-
-    Why: a law sampled faster than its plan's grid (2 ms against the multi-swing plan's
-    10 ms) with the node's state held as reference feeds back the plan's own motion within
-    the step, :math:`L_k (x_{opt}(t) - x_{opt,k})`, on an unperturbed robot: at nominal
-    parameters the time-indexed multi-swing law then missed the second bar by 95 mm,
-    against 11 mm sampled at the plan's rate (docs/findings.md, session msmpc).
-
-    Args:
-        sol: a plan; phase: its phase index; t: time into the phase [s] (past its end the
-            last step's law, the reference held at the last node); x: ``(n,)`` state.
-
-    Returns:
-        ``(m,)`` control (not clipped).
-    """
-    tj = sol.t[phase] - sol.t[phase][0]
-    k = int(_step_index(tj, t))
-    s = float(np.clip((t - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
-    xr = (1.0 - s) * np.asarray(sol.x[phase][k]) + s * np.asarray(sol.x[phase][k + 1])
-    return np.asarray(sol.u[phase][k]) + np.asarray(sol.gains[phase][k]) @ (np.asarray(x) - xr)
-
-
-def replan_summary(replans) -> dict:
-    """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``, and the
-    CPU times' ``"cpu_median", "cpu_p95", "cpu_max"`` [ms] where recorded."""
-    ms = np.array([1e3 * r.compute_s for r in replans])
-    if not len(ms):
-        return {"count": 0, "median": None, "p95": None, "max": None, "budget_exhausted": 0.0}
-    out = {"count": int(len(ms)), "median": float(np.median(ms)),
-           "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
-           "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
-    cpu = np.array([1e3 * r.cpu_s for r in replans if getattr(r, "cpu_s", None) is not None])
-    if len(cpu):
-        out.update(cpu_median=float(np.median(cpu)), cpu_p95=float(np.percentile(cpu, 95)),
-                   cpu_max=float(cpu.max()))
-    return out
 
 
 __all__ = ["MPCController", "MPCOptions", "Replan", "sampled_law", "suffix_problem", "repeated_problem",

@@ -16,6 +16,18 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   DOP853) with the same grasp guards. Grasp timing errors (every grasp moved by whole
   control steps within +-10 ms) are run for open loop and feedback only: the event-based
   simulator switches on guards, not on times.
+  The multi-swing MPC (our choices, measured in docs/findings.md, session msmpc): the
+  law's reference interpolated between the plan's nodes (sampled at 2 ms, a held reference
+  fed back the plan's own motion and missed bar 2 by 95 mm at nominal parameters);
+  re-plans at the grasps and at set times before each grasp (``replan_before``; the rest of
+  the swing-up on a step count of its own, 10 ms, not its 589 steps squeezed into the last
+  second); no periodic re-plans early in the swing-up (stretched grids, poor warm starts);
+  20 iLQR iterations and 1 timing step per re-plan; planning with the grasp position
+  weight x100 (:func:`planning_params`: success is a grasp within 1 cm, while the paper's
+  weight accepted a 9 mm miss for less effort from a re-timed grasp's state). The delayed
+  MPC plans from the state predicted ``ms_lead`` ahead and waits for each re-plan's CPU
+  time (``delay_clock="cpu"``: the 2-core CPU shared with other processes made wall
+  times vary 3-10x between identical re-plans).
 * **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`.
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
 
