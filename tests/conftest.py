@@ -5,3 +5,13 @@ sys.path.insert(0, os.path.dirname(__file__))
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import stiffopt  # noqa: E402,F401  (enables float64)
+import jax  # noqa: E402
+
+# The pytest process compiles several hundred programs; with JAX's persistent compilation
+# cache on, writing or reading one of them crashed that process three times on 2026-12-15
+# (a segmentation fault inside jax's compilation_cache put_executable_and_time /
+# get_executable_and_time, in test_status.py and test_suite.py, on a fresh clone with an
+# empty cache and on a warm one; every test passes when run on its own). The tests run
+# without it in this process; the subprocesses they start (the CLI, the examples) keep
+# stiffopt's default cache.
+jax.config.update("jax_enable_compilation_cache", False)
