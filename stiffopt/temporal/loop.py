@@ -37,11 +37,13 @@ tolerance and restarts the update rule from the exact gradient and Hessian there
 Compiled code: one inner solve (local models, backward pass, line search and, on a finished
 state, the gains only) serves the first solve, every outer step and the final feedback law;
 one function gives the outer gradient and, at the first solve only, the exact Hessian; the
-latter compiles in a background thread while the inner solve compiles. The swing's first
-solve compiles in 14-16 s (2-core CPU; benchmarks/RESULTS.md).
+latter compiles in a background thread while the inner solve compiles where
+``STIFFOPT_PARALLEL_COMPILE=1`` (:data:`PARALLEL_COMPILE`, off by default). The swing's first
+solve compiled in 14-16 s with that thread (2-core CPU; benchmarks/RESULTS.md).
 """
 from __future__ import annotations
 
+import os
 import threading
 from functools import partial
 from typing import NamedTuple
@@ -290,8 +292,14 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
 jit_pack = jax.jit(pack, static_argnums=0)
 
 # ----------------------------------------------------------- run from Python
-PARALLEL_COMPILE = True
-"""Compile the outer derivatives beside the first inner solve (two compilations at once)."""
+PARALLEL_COMPILE = os.environ.get("STIFFOPT_PARALLEL_COMPILE", "0") == "1"
+"""Compile the outer derivatives in a thread beside the first inner solve (two compilations
+at once; opt in with ``STIFFOPT_PARALLEL_COMPILE=1``). Off by default since 2026-12-15: the
+test process aborted with this thread and the main thread both inside XLA's
+``backend_compile_and_load`` (fresh clone, persistent cache off), and crashed twice with the
+thread lowering while the main thread read the persistent cache (compiling from several
+Python threads is not supported by JAX, jax-ml/jax#32354). A crash is worse than a slower
+first call."""
 _STARTED: set = set()
 
 
