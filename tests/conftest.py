@@ -17,3 +17,16 @@ import jax  # noqa: E402
 jax.config.update("jax_enable_compilation_cache", False)
 
 import stiffopt  # noqa: E402,F401  (enables float64)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Drop JAX's compiled programs after each test module. The full suite in one process
+    segfaulted inside XLA's compiler near tests/test_suite.py on 2026-12-15 (five runs; with
+    and without the persistent cache and the background compile thread; every module passes
+    alone); the programs of a finished module are not needed by the next one."""
+    yield
+    jax.clear_caches()
