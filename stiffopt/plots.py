@@ -117,6 +117,11 @@ def cost_curve_figure(res: dict):
     T = [d["T"] for d in res["dense_T"]]
     J = [d["J"] for d in res["dense_T"]]
     ax.plot(T, J, "o-", color="0.4", label="fixed T (iLQR)")
+    bad = [d for d in res["dense_T"] if d.get("status", "CONVERGED") != "CONVERGED"]
+    if bad:       # a solve that did not converge is shown as such, not as a point of the curve
+        ax.plot([d["T"] for d in bad], [d["J"] for d in bad], "o", mfc="w", mec="C1", mew=1.5,
+                label="fixed T, not CONVERGED (" + ", ".join(sorted({d["status"] for d in bad}))
+                + ")")
     ax.plot([res["T_opt"]], [res["J_opt"]], "r*", ms=14, label="temporal optimization")
     ax.plot([res["paper"]["T_opt"]], [res["paper"]["J_opt"]], "bx", ms=10, mew=2, label="paper")
     ax.set_xlabel("movement duration T [s]")

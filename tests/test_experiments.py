@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from stiffopt.experiments import swing
+from stiffopt.status import Status
 
 
 @pytest.fixture(scope="module")
@@ -25,6 +26,8 @@ def test_quick_swing_reproduces_paper_within_tolerance(quick_swing):
 def test_temporal_optimum_sits_at_minimum_of_fixed_T_curve(quick_swing):
     r = quick_swing["results"]
     J = {d["T"]: d["J"] for d in r["dense_T"]}
+    # every fixed-T solve says how it ended, by name (results.json is read by people)
+    assert all(d["status"] in Status.__members__ for d in r["dense_T"])
     assert all(r["J_opt"] <= j * (1 + 1e-6) for j in J.values())
     T = np.array(sorted(J))
     Jv = np.array([J[t] for t in T])

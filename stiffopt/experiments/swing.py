@@ -12,6 +12,7 @@ import numpy as np
 from ..hybrid import batch_data
 from ..simulate import replay
 from ..solver import solve_batch
+from ..status import Status
 from ..temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
 from ..problems import brachiation as bx
 
@@ -44,7 +45,7 @@ def fixed_horizon_sweep(problem, Ts, u_init):
     xs_end = np.asarray(st.xs[-1][:, -1])
     return [{"T": float(T), "J": float(st.cost[i]),
              "final_error_m": bx.gripper_error(xs_end[i], problem),
-             "status": int(st.status[i]), "iterations": int(st.iteration[i])}
+             "status": Status(int(st.status[i])).name, "iterations": int(st.iteration[i])}
             for i, T in enumerate(Ts)], st
 
 
