@@ -42,9 +42,6 @@ STATUS_XFAIL = {
                        "descending (J 244; 221 at LINE_SEARCH_FAILED after 323 iterations with "
                        "max_iter 1000): every node whose angle crosses the wrapped-angle cost's "
                        "jump limits the steps (docs/findings.md)",
-    "acrobot": "issue 15 item 3: NO_PROGRESS after 41 outer / 1304 inner iterations at J 6.76, "
-               "T 3.86 s (below IPOPT's 9.26): J*(T) is rugged and its derivatives need inner "
-               "solves far tighter than 1e-8 (docs/findings.md)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "

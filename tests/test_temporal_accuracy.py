@@ -115,3 +115,53 @@ def test_a_collapsed_outer_step_restarts_once_from_a_full_solve_then_stops():
     done = loop.accept(update, spent, spent.v, spent.inner, wrong, H, jnp.asarray(False),
                        settings)
     assert int(done.status) == int(so.Status.NO_PROGRESS)
+
+
+def test_finite_difference_model_of_the_outer_cost():
+    """The parabola through J(v - d), J(v), J(v + d) per outer variable gives the gradient and
+    the diagonal curvature exactly on a quadratic; a negative curvature (a lower cost beside
+    the kept one) keeps the gradient but not the curvature; a stencil cut by a bound, or a
+    non-finite cost, gives neither."""
+    prob = _integrator()
+    _, _, _, settings, v = _setup(prob)
+    d = loop.FD_STEPS * float(settings.tol)
+    J = lambda s: 3.0 + 2.0 * s + 0.5 * 40.0 * s * s  # noqa: E731  (s = v - v0)
+    fd = jnp.asarray([J(d), J(-d)])
+    g, H, g_ok, h_ok = loop._fd_model(v, J(0.0), fd, settings)
+    assert bool(g_ok) and bool(h_ok)
+    assert float(g[0]) == pytest.approx(2.0, rel=1e-9)
+    assert float(H[0, 0]) == pytest.approx(40.0, rel=1e-6)
+    g, H, g_ok, h_ok = loop._fd_model(v, J(0.0) + 1.0, fd, settings)
+    assert bool(g_ok) and not bool(h_ok) and float(g[0]) == pytest.approx(2.0, rel=1e-9)
+    at_bound = jnp.asarray(settings.hi)
+    assert not bool(loop._fd_model(at_bound, J(0.0), fd, settings)[2])
+    assert not bool(loop._fd_model(v, J(0.0), jnp.asarray([J(d), jnp.inf]), settings)[2])
+
+
+def test_after_a_collapse_the_loop_measures_its_gradient_by_finite_differences():
+    """The restart after a collapse starts the finite-difference stencil (loop.FD_STEPS): two
+    probing iterations (one outer variable) that keep the timing, after which the kept
+    gradient is the central difference of J* (equal to the exact gradient of this LQ
+    problem to O(d^2)) and the quasi-Newton matrix the inverse measured curvature; in that
+    mode a further collapse stops NO_PROGRESS without another restart."""
+    prob = _integrator()
+    data, layout, update, settings, v = _setup(prob)
+    opts = traced_options(so.ILQROptions())
+    us = initial_controls(prob, None)
+    v0, inner = loop.first_inner_solve(prob, layout, update, data, us, opts, settings)
+    state = loop.start(prob, layout, update, data, v0, inner, opts, settings)
+    g_true, H_true = float(state.grad[0]), 1.0 / float(state.update.Hinv[0, 0])
+    wrong = jnp.asarray([10.0 * abs(g_true) + 1.0])
+    stuck = loop.accept(update, state, state.v, state.inner, wrong, jnp.eye(1),
+                        jnp.asarray(False), settings)
+    st = loop.outer_step(prob, layout, update, data, stuck, opts, settings)     # the restart
+    assert bool(st.fd_mode) and int(st.probe) == 1 and int(st.status) == RUNNING
+    for k in (2, 0):
+        st = loop.outer_step(prob, layout, update, data, st, opts, settings)    # the probes
+        assert int(st.probe) == k
+        np.testing.assert_array_equal(np.asarray(st.v), np.asarray(state.v))
+    assert float(st.grad[0]) == pytest.approx(g_true, rel=1e-4)
+    assert 1.0 / float(st.update.Hinv[0, 0]) == pytest.approx(H_true, rel=1e-3)
+    collapsed = loop.accept(update, st, st.v, st.inner, wrong, jnp.eye(1), jnp.asarray(False),
+                            settings)
+    assert int(collapsed.status) == int(so.Status.NO_PROGRESS) and not bool(collapsed.refine)

@@ -57,6 +57,7 @@ from ..solver import with_final_gains
 from ..status import RUNNING, Status
 from .options import OuterSettings
 from .sensitivities import jit_outer_derivatives
+from .updates import stationary
 from .variables import OuterVariables, pack, unpack
 
 
@@ -75,6 +76,11 @@ class OuterState(NamedTuple):
         refine: ``()`` bool, the next outer iteration re-solves the kept timing at the full
             inner tolerance and restarts the update rule there (:data:`MAX_RESTARTS`).
         restarts: ``()`` how many such restarts were made.
+        probe: ``()`` 0, or ``k`` in ``1 .. 2 nv``: the next outer iteration solves the
+            ``k``-th point of the finite-difference stencil around the kept timing
+            (:data:`FD_STEPS`); fd: ``(2 nv,)`` the costs found at the stencil points.
+        fd_mode: ``()`` bool, the gradient and Hessian of the kept timing come from
+            finite differences of :math:`J^*` (after the first collapse, :data:`FD_STEPS`).
     """
 
     v: jnp.ndarray
@@ -88,6 +94,9 @@ class OuterState(NamedTuple):
     step: jnp.ndarray
     refine: jnp.ndarray = False
     restarts: jnp.ndarray = 0
+    probe: jnp.ndarray = 0
+    fd: jnp.ndarray = None
+    fd_mode: jnp.ndarray = False
 
 
 def _typed(state: OuterState) -> OuterState:
@@ -98,7 +107,11 @@ def _typed(state: OuterState) -> OuterState:
                           inner_iterations=jnp.asarray(state.inner_iterations, i),
                           status=jnp.asarray(state.status, i), step=jnp.asarray(state.step, f),
                           refine=jnp.asarray(state.refine, bool),
-                          restarts=jnp.asarray(state.restarts, i))
+                          restarts=jnp.asarray(state.restarts, i),
+                          probe=jnp.asarray(state.probe, i),
+                          fd=jnp.asarray(state.fd, f) if state.fd is not None
+                          else jnp.full((2 * state.v.shape[0],), jnp.inf),
+                          fd_mode=jnp.asarray(state.fd_mode, bool))
 
 
 def zero_policy(problem, us):
@@ -199,7 +212,57 @@ Hessian) there and restarts the update rule from them (a fresh trust radius), at
 ``MAX_RESTARTS`` times. The collapse comes from decisions made on inaccurate information:
 gradients of inexact inner solves and a quasi-Newton matrix built from them (the swing 0.38
 -> 0.46 m: a BFGS curvature 7 times below the exact one, so every full step overshot and
-was rejected; issue 15 item 3)."""
+was rejected; issue 15 item 3). The first such restart also switches the loop to
+finite-difference gradients (:data:`FD_STEPS`); a collapse after that stops."""
+
+FD_STEPS = 100.0
+r"""After the first collapse (:data:`MAX_RESTARTS`) the outer loop no longer trusts the
+analytic gradient: it measures the gradient and the diagonal of the Hessian of :math:`J^*`
+by central differences with step ``FD_STEPS * tol`` in each outer variable (log-duration
+units: 1e-3 at the default ``tol``, the resolution of the stationarity test,
+:data:`~stiffopt.temporal.updates.STATIONARY_STEPS`), from ``2 nv`` inner solves at the full
+tolerance warm-started from the kept one, after the restart and after every accepted step
+(each a full solve too); the update rule takes them as its gradient and quasi-Newton matrix
+(:meth:`~stiffopt.temporal.updates.QuasiNewton.refresh`) and the stop is tested on them
+(CONVERGED where the finite-difference Newton step and gradient are small). Why: on the
+acrobot (issue 15; docs/findings.md) the inner solves end at the Gauss-Newton model's
+precision (a Newton decrement of 1e-5 |J|), where :math:`J^*` is still smooth to ~1e-5 but
+the Newton-corrected gradient scatters by +-1-5 around a slope of -2 (and by 1e2 at
+single solves), so the BFGS matrix drifts and the steps collapse; the central differences
+agree with the slope of :math:`J^*` along the loop's own accepted steps. A rule that needs
+no such restart (every other suite problem, the paper's experiments) never probes."""
+
+
+def _fd_model(v, cost, fd, settings):
+    """``(g, H, g_ok, h_ok)``: the gradient and diagonal Hessian of :math:`J^*` at ``v``
+    (cost ``cost``) from the costs ``fd`` at the stencil ``v + d_i e_i, v - d_i e_i`` (the
+    parabola through the three values per variable, offsets clipped to the box); ``g_ok``
+    where every offset is positive and every value finite, ``h_ok`` where also every
+    curvature is positive (a negative one: a lower cost next to the kept one, whose solve
+    found a higher valley; the quasi-Newton matrix is then kept)."""
+    step = FD_STEPS * settings.tol
+    dp = jnp.clip(v + step, settings.lo, settings.hi) - v
+    dm = v - jnp.clip(v - step, settings.lo, settings.hi)
+    Jp, Jm = fd[0::2], fd[1::2]
+    safe = lambda d: jnp.where(d > 0, d, 1.0)  # noqa: E731
+    a = (Jp - cost) / safe(dp)
+    b = (cost - Jm) / safe(dm)
+    h = 2.0 * (a - b) / safe(dp + dm)
+    g = (a * dm + b * dp) / safe(dp + dm)
+    g_ok = jnp.all((dp > 0) & (dm > 0) & jnp.isfinite(Jp) & jnp.isfinite(Jm)) \
+        & jnp.isfinite(cost) & (v.shape[0] > 0)
+    h_ok = g_ok & jnp.all(h > 0)
+    return jnp.where(g_ok, g, 0.0), jnp.diag(jnp.where(h > 0, h, 1.0)), g_ok, h_ok
+
+
+def _probe_point(state: OuterState, settings):
+    """The stencil point of ``state.probe`` (``k`` in ``1 .. 2 nv``: variable ``(k-1)//2``,
+    plus for odd ``k``, minus for even ``k``)."""
+    nv = state.v.shape[0]
+    k = jnp.maximum(state.probe - 1, 0)
+    sign = jnp.where(k % 2 == 0, 1.0, -1.0)
+    e = jnp.where(jnp.arange(nv) == k // 2, sign * FD_STEPS * settings.tol, 0.0)
+    return jnp.clip(state.v + e, settings.lo, settings.hi)
 
 
 @partial(jax.jit, static_argnums=0)
@@ -210,42 +273,73 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     After a refining iteration (``state.refine``: ``v_new`` is the kept timing, solved at
     the full inner tolerance) the solve is kept and the rule restarts from its gradient
     ``g_new`` and Hessian ``H`` (where ``H_ok``); a ``NO_PROGRESS`` stop asks for such an
-    iteration first (:data:`MAX_RESTARTS`)."""
+    iteration first (:data:`MAX_RESTARTS`), and the loop then measures its gradients by
+    finite differences (:data:`FD_STEPS`): a probing iteration (``state.probe``) only
+    records the cost at its stencil point; after the last one the rule takes the
+    finite-difference model and the stop is tested on it."""
+    nv = state.v.shape[0]
+    # in finite-difference mode the analytic gradient enters no quasi-Newton update (y = 0)
+    g_rule = jnp.where(state.fd_mode, state.grad, g_new)
     ok, rule_state, stop = update.update(state.update, state.v, state.grad, state.cost, v_new,
-                                         inner.cost, g_new, settings)
+                                         inner.cost, g_rule, settings)
+    probing = state.probe > 0
     refined = state.refine & jnp.isfinite(inner.cost) & (inner.cost <= state.cost)
     pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
         lambda x, y: jnp.where(c, x, y), a, b)
-    ok = jnp.where(state.refine, refined, ok)
+    ok = jnp.where(state.refine, refined, ok) & ~probing
     rule_state = pick(refined, update.init(g_new, H, H_ok, settings),
-                      pick(state.refine, state.update, rule_state))
+                      pick(state.refine | probing, state.update, rule_state))
     stop = jnp.where(state.refine, jnp.where(refined, RUNNING, int(Status.NO_PROGRESS)), stop)
+    # finite-difference mode: an accepted step is followed by the stencil, whose model
+    # decides the stop
+    fd_step = ok & state.fd_mode
+    stop = jnp.where(probing | fd_step, RUNNING, stop)
+    start_probes = (refined | fd_step) & (nv > 0)
+    k = jnp.maximum(state.probe - 1, 0)
+    fd = jnp.where(probing, state.fd.at[k].set(jnp.where(jnp.isfinite(inner.cost), inner.cost,
+                                                         jnp.inf)), state.fd)
+    last = probing & (state.probe >= 2 * nv)
+    g_fd, H_fd, g_ok, h_ok = _fd_model(state.v, state.cost, fd, settings)
+    use_fd = last & g_ok
+    rule_state = pick(use_fd, update.refresh(rule_state, g_fd, H_fd, h_ok, settings),
+                      rule_state)
+    Hinv_fd = jnp.diag(1.0 / jnp.diag(H_fd))
+    stop = jnp.where(use_fd & h_ok & stationary(state.v, g_fd, Hinv_fd, state.cost, settings),
+                     int(Status.CONVERGED), stop)
+    probe = jnp.where(start_probes, 1, jnp.where(probing & ~last, state.probe + 1, 0))
     s = v_new - state.v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
     keep = lambda a, b: pick(ok, a, b)  # noqa: E731
     it = state.iteration + 1
-    again = (stop == int(Status.NO_PROGRESS)) & ~state.refine & (
+    again = (stop == int(Status.NO_PROGRESS)) & ~state.refine & ~state.fd_mode & (
         state.restarts < MAX_RESTARTS) & (it < settings.max_outer)
     stop = jnp.where(again, RUNNING, stop)
     status = jnp.where(stop != RUNNING, stop,
                        jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
-    return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost),
-                             keep(g_new, state.grad), rule_state, keep(inner, state.inner), it,
+    grad = jnp.where(use_fd, g_fd, keep(g_new, state.grad))
+    return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost), grad,
+                             rule_state, keep(inner, state.inner), it,
                              state.inner_iterations + inner.iteration, status, step, again,
-                             state.restarts + again))
+                             state.restarts + again, probe, jnp.where(start_probes, jnp.inf, fd),
+                             state.fd_mode | refined))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
                settings: OuterSettings) -> OuterState:
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing); with
     ``state.refine`` instead the kept timing re-solved at the full inner tolerance, with the
-    exact Hessian there (:data:`MAX_RESTARTS`)."""
-    v_new = jnp.where(state.refine, state.v, propose(update, variables, state, settings))
+    exact Hessian there (:data:`MAX_RESTARTS`); with ``state.probe`` a point of the
+    finite-difference stencil around it (:data:`FD_STEPS`). In finite-difference mode
+    every inner solve runs at the full tolerance."""
+    v_new = jnp.where(state.refine, state.v,
+                      jnp.where(state.probe > 0, _probe_point(state, settings),
+                                propose(update, variables, state, settings)))
     step_opts = inner_options(update, opts, v_new - state.v, settings, state.cost, state.grad)
     full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
                               mu_init=jnp.zeros_like(step_opts.mu_init))
+    exact = state.refine | (state.probe > 0) | state.fd_mode
     inner = inner_solve(problem, variables, v_new, data, state.inner.us,
-                        jax.tree_util.tree_map(lambda a, b: jnp.where(state.refine, a, b),
+                        jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b),
                                                full, step_opts),
                         state.inner.xs, state.inner.L)
     g_new, H, H_ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new,

@@ -121,7 +121,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "temporal": t.as_dict(), "outer_iterations": int(st.iteration),
             "inner_status": inner_status.name, "integrator": problem.integrator,
             "num_steps": list(problem.num_steps),
-            "gradient": np.asarray(st.grad).tolist()}
+            "gradient": np.asarray(st.grad).tolist(),
+            "finite_difference_gradient": bool(st.fd_mode)}
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = {"iterations": feasibility.iterations,

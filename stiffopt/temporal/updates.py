@@ -57,6 +57,18 @@ def _max_abs(s):
     return jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
 
 
+def stationary(v, g, Hinv, cost, settings):
+    """Whether the timing ``v`` with gradient ``g`` and inverse Hessian estimate ``Hinv`` is
+    stationary: the full Newton step ``-Hinv g`` (projected on the variables' box) is below
+    :data:`STATIONARY_STEPS` ``* tol`` and the gradient (its inward part at a bound) below
+    :data:`STATIONARY_GRADIENT` ``* |J|``."""
+    outward = ((v >= settings.hi - 1e-9) & (g < 0)) | ((v <= settings.lo + 1e-9) & (g > 0))
+    g_free = jnp.where(outward, 0.0, g)
+    newton = jnp.clip(v - Hinv @ g, settings.lo, settings.hi) - v
+    return (_max_abs(newton) <= STATIONARY_STEPS * settings.tol) & (
+        _max_abs(g_free) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost), 1e-12))
+
+
 class NoState(NamedTuple):
     """The state of a rule that keeps none."""
 
@@ -82,6 +94,9 @@ class GradientStep:
         v_new = jnp.concatenate([var.from_beta(variables, b_new, settings.nominal),
                                  v[nf:] - settings.eta * g[nf:]])
         return jnp.clip(v_new, settings.lo, settings.hi)
+
+    def refresh(self, state, g, H, ok, settings) -> NoState:
+        return state
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
         stop = jnp.where(_max_abs(v_new - v) <= settings.tol, int(Status.CONVERGED), RUNNING)
@@ -112,6 +127,14 @@ class QuasiNewton:
         Hinv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(nv))), fallback)
         return TrustRegion(Hinv, jnp.asarray(r0, jnp.float64))
 
+    def refresh(self, state, g, H, ok, settings) -> TrustRegion:
+        """The state with the inverse of ``H`` (a measured Hessian, where ``ok``) as its
+        quasi-Newton matrix, the trust radius kept (the outer loop's finite-difference
+        model, :mod:`~stiffopt.temporal.loop`)."""
+        nv = g.shape[0]
+        Hinv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(nv))), state.Hinv)
+        return TrustRegion(Hinv, state.radius)
+
     def propose(self, state, variables, v, g, settings):
         dv = -state.Hinv @ g
         dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
@@ -139,26 +162,20 @@ class QuasiNewton:
         radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, settings.radius_max),
                            0.25 * jnp.minimum(state.radius, step))
         # A step or radius below tol stops. It is CONVERGED only where the kept point is
-        # stationary: the full quasi-Newton step from it, -Hinv g, is itself below
-        # STATIONARY_STEPS * tol and the gradient in log units below STATIONARY_GRADIENT * |J|
-        # (the quasi-Newton matrix alone can be wrong where the first, exact Hessian was
-        # taken far from the optimum and later steps never moved that direction); otherwise the radius collapsed on rejected steps away from a
+        # stationary (:func:`stationary`: the full quasi-Newton step from it and its gradient
+        # are small; the quasi-Newton matrix alone can be wrong where the first, exact
+        # Hessian was taken far from the optimum and later steps never moved that
+        # direction); otherwise the radius collapsed on rejected steps away from a
         # stationary timing (e.g. inner solves too inexact for the step) and the status says
         # NO_PROGRESS. Either way the result is re-solved at the full inner tolerance
         # (loop.final_solve).
-        # (projected on the variables' box: at a bound only the inward part counts)
         v_kept = jnp.where(accept, v_new, v)
         g_kept = jnp.where(accept, g_new, g)
         cost_kept = jnp.where(accept, cost_new, cost)
-        outward = ((v_kept >= settings.hi - 1e-9) & (g_kept < 0)) | (
-            (v_kept <= settings.lo + 1e-9) & (g_kept > 0))
-        g_free = jnp.where(outward, 0.0, g_kept)
-        newton = jnp.clip(v_kept - Hinv @ g_kept, settings.lo, settings.hi) - v_kept
-        stationary = (_max_abs(newton) <= STATIONARY_STEPS * settings.tol) & (
-            _max_abs(g_free) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost_kept), 1e-12))
         small = (step <= settings.tol) | (radius <= settings.tol)
-        stop = jnp.where(small, jnp.where(stationary, int(Status.CONVERGED),
-                                          int(Status.NO_PROGRESS)), RUNNING)
+        stop = jnp.where(small, jnp.where(stationary(v_kept, g_kept, Hinv, cost_kept, settings),
+                                          int(Status.CONVERGED), int(Status.NO_PROGRESS)),
+                         RUNNING)
         return accept, TrustRegion(Hinv, jnp.asarray(radius, jnp.float64)), stop
 
 
