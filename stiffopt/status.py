@@ -42,7 +42,9 @@ MESSAGES = {
                        "regularization, is below tol * |J|, or the steps stalled where the "
                        "unregularized Newton decrement is below stall_stationary * |J|; for "
                        "the outer loop: its step or trust radius below its tol at a timing "
-                       "whose quasi-Newton step and gradient are small)"),
+                       "whose quasi-Newton step and gradient are small, or, once a collapse "
+                       "has switched it to finite differences of J*, a timing whose "
+                       "finite-difference Newton step and gradient are small)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
                                 "regularization; the result is the best iterate found"),
@@ -52,8 +54,9 @@ MESSAGES = {
     Status.NO_PROGRESS: ("the outer loop made no further progress: its step or trust radius "
                          "shrank below tol on rejected steps at a timing not shown stationary "
                          "(its quasi-Newton step or its gradient still large: see "
-                         "info['gradient']); the result is that timing, re-solved at the full "
-                         "inner tolerance"),
+                         "info['gradient']), after a restart that measured the gradient by "
+                         "finite differences of J*; the result is that timing, re-solved at "
+                         "the full inner tolerance"),
     Status.INDEFINITE_GAINS: ("the feedback gains at the final trajectory come from some "
                               "Q_uu that was not positive definite even at the largest "
                               "regularization (replaced by the identity): the feedback law "

@@ -32,7 +32,11 @@ corrected for that solve's remaining control error
 envelope gradient of a loose solve had the wrong sign), and where the step or trust radius
 collapses at a timing not shown stationary the loop first re-solves it at the full inner
 tolerance and restarts the update rule from the exact gradient and Hessian there
-(:data:`MAX_RESTARTS`) before it says ``NO_PROGRESS``.
+(:data:`MAX_RESTARTS`) before it says ``NO_PROGRESS``. The first such collapse is taken as
+evidence that the analytic gradient is not accurate enough at the inner solves' precision:
+from then on the loop measures the gradient and the diagonal Hessian of :math:`J^*` by
+central differences of full inner solves (:data:`FD_STEPS`; the acrobot of the suite) and
+tests the stop on them.
 
 Compiled code: one inner solve (local models, backward pass, line search and, on a finished
 state, the gains only) serves the first solve, every outer step and the final feedback law;
@@ -110,7 +114,7 @@ def _typed(state: OuterState) -> OuterState:
                           restarts=jnp.asarray(state.restarts, i),
                           probe=jnp.asarray(state.probe, i),
                           fd=jnp.asarray(state.fd, f) if state.fd is not None
-                          else jnp.full((2 * state.v.shape[0],), jnp.inf),
+                          else jnp.full((2 * state.v.shape[0],), jnp.inf, f),
                           fd_mode=jnp.asarray(state.fd_mode, bool))
 
 

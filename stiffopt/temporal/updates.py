@@ -8,7 +8,10 @@ An update rule is a static (hashable) object with the shape of an optax transfor
   their bounds;
 * ``update(state, v, g, cost, v_new, cost_new, g_new, settings) -> (accept, state, stop)``:
   whether the inner solve at ``v_new`` is kept, the new state, and the stop code: ``RUNNING``
-  (-1) or ``CONVERGED`` (a step, or the trust radius, below the tolerance).
+  (-1) or ``CONVERGED`` (a step, or the trust radius, below the tolerance);
+* ``refresh(state, g, H, ok, settings) -> state``: the state with a measured Hessian ``H``
+  (where ``ok``) as its model, the step control kept (the outer loop's finite-difference
+  model after a collapse, :data:`~stiffopt.temporal.loop.FD_STEPS`);
 
 and two flags the loop reads: ``exact_hessian`` (compute the Hessian at the first solve) and
 ``inexact_inner`` (whether inner solves may stop early, see
