@@ -138,12 +138,13 @@ def test_finite_difference_model_of_the_outer_cost():
     assert not bool(loop._fd_model(v, J(0.0), jnp.asarray([J(d), jnp.inf]), settings)[2])
 
 
-def test_after_a_collapse_the_loop_measures_its_gradient_by_finite_differences():
-    """The restart after a collapse starts the finite-difference stencil (loop.FD_STEPS): two
-    probing iterations (one outer variable) that keep the timing, after which the kept
-    gradient is the central difference of J* (equal to the exact gradient of this LQ
-    problem to O(d^2)) and the quasi-Newton matrix the inverse measured curvature; in that
-    mode a further collapse stops NO_PROGRESS without another restart."""
+def test_the_last_restart_switches_to_finite_difference_gradients():
+    """The first restart (loop.MAX_RESTARTS) goes on from the exact derivatives; the last one
+    starts the finite-difference stencil (loop.FD_STEPS): two probing iterations (one outer
+    variable) that keep the timing, after which the kept gradient is the central difference
+    of J* (the exact gradient of this LQ problem to O(d^2)) and the quasi-Newton matrix the
+    inverse measured curvature; in that mode a further collapse stops NO_PROGRESS without
+    another restart."""
     prob = _integrator()
     data, layout, update, settings, v = _setup(prob)
     opts = traced_options(so.ILQROptions())
@@ -154,7 +155,10 @@ def test_after_a_collapse_the_loop_measures_its_gradient_by_finite_differences()
     wrong = jnp.asarray([10.0 * abs(g_true) + 1.0])
     stuck = loop.accept(update, state, state.v, state.inner, wrong, jnp.eye(1),
                         jnp.asarray(False), settings)
-    st = loop.outer_step(prob, layout, update, data, stuck, opts, settings)     # the restart
+    first = loop.outer_step(prob, layout, update, data, stuck, opts, settings)
+    assert int(stuck.restarts) == 1 and not bool(first.fd_mode) and int(first.probe) == 0
+    last = stuck._replace(restarts=jnp.asarray(loop.MAX_RESTARTS, jnp.int32))
+    st = loop.outer_step(prob, layout, update, data, last, opts, settings)
     assert bool(st.fd_mode) and int(st.probe) == 1 and int(st.status) == RUNNING
     for k in (2, 0):
         st = loop.outer_step(prob, layout, update, data, st, opts, settings)    # the probes

@@ -32,9 +32,9 @@ corrected for that solve's remaining control error
 envelope gradient of a loose solve had the wrong sign), and where the step or trust radius
 collapses at a timing not shown stationary the loop first re-solves it at the full inner
 tolerance and restarts the update rule from the exact gradient and Hessian there
-(:data:`MAX_RESTARTS`) before it says ``NO_PROGRESS``. The first such collapse is taken as
-evidence that the analytic gradient is not accurate enough at the inner solves' precision:
-from then on the loop measures the gradient and the diagonal Hessian of :math:`J^*` by
+(:data:`MAX_RESTARTS`) before it says ``NO_PROGRESS``. A collapse after such a restart is
+taken as evidence that the analytic derivatives are not accurate enough at the inner
+solves' precision: from then on the loop measures the gradient and the diagonal Hessian of :math:`J^*` by
 central differences of full inner solves (:data:`FD_STEPS`; the acrobot of the suite) and
 tests the stop on them.
 
@@ -84,7 +84,7 @@ class OuterState(NamedTuple):
             ``k``-th point of the finite-difference stencil around the kept timing
             (:data:`FD_STEPS`); fd: ``(2 nv,)`` the costs found at the stencil points.
         fd_mode: ``()`` bool, the gradient and Hessian of the kept timing come from
-            finite differences of :math:`J^*` (after the first collapse, :data:`FD_STEPS`).
+            finite differences of :math:`J^*` (after the last restart, :data:`FD_STEPS`).
     """
 
     v: jnp.ndarray
@@ -216,25 +216,31 @@ Hessian) there and restarts the update rule from them (a fresh trust radius), at
 ``MAX_RESTARTS`` times. The collapse comes from decisions made on inaccurate information:
 gradients of inexact inner solves and a quasi-Newton matrix built from them (the swing 0.38
 -> 0.46 m: a BFGS curvature 7 times below the exact one, so every full step overshot and
-was rejected; issue 15 item 3). The first such restart also switches the loop to
-finite-difference gradients (:data:`FD_STEPS`); a collapse after that stops."""
+was rejected; issue 15 item 3). The last of them also switches the loop to
+finite-difference gradients (:data:`FD_STEPS`): a collapse after a restart from the exact
+derivatives shows them not accurate enough; a collapse after that stops."""
 
 FD_STEPS = 100.0
-r"""After the first collapse (:data:`MAX_RESTARTS`) the outer loop no longer trusts the
-analytic gradient: it measures the gradient and the diagonal of the Hessian of :math:`J^*`
-by central differences with step ``FD_STEPS * tol`` in each outer variable (log-duration
+r"""At its last restart (:data:`MAX_RESTARTS`: a second collapse, after a restart from the
+exact gradient and Hessian) the outer loop stops trusting the analytic derivatives: it
+measures the gradient and the diagonal of the Hessian of :math:`J^*` by central differences with step ``FD_STEPS * tol`` in each outer variable (log-duration
 units: 1e-3 at the default ``tol``, the resolution of the stationarity test,
 :data:`~stiffopt.temporal.updates.STATIONARY_STEPS`), from ``2 nv`` inner solves at the full
-tolerance warm-started from the kept one, after the restart and after every accepted step
-(each a full solve too); the update rule takes them as its gradient and quasi-Newton matrix
+tolerance warm-started from the kept one, there and after every accepted step (each a
+full solve too); the update rule takes them as its gradient and quasi-Newton matrix
 (:meth:`~stiffopt.temporal.updates.QuasiNewton.refresh`) and the stop is tested on them
 (CONVERGED where the finite-difference Newton step and gradient are small). Why: on the
 acrobot (issue 15; docs/findings.md) the inner solves end at the Gauss-Newton model's
 precision (a Newton decrement of 1e-5 |J|), where :math:`J^*` is still smooth to ~1e-5 but
 the Newton-corrected gradient scatters by +-1-5 around a slope of -2 (and by 1e2 at
 single solves), so the BFGS matrix drifts and the steps collapse; the central differences
-agree with the slope of :math:`J^*` along the loop's own accepted steps. A rule that needs
-no such restart (every other suite problem, the paper's experiments) never probes."""
+agree with the slope of :math:`J^*` along the loop's own accepted steps, and at the first
+restart the exact Hessian was 4e5 against a measured curvature of 135. A solve that needs
+at most one restart never probes (every other suite problem and the paper's experiments
+need none; the hopping point mass from durations (0.218, 0.348, 0.261) one: switching
+there at the first collapse took 64 outer / 113 inner iterations instead of 17 / 34 for
+the same optimum; the acrobot, switched at the first collapse, 75 / 6913 instead of
+93 / 10455)."""
 
 
 def _fd_model(v, cost, fd, settings):
@@ -277,10 +283,10 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     After a refining iteration (``state.refine``: ``v_new`` is the kept timing, solved at
     the full inner tolerance) the solve is kept and the rule restarts from its gradient
     ``g_new`` and Hessian ``H`` (where ``H_ok``); a ``NO_PROGRESS`` stop asks for such an
-    iteration first (:data:`MAX_RESTARTS`), and the loop then measures its gradients by
-    finite differences (:data:`FD_STEPS`): a probing iteration (``state.probe``) only
-    records the cost at its stencil point; after the last one the rule takes the
-    finite-difference model and the stop is tested on it."""
+    iteration first (:data:`MAX_RESTARTS`); after the last of them the loop measures its
+    gradients by finite differences (:data:`FD_STEPS`): a probing iteration
+    (``state.probe``) only records the cost at its stencil point; after the last one the
+    rule takes the finite-difference model and the stop is tested on it."""
     nv = state.v.shape[0]
     # in finite-difference mode the analytic gradient enters no quasi-Newton update (y = 0)
     g_rule = jnp.where(state.fd_mode, state.grad, g_new)
@@ -298,7 +304,9 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     # decides the stop
     fd_step = ok & state.fd_mode
     stop = jnp.where(probing | fd_step, RUNNING, stop)
-    start_probes = (refined | fd_step) & (nv > 0)
+    # the last restart (a collapse after a restart from the exact derivatives) switches
+    fd_now = refined & (state.restarts >= MAX_RESTARTS)
+    start_probes = (fd_now | fd_step) & (nv > 0)
     k = jnp.maximum(state.probe - 1, 0)
     fd = jnp.where(probing, state.fd.at[k].set(jnp.where(jnp.isfinite(inner.cost), inner.cost,
                                                          jnp.inf)), state.fd)
@@ -325,7 +333,7 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
                              rule_state, keep(inner, state.inner), it,
                              state.inner_iterations + inner.iteration, status, step, again,
                              state.restarts + again, probe, jnp.where(start_probes, jnp.inf, fd),
-                             state.fd_mode | refined))
+                             state.fd_mode | fd_now))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
