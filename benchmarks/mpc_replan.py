@@ -55,7 +55,7 @@ def main():
         prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS), pts, rng, 1e-3,
         cycles=2)
     if not a.quick:
-        mp, msol = R.multiswing_plan(0.01, 8)
+        mp, msol = R.multiswing_plan(0.01, R.FULL["ms_outer"])
         pts = [(j, f) for j in (0, 1, 2) for f in np.linspace(0.0, 0.8, reps)]
         rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
             mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,

@@ -90,8 +90,12 @@ def _brief(sol):
     return {"status": sol.status.name, "J": sol.cost, "iterations": sol.iterations}
 
 
+TEMPORAL_STARTS = (5.0, 5.2, 5.4)
+"""Swing-up durations [s] the temporal solves start from (module doc; with the nominal one)."""
+
+
 def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 300.0, 1000.0),
-                   starts=(5.0, 5.2, 5.4), samples=None) -> dict:
+                   starts=TEMPORAL_STARTS, samples=None) -> dict:
     """Sect. 5.2: fixed-time sequential vs multi-phase, then temporal optimization, the
     state-triggered grasp simulation and the model-mismatch study.
 

@@ -32,12 +32,15 @@ receding-horizon controller (MPC), with and without its measured compute delay.
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
 
 Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
-initialization chain of :mod:`~stiffopt.experiments.multiswing` (a 5 ms plan takes most of an
+initialization chain of :mod:`~stiffopt.experiments.multiswing`, the temporal solve started
+from each of its swing-up durations and chosen by its rule (the lowest J that converged,
+:func:`multiswing_plan`), so computed in each run, not stored (a 5 ms plan takes most of an
 hour on this CPU); every controller of a study runs the same plan. Re-plan timings exclude
 the first compilation of each shortened problem (:meth:`MPCController.warmup`).
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import jax
@@ -62,25 +65,36 @@ TOL = ms.GRASP_RADIUS
 
 
 # ---------------------------------------------------------------------- plans
-def multiswing_plan(dt, max_outer, fine_outer=5):
-    """Algorithm 1 on the multi-swing at step ``dt``: from the initialization chain at
-    dt = 10 ms (``max_outer`` timing steps); for ``dt`` < 10 ms that optimum, its controls
-    held over the finer steps (:func:`~stiffopt.experiments.multiswing.refine_controls`),
-    starts ``fine_outer`` timing steps at ``dt`` (coarse to fine, as ``reproduce
-    multiswing``)."""
+def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
+    """Algorithm 1 on the multi-swing at step ``dt``, chosen as ``reproduce multiswing``
+    chooses its result: from the initialization chain at dt = 10 ms, one temporal solve
+    (``max_outer`` timing steps) from each swing-up duration in ``starts`` (and the nominal
+    one), and of these the lowest J that ended ``CONVERGED``, else the lowest J
+    (:func:`~stiffopt.experiments.multiswing.pick_result`). For ``dt`` < 10 ms that optimum,
+    its controls held over the finer steps
+    (:func:`~stiffopt.experiments.multiswing.refine_controls`), starts ``fine_outer`` timing
+    steps at ``dt`` (coarse to fine). ``sol.info["plan_start"]`` names the start chosen,
+    ``sol.info["plan_starts"]`` has each start's T1, Tf, J and status."""
     from ..temporal import TemporalOptions, solve_spatiotemporal
     coarse = max(dt, 0.01)
     mp, _, multi = ms.solve_chain(coarse)
-    sol = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS,
-                               temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
-                                                        max_outer=max_outer))
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+    sols = {f"T1 = {T1:g} s": solve_spatiotemporal(
+        mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS, temporal=temporal,
+        durations=(T1,) + tuple(ms.T_NOMINAL[1:])) for T1 in sorted({ms.T_NOMINAL[0], *starts})}
+    start = ms.pick_result(sols)
+    sol = sols[start]
     if dt < coarse - 1e-12:
         fine = ms.multiswing_problem(dt, ms.W_Q)
         sol = solve_spatiotemporal(fine, ms.refine_controls(sol.u, mp, fine),
                                    durations=sol.durations, options=ms.SOLVER_OPTIONS,
-                                   temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
-                                                            max_outer=fine_outer))
+                                   temporal=dataclasses.replace(temporal, max_outer=fine_outer))
         mp = fine
+    sol.info["plan_start"] = start
+    sol.info["plan_starts"] = {n: {"T_switch": s.switching_times.tolist(), "T_f": s.final_time,
+                                   "J": s.cost, "status": s.status.name,
+                                   "outer_iterations": s.info.get("outer_iterations")}
+                               for n, s in sols.items()}
     return mp, sol
 
 
@@ -239,6 +253,8 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
                               "feedback": timing["feedback_time_based"], "mpc": None},
             "replan_ms": replan_summary(replans), "plan": {
                 "T_switch": sol.switching_times.tolist(), "T_f": sol.final_time, "J": sol.cost,
+                "status": sol.status.name, "outer_iterations": sol.info.get("outer_iterations"),
+                "start": sol.info.get("plan_start"), "starts": sol.info.get("plan_starts"),
                 "dt": dt, "grasp_errors_m": ms.grasp_errors(sol, mp)}}, replans
 
 
@@ -300,7 +316,7 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 
 
 # ---------------------------------------------------------------------- the whole study
-FULL = {"ms_dt": 0.01, "ms_outer": 8, "ms_samples": 200, "ms_mpc_samples": 200,
+FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samples": 200,
         "spreads": SPREADS, "ms_replan_period": None, "ms_max_iter": 20, "ms_grasp_weight": 100.0,
         "ms_replan_before": ((0, 1.2, 120), (0, 0.4, 40), (1, 0.4), (2, 0.4)),
         "ms_replan_before_delayed": ((0, 1.9, 120), (0, 0.9, 40)), "ms_lead": (0.6, 0.2, 0.2),
@@ -336,6 +352,11 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                                 lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
         mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+        if progress:
+            progress(f"multiswing plan: from {msol.info['plan_start']}, T1, T2, Tf = "
+                     f"{', '.join(f'{t:.3f}' for t in msol.switching_times)}, "
+                     f"{msol.final_time:.3f} s, J {msol.cost:.3f} {msol.status.name} "
+                     f"({msol.info.get('outer_iterations')} outer iterations)")
         res["multiswing"], r = multiswing_study(
             mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
             spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
