@@ -361,10 +361,11 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
 @pytest.mark.slow
 def test_the_multiswing_mpc_catches_the_bar_the_time_indexed_law_misses_at_nominal():
     """The study's multi-swing plan (dt = 10 ms) on the continuous robot at the nominal
-    parameters, grasps by the state: the time-indexed law catches bar 1 later than planned
-    (closest approach) and then misses bar 2 (measured: 10.5 mm, docs/findings.md, session
-    msmpc); the MPC re-planning before the first grasp, at the grasps and within the swings
-    catches all three within 1 cm (measured: 0.4 / 1.1 / 3.0 mm)."""
+    parameters, grasps by the state: the time-indexed law misses a bar (measured with the
+    plan of session 8, T1 = 5.092 s: bars 1 and 2 at 8.5 / 6.6 mm, bar 3 missed by 22.0 mm;
+    with session msmpc's plan it missed bar 2 by 10.5 mm, docs/findings.md); the MPC
+    re-planning before the first grasp, at the grasps and within the swings catches all
+    three within 1 cm (measured: 0.4 / 4.1 / 0.05 mm; docs/robustness/multiswing_s8)."""
     from stiffopt.experiments import multiswing as ms
     from stiffopt.experiments import robustness as R
     cfg = R.FULL
