@@ -86,17 +86,23 @@ def test_corrected_gradient_of_a_loose_nonlinear_solve_is_far_closer_to_the_exac
         assert abs(fixed - exact[0]) < 0.1 * abs(raw - exact[0]), (it, raw, fixed, exact)
 
 
-def test_a_collapsed_outer_step_restarts_once_from_a_full_solve_then_stops():
-    """Where the quasi-Newton rule stops on a step below tol at a timing whose gradient is
-    not small (NO_PROGRESS), the loop first re-solves that timing at the full inner
-    tolerance and restarts the rule there (exact gradient, exact Hessian, full trust
-    radius); after MAX_RESTARTS it stops NO_PROGRESS."""
+def _started_loop():
+    """The outer loop on the integrator problem after its first inner solve."""
     prob = _integrator()
     data, layout, update, settings, v = _setup(prob)
     opts = traced_options(so.ILQROptions())
     us = initial_controls(prob, None)
     v0, inner = loop.first_inner_solve(prob, layout, update, data, us, opts, settings)
-    state = loop.start(prob, layout, update, data, v0, inner, opts, settings)
+    return prob, data, layout, update, settings, opts, \
+        loop.start(prob, layout, update, data, v0, inner, opts, settings)
+
+
+def test_a_collapsed_outer_step_restarts_once_from_a_full_solve_then_stops():
+    """Where the quasi-Newton rule stops on a step below tol at a timing whose gradient is
+    not small (NO_PROGRESS), the loop first re-solves that timing at the full inner
+    tolerance and restarts the rule there (exact gradient, exact Hessian, full trust
+    radius); after MAX_RESTARTS it stops NO_PROGRESS."""
+    prob, data, layout, update, settings, opts, state = _started_loop()
     g_true = float(state.grad[0])
     wrong = jnp.asarray([10.0 * abs(g_true) + 1.0])     # a misleading gradient at v0
     H = jnp.eye(1)
@@ -145,12 +151,7 @@ def test_the_last_restart_switches_to_finite_difference_gradients():
     of J* (the exact gradient of this LQ problem to O(d^2)) and the quasi-Newton matrix the
     inverse measured curvature; in that mode a further collapse stops NO_PROGRESS without
     another restart."""
-    prob = _integrator()
-    data, layout, update, settings, v = _setup(prob)
-    opts = traced_options(so.ILQROptions())
-    us = initial_controls(prob, None)
-    v0, inner = loop.first_inner_solve(prob, layout, update, data, us, opts, settings)
-    state = loop.start(prob, layout, update, data, v0, inner, opts, settings)
+    prob, data, layout, update, settings, opts, state = _started_loop()
     g_true, H_true = float(state.grad[0]), 1.0 / float(state.update.Hinv[0, 0])
     wrong = jnp.asarray([10.0 * abs(g_true) + 1.0])
     stuck = loop.accept(update, state, state.v, state.inner, wrong, jnp.eye(1),
