@@ -119,11 +119,8 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
         # ``starts`` (and the nominal one), its controls held over two 5 ms steps each,
         # starts a temporal solve at dt = 5 ms (module doc: which one is the result)
         mq, _, mq_multi = solve_chain(COARSE_DT, W_Q)
-        t_s = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=OUTER_CAP)
-        for T1 in sorted({T_NOMINAL[0], *starts}):
-            c = coarse_runs[T1] = solve_spatiotemporal(
-                mq, [np.asarray(u) for u in mq_multi.u], temporal=t_s, options=SOLVER_OPTIONS,
-                durations=(T1,) + T_NOMINAL[1:])
+        coarse_runs = temporal_starts(mq, mq_multi, starts, OUTER_CAP)
+        for T1, c in coarse_runs.items():
             fines[f"coarse to fine from T1 = {T1:g} s"] = solve_spatiotemporal(
                 mp, refine_controls(c.u, mq, mp), temporal=temporal, options=SOLVER_OPTIONS,
                 durations=c.durations, verbose=verbose)
@@ -190,6 +187,17 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
 
 OUTER_CAP = 40
 """Outer iterations of the full run's temporal solves (each start; ``--quick``: 8)."""
+
+
+def temporal_starts(problem, multi, starts, max_outer) -> dict:
+    """``{T1: Solution}``: Algorithm 1 (``max_outer`` timing steps) from the fixed-time
+    multi-phase solution ``multi``, once from each swing-up duration in ``starts`` and the
+    nominal one (the other phases at their nominal durations)."""
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+    return {T1: solve_spatiotemporal(problem, [np.asarray(u) for u in multi.u], temporal=temporal,
+                                     options=SOLVER_OPTIONS, durations=(T1,) + T_NOMINAL[1:])
+            for T1 in sorted({T_NOMINAL[0], *starts})}
 
 
 def pick_result(solutions: dict) -> str:

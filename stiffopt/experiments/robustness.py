@@ -40,7 +40,6 @@ the first compilation of each shortened problem (:meth:`MPCController.warmup`).
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 
 import jax
@@ -78,17 +77,16 @@ def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
     from ..temporal import TemporalOptions, solve_spatiotemporal
     coarse = max(dt, 0.01)
     mp, _, multi = ms.solve_chain(coarse)
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
-    sols = {f"T1 = {T1:g} s": solve_spatiotemporal(
-        mp, [np.asarray(u) for u in multi.u], options=ms.SOLVER_OPTIONS, temporal=temporal,
-        durations=(T1,) + tuple(ms.T_NOMINAL[1:])) for T1 in sorted({ms.T_NOMINAL[0], *starts})}
+    sols = {f"T1 = {T1:g} s": s for T1, s in
+            ms.temporal_starts(mp, multi, starts, max_outer).items()}
     start = ms.pick_result(sols)
     sol = sols[start]
     if dt < coarse - 1e-12:
         fine = ms.multiswing_problem(dt, ms.W_Q)
         sol = solve_spatiotemporal(fine, ms.refine_controls(sol.u, mp, fine),
                                    durations=sol.durations, options=ms.SOLVER_OPTIONS,
-                                   temporal=dataclasses.replace(temporal, max_outer=fine_outer))
+                                   temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
+                                                            max_outer=fine_outer))
         mp = fine
     sol.info["plan_start"] = start
     sol.info["plan_starts"] = {n: {"T_switch": s.switching_times.tolist(), "T_f": s.final_time,

@@ -60,6 +60,11 @@ def _max_abs(s):
     return jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
 
 
+def _inverse_or(H, ok, fallback):
+    """``H^-1`` where ``ok``, else ``fallback`` (``H`` is not inverted where not ``ok``)."""
+    return jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(H.shape[0]))), fallback)
+
+
 def stationary(v, g, Hinv, cost, settings):
     """Whether the timing ``v`` with gradient ``g`` and inverse Hessian estimate ``Hinv`` is
     stationary: the full Newton step ``-Hinv g`` (projected on the variables' box) is below
@@ -127,16 +132,13 @@ class QuasiNewton:
         gmax = jnp.maximum(jnp.max(jnp.abs(g)), 1e-12) if nv else jnp.asarray(1.0)
         r0 = settings.radius_max
         fallback = jnp.eye(nv) * (r0 / gmax)
-        Hinv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(nv))), fallback)
-        return TrustRegion(Hinv, jnp.asarray(r0, jnp.float64))
+        return TrustRegion(_inverse_or(H, ok, fallback), jnp.asarray(r0, jnp.float64))
 
     def refresh(self, state, g, H, ok, settings) -> TrustRegion:
         """The state with the inverse of ``H`` (a measured Hessian, where ``ok``) as its
         quasi-Newton matrix, the trust radius kept (the outer loop's finite-difference
         model, :mod:`~stiffopt.temporal.loop`)."""
-        nv = g.shape[0]
-        Hinv = jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(nv))), state.Hinv)
-        return TrustRegion(Hinv, state.radius)
+        return TrustRegion(_inverse_or(H, ok, state.Hinv), state.radius)
 
     def propose(self, state, variables, v, g, settings):
         dv = -state.Hinv @ g
