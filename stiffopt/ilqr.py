@@ -62,6 +62,11 @@ Termination (beyond the paper; :mod:`stiffopt.status` names the test that fired)
   the point is stationary only from one side of the jump, ``STALLED``. The undamped probe
   step also lets such a solve leave the jump where the damped steps had crept (trajax's
   cart-pole: J 46835 at iteration 20, 244 at the 200-iteration cap).
+* ``COST_JUMP`` -- a failed line search (no step accepted at the largest regularization)
+  where some round of trial steps raised the cost by as much at its shortest step as at its
+  longest, 8x longer (:func:`cost_jump`): the increase does not vanish with the step, a jump
+  of the cost (trajax's cart-pole after 323 iterations: one node on the wrap); otherwise
+  ``LINE_SEARCH_FAILED``.
 * ``LINE_SEARCH_FAILED``, ``MAX_ITERATIONS``, ``NON_FINITE`` as before. The output is Algorithm 1's feedback law
 :math:`u(x, t) = u_{opt}(t) + L_{opt}(t)(x(t) - x_{opt}(t))`, with gains recomputed at the
 final trajectory.
@@ -303,15 +308,18 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
                            & accepts_with_gaps(expected, state.cost - cn, options.c1))
         i = jnp.argmax(ok)
         pick = lambda t: jax.tree_util.tree_map(lambda z: z[i], t)  # noqa: E731
-        return (r + 1, jnp.any(ok), pick(xn), pick(un), cn[i], a[i], expected[i]) + \
+        # a round whose shortest trial raises the cost as much as its longest: a jump
+        jump = c[7] | cost_jump(state.cost, cn[W - 1], cn[0], scale)
+        return (r + 1, jnp.any(ok), pick(xn), pick(un), cn[i], a[i], expected[i], jump) + \
             tuple(pick(t) for t in trial[3:])
 
     init = (jnp.asarray(0), jnp.asarray(False), state.xs, state.us, state.cost,
-            jnp.asarray(0.0), jnp.asarray(0.0)) + ((state.gaps,) if shooting else ())
+            jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(False)) + \
+        ((state.gaps,) if shooting else ())
     # the step is taken also where the test fires (its direction is already computed): the
     # result is then one Newton step more accurate than the point that passed the test
     run_ls = ~failed
-    _, accepted, xs, us, cost, alpha, expected, *gaps = jax.lax.cond(
+    _, accepted, xs, us, cost, alpha, expected, jump_seen, *gaps = jax.lax.cond(
         run_ls, lambda c: jax.lax.while_loop(ls_cond, ls_body, c), lambda c: c, init)
     accepted = accepted & run_ls
 
@@ -349,9 +357,12 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
         new_cost > options.early_below) & (
         decrement <= HOPELESS * (new_cost - options.early_below)) & feasible
+    # a failed line search where some round's shortest step raised the cost as much as its
+    # longest (8x longer): an increase that does not vanish with the step is a jump
+    jumped = run_ls & jump_seen
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max * unit),
-                       int(Status.LINE_SEARCH_FAILED),
+                       jnp.where(jumped, int(Status.COST_JUMP), int(Status.LINE_SEARCH_FAILED)),
              jnp.where(hopeless, int(Status.ABOVE_REFERENCE),
              jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
              jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))))
@@ -365,6 +376,27 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
                                                         decrement, expected)),
                             jnp.where(accepted, alpha, 0.0), dcost, stalled,
                             keep(gaps[0], state.gaps) if shooting else None, newton_kept))
+
+
+JUMP_FLOOR = 1e-6
+"""A rejected trial step raises the cost by a jump only if by more than ``JUMP_FLOOR * |J|``
+(far above rounding: a smooth cost's failed line search at its precision limit changes J by
+~1e-13 |J|)."""
+
+
+def cost_jump(cost, short, long, scale):
+    r"""Whether two rejected trials along one direction show a jump of the cost: ``short``
+    (the cost at step :math:`\alpha`) and ``long`` (at :math:`8 \alpha`, the first and last
+    step of one line-search round) both exceed ``cost`` by more than :data:`JUMP_FLOOR`
+    ``* scale``, the shorter step's increase at least half the longer one's. A continuous
+    cost (smooth, or with a kink) changes by :math:`O(\alpha)` along a direction, 8x less
+    for the 8x shorter step (less still along a descent direction, whose increase comes from
+    the :math:`\alpha^2` term); a jump (an angle wrapped into :math:`[0, 2\pi)` whose node
+    sits on the wrap) by the same amount however short the step. ``LINE_SEARCH_FAILED``
+    becomes ``COST_JUMP`` where some round of the last line search showed one."""
+    up_short, up_long = short - cost, long - cost
+    return jnp.isfinite(short) & jnp.isfinite(long) & (up_short > JUMP_FLOOR * scale) & (
+        up_long > JUMP_FLOOR * scale) & (up_short >= 0.5 * up_long)
 
 
 def converged_to(state: ILQRState, tol):

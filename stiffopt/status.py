@@ -5,7 +5,9 @@ along the step below ``tol * |J|``); ``STALLED`` a stop after many accepted step
 progress; ``NO_PROGRESS`` the outer loop's step or trust radius collapsed away from a
 stationary timing; ``ABOVE_REFERENCE`` an inner solve of the outer loop stopped above the cost its
 step had to beat (internal); ``INFEASIBLE`` a multiple-shooting solve (``x_init``) stopped
-with gaps open (:mod:`stiffopt.shooting`). ``INDEFINITE_GAINS`` flags feedback gains computed with
+with gaps open (:mod:`stiffopt.shooting`); ``COST_JUMP`` a failed line search at a jump of
+the cost (the increase of its shortest trial steps does not vanish with the step).
+``INDEFINITE_GAINS`` flags feedback gains computed with
 :math:`Q_{uu}` replaced by the identity; ``NON_FINITE`` also covers a non-finite gain or
 state in a finished solve (its message then names the phase and node).
 
@@ -31,6 +33,7 @@ class Status(enum.IntEnum):
     STALLED = 7
     ABOVE_REFERENCE = 8
     INFEASIBLE = 9
+    COST_JUMP = 10
 
 
 RUNNING = -1
@@ -69,6 +72,12 @@ MESSAGES = {
                              "to beat once the reduction its model still predicts was small "
                              "against the gap: the outer step is rejected (internal to "
                              "Algorithm 1's loop, never a final status)"),
+    Status.COST_JUMP: ("the line search failed at a jump of the cost: even the shortest "
+                        "steps raised J by as much as steps 16 times longer (an increase "
+                        "that does not vanish with the step, e.g. a node on the jump of a "
+                        "wrapped angle); the result is the best iterate, stationary at most "
+                        "from one side of the jump: make the cost continuous (e.g. "
+                        "1 - cos instead of a wrapped angle's square)"),
     Status.INFEASIBLE: ("a multiple-shooting solve (x_init) stopped with gaps between its "
                         "shooting nodes still open: the states are not a rollout of the "
                         "controls, so the result is no feasible trajectory (more iterations, "

@@ -39,7 +39,7 @@ def _marks(name, xfails):
 
 STATUS_XFAIL = {
     "trajax_cartpole": "issue 15 item 1: MAX_ITERATIONS at the 200-iteration cap, still "
-                       "descending (J 244; 221 at LINE_SEARCH_FAILED after 323 iterations with "
+                       "descending (J 244; 221 at COST_JUMP after 323 iterations with "
                        "max_iter 1000): every node whose angle crosses the wrapped-angle cost's "
                        "jump limits the steps (docs/findings.md)",
 }
@@ -86,6 +86,20 @@ def test_suite_problem_reaches_the_best_peer_cost(name):
     sol = _solve(name)
     best = PEERS["problems"][name]["best_J"]
     assert sol.cost <= best + REACH * abs(best), (sol.cost, best, sol.durations.tolist())
+
+
+def test_trajax_cartpole_ends_at_its_cost_jump_with_a_status_that_says_so():
+    """Given iterations enough (1000), trajax's cart-pole does not stop at a stationary point
+    but where one node's wrapped angle sits on the jump of its cost (docs/findings.md): the
+    status is COST_JUMP, and the final trajectory has a node whose wrapped angle error is at
+    the jump (0 or 2 pi to 1e-9)."""
+    import numpy as np
+    sp = problems.trajax_cartpole()
+    sol = so.solve(sp.stiffopt_problem(), sp.guess, options=so.ILQROptions(max_iter=1000))
+    assert sol.status == so.Status.COST_JUMP, (sol.status.name, sol.iterations)
+    assert sol.iterations < 1000
+    a = np.mod(np.asarray(sol.x[0])[:, 1] - np.pi, 2 * np.pi)
+    assert np.min(np.minimum(a, 2 * np.pi - a)) < 1e-9
 
 
 def test_casadi_formulation_evaluates_the_same_functions_as_stiffopt():

@@ -75,18 +75,32 @@ def _kink_problem(w=10.0):
                             integrator="euler")
 
 
-def test_a_minimum_at_a_jump_of_the_cost_stalls_instead_of_running_to_the_cap():
-    """The full step keeps crossing the jump; accepted steps get ever shorter: the solve
-    ends STALLED (or at a failed line search), well before the cap, at the jump, at either
-    scale of the cost."""
+def test_a_minimum_at_a_jump_of_the_cost_stops_with_its_own_status_at_the_jump():
+    """The full step keeps crossing the jump; accepted steps get ever shorter until no step
+    is accepted: the solve ends COST_JUMP (not LINE_SEARCH_FAILED: its last line search saw
+    an increase that did not shrink with the step), well before the cap, at the jump, at
+    either scale of the cost."""
     opts = so.ILQROptions(max_iter=500)
     sols = [so.solve(_kink_problem(w), np.zeros(1), options=opts) for w in (10.0, 1e5)]
     for sol in sols:
-        assert sol.status in (so.Status.STALLED, so.Status.LINE_SEARCH_FAILED), sol.status
+        assert sol.status == so.Status.COST_JUMP, sol.status
+        assert "jump of the cost" in sol.message
         assert sol.iterations < 200
         assert -np.pi - 1e-12 < sol.x[0][-1, 0] < -np.pi + 1e-2  # at the jump (to rounding)
-    # (which of the two ends it is can differ with the scale: at the jump mu reaches 1e10
-    # times Q_uu's curvature, where the rounding of the two scales differs)
+
+
+def test_the_jump_test_tells_a_jump_from_smooth_and_kinked_costs():
+    """cost_jump on trial costs along one direction, at steps a and 8a: a step of height 3.9
+    is a jump at every a; a smooth cost along a descent direction (J0 - a + 50 a^2, rising
+    for a > 0.02) and a kink (J0 + 2|a|) never are, nor is an increase at rounding level."""
+    J0, scale = 10.0, 10.0
+    for a in 0.5 ** np.arange(1, 20):
+        a8 = 8 * a
+        assert ilqr.cost_jump(J0, J0 + 3.9, J0 + 3.9, scale)
+        assert not ilqr.cost_jump(J0, J0 - a + 50 * a * a, J0 - a8 + 50 * a8 * a8, scale)
+        assert not ilqr.cost_jump(J0, J0 + 2 * a, J0 + 2 * a8, scale)
+    assert not ilqr.cost_jump(J0, J0 + 1e-13, J0 + 1e-13, scale)     # rounding, not a jump
+    assert not ilqr.cost_jump(J0, J0 + 3.9, np.inf, scale)             # non-finite trial
 
 
 def test_termination_options_are_traced():
