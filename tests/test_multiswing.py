@@ -187,3 +187,34 @@ def test_temporal_result_prefers_a_converged_solve():
     assert ms.pick_result(sols) == "converged"
     del sols["converged"], sols["converged, worse"]
     assert ms.pick_result(sols) == "kink"      # none converged: the lowest J
+
+
+def test_the_lowest_capped_temporal_solve_is_continued_to_the_analytic_optimum():
+    """continue_capped on a rest-to-rest double integrator (J = 12 D^2/T^3 + w T, T* =
+    (36 D^2/w)^(1/4) = 2.449 s from T = 2 s: 0.2 in log T, four trust-radius steps of 0.05):
+    the lowest-J solve, stopped at a 2-step cap, is continued while it ends at its cap, and
+    the last continuation is CONVERGED at T*; a CONVERGED lowest J is left alone."""
+    from types import SimpleNamespace as S
+
+    from test_temporal import T_star, one_phase
+
+    from stiffopt import Status
+    from stiffopt.temporal import TemporalOptions, solve_spatiotemporal
+    prob = one_phase(N=50)
+    capped = solve_spatiotemporal(prob, temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
+                                                                 max_outer=2),
+                                  options=ms.SOLVER_OPTIONS)
+    assert capped.status == Status.MAX_ITERATIONS
+    far = S(status=Status.CONVERGED, cost=capped.cost + 1.0)    # another start, worse
+    out = ms.continue_capped(prob, {"near": capped, "far": far}, max_outer=2, times=5)
+    names = [n for n in out if n.startswith("near, continued")]
+    assert names[0] == "near, continued" and len(names) >= 2
+    costs = [capped.cost] + [out[n].cost for n in names]
+    assert all(b <= a + 1e-12 for a, b in zip(costs, costs[1:]))
+    assert all(out[n].status == Status.MAX_ITERATIONS for n in names[:-1])
+    last = out[names[-1]]
+    assert last.status == Status.CONVERGED
+    assert last.final_time == pytest.approx(T_star(1.0, 1.0), rel=5e-3)
+    assert ms.pick_result(out) == names[-1]
+    again = ms.continue_capped(prob, {"done": last, "far": far}, max_outer=2)
+    assert set(again) == {"done", "far"}

@@ -22,9 +22,11 @@ Discretization: RK4 with dt = 5 ms (N = 1040, 140, 160 at the nominal times 5.2,
 Temporal optimization (full run): at dt = 5 ms from the nominal times with the fixed-time
 solution, and coarse to fine from the dt = 10 ms temporal optimum of each swing-up duration
 in ``starts`` (5.0, 5.2 = nominal, 5.4 s; its durations, and its controls held over two
-5 ms steps each). The result (:func:`pick_result`) is the lowest J among the dt = 5 ms
-solves that ended ``CONVERGED``, else the lowest J of all; all are reported. Why not simply
-the lowest J: J*(T1, T2, Tf) is rugged, and an outer loop at its cap only bounds the local
+5 ms steps each). The lowest-J dt = 5 ms solve, where it ended at its outer cap, is
+continued from where it stopped while it does, at most :data:`CONTINUATIONS` times
+(:func:`continue_capped`). The result (:func:`pick_result`) is the lowest J among the
+dt = 5 ms solves that ended ``CONVERGED``, else the lowest J of all; all are reported. Why
+not simply the lowest J: J*(T1, T2, Tf) is rugged, and an outer loop at its cap only bounds the local
 optimum it is creeping towards. From T1 = 5.2 s the dt = 10 ms outer loop lowers J from
 47.7 to 41.5 in 5 iterations, then creeps along T1 (about 1e-3 per iteration, its gradient
 in log T1 -1.4 to -7, far from stationary) and, given 400 iterations, stops ``NO_PROGRESS``
@@ -32,7 +34,12 @@ after 195 at T1 = 5.476 s, J 41.287, where the start from T1 = 5.4 s also ends: 
 J*, not a stationary point. The start from T1 = 5.0 s converges (dt = 10 ms: J 41.555; its
 refinement: J 41.702, ``CONVERGED`` in 23 outer iterations, Tf = 6.715 s), 0.26 % above the
 lowest capped J (41.594, Tf = 6.912 s) and more robust to parameter mismatch with the
-feedback law (docs/findings.md).
+feedback law (docs/findings.md). Since the inner solves converge (issue 15) the start from
+T1 = 5.4 s goes further: its refinement stops at the cap at J 39.98 still descending, and
+its continuation ends ``CONVERGED`` at T1, T2, Tf = 5.807, 6.626, 7.431 s, J 39.970: the
+result (session 9 run, docs/findings.md). At dt = 10 ms the same start, continued twice,
+ends ``CONVERGED`` at 5.809, 6.627, 7.432 s, J 39.783: IPOPT's optimum at that step
+(39.78 at the same times to 1 ms, ``benchmarks/casadi_multiswing.py``).
 """
 from __future__ import annotations
 
@@ -124,6 +131,7 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
             fines[f"coarse to fine from T1 = {T1:g} s"] = solve_spatiotemporal(
                 mp, refine_controls(c.u, mq, mp), temporal=temporal, options=SOLVER_OPTIONS,
                 durations=c.durations, verbose=verbose)
+        fines = continue_capped(mp, fines, OUTER_CAP)
     start = pick_result(fines)
     full = fines[start]
     rep_ol = replay(mp, full)
@@ -198,6 +206,34 @@ def temporal_starts(problem, multi, starts, max_outer) -> dict:
     return {T1: solve_spatiotemporal(problem, [np.asarray(u) for u in multi.u], temporal=temporal,
                                      options=SOLVER_OPTIONS, durations=(T1,) + T_NOMINAL[1:])
             for T1 in sorted({T_NOMINAL[0], *starts})}
+
+
+CONTINUATIONS = 3
+"""At most this many continuations of the lowest-J capped temporal solve
+(:func:`continue_capped`)."""
+
+
+def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) -> dict:
+    """``solutions`` (``{name: Solution}`` of temporal solves of ``problem``) and, where the
+    lowest J of all ended at its outer cap (``MAX_ITERATIONS``), that solve continued from
+    where it stopped (its durations and controls, ``max_outer`` more timing steps, a fresh
+    quasi-Newton model), again while the continuation ends at its cap, at most ``times``
+    times: ``"<name>, continued"``, ``"<name>, continued x2"``, ... An outer loop at its cap
+    only bounds the local optimum it is creeping towards (module doc); continuing the most
+    promising one costs one start, raising every start's cap costs all of them."""
+    from ..status import Status
+    from ..temporal import TemporalOptions, solve_spatiotemporal
+    out = dict(solutions)
+    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+    root = min(out, key=lambda n: out[n].cost)
+    cur = out[root]
+    for k in range(1, times + 1):
+        if cur.status != Status.MAX_ITERATIONS:
+            break
+        cur = solve_spatiotemporal(problem, [np.asarray(u) for u in cur.u], temporal=temporal,
+                                   options=SOLVER_OPTIONS, durations=cur.durations)
+        out[f"{root}, continued" + (f" x{k}" if k > 1 else "")] = cur
+    return out
 
 
 def pick_result(solutions: dict) -> str:

@@ -68,7 +68,9 @@ def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
     """Algorithm 1 on the multi-swing at step ``dt``, chosen as ``reproduce multiswing``
     chooses its result: from the initialization chain at dt = 10 ms, one temporal solve
     (``max_outer`` timing steps) from each swing-up duration in ``starts`` (and the nominal
-    one), and of these the lowest J that ended ``CONVERGED``, else the lowest J
+    one), the lowest-J one continued while it ends at its cap
+    (:func:`~stiffopt.experiments.multiswing.continue_capped`), and of these the lowest J
+    that ended ``CONVERGED``, else the lowest J
     (:func:`~stiffopt.experiments.multiswing.pick_result`). For ``dt`` < 10 ms that optimum,
     its controls held over the finer steps
     (:func:`~stiffopt.experiments.multiswing.refine_controls`), starts ``fine_outer`` timing
@@ -77,8 +79,9 @@ def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
     from ..temporal import TemporalOptions, solve_spatiotemporal
     coarse = max(dt, 0.01)
     mp, _, multi = ms.solve_chain(coarse)
-    sols = {f"T1 = {T1:g} s": s for T1, s in
-            ms.temporal_starts(mp, multi, starts, max_outer).items()}
+    sols = ms.continue_capped(mp, {f"T1 = {T1:g} s": s for T1, s in
+                                   ms.temporal_starts(mp, multi, starts, max_outer).items()},
+                              max_outer)
     start = ms.pick_result(sols)
     sol = sols[start]
     if dt < coarse - 1e-12:
