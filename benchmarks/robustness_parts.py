@@ -59,7 +59,9 @@ def merge_hopping(parts):
     out["replan_ms"] = replan_summary(replans)
     return {"hopping": out, "_replans": replans, "wall_s": max(p["wall_s"] for p in parts),
             "settings": {"hopping_parts": [p["settings"] for p in parts]},
-            "mpc_options_hopping": parts[0]["mpc_options_hopping"], "quick": False}
+            "mpc_options_hopping": parts[0]["mpc_options_hopping"],
+            **({"mpc_options_hopping_delayed": parts[0]["mpc_options_hopping_delayed"]}
+               if "mpc_options_hopping_delayed" in parts[0] else {}), "quick": False}
 
 
 def merge_multiswing(parts):

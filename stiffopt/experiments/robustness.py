@@ -28,7 +28,8 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   MPC plans from the state predicted ``ms_lead`` ahead and waits for each re-plan's CPU
   time (``delay_clock="cpu"``: the 2-core CPU shared with other processes made wall
   times vary 3-10x between identical re-plans).
-* **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`.
+* **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`; its delayed MPC
+  waits for each re-plan's CPU time too (``hop_delay_clock``, the same reason).
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
 
 Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
@@ -323,7 +324,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
-        "hop_max_outer": 1, "hop_cycles": 2, "swing_N": 200,
+        "hop_max_outer": 1, "hop_cycles": 2, "hop_delay_clock": "cpu", "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
          "spreads": (0.01, 0.05), "magnitudes": (-300.0, 300.0),
@@ -368,13 +369,16 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         # and the MPC re-planning at both events went on)
         opts = MPCOptions(max_iter=cfg["hop_max_iter"], max_outer=cfg["hop_max_outer"],
                           replan_at_events=True, solver=H.SOLVER_OPTIONS)
+        delayed = opts._replace(delay_clock=cfg["hop_delay_clock"])
         prob, hsol, gait = hopping_plan()
         res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
                                           np.asarray(cfg["push_phases"]), hops=cfg["hops"],
                                           amplitudes=tuple(cfg["hop_amplitudes"]),
                                           seeds=tuple(cfg["hop_seeds"]),
-                                          cycles=cfg["hop_cycles"], progress=progress)
+                                          cycles=cfg["hop_cycles"], progress=progress,
+                                          opts_delayed=delayed)
         res["mpc_options_hopping"] = _opts(opts)
+        res["mpc_options_hopping_delayed"] = _opts(delayed)
         replans += r
     if "single_swing" in studies:
         opts = MPCOptions(max_iter=5, max_outer=1, replan_period=0.1, solver=bx.SOLVER_OPTIONS)

@@ -16,6 +16,14 @@ at lift-off, two cycles ahead (``horizon_cycles = 2``, the wrap transition
 :data:`HOP_WRAP`: the lift-off map with a via-point cost on ``r - r0``). With one cycle,
 re-planning at both events lost the pushes that the feedback law recovers; re-planning at
 lift-off only fell over +-5 cm ground.
+
+The delayed MPC waits for each re-plan's CPU time (``delay_clock="cpu"``, the setting
+``hop_delay_clock`` of :data:`~stiffopt.experiments.robustness.FULL`), as the multi-swing's
+does and for the same reason: on the 2-core CPU shared with other processes the wall time
+of identical re-plans varied 3-10x with the others' load (session mpc3: median 269 ms at
+load average 10-15 against 60 ms at load 1), so a wall-clock delay measured the machine's
+load, not the controller. The CPU time counts the XLA threads together, never less than
+the work done.
 """
 from __future__ import annotations
 
@@ -106,13 +114,15 @@ def hop_run(policy, x0, t_end, ground=None, pushes=()):
 
 
 def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0.05),
-                  seeds=(0,), cycles=2, progress=None):
+                  seeds=(0,), cycles=2, progress=None, opts_delayed=None):
     """The push map (6 s runs; recovered: no fall) and runs of ``hops`` hops over uneven
-    ground (one terrain per amplitude and seed) for the time-indexed law, the MPC and the
-    MPC with its compute delay, the MPC planning ``cycles`` cycles ahead.
+    ground (one terrain per amplitude and seed) for the time-indexed law, the MPC
+    (``opts``) and the MPC with its compute delay (``opts_delayed``, default ``opts``; e.g.
+    its ``delay_clock``), the MPC planning ``cycles`` cycles ahead.
     ``hops_uneven_*``: the fewest hops before a fall over the largest amplitude's runs (at
     most ``hops``)."""
-    ctrl = {d: _controller(prob, sol, opts, delay=d, cyclic=True, cycles=cycles)
+    ctrl = {d: _controller(prob, sol, opts if not d or opts_delayed is None else opts_delayed,
+                           delay=d, cyclic=True, cycles=cycles)
             for d in (False, True)}
     fb = H.policy_of(sol)
     names = (("feedback", None), ("mpc", False), ("mpc_delayed", True))
