@@ -132,9 +132,38 @@ def compare(dt=0.01, verbose=False):
             "note": "ours_s includes compilation of the temporal step (first call)"}
 
 
+def compare_rule(dt=0.01, verbose=False):
+    """stiffopt as ``reproduce multiswing`` chooses its temporal result (one start per
+    swing-up duration of ``TEMPORAL_STARTS`` and the nominal one, 40 outer iterations each,
+    the lowest-J capped one continued, the lowest J that converged: the robustness study's
+    plan) against IPOPT from the nominal times, both from the fixed-time multi-phase
+    solution; each wall time includes its first call."""
+    from stiffopt.experiments import multiswing as ms
+    mp, _, multi = ms.solve_chain(dt, ms.W_Q)
+    t0 = time.perf_counter()
+    sols = ms.continue_capped(mp, {f"T1 = {T1:g} s": s for T1, s in ms.temporal_starts(
+        mp, multi, ms.TEMPORAL_STARTS, ms.OUTER_CAP).items()}, ms.OUTER_CAP)
+    name = ms.pick_result(sols)
+    ours_s = time.perf_counter() - t0
+    ours = sols[name]
+    peer = solve(mp, multi.u, multi.x, verbose=verbose)
+    return {"name": f"multiswing_free_T_dt{1e3 * dt:g}ms_experiment_rule", "peer": "casadi+ipopt",
+            "ours_s": ours_s, "peer_s": peer["solve_s"], "ratio": peer["solve_s"] / ours_s,
+            "ours_J": ours.cost, "peer_J": peer["J"], "ours_start": name,
+            "ours_status": ours.status.name, "peer_status": peer["status"],
+            "ours_T_switch": ours.switching_times.tolist(), "ours_T_f": ours.final_time,
+            "peer_T_switch": peer["T_switch"], "peer_T_f": peer["T_f"],
+            "peer_iterations": peer["iterations"],
+            "ours_runs": {n: {"J": s.cost, "status": s.status.name,
+                              "outer_iterations": s.info.get("outer_iterations"),
+                              "inner_iterations": s.iterations} for n, s in sols.items()}}
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--dt", type=float, default=0.01)
     ap.add_argument("--verbose", action="store_true")
+    ap.add_argument("--rule", action="store_true",
+                    help="stiffopt as reproduce multiswing picks its result (compare_rule)")
     a = ap.parse_args()
-    print(compare(a.dt, a.verbose))
+    print((compare_rule if a.rule else compare)(a.dt, a.verbose))
