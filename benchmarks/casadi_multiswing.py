@@ -112,7 +112,7 @@ def compare(dt=0.01, verbose=False):
     import stiffopt as so
     from stiffopt.experiments import multiswing as ms
     mp, _, multi = ms.solve_chain(dt, ms.W_Q)
-    temporal = so.TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if dt >= 0.01 else 15)
+    temporal = ms.temporal_options(8 if dt >= 0.01 else 15)
     t0 = time.perf_counter()
     ours = so.solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
                                    options=ms.SOLVER_OPTIONS)
@@ -141,8 +141,7 @@ def compare_rule(dt=0.01, verbose=False):
     from stiffopt.experiments import multiswing as ms
     mp, _, multi = ms.solve_chain(dt, ms.W_Q)
     t0 = time.perf_counter()
-    sols = ms.continue_capped(mp, {f"T1 = {T1:g} s": s for T1, s in ms.temporal_starts(
-        mp, multi, ms.TEMPORAL_STARTS, ms.OUTER_CAP).items()}, ms.OUTER_CAP)
+    sols = ms.timing_candidates(mp, multi, ms.TEMPORAL_STARTS, ms.OUTER_CAP)
     name = ms.pick_result(sols)
     ours_s = time.perf_counter() - t0
     ours = sols[name]

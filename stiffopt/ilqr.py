@@ -357,12 +357,10 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
         new_cost > options.early_below) & (
         decrement <= HOPELESS * (new_cost - options.early_below)) & feasible
-    # a failed line search where some round's shortest step raised the cost as much as its
-    # longest (8x longer): an increase that does not vanish with the step is a jump
-    jumped = run_ls & jump_seen
     status = jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max * unit),
-                       jnp.where(jumped, int(Status.COST_JUMP), int(Status.LINE_SEARCH_FAILED)),
+                       # a round of the line search saw a jump of the cost (cost_jump)
+                       jnp.where(jump_seen, int(Status.COST_JUMP), int(Status.LINE_SEARCH_FAILED)),
              jnp.where(hopeless, int(Status.ABOVE_REFERENCE),
              jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
              jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))))

@@ -73,7 +73,7 @@ MESSAGES = {
                              "against the gap: the outer step is rejected (internal to "
                              "Algorithm 1's loop, never a final status)"),
     Status.COST_JUMP: ("the line search failed at a jump of the cost: even the shortest "
-                        "steps raised J by as much as steps 16 times longer (an increase "
+                        "steps raised J by as much as steps 8 times longer (an increase "
                         "that does not vanish with the step, e.g. a node on the jump of a "
                         "wrapped angle); the result is the best iterate, stationary at most "
                         "from one side of the jump: make the cost continuous (e.g. "

@@ -136,15 +136,14 @@ def multiswing_temporal(w_q, dt_fine=0.005, quick=False):
     ``quick``) coarse to fine at ``dt_fine`` from that optimum (as ``run_multiswing``)."""
     from ..temporal import solve_spatiotemporal
     mq, _, mq_multi = ms.solve_chain(0.01, float(w_q), options=MS_OPTIONS)
-    t = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8)
-    coarse = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u], temporal=t,
+    coarse = solve_spatiotemporal(mq, [np.asarray(u) for u in mq_multi.u],
+                                  temporal=ms.temporal_options(8),
                                   options=MS_OPTIONS)
     if quick:
         return coarse, mq
     mp = ms.multiswing_problem(dt_fine, float(w_q))
     fine = solve_spatiotemporal(mp, ms.refine_controls(coarse.u, mq, mp),
-                                temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
-                                                         max_outer=15),
+                                temporal=ms.temporal_options(15),
                                 options=MS_OPTIONS, durations=coarse.durations)
     return fine, mp
 

@@ -113,11 +113,11 @@ def run_multiswing(quick: bool = False, verbose: bool = False, weights=(100.0, 3
     from ..sequential import solve_sequential
     from ..simulate import replay
     from ..solver import solve
-    from ..temporal import TemporalOptions, solve_spatiotemporal
+    from ..temporal import solve_spatiotemporal
     dt = COARSE_DT if quick else 0.005
     mp, u_init, multi = solve_chain(dt, W_Q, verbose)
     seq, _ = solve_sequential(mp, u_init, options=SOLVER_OPTIONS)
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=8 if quick else OUTER_CAP)
+    temporal = temporal_options(8 if quick else OUTER_CAP)
     direct = solve_spatiotemporal(mp, [np.asarray(u) for u in multi.u], temporal=temporal,
                                   options=SOLVER_OPTIONS, verbose=verbose)
     fines, coarse_runs = {"nominal times": direct}, {}
@@ -197,12 +197,19 @@ OUTER_CAP = 40
 """Outer iterations of the full run's temporal solves (each start; ``--quick``: 8)."""
 
 
+def temporal_options(max_outer):
+    """The outer-loop options of every multi-swing temporal solve (trust radius 0.05 in log
+    duration, tol 1e-5), with ``max_outer`` timing steps."""
+    from ..temporal import TemporalOptions
+    return TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+
+
 def temporal_starts(problem, multi, starts, max_outer) -> dict:
     """``{T1: Solution}``: Algorithm 1 (``max_outer`` timing steps) from the fixed-time
     multi-phase solution ``multi``, once from each swing-up duration in ``starts`` and the
     nominal one (the other phases at their nominal durations)."""
-    from ..temporal import TemporalOptions, solve_spatiotemporal
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+    from ..temporal import solve_spatiotemporal
+    temporal = temporal_options(max_outer)
     return {T1: solve_spatiotemporal(problem, [np.asarray(u) for u in multi.u], temporal=temporal,
                                      options=SOLVER_OPTIONS, durations=(T1,) + T_NOMINAL[1:])
             for T1 in sorted({T_NOMINAL[0], *starts})}
@@ -222,9 +229,9 @@ def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) ->
     only bounds the local optimum it is creeping towards (module doc); continuing the most
     promising one costs one start, raising every start's cap costs all of them."""
     from ..status import Status
-    from ..temporal import TemporalOptions, solve_spatiotemporal
+    from ..temporal import solve_spatiotemporal
     out = dict(solutions)
-    temporal = TemporalOptions(trust_radius=0.05, tol=1e-5, max_outer=max_outer)
+    temporal = temporal_options(max_outer)
     root = min(out, key=lambda n: out[n].cost)
     cur = out[root]
     for k in range(1, times + 1):
@@ -234,6 +241,14 @@ def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) ->
                                    options=SOLVER_OPTIONS, durations=cur.durations)
         out[f"{root}, continued" + (f" x{k}" if k > 1 else "")] = cur
     return out
+
+
+def timing_candidates(problem, multi, starts, max_outer) -> dict:
+    """``{"T1 = ... s": Solution}``: :func:`temporal_starts` with the lowest-J capped one
+    continued (:func:`continue_capped`), the candidates of :func:`pick_result` at one step
+    (the robustness study's plan, ``benchmarks/casadi_multiswing.py --rule``)."""
+    return continue_capped(problem, {f"T1 = {T1:g} s": s for T1, s in temporal_starts(
+        problem, multi, starts, max_outer).items()}, max_outer)
 
 
 def pick_result(solutions: dict) -> str:

@@ -77,20 +77,17 @@ def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
     (:func:`~stiffopt.experiments.multiswing.refine_controls`), starts ``fine_outer`` timing
     steps at ``dt`` (coarse to fine). ``sol.info["plan_start"]`` names the start chosen,
     ``sol.info["plan_starts"]`` has each start's T1, Tf, J and status."""
-    from ..temporal import TemporalOptions, solve_spatiotemporal
+    from ..temporal import solve_spatiotemporal
     coarse = max(dt, 0.01)
     mp, _, multi = ms.solve_chain(coarse)
-    sols = ms.continue_capped(mp, {f"T1 = {T1:g} s": s for T1, s in
-                                   ms.temporal_starts(mp, multi, starts, max_outer).items()},
-                              max_outer)
+    sols = ms.timing_candidates(mp, multi, starts, max_outer)
     start = ms.pick_result(sols)
     sol = sols[start]
     if dt < coarse - 1e-12:
         fine = ms.multiswing_problem(dt, ms.W_Q)
         sol = solve_spatiotemporal(fine, ms.refine_controls(sol.u, mp, fine),
                                    durations=sol.durations, options=ms.SOLVER_OPTIONS,
-                                   temporal=TemporalOptions(trust_radius=0.05, tol=1e-5,
-                                                            max_outer=fine_outer))
+                                   temporal=ms.temporal_options(fine_outer))
         mp = fine
     sol.info["plan_start"] = start
     sol.info["plan_starts"] = {n: {"T_switch": s.switching_times.tolist(), "T_f": s.final_time,
