@@ -5,7 +5,8 @@ study re-plans (``horizon_cycles = 2``: the rest of this cycle and the next), an
 remaining multi-swing
 (dt = 10 ms, N = 520 + 70 + 80), re-planned from perturbed states at several points of the
 movement with the studies' budget (5 iLQR iterations, 1 timing iteration) and a larger
-one. Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
+one; and swings 2-3 re-planned at the plan's nodes on the steps left
+(``MPCOptions.period_steps``), with a timing step or at fixed durations. Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
 exclude the first compilation (``MPCController.warmup``). Never used in tests.
 
     python benchmarks/mpc_replan.py [--quick] [--out DIR]
@@ -16,6 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from stiffopt.problems import hopping as H
@@ -25,15 +27,23 @@ from stiffopt.io import atomic_write
 from stiffopt.mpc import MPCController, MPCOptions, replan_summary
 
 
-def replans(prob, sol, opts, points, rng, scale, cycles=1):
+def replans(prob, sol, opts, points, rng, scale, cycles=1, aligned=False):
+    """Re-plans from perturbed states at the fractions ``points`` of each phase; with
+    ``aligned`` the re-plans of ``opts.period_steps`` (at a node, the steps left kept)."""
     c = MPCController(prob, sol, opts, cyclic=cycles > 1, horizon_cycles=cycles,
                       wrap=R.HOP_WRAP if cycles > 1 else None)
     c.warmup()
     for j, frac in points:
         k = int(frac * (len(sol.t[j]) - 1))
+        steps = None
+        if aligned:
+            P = int(opts.period_steps[j])
+            k = max(P * int(round(k / P)), P)
+            steps = len(sol.u[j]) - k
         x = sol.x[j][k] * (1 + scale * rng.standard_normal(sol.x[j][k].shape))
         c.reset()
-        c.replan(j, float(sol.t[j][k] - sol.t[j][0]), x)
+        c.replan(j, float(sol.t[j][k] - sol.t[j][0]), x, steps, periodic=aligned)
+    jax.clear_caches()   # each step count is a program: free them (LLVM ran out of memory)
     return replan_summary(c.replans)
 
 
@@ -60,6 +70,14 @@ def main():
         rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
             mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,
             1e-3)
+        # swings 2 and 3 re-planned every 10 steps on the plan's grid (period_steps)
+        pts = [(j, f) for j in (1, 2) for f in np.linspace(0.15, 0.75, reps)]
+        for it, outer in ((5, 1), (5, 0), (20, 1)):
+            rows[f"multi-swing, swings 2-3 every 10 steps, {it} iter / {outer} outer"] = replans(
+                mp, msol, MPCOptions(max_iter=20, max_outer=1, solver=ms.SOLVER_OPTIONS,
+                                     period_steps=(None, 10, 10), period_budget=(it, outer),
+                                     min_remaining=R.FULL["ms_min_remaining"]),
+                pts, rng, 1e-3, aligned=True)
     print(f"{'case':58s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
     for k, r in rows.items():
         print(f"{k:58s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")

@@ -78,6 +78,7 @@ from .hybrid import HybridProblem, Transition
 from .ilqr import ILQROptions, Status
 from .shortened import (REFERENCES, _with_x0, closed_loop_controls, replan_summary,
                         repeated_problem, sampled_law, shift_plan, suffix_problem)
+from .driver import EachStep
 from .solution import Solution
 
 
@@ -88,7 +89,21 @@ class MPCOptions(NamedTuple):
         max_iter: iLQR iterations per inner solve of a re-plan (budget).
         max_outer: outer (timing) iterations of Algorithm 1 per re-plan (budget).
         time_budget_s: seconds per re-plan, checked after each outer iteration (``None``: off).
-        replan_period: re-plan every this many seconds within a phase (``None``: at events only).
+        replan_period: re-plan every this many seconds within a phase (``None``: at events
+            only); one value, or one per phase (``None`` entries: none in that phase).
+        period_steps: re-plan every ``P`` steps of the newest plan's grid within a phase, the
+            rest of the phase on the steps left. One ``P``, or one entry per phase: ``P``,
+            ``(P, S)`` (only in the last ``S`` seconds of the phase: the first such re-plan
+            keeps the plan's steps within ``S``) or ``None`` (none). The grid is kept, so the shifted warm
+            start is the plan's own controls, where ``replan_period`` spreads the plan's step
+            count over the time left and resamples them (on the multi-swing a re-plan 0.23 s
+            into swing 2, from the plan's own state, then had a warm start of model cost 539
+            against 22.7 on the kept grid). Each step count is a shortened problem of its
+            own, compiled by :meth:`warmup`. These re-plans use ``period_budget`` too.
+        period_budget: ``(max_iter, max_outer)`` of the periodic re-plans (``None``: those of
+            every re-plan); ``max_outer = 0`` keeps the planned remaining durations (a
+            fixed-time iLQR re-plan, :func:`~stiffopt.solve`, no timing step): frequent cheap
+            re-plans between the timing re-plans at events and ``replan_before``.
         replan_at_events: re-plan when a phase starts (switching event); a tuple of phase
             indices re-plans only when those phases start.
         apply_delay: apply each new plan only after its measured compute time.
@@ -109,6 +124,7 @@ class MPCOptions(NamedTuple):
             or when its computation ends if later (``None``: plan from the measured state):
             with ``apply_delay``, a plan computed in less than ``lead`` then starts where
             and when it was planned to, instead of from a state already ``compute`` old.
+            Not for the re-plans of ``period_steps``, which keep the plan's grid.
         delay_clock: the compute time ``apply_delay`` waits for: ``"wall"`` (elapsed
             time) or ``"cpu"`` (the process's CPU time over the re-plan, what it takes on
             a core of its own: on a CPU shared by several processes the wall time
@@ -127,7 +143,9 @@ class MPCOptions(NamedTuple):
     max_iter: int = 10
     max_outer: int = 2
     time_budget_s: Optional[float] = None
-    replan_period: Optional[float] = None
+    replan_period: Any = None
+    period_budget: Optional[tuple] = None
+    period_steps: Any = None
     replan_at_events: Any = True
     apply_delay: bool = False
     min_remaining: float = 0.1
@@ -152,7 +170,8 @@ class Replan:
         rollout (what keeping the old law would give on the model); applied_at: clock
         when the plan took over (``None`` if superseded first); lead: how far ahead of
         the request the plan starts [s] (``options.lead``; 0 where the phase ends first);
-        cpu_s: the process's CPU time over the re-plan [s].
+        cpu_s: the process's CPU time over the re-plan [s]; periodic: a re-plan of
+        ``options.replan_period`` (with ``options.period_budget``).
     """
 
     clock: float
@@ -167,6 +186,7 @@ class Replan:
     applied_at: Optional[float] = None
     lead: float = 0.0
     cpu_s: Optional[float] = None
+    periodic: bool = False
 
 
 @dataclass
@@ -228,9 +248,22 @@ class MPCController:
         if int(o.max_iter) < 1 or int(o.max_outer) < 1:
             raise ValueError(f"options.max_iter / max_outer: expected integers >= 1, received "
                              f"{o.max_iter} / {o.max_outer}")
-        if o.replan_period is not None and not float(o.replan_period) > 0:
-            raise ValueError(f"options.replan_period: expected None or > 0 s, received "
-                             f"{o.replan_period}")
+        self._period_of = self._periods()
+        if self._period_of is None:
+            raise ValueError(f"options.replan_period: expected None, or one or "
+                             f"{self.problem.num_phases} (one per phase) times > 0 s or None, "
+                             f"received {o.replan_period}")
+        self._steps_of = self._period_steps()
+        if self._steps_of is None:
+            raise ValueError(f"options.period_steps: expected None, or one or "
+                             f"{self.problem.num_phases} (one per phase) entries P or (P, S) "
+                             f"(integer P >= 1 steps, S > 0 s) or None, received "
+                             f"{o.period_steps}")
+        if o.period_budget is not None and (
+                len(o.period_budget) != 2 or int(o.period_budget[0]) < 1
+                or int(o.period_budget[1]) < 0):
+            raise ValueError(f"options.period_budget: expected None or (max_iter >= 1, "
+                             f"max_outer >= 0), received {o.period_budget}")
         if not 0 < float(o.min_remaining) <= 1:
             raise ValueError(f"options.min_remaining: expected a fraction in (0, 1], received "
                              f"{o.min_remaining}")
@@ -270,6 +303,52 @@ class MPCController:
         self._suffix = {}
         self._lo, self._hi = self.problem.bounds()
         self.reset()
+
+    def _periods(self):
+        """``options.replan_period`` per phase (``None``: no periodic re-plan there), or
+        ``None`` where it is malformed."""
+        return self._per_phase(self.options.replan_period, float)
+
+    def _period_steps(self):
+        """``options.period_steps`` per phase as ``(P, K0)`` (``K0``: the most steps a
+        re-plan keeps, from ``S`` on the plan's grid) or ``None``; ``None`` where it is
+        malformed."""
+        ps, K1 = self.options.period_steps, self.problem.num_phases
+        per = list(ps) if isinstance(ps, (tuple, list)) else [ps] * K1
+        if len(per) != K1:
+            return None
+        out = []
+        for j, e in enumerate(per):
+            if e is None:
+                out.append(None)
+                continue
+            P, S = tuple(e) if isinstance(e, (tuple, list)) and len(e) == 2 else \
+                (None, None) if isinstance(e, (tuple, list)) else (e, None)
+            try:
+                if P is None or int(P) != float(P) or int(P) < 1 or \
+                        (S is not None and not float(S) > 0):
+                    return None
+            except (TypeError, ValueError):
+                return None
+            n = int(self.plan.u[j].shape[0])
+            K0 = n if S is None else int(np.floor(float(S) / (float(self.plan.durations[j]) / n)
+                                                  + 1e-9))
+            out.append((int(P), K0))
+        return out
+
+    def _per_phase(self, value, kind):
+        """``value`` (``None``, one number or one per phase, positive) as a list per phase,
+        or ``None`` where it is malformed."""
+        K1 = self.problem.num_phases
+        per = [value] * K1 if value is None or np.ndim(value) == 0 else list(value)
+        if len(per) != K1:
+            return None
+        try:
+            if not all(p is None or (kind(p) > 0 and kind(p) == float(p)) for p in per):
+                return None
+        except (TypeError, ValueError):
+            return None
+        return [None if p is None else kind(p) for p in per]
 
     def reset(self):
         """Back to the start of the movement with the original plan (records kept)."""
@@ -359,15 +438,22 @@ class MPCController:
         grid = np.linspace(0.0, float(d[0]), X[0].shape[0])
         return np.array([np.interp(lead, grid, X[0][:, i]) for i in range(X[0].shape[1])])
 
-    def replan(self, j: int, t: float, x, steps=None) -> Replan:
+    def replan(self, j: int, t: float, x, steps=None, periodic: bool = False) -> Replan:
         """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j`` (with
         ``options.lead``: from the state predicted ``lead`` seconds later; the rest of
-        phase ``j`` on ``steps`` steps where given, default the newest plan's)."""
+        phase ``j`` on ``steps`` steps where given, default the newest plan's; ``periodic``:
+        with ``options.period_budget``)."""
+        from .solver import solve
         from .temporal import TemporalOptions, solve_spatiotemporal
         o = self.options
+        max_iter, max_outer = o.period_budget if periodic and o.period_budget is not None \
+            else (o.max_iter, o.max_outer)
         t0, c0 = time.perf_counter(), time.process_time()
         clock = self._phase_start + t
-        lead = 0.0 if o.lead is None else float(np.broadcast_to(
+        # a periodic re-plan on period_steps keeps the plan's grid: no lead, which would
+        # shift it by a fraction of a step
+        aligned = periodic and self._steps_of[j] is not None
+        lead = 0.0 if o.lead is None or aligned else float(np.broadcast_to(
             np.asarray(o.lead, float), (self.problem.num_phases,))[j])
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
         if x_hat is None:
@@ -385,10 +471,15 @@ class MPCController:
         def hook(_):
             if deadline is not None and time.perf_counter() > deadline:
                 raise _TimeUp
-        temporal = TemporalOptions(trust_radius=o.trust_radius, tol=1e-5, max_outer=o.max_outer)
-        sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
-                                   params=params, options=o.solver._replace(max_iter=o.max_iter),
-                                   progress=hook)
+        inner = o.solver._replace(max_iter=int(max_iter))
+        if int(max_outer) == 0:
+            sol = solve(sp, list(u_warm), options=inner, durations=d, params=params,
+                        callbacks=(EachStep(hook),))
+        else:
+            temporal = TemporalOptions(trust_radius=o.trust_radius, tol=1e-5,
+                                       max_outer=int(max_outer))
+            sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
+                                       params=params, options=inner, progress=hook)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0
         timed_out = sol.status == Status.INTERRUPTED and deadline is not None \
             and time.perf_counter() > deadline
@@ -397,7 +488,7 @@ class MPCController:
         exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
-                     sol.cost, warm_cost, lead=lead, cpu_s=cpu)
+                     sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic)
         self.replans.append(rec)
         if o.delay_clock == "cpu":
             compute = cpu
@@ -447,11 +538,13 @@ class MPCController:
             if o.replan_at_events is True or (isinstance(o.replan_at_events, tuple)
                                               and phase in o.replan_at_events):
                 self.replan(phase, t_in_phase, x)
-        elif o.replan_period is not None and \
-                t_in_phase - self._last_replan >= float(o.replan_period) - 1e-9:
+        elif self._period_of[phase] is not None and \
+                t_in_phase - self._last_replan >= self._period_of[phase] - 1e-9:
             self._last_replan = t_in_phase
             if not 0 < self._left(phase, t_in_phase) < self._floor(phase):
-                self.replan(phase, t_in_phase, x)
+                self.replan(phase, t_in_phase, x, periodic=True)
+        elif self._steps_due(phase, t_in_phase):
+            self.replan(phase, t_in_phase, x, self._due_steps, periodic=True)
         elif self._due_before(phase, t_in_phase):
             self.replan(phase, t_in_phase, x, self._due_steps)
         self._t_last = t_in_phase
@@ -479,6 +572,23 @@ class MPCController:
             self._due_steps = int(last[2]) if len(last) > 2 else None
         return bool(due)
 
+    def _steps_due(self, j, t):
+        """A re-plan of ``options.period_steps`` is due at ``t`` into phase ``j``: ``P`` steps
+        of the newest plan's phase have passed since it starts; it keeps the steps left
+        (``self._due_steps``), once each, and none within the ``min_remaining`` floor."""
+        if self._steps_of[j] is None:
+            return False
+        P, K0 = self._steps_of[j]
+        src, lj, off = self._source(j)
+        n = int(src.sol.u[lj].shape[0])
+        keep, dt = min(n - P, K0), float(src.sol.durations[lj]) / n
+        if keep < 1 or keep * dt <= self._floor(j) or ("steps", keep) in self._fired \
+                or self._left(j, t) > keep * dt + 1e-9:
+            return False
+        self._fired.add(("steps", keep))
+        self._due_steps = keep
+        return True
+
     def _law(self, j):
         where = self._local(self._active, j)
         if where is not None:
@@ -495,17 +605,34 @@ class MPCController:
         """Compile every suffix's re-plan once (a re-plan from the plan's own state at the
         start of each phase), then forget those records and start over: the timings of
         :meth:`timing` are then those of compiled code."""
-        n = len(self.replans)
+        n_rec, o = len(self.replans), self.options
+        fixed = o.period_budget is not None and int(o.period_budget[1]) == 0
         for j in range(self.problem.num_phases):
             self.replan(j, 0.0, self.plan.x[j][0])
-        for e in self.options.replan_before:
+            if fixed and self._period_of[j] is not None:     # the fixed-time re-plan's code
+                self.replan(j, 0.0, self.plan.x[j][0], periodic=True)
+        for e in o.replan_before:
             if len(e) > 2:
                 j, p = int(e[0]), self.plan
                 t = max(float(p.durations[j]) - float(e[1]), 0.0)
                 tj = p.t[j] - p.t[j][0]
                 x = np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
                 self.replan(j, t, x, int(e[2]))
-        del self.replans[n:]
+                if fixed and self._period_of[j] is not None:
+                    self.replan(j, t, x, int(e[2]), periodic=True)
+        for j, e in enumerate(self._steps_of):       # each step count of period_steps
+            if e is None:
+                continue
+            (P, K0), p = e, self.plan
+            n = int(p.u[j].shape[0])
+            tj = p.t[j] - p.t[j][0]
+            for keep in range(min(n - P, K0), 0, -P):
+                if keep * float(p.durations[j]) / n <= self._floor(j):
+                    break
+                t = float(p.durations[j]) * (n - keep) / n
+                x = np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
+                self.replan(j, t, x, keep, periodic=True)
+        del self.replans[n_rec:]
         self.reset()
 
     # ------------------------------------------------------------------ reporting

@@ -380,3 +380,92 @@ def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mi
     run = R.multiswing_event_run(mp, sol, c.policy, robot)
     assert run["success"] and max(run["errors_m"]) < R.TOL, run
     assert {r.phase for r in c.replans} == {0, 1, 2}
+
+
+def test_periodic_fixed_time_replans_keep_the_planned_durations_in_their_phases_only():
+    """``period_budget = (k, 0)``: the periodic re-plans are fixed-time iLQR solves at the
+    planned remaining durations (the event re-plans still re-time), only in the phases
+    whose ``replan_period`` is set, and all compiled by ``warmup``."""
+    rng = np.random.default_rng(5)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 5))
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
+    opts = MPCOptions(max_iter=5, max_outer=2, replan_period=(None, 0.2 * sol.durations[1]),
+                      period_budget=(3, 0))
+    ctrl = MPCController(prob, sol, opts)
+    ctrl.warmup()
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    for j in range(2):
+        for t in np.linspace(0.0, 0.95 * sol.durations[j], 12):
+            ctrl.policy(j, float(t), sol.x[j][0] + 0.05)
+    assert lowered == []
+    periodic = [r for r in ctrl.replans if r.periodic]
+    assert len(periodic) >= 3 and {r.phase for r in periodic} == {1}
+    assert [r.phase for r in ctrl.replans if not r.periodic] == [1]     # at the switch
+    # a periodic re-plan keeps the newest plan's remaining duration; an event re-plan
+    # from a pushed state moves it
+    ctrl.reset()
+    x = sol.x[1][2] + 0.3
+    t = float(sol.t[1][2] - sol.t[1][0])
+    ctrl.replan(1, t, x, periodic=True)
+    fixed = ctrl._pending[-1].sol
+    assert fixed.durations[0] == pytest.approx(sol.durations[1] - t, rel=1e-12)
+    assert ctrl.replans[-1].cost <= ctrl.replans[-1].warm_cost
+    ctrl.replan(1, t, x)
+    assert abs(ctrl._pending[-1].sol.durations[0] - fixed.durations[0]) > 1e-6
+    mixed = MPCController(prob, sol, MPCOptions(period_steps=(None, (2, 0.5 * sol.durations[1]))))
+    assert mixed._steps_of == [None, (2, int(np.floor(0.5 * 5 + 1e-9)))]
+    for bad in ({"replan_period": (0.1,)}, {"replan_period": (0.1, -1.0)},
+                {"period_budget": (0, 0)}, {"period_budget": (3,)}):
+        with pytest.raises(ValueError, match="replan_period|period_budget"):
+            MPCController(prob, sol, MPCOptions(**bad))
+
+
+def test_period_steps_replans_keep_the_plans_grid_and_compile_at_warmup(di_plan):
+    """``period_steps = P``: every ``P`` steps of the newest plan a re-plan of the rest of the
+    phase on the steps left: the same grid, so its warm start is the plan's own controls
+    (``replan_period`` spreads all N steps over the time left); each step count is compiled
+    by ``warmup``, none while running."""
+    prob, sol = di_plan
+    N, P = len(sol.u[0]), 6
+    T = float(sol.durations[0])
+    dt = T / N
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=3, max_outer=1, period_steps=P,
+                                               period_budget=(2, 0)))
+    ctrl.warmup()
+    # the warm start of a re-plan at node k on N - k steps: the plan's controls from k on
+    k = 2 * P
+    _, _, (us, xs, Ls), d, _ = ctrl._warm(0, k * dt, np.asarray(sol.x[0][k]), N - k)
+    np.testing.assert_array_equal(us[0], sol.u[0][k:])
+    np.testing.assert_allclose(xs[0], sol.x[0][k:], atol=1e-12)
+    assert d[0] == pytest.approx((N - k) * dt)
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    tj = sol.t[0] - sol.t[0][0]
+    for t in np.arange(0.0, 0.97 * T, 1e-3):       # on the plan, sampled at 1 ms
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        ctrl.policy(0, float(t), x)
+    assert lowered == []
+    kept = [n for n in range(N - P, 0, -P) if n > 0.1 * N]   # above the min_remaining floor
+    assert len(ctrl.replans) == len(kept) == 3 and all(r.periodic for r in ctrl.replans)
+    for r, n in zip(ctrl.replans, kept):           # at the plan's nodes (1 ms sampling)
+        assert (N - n) * dt - 1e-9 <= r.t_in_phase < (N - n) * dt + 1e-3 + 1e-9
+    assert ctrl._active.sol.u[0].shape[0] == kept[-1]
+    # (P, S): only in the last S seconds, the first re-plan keeping the steps within S
+    late = MPCController(prob, sol, MPCOptions(max_iter=3, max_outer=1,
+                                               period_steps=((P, 0.5 * T),),
+                                               period_budget=(2, 0)))
+    late.warmup()
+    del lowered[:]
+    for t in np.arange(0.0, 0.97 * T, 1e-3):
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        late.policy(0, float(t), x)
+    assert lowered == []
+    first = int(np.floor(0.5 * N))                    # 12 steps in the last half
+    assert [r.t_in_phase // dt for r in late.replans] == [N - first, N - first + P]
+    assert late._active.sol.u[0].shape[0] == first - P
+    for bad in (2.5, ((P, -1.0),), ((P, 1.0, 2),)):
+        with pytest.raises(ValueError, match="period_steps"):
+            MPCController(prob, sol, MPCOptions(period_steps=bad))
