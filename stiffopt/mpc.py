@@ -94,9 +94,9 @@ class MPCOptions(NamedTuple):
         period_steps: re-plan every ``P`` steps of the newest plan's grid within a phase, the
             rest of the phase on the steps left. One ``P``, or one entry per phase: ``P``,
             ``(P, S)`` (only in the last ``S`` seconds of the phase: the first such re-plan
-            keeps the plan's steps within ``S``) or ``None`` (none). The grid is kept, so the shifted warm
-            start is the plan's own controls, where ``replan_period`` spreads the plan's step
-            count over the time left and resamples them (on the multi-swing a re-plan 0.23 s
+            keeps the plan's steps within ``S``) or ``None`` (none). The grid is kept, so
+            the shifted warm start is the plan's own controls, where ``replan_period``
+            spreads the plan's step count over the time left and resamples them (on the multi-swing a re-plan 0.23 s
             into swing 2, from the plan's own state, then had a warm start of model cost 539
             against 22.7 on the kept grid). Each step count is a shortened problem of its
             own, compiled by :meth:`warmup`. These re-plans use ``period_budget`` too.
@@ -253,6 +253,9 @@ class MPCController:
             raise ValueError(f"options.replan_period: expected None, or one or "
                              f"{self.problem.num_phases} (one per phase) times > 0 s or None, "
                              f"received {o.replan_period}")
+        if len(self.plan.u) != self.problem.num_phases:
+            raise ValueError(f"plan: expected {self.problem.num_phases} phases, received "
+                             f"{len(self.plan.u)}")
         self._steps_of = self._period_steps()
         if self._steps_of is None:
             raise ValueError(f"options.period_steps: expected None, or one or "
@@ -260,8 +263,8 @@ class MPCController:
                              f"(integer P >= 1 steps, S > 0 s) or None, received "
                              f"{o.period_steps}")
         if o.period_budget is not None and (
-                len(o.period_budget) != 2 or int(o.period_budget[0]) < 1
-                or int(o.period_budget[1]) < 0):
+                np.ndim(o.period_budget) != 1 or len(o.period_budget) != 2
+                or int(o.period_budget[0]) < 1 or int(o.period_budget[1]) < 0):
             raise ValueError(f"options.period_budget: expected None or (max_iter >= 1, "
                              f"max_outer >= 0), received {o.period_budget}")
         if not 0 < float(o.min_remaining) <= 1:
@@ -289,9 +292,6 @@ class MPCController:
         if o.reference not in REFERENCES:
             raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
                              f"{o.reference!r}")
-        if len(self.plan.u) != self.problem.num_phases:
-            raise ValueError(f"plan: expected {self.problem.num_phases} phases, received "
-                             f"{len(self.plan.u)}")
         self.params = self.problem.params if self.params is None else self.params
         if not isinstance(self.horizon_cycles, (int, np.integer)) or self.horizon_cycles < 1 \
                 or (self.horizon_cycles > 1 and not self.cyclic):
@@ -307,7 +307,14 @@ class MPCController:
     def _periods(self):
         """``options.replan_period`` per phase (``None``: no periodic re-plan there), or
         ``None`` where it is malformed."""
-        return self._per_phase(self.options.replan_period, float)
+        rp, K1 = self.options.replan_period, self.problem.num_phases
+        per = [rp] * K1 if rp is None or np.ndim(rp) == 0 else list(rp)
+        try:
+            if len(per) != K1 or not all(p is None or float(p) > 0 for p in per):
+                return None
+        except (TypeError, ValueError):
+            return None
+        return [None if p is None else float(p) for p in per]
 
     def _period_steps(self):
         """``options.period_steps`` per phase as ``(P, K0)`` (``K0``: the most steps a
@@ -335,20 +342,6 @@ class MPCController:
                                                   + 1e-9))
             out.append((int(P), K0))
         return out
-
-    def _per_phase(self, value, kind):
-        """``value`` (``None``, one number or one per phase, positive) as a list per phase,
-        or ``None`` where it is malformed."""
-        K1 = self.problem.num_phases
-        per = [value] * K1 if value is None or np.ndim(value) == 0 else list(value)
-        if len(per) != K1:
-            return None
-        try:
-            if not all(p is None or (kind(p) > 0 and kind(p) == float(p)) for p in per):
-                return None
-        except (TypeError, ValueError):
-            return None
-        return [None if p is None else kind(p) for p in per]
 
     def reset(self):
         """Back to the start of the movement with the original plan (records kept)."""
