@@ -33,6 +33,8 @@ CONF = {
  "st10w": {"period_steps": ((10, 1.2), 10, 10), "period_budget": (10, 1), "replan_before": ()},
  "st5d": {"period_steps": (None, 10, 10), "period_budget": (5, 1), "lead": (0.6, 0.0, 0.0)},
  "st5d2": {"period_steps": (None, 10, 10), "period_budget": (5, 1)},
+ "st5dw": {"period_steps": ((30, 1.2), 10, 10), "period_budget": (5, 1), "replan_before": ()},
+ "st5w2": {"period_steps": ((30, 1.2), 10, 10), "period_budget": (5, 1), "replan_before": ()},
  "pfix5f": {"replan_period": 0.05, "period_budget": (5, 0)},
 }
 if "nofinal" in sys.argv[2:]:
