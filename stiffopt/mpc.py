@@ -606,27 +606,30 @@ class MPCController:
                 self.replan(j, 0.0, self.plan.x[j][0], periodic=True)
         for e in o.replan_before:
             if len(e) > 2:
-                j, p = int(e[0]), self.plan
-                t = max(float(p.durations[j]) - float(e[1]), 0.0)
-                tj = p.t[j] - p.t[j][0]
-                x = np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
+                j = int(e[0])
+                t = max(float(self.plan.durations[j]) - float(e[1]), 0.0)
+                x = self._plan_state(j, t)
                 self.replan(j, t, x, int(e[2]))
                 if fixed and self._period_of[j] is not None:
                     self.replan(j, t, x, int(e[2]), periodic=True)
         for j, e in enumerate(self._steps_of):       # each step count of period_steps
             if e is None:
                 continue
-            (P, K0), p = e, self.plan
-            n = int(p.u[j].shape[0])
-            tj = p.t[j] - p.t[j][0]
+            (P, K0), T = e, float(self.plan.durations[j])
+            n = int(self.plan.u[j].shape[0])
             for keep in range(min(n - P, K0), 0, -P):
-                if keep * float(p.durations[j]) / n <= self._floor(j):
+                if keep * T / n <= self._floor(j):
                     break
-                t = float(p.durations[j]) * (n - keep) / n
-                x = np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
-                self.replan(j, t, x, keep, periodic=True)
+                t = T * (n - keep) / n
+                self.replan(j, t, self._plan_state(j, t), keep, periodic=True)
         del self.replans[n_rec:]
         self.reset()
+
+    def _plan_state(self, j, t):
+        """The plan's state ``t`` into phase ``j`` (linear between its nodes)."""
+        p = self.plan
+        tj = p.t[j] - p.t[j][0]
+        return np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
 
     # ------------------------------------------------------------------ reporting
     def timing(self) -> dict:
