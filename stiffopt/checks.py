@@ -54,6 +54,10 @@ def validate_problem(problem):
             bad(f"phases[{j}].num_steps", "an integer >= 1", ph.num_steps)
         if not hybrid._is_finite_number(ph.duration) or float(ph.duration) <= 0:
             bad(f"phases[{j}].duration", "a finite duration > 0 s", ph.duration)
+    fi = problem.free_initial
+    if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool)
+               and 0 <= i < problem.state_dim for i in fi) or len(set(fi)) != len(fi):
+        bad("free_initial", f"distinct state indices in [0, {problem.state_dim})", fi)
     K = len(problem.phases) - 1
     if len(problem.transitions) != K:
         bad("transitions", f"{K} Transition(s) for {K + 1} phase(s)",

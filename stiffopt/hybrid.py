@@ -86,6 +86,8 @@ class ProblemData(NamedTuple):
         params: user pytree handed to every callable.
         u_min: ``(m,)`` lower control bounds (``-inf`` for none).
         u_max: ``(m,)`` upper control bounds (``+inf`` for none).
+        free_lo, free_hi: ``(len(free_initial),)`` bounds of the free components of the
+            first state (``HybridProblem.free_initial``), ``None`` where there are none.
     """
 
     x0: Array
@@ -93,6 +95,8 @@ class ProblemData(NamedTuple):
     params: Any
     u_min: Array
     u_max: Array
+    free_lo: Array = None
+    free_hi: Array = None
 
 
 def _is_finite_number(v) -> bool:
@@ -123,6 +127,13 @@ class HybridProblem:
         duration_cost: optional ``c(durations, params) -> ()``, durations ``(K+1,)``.
         initial_state: optional ``x0_fn(x0, params) -> (n,)``, for initial states that
             depend on optimized parameters (e.g. a servo resting at a constant command).
+        free_initial: indices of components of the first state that the solver optimizes
+            (static; ``()``: the first state is given). Each must be a parameter the
+            dynamics hold constant and ``initial_state`` pass through unchanged; iLQR then
+            steps them at the first node from the value function there, within
+            ``ProblemData.free_lo`` / ``free_hi``, and takes the second derivatives of the
+            dynamics along them (parameterized DDP; :mod:`stiffopt.temporal.joint`, whose
+            time-scaled problem carries the log durations this way).
     """
 
     phases: Sequence[Phase]
@@ -137,9 +148,11 @@ class HybridProblem:
     integrator: str = "euler"
     duration_cost: Optional[Callable] = None
     initial_state: Optional[Callable] = None
+    free_initial: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "phases", tuple(self.phases))
+        object.__setattr__(self, "free_initial", tuple(self.free_initial))
         object.__setattr__(self, "transitions", tuple(self.transitions))
         from .checks import validate_problem
         validate_problem(self)
@@ -187,7 +200,10 @@ class HybridProblem:
             x0=jnp.asarray(self.x0 if x0 is None else x0, dtype=jnp.float64),
             durations=jnp.asarray(d),
             params=normalize_params(self.params if params is None else params),
-            u_min=jnp.asarray(lo), u_max=jnp.asarray(hi))
+            u_min=jnp.asarray(lo), u_max=jnp.asarray(hi),
+            **({"free_lo": jnp.full(len(self.free_initial), -jnp.inf),
+                "free_hi": jnp.full(len(self.free_initial), jnp.inf)}
+               if self.free_initial else {}))
 
     def replace(self, **changes) -> "HybridProblem":
         """A copy with some fields changed (validated again)."""

@@ -84,7 +84,7 @@ from .hybrid import HybridProblem, ProblemData, rollout
 from .phases import (Derivatives, accepts_with_gaps, derivatives,  # noqa: F401 (re-exported)
                      expected_reduction, finite_cost, forward_pass, gaps_closed, linearize,
                      quadratize, trajectory_cost)
-from .riccati import (UNROLL, _mu_unit, backward_pass, curvature,  # noqa: F401 (re-exported)
+from .riccati import (UNROLL, FreeStep, _mu_unit, backward_pass, curvature,  # noqa: F401 (re-exported)
                       regularized_backward, stationarity)
 
 
@@ -176,7 +176,8 @@ class ILQRState(NamedTuple):
 
     Attributes:
         xs: per phase ``(N_j+1, n)``; us: per phase ``(N_j, m)``; l: per phase ``(N_j, m)``
-        feedforward of the last backward pass; L: per phase ``(N_j, m, n)`` gains;
+        feedforward of the last backward pass (with ``problem.free_initial`` followed by
+        the step of those components of the first state); L: per phase ``(N_j, m, n)`` gains;
         cost: ``()``; mu, delta: regularization and its factor; iteration: ``()`` int;
         status: ``()`` int (``RUNNING`` = -1 while iterating); expected: expected reduction
         of the last step; alpha: last accepted step; dcost: last cost reduction;
@@ -220,6 +221,8 @@ def _typed(state: ILQRState) -> ILQRState:
 def _zeros_like_policy(problem, us):
     n = problem.state_dim
     l = tuple(jnp.zeros_like(u) for u in us)
+    if problem.free_initial:    # the step of the free first-state components comes last
+        l = l + (FreeStep(jnp.zeros(len(problem.free_initial)), jnp.asarray(0.0)),)
     L = tuple(jnp.zeros(u.shape + (n,)) for u in us)
     return l, L
 

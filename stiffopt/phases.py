@@ -312,6 +312,8 @@ class Derivatives(NamedTuple):
         psi_x: ``(K, n)``; psi_xx: ``(K, n, n)`` via-point cost derivatives.
         phi_x: ``(n,)``; phi_xx: ``(n, n)`` terminal cost derivatives.
         gaps: per phase ``(N_j+1, n)`` gaps of a multiple-shooting trajectory, or ``None``.
+        first: ``(n,)`` the first state, for problems with free first-state components
+            (``HybridProblem.free_initial``; their step is bounded around it), or ``None``.
     """
 
     A: tuple
@@ -327,6 +329,7 @@ class Derivatives(NamedTuple):
     phi_x: jnp.ndarray
     phi_xx: jnp.ndarray
     gaps: Optional[tuple] = None
+    first: Optional[jnp.ndarray] = None
 
 
 
@@ -375,7 +378,68 @@ def quadratize(problem, data, xs, us):
 def derivatives(problem, data, xs, us) -> Derivatives:
     A, B, Gamma = linearize(problem, data, xs, us)
     lx, lu, lxx, luu, lux, psi_x, psi_xx, phi_x, phi_xx = quadratize(problem, data, xs, us)
-    return Derivatives(A, B, lx, lu, lxx, luu, lux, Gamma, psi_x, psi_xx, phi_x, phi_xx)
+    d = Derivatives(A, B, lx, lu, lxx, luu, lux, Gamma, psi_x, psi_xx, phi_x, phi_xx)
+    if problem.free_initial:
+        d = parameter_curvature(problem, data, d, xs, us)._replace(first=xs[0][0])
+    return d
+
+
+def costates(problem, d: Derivatives) -> tuple:
+    r"""Per phase ``(N_j, n)``: :math:`\lambda_{k+1} = \partial J / \partial x_{k+1}` with
+    the controls held, for every step ``k`` (the adjoint recursion :math:`\lambda_N =
+    \phi_x`, :math:`\lambda_k = l_{x,k} + A_k^T \lambda_{k+1}`, through each jump
+    :math:`\lambda^- = \psi_x + \Gamma^T \lambda^+`); at a stationary point the value
+    gradients :math:`V_x` of the backward pass."""
+    lam = d.phi_x
+    out = [None] * problem.num_phases
+    for j in reversed(range(problem.num_phases)):
+        def back(lm, inp):
+            A, lx = inp
+            return lx + A.T @ lm, lm
+        lam, out[j] = jax.lax.scan(back, lam, (d.A[j], d.lx[j]), reverse=True)
+        if j > 0:
+            lam = d.psi_x[j - 1] + d.Gamma[j - 1].T @ lam
+    return tuple(out)
+
+
+def parameter_curvature(problem, data, d: Derivatives, xs, us) -> Derivatives:
+    r"""The local model of a problem with free first-state components ``f``
+    (``problem.free_initial``, parameters the dynamics hold constant) with the second
+    derivatives of the dynamics along them: :math:`\lambda_{k+1}^T \partial^2 F /
+    \partial z_f \partial (z, u)` added to the rows and columns ``f`` of :math:`l_{zz}` and
+    :math:`l_{uz}` (and the reset's to :math:`\psi_{zz}`), with the costates
+    :math:`\lambda` of :func:`costates`. iLQR's Gauss-Newton model drops them; for a
+    parameter that scales time (:mod:`stiffopt.temporal.joint`) they are of the size of the
+    rest (the Gauss-Newton curvature of the log duration had the wrong sign from the
+    swing's zero-control start, measured) and the step along the parameter needs them.
+    Along the other components the model stays iLQR's. Cost: ``len(f)``
+    forward-over-reverse products per node."""
+    f = jnp.asarray(problem.free_initial)
+    n = problem.state_dim
+    E = jnp.zeros((f.shape[0], n)).at[jnp.arange(f.shape[0]), f].set(1.0)
+    lams = costates(problem, d)
+    models = phase_models(problem, data)
+
+    def rows(fn, z, *rest):
+        """``len(f)`` rows of the Hessian of the scalar ``fn(z, *rest)`` along ``e_f``."""
+        grad = jax.grad(fn, argnums=tuple(range(1 + len(rest))))
+        return jax.vmap(lambda e: jax.jvp(lambda zz: grad(zz, *rest), (z,), (e,))[1])(E)
+
+    def add_rows(H, R):
+        """``H (n, n)`` plus the rows ``R (nf, n)`` at ``f`` and their transpose, once."""
+        return H.at[f, :].add(R).at[:, f].add(R.T).at[f[:, None], f[None, :]].add(-R[:, f])
+
+    lxx, lux, psi_xx = list(d.lxx), list(d.lux), list(d.psi_xx)
+    for j, model in enumerate(models):
+        Rz, Ru = jax.vmap(lambda z, u, lm, model=model: rows(
+            lambda zz, uu: lm @ model.step(zz, uu), z, u))(xs[j][:-1], us[j], lams[j])
+        lxx[j] = jax.vmap(add_rows)(lxx[j], Rz)
+        lux[j] = lux[j].at[:, :, f].add(jnp.swapaxes(Ru, 1, 2))
+        if j > 0 and model.transition.reset is not None:
+            lam0 = d.lx[j][0] + d.A[j][0].T @ lams[j][0]     # the costate after the reset
+            (R,) = rows(lambda zz: lam0 @ model.enter(zz), xs[j - 1][-1])
+            psi_xx[j - 1] = add_rows(psi_xx[j - 1], R)
+    return d._replace(lxx=tuple(lxx), lux=tuple(lux), psi_xx=tuple(psi_xx))
 
 
 # ---------------------------------------------------------------------- cost
@@ -425,7 +489,12 @@ def finite_cost(problem, data, xs, us) -> Array:
 def forward_pass(problem, data, xs, us, l, L, alpha, gaps=None):
     """The iLQR forward pass: the closed-loop rollout of the law ``(xs, us, l, L)`` with step
     ``alpha`` (:func:`rollout_phases`); returns ``(xs_new, us_new, cost)``, and with ``gaps``
-    also the new gaps. A non-finite rollout has cost ``inf``."""
-    out = rollout_phases(phase_models(problem, data), initial_state(problem, data), us,
+    also the new gaps. A non-finite rollout has cost ``inf``. With free first-state
+    components (``problem.free_initial``; ``l`` then ends with their step) the rollout
+    starts from the nominal first state moved by ``alpha`` times that step."""
+    x_start = initial_state(problem, data)
+    if problem.free_initial and len(l) > problem.num_phases:
+        x_start = xs[0][0].at[jnp.asarray(problem.free_initial)].add(alpha * l[-1].step)
+    out = rollout_phases(phase_models(problem, data), x_start, us,
                          Law(xs, l, L, data.u_min, data.u_max), alpha, gaps)
     return out[0], out[1], finite_cost(problem, data, out[0], out[1]), *out[2:]

@@ -27,6 +27,8 @@ measure of its termination tests.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -129,12 +131,64 @@ def backward_pass(problem, data, d, us, l_prev, mu, options_reg=(1.0, 0.0),
             Vxx = d.psi_xx[j - 1] + G.T @ Vxx @ G
             carry = (Vx, 0.5 * (Vxx + Vxx.T)) + carry[2:]
     Vx, Vxx, dV1, dV2, failed = carry[:5]
+    if problem.free_initial:    # the step of the free first-state components
+        step, dV1, dV2, bad = _free_first_step(problem, data, d, Vx, Vxx, l_prev[-1].step,
+                                               mu, dV1, dV2)
+        ls.append(step)
+        failed = failed | bad
     out = (tuple(ls), tuple(Ls), dV1, dV2, failed)
     if gaps is not None:
         out = out + ((carry[5], carry[6], tuple(ws)),)
     if return_value:
         return out + (Vx, Vxx)
     return out
+
+
+def _free_first_step(problem, data, d, Vx, Vxx, warm, mu, dV1, dV2):
+    r"""The step of the free first-state components ``f`` (``problem.free_initial``):
+    the minimizer of the value function's quadratic model at the first node over them,
+    :math:`\min_s V_f^T s + \frac12 s^T (V_{ff} + \mu I) s` within ``data.free_lo -
+    z_f``, ``data.free_hi - z_f`` (the box QP), and its terms of the expected change
+    (:math:`dV_1 \mathrel{+}= V_f^T s`, :math:`dV_2 \mathrel{+}= \frac12 s^T V_{ff} s`): the
+    first node's state is then one more decision of the pass, as in parameterized DDP.
+    The block is made positive definite on its own (its eigenvalues replaced by their
+    absolute values, at least :data:`FREE_FLOOR` times the largest, plus ``mu``): an
+    indefinite :math:`V_{ff}` (the pendulum's free T from its zero start) then does not
+    drive the controls' regularization up, which had held them to gradient steps for a
+    thousand iterations (measured). Returns ``(s, dV1, dV2, bad)``, ``bad`` where the block
+    is not finite or zero."""
+    f = jnp.asarray(problem.free_initial)
+    g, H = Vx[f], Vxx[f[:, None], f[None, :]]
+    nf = f.shape[0]
+    H = 0.5 * (H + H.T)
+    # the block's own modification: negative curvatures mirrored (|H|, a few components:
+    # one eigendecomposition), so that an indefinite V_ff does not raise the controls' mu
+    ev, Q = jnp.linalg.eigh(H)
+    big = jnp.max(jnp.abs(ev))
+    ev = jnp.maximum(jnp.abs(ev), FREE_FLOOR * big)
+    Hr = (Q * ev[None, :]) @ Q.T + mu * jnp.eye(nf)
+    bad = ~jnp.all(jnp.isfinite(Hr)) | ~(big > 0)
+    Hr = jnp.where(bad, jnp.eye(nf), Hr)
+    z = d.first[f]
+    lo, hi = data.free_lo - z, data.free_hi - z
+    s = box_qp(Hr, g, jnp.minimum(lo, 0.0), jnp.maximum(hi, 0.0), warm).x
+    q = mm(s, mm(H, s))
+    return FreeStep(s, q), dV1 + mm(g, s), dV2 + 0.5 * q, bad
+
+
+FREE_FLOOR = 1e-6
+"""The smallest curvature of the free first-state components' step, relative to their
+largest (:func:`_free_first_step`)."""
+
+
+class FreeStep(NamedTuple):
+    """The step of the free first-state components (the last entry of a pass's
+    feedforward ``l`` where ``problem.free_initial``): ``step`` ``(nf,)`` and its
+    curvature ``curv`` :math:`s^T V_{ff} s`, which :func:`curvature` leaves out (the
+    regularization's unit is the controls')."""
+
+    step: jnp.ndarray
+    curv: jnp.ndarray
 
 
 def curvature(l, dV2):
@@ -144,7 +198,9 @@ def curvature(l, dV2):
     1 where the step is 0 or not finite). Multiplying the cost by :math:`c` multiplies it by
     :math:`c`; a large :math:`\mu` shortens the step but leaves it the curvature along the
     gradient direction."""
-    ll = sum(jnp.sum(a * a) for a in l)
+    free = [a for a in l if isinstance(a, FreeStep)]     # not the controls' curvature
+    ll = sum(jnp.sum(a * a) for a in l if not isinstance(a, FreeStep))
+    dV2 = dV2 - sum((0.5 * a.curv for a in free), start=0.0)
     h = jnp.abs(2.0 * dV2) / jnp.where(ll > 0, ll, 1.0)
     return jnp.where((ll > 0) & jnp.isfinite(h) & (h > 0), h, 1.0)
 

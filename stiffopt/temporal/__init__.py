@@ -21,7 +21,10 @@ Follow the durations through the package:
 * :mod:`~stiffopt.temporal.loop` -- the loop itself (first solve, outer step, final gains),
   run from Python by :func:`stiffopt.driver.drive` or traced whole for a batch;
 * :mod:`~stiffopt.temporal.solve` -- :func:`solve_spatiotemporal` and
-  :func:`solve_spatiotemporal_batch`.
+  :func:`solve_spatiotemporal_batch`;
+* :mod:`~stiffopt.temporal.joint` -- the alternative to the loop
+  (``TemporalOptions(method="joint")``): the durations as free parameters of one iLQR on a
+  time-scaled problem (parameterized DDP), no outer loop at all.
 
 Everything inside the loop is a pure JAX function (``lax.while_loop``), so a whole
 spatio-temporal solve can be ``vmap``-ed over a batch of problem data.

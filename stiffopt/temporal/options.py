@@ -22,7 +22,10 @@ class TemporalOptions:
     """Settings of the outer (temporal) loop of Algorithm 1.
 
     Attributes:
-        method: ``"quasi-newton"`` or ``"gradient"`` (the paper's eq. 30).
+        method: ``"quasi-newton"`` (Algorithm 1's outer loop with quasi-Newton steps),
+            ``"gradient"`` (the paper's eq. 30), or ``"joint"``: the durations as decisions
+            of one iLQR on a time-scaled problem (:mod:`stiffopt.temporal.joint`; durations
+            only, no ``free_params``).
         free: which phase durations are optimized (``None``: all).
         duration_bounds: ``(lo, hi)``, each a number or ``(K+1,)``; default
             ``(nominal/4, 4*nominal)``.
@@ -111,8 +114,8 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if not isinstance(t, TemporalOptions):
         raise ValueError(f"temporal: expected stiffopt.TemporalOptions, received "
                          f"{type(t).__name__}")
-    if t.method not in METHODS:
-        raise _bad("method", f"one of {METHODS}", repr(t.method))
+    if t.method not in METHODS + ("joint",):
+        raise _bad("method", f"one of {METHODS + ('joint',)}", repr(t.method))
     K1 = problem.num_phases
     free = (True,) * K1 if t.free is None else tuple(bool(b) for b in t.free)
     if len(free) != K1:
@@ -178,7 +181,9 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
         tol=jnp.asarray(t.tol), eta=jnp.asarray(t.learning_rate),
         radius_max=jnp.asarray(t.trust_radius), max_outer=jnp.asarray(t.max_outer),
         inexact=jnp.asarray(0.0 if t.inexact_tol is None else float(t.inexact_tol)))
-    return t, variables, update_rule(t.method, bool(t.exact_hessian)), settings
+    # "joint" has no outer loop (stiffopt.temporal.joint); its rule is never called
+    rule = "quasi-newton" if t.method == "joint" else t.method
+    return t, variables, update_rule(rule, bool(t.exact_hessian)), settings
 
 
 __all__ = ["TemporalOptions", "OuterSettings", "resolve", "Update"]

@@ -20,6 +20,7 @@ from ..ilqr import ILQROptions
 from ..solver import check_options, initial_controls, make_solution, solve, traced_options
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
+from .joint import solve_joint
 from .options import TemporalOptions, resolve
 from .variables import get_param, unpack, with_floats
 
@@ -34,6 +35,13 @@ def _summary(variables, data):
             row[nm] = get_param(d.params, nm)
         return row
     return summary
+
+
+def _table_joint() -> IterationTable:
+    from ..solver import HEADER, _row
+    return IterationTable(HEADER + "  durations [s]",
+                          lambda s, h: _row(s) + "  " + " ".join(f"{x:.5f}"
+                                                                 for x in h["durations"]))
 
 
 def _table(variables) -> IterationTable:
@@ -94,6 +102,16 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             return feasibility
         u_init = feasibility.u
     us = initial_controls(problem, u_init)
+    if t.method == "joint":
+        sol = solve_joint(problem, data, us, options, t, variables, settings,
+                          list(callbacks) + ([_table_joint()] if verbose else []), progress)
+        if feasibility is not None:
+            sol.iterations += feasibility.iterations
+            sol.info["feasibility_solve"] = {"iterations": feasibility.iterations,
+                                             "cost": feasibility.cost,
+                                             "status": feasibility.status.name,
+                                             "max_gap": feasibility.info.get("max_gap")}
+        return sol
     history = History()
     cbs = [history]
     if verbose:
@@ -162,7 +180,11 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
     if mode == "auto":
         mode = "loop" if jax.default_backend() == "cpu" else "vmap"
     first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
-    _, variables, update, settings = resolve(problem, temporal, first)
+    t, variables, update, settings = resolve(problem, temporal, first)
+    if t.method == "joint":
+        raise ValueError("temporal.method: the batch runs Algorithm 1's outer loop; expected "
+                         "'quasi-newton' or 'gradient', received 'joint' (solve the elements "
+                         "with solve_spatiotemporal instead)")
     opts = traced_options(options)
     if mode == "vmap":
         st = _batched_outer(problem, variables, update, data_batch, tuple(u_init_batch), opts,
