@@ -6,7 +6,8 @@ remaining multi-swing
 (dt = 10 ms, N = 520 + 70 + 80), re-planned from perturbed states at several points of the
 movement with the studies' budget (5 iLQR iterations, 1 timing iteration) and a larger
 one; and swings 2-3 re-planned at the plan's nodes on the steps left
-(``MPCOptions.period_steps``), with a timing step or at fixed durations. Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
+(``MPCOptions.period_steps``), with a timing step or at fixed durations; the ``joint`` rows
+re-plan by the joint iLQR over controls and durations (``temporal_method="joint"``). Prints a table (median / p95 / max [ms]) and writes ``OUT/mpc_replan.json``. Timings
 exclude the first compilation (``MPCController.warmup``). Never used in tests.
 
     python benchmarks/mpc_replan.py [--quick] [--out DIR]
@@ -64,12 +65,23 @@ def main():
     rows["hopping, two cycles ahead (the studies'), 5 iter / 1 outer"] = replans(
         prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS), pts, rng, 1e-3,
         cycles=2)
+    # the same re-plans by the joint iLQR over controls and remaining durations
+    # (MPCOptions.temporal_method = "joint": 5 iterations in all)
+    rows["hopping cycle, joint, 5 iter"] = replans(
+        prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS,
+                              temporal_method="joint"), pts, rng, 1e-3)
+    rows["hopping, two cycles ahead, joint, 5 iter"] = replans(
+        prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS,
+                              temporal_method="joint"), pts, rng, 1e-3, cycles=2)
     if not a.quick:
         mp, msol = R.multiswing_plan(0.01, R.FULL["ms_outer"])
         pts = [(j, f) for j in (0, 1, 2) for f in np.linspace(0.0, 0.8, reps)]
         rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
             mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,
             1e-3)
+        rows["multi-swing remaining, joint, 5 iter"] = replans(
+            mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS,
+                                 temporal_method="joint"), pts, rng, 1e-3)
         # swings 2 and 3 re-planned every 10 steps on the plan's grid (period_steps)
         pts = [(j, f) for j in (1, 2) for f in np.linspace(0.15, 0.75, reps)]
         for it, outer in ((5, 1), (5, 0), (20, 1)):

@@ -138,6 +138,15 @@ class MPCOptions(NamedTuple):
             swing-up keeps 589 steps, 1.2 s before the grasp a 2 ms grid. A periodic
             re-plan early in it stretched 10 ms steps to 9 ms and its warm start cost 3
             times the plan's.
+        temporal_method: how a re-plan with a timing step (``max_outer >= 1``) re-times:
+            ``"quasi-newton"`` (Algorithm 1's outer loop: ``max_outer`` outer steps, each
+            with an inner solve of at most ``max_iter`` iterations) or ``"joint"`` (one
+            iLQR over the controls and the remaining durations together,
+            :mod:`stiffopt.temporal.joint`: ``max_iter`` iterations in all, each moving
+            both, each duration within a factor ``exp(trust_radius * max_outer)`` of the
+            warm start's, the reach of ``max_outer`` trust-region steps). Unbounded, the
+            hopper's two-cycle re-plans stretched the stance from 86 to 128 ms for a lower
+            cost within the horizon and fell after the next push (measured).
     """
 
     max_iter: int = 10
@@ -155,6 +164,7 @@ class MPCOptions(NamedTuple):
     lead: Optional[float] = None
     replan_before: tuple = ()
     delay_clock: str = "wall"
+    temporal_method: str = "quasi-newton"
 
 
 @dataclass
@@ -289,6 +299,9 @@ class MPCController:
         if o.delay_clock not in ("wall", "cpu"):
             raise ValueError(f"options.delay_clock: expected 'wall' or 'cpu', received "
                              f"{o.delay_clock!r}")
+        if o.temporal_method not in ("quasi-newton", "joint"):
+            raise ValueError(f"options.temporal_method: expected 'quasi-newton' or 'joint', "
+                             f"received {o.temporal_method!r}")
         if o.reference not in REFERENCES:
             raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
                              f"{o.reference!r}")
@@ -469,8 +482,13 @@ class MPCController:
             sol = solve(sp, list(u_warm), options=inner, durations=d, params=params,
                         callbacks=(EachStep(hook),))
         else:
-            temporal = TemporalOptions(trust_radius=o.trust_radius, tol=1e-5,
-                                       max_outer=int(max_outer))
+            reach = None
+            if o.temporal_method == "joint":    # as far as max_outer trust-region steps
+                r = np.exp(float(o.trust_radius) * int(max_outer))
+                reach = (np.asarray(d, float) / r, np.asarray(d, float) * r)
+            temporal = TemporalOptions(method=o.temporal_method, trust_radius=o.trust_radius,
+                                       tol=1e-5, max_outer=int(max_outer),
+                                       duration_bounds=reach)
             sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
                                        params=params, options=inner, progress=hook)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0

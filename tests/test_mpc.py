@@ -61,13 +61,15 @@ def di_plan():
     return prob, sol
 
 
-def test_mpc_retimes_where_the_time_indexed_law_fails(di_plan):
+@pytest.mark.parametrize("method,max_iter", [("quasi-newton", 30), ("joint", 15)])
+def test_mpc_retimes_where_the_time_indexed_law_fails(di_plan, method, max_iter):
     prob, sol = di_plan
     T = sol.final_time
     kick = (0.6 * T, -0.8)    # a push backwards late in the movement: the bounded control
     x_fb = run_di(lambda j, t, x: np.clip(sol.policy(j, t, x), -1, 1), lambda: T,
                   np.zeros(2), *kick)
-    ctrl = MPCController(prob, sol, MPCOptions(max_iter=30, max_outer=10, replan_period=0.1))
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=max_iter, max_outer=10,
+                                               replan_period=0.1, temporal_method=method))
     x_mpc = run_di(ctrl.policy, lambda: ctrl.phase_end(0), np.zeros(2), *kick)
     err_fb = np.abs(x_fb - [1.0, 0.0]).max()
     err_mpc = np.abs(x_mpc - [1.0, 0.0]).max()
@@ -118,12 +120,13 @@ def test_a_budget_of_one_iteration_is_reported_and_its_best_iterate_used(di_plan
     assert "ended by the compute budget" in short.status
 
 
-def test_replans_never_recompile_across_phases_and_cycles():
+@pytest.mark.parametrize("method", ["quasi-newton", "joint"])
+def test_replans_never_recompile_across_phases_and_cycles(method):
     rng = np.random.default_rng(5)
     prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 5))
     sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
-    ctrl = MPCController(prob, sol, MPCOptions(max_iter=5, max_outer=2, replan_period=0.3),
-                         cyclic=True)
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=5, max_outer=2, replan_period=0.3,
+                                               temporal_method=method), cyclic=True)
     lowered = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
@@ -163,6 +166,8 @@ def test_the_sampled_law_follows_the_plan_between_its_nodes(di_plan):
     np.testing.assert_allclose(ctrl.policy(0, t, x_mid), np.clip(sol.u[0][k], -1, 1))
     with pytest.raises(ValueError, match="reference"):
         MPCController(prob, sol, MPCOptions(reference="spline"))
+    with pytest.raises(ValueError, match="temporal_method"):
+        MPCController(prob, sol, MPCOptions(temporal_method="newton"))
 
 
 def test_a_lead_plans_from_the_predicted_state_and_applies_the_plan_there(di_plan):

@@ -324,7 +324,9 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
-        "hop_max_outer": 1, "hop_cycles": 2, "hop_delay_clock": "cpu", "swing_N": 200,
+        "hop_max_outer": 1, "hop_cycles": 2, "hop_delay_clock": "cpu",
+        "hop_temporal_method": "quasi-newton", "ms_temporal_method": "quasi-newton",
+        "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
          "spreads": (0.01, 0.05), "magnitudes": (-300.0, 300.0),
@@ -347,7 +349,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
                           replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
                           replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate",
-                          min_remaining=cfg["ms_min_remaining"])
+                          min_remaining=cfg["ms_min_remaining"],
+                          temporal_method=cfg["ms_temporal_method"])
         delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                                 lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
         mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
@@ -368,7 +371,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         # at lift-off only fell after 13 hops over +-5 cm ground where the time-indexed law
         # and the MPC re-planning at both events went on)
         opts = MPCOptions(max_iter=cfg["hop_max_iter"], max_outer=cfg["hop_max_outer"],
-                          replan_at_events=True, solver=H.SOLVER_OPTIONS)
+                          replan_at_events=True, solver=H.SOLVER_OPTIONS,
+                          temporal_method=cfg["hop_temporal_method"])
         delayed = opts._replace(delay_clock=cfg["hop_delay_clock"])
         prob, hsol, gait = hopping_plan()
         res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
