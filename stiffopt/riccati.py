@@ -156,7 +156,8 @@ def _free_first_step(problem, data, d, Vx, Vxx, warm, mu, dV1, dV2):
     indefinite :math:`V_{ff}` (the pendulum's free T from its zero start) then does not
     drive the controls' regularization up, which had held them to gradient steps for a
     thousand iterations (measured). Returns ``(s, dV1, dV2, bad)``, ``bad`` where the block
-    is not finite or zero."""
+    is not finite, or zero at ``mu = 0`` (a parameter the cost does not see yet: the
+    schedule raises mu and the step is then a damped gradient step)."""
     f = jnp.asarray(problem.free_initial)
     g, H = Vx[f], Vxx[f[:, None], f[None, :]]
     nf = f.shape[0]
@@ -167,7 +168,7 @@ def _free_first_step(problem, data, d, Vx, Vxx, warm, mu, dV1, dV2):
     big = jnp.max(jnp.abs(ev))
     ev = jnp.maximum(jnp.abs(ev), FREE_FLOOR * big)
     Hr = (Q * ev[None, :]) @ Q.T + mu * jnp.eye(nf)
-    bad = ~jnp.all(jnp.isfinite(Hr)) | ~(big > 0)
+    bad = ~jnp.all(jnp.isfinite(Hr)) | ~(big + mu > 0)    # zero at mu = 0: raise mu
     Hr = jnp.where(bad, jnp.eye(nf), Hr)
     z = d.first[f]
     lo, hi = data.free_lo - z, data.free_hi - z
