@@ -63,7 +63,7 @@ def test_time_scaled_rollout_is_the_original_one():
     rng = np.random.default_rng(3)
     us = tuple(jnp.asarray(rng.normal(size=(N, 1))) for N in (20, 15))
     d = prob.data(durations=[1.7, 0.6])
-    ad = scaled_data(prob, d, (0, 1), -jnp.inf * jnp.ones(2), jnp.inf * jnp.ones(2))
+    ad = scaled_data(prob, d, -jnp.inf * jnp.ones(2), jnp.inf * jnp.ones(2))
     xs = so.rollout(prob, d, us)
     zs = so.rollout(aug, ad, us)
     for x, z in zip(xs, zs):

@@ -92,7 +92,7 @@ def time_scaled(problem: HybridProblem, free: tuple) -> HybridProblem:
     return aug
 
 
-def scaled_data(problem: HybridProblem, data: ProblemData, free, lo, hi) -> ProblemData:
+def scaled_data(problem: HybridProblem, data: ProblemData, lo, hi) -> ProblemData:
     """The time-scaled problem's numbers: the first state ``(x0, log durations)``, unit
     durations, the free log durations bounded by ``lo, hi`` (log units)."""
     K1 = problem.num_phases
@@ -110,7 +110,7 @@ def original_state(problem: HybridProblem, state: ILQRState) -> ILQRState:
                           L=tuple(L[..., :n] for L in state.L))
 
 
-def durations_of(problem: HybridProblem, data: ProblemData, state: ILQRState) -> np.ndarray:
+def durations_of(problem: HybridProblem, state: ILQRState) -> np.ndarray:
     """``(K+1,)`` the durations of a time-scaled solve's first state."""
     return np.exp(np.asarray(state.xs[0][0][problem.state_dim:], dtype=float))
 
@@ -125,7 +125,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
                          f"free_params={list(variables.param_names)}")
     free = tuple(variables.free_idx)
     aug = time_scaled(problem, free)
-    adata = scaled_data(problem, data, free, settings.lo, settings.hi)
+    adata = scaled_data(problem, data, settings.lo, settings.hi)
     opts = traced_options(options)
     t0 = time.perf_counter()
     history = _FixedTimeHistory()
@@ -149,7 +149,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
                           summary)
     state = finish(aug, adata, state, opts, status)
     status = Status(int(state.status))
-    durations = durations_of(problem, adata, state)
+    durations = durations_of(problem, state)
     final = data._replace(durations=jnp.asarray(durations))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "temporal": t.as_dict(), "outer_iterations": 0, "inner_status": status.name,

@@ -17,7 +17,8 @@ import numpy as np
 from ..driver import EachStep, History, IterationTable, ProgressBar, bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
-from ..solver import check_options, initial_controls, make_solution, solve, traced_options
+from ..solver import (HEADER, _row, check_options, initial_controls, make_solution, solve,
+                      traced_options)
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
@@ -37,8 +38,13 @@ def _summary(variables, data):
     return summary
 
 
+def _feasibility_info(feasibility) -> dict:
+    """``Solution.info["feasibility_solve"]``: the gap-closing solve before the temporal one."""
+    return {"iterations": feasibility.iterations, "cost": feasibility.cost,
+            "status": feasibility.status.name, "max_gap": feasibility.info.get("max_gap")}
+
+
 def _table_joint() -> IterationTable:
-    from ..solver import HEADER, _row
     return IterationTable(HEADER + "  durations [s]",
                           lambda s, h: _row(s) + "  " + " ".join(f"{x:.5f}"
                                                                  for x in h["durations"]))
@@ -107,10 +113,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
                           list(callbacks) + ([_table_joint()] if verbose else []), progress)
         if feasibility is not None:
             sol.iterations += feasibility.iterations
-            sol.info["feasibility_solve"] = {"iterations": feasibility.iterations,
-                                             "cost": feasibility.cost,
-                                             "status": feasibility.status.name,
-                                             "max_gap": feasibility.info.get("max_gap")}
+            sol.info["feasibility_solve"] = _feasibility_info(feasibility)
         return sol
     history = History()
     cbs = [history]
@@ -143,10 +146,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "finite_difference_gradient": bool(st.fd_mode)}
     if feasibility is not None:
         extra += feasibility.iterations
-        info["feasibility_solve"] = {"iterations": feasibility.iterations,
-                                     "cost": feasibility.cost,
-                                     "status": feasibility.status.name,
-                                     "max_gap": feasibility.info.get("max_gap")}
+        info["feasibility_solve"] = _feasibility_info(feasibility)
     return make_solution(problem, final, inner, options, status, list(history), beta=beta,
                          info=info, iterations=int(st.inner_iterations) + extra)
 
