@@ -367,20 +367,18 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
 def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mismatched_robot():
     """The study's multi-swing plan (dt = 10 ms) on the continuous robot, grasps by the state,
     robot 4 of the study's 8 at +-1 % parameter mismatch: the time-indexed law misses bar 1
-    (measured 13.4 mm, docs/robustness/multiswing_s9); the MPC re-planning before the first
-    grasp, at the grasps and within the swings catches all three within 1 cm (measured
-    2.3 / 3.6 / 4.6 mm). (With the plan of session 9, T1 = 5.809 s, the law catches all three
+    (measured 13.4 mm, docs/robustness/multiswing_s9); the study's MPC (re-plans at the
+    grasps and on the plan's grid in the swing-up's last 1.2 s and within the swings,
+    :func:`~stiffopt.experiments.robustness.multiswing_options`) catches all three within
+    1 cm. (With the plan of session 9, T1 = 5.809 s, the law catches all three
     at the nominal parameters, as the MPC does; with session 8's it missed bar 3 there.)"""
-    from stiffopt.experiments import multiswing as ms
     from stiffopt.experiments import robustness as R
     cfg = R.FULL
     mp, sol = R.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
     robot = R._pick(R._mismatched(mp.params, 0.01, 200, 10), 3)   # the study: 200 drawn
     law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, robot)
     assert not law["success"] and law["grasped"] < 3
-    opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1, solver=ms.SOLVER_OPTIONS,
-                      replan_before=cfg["ms_replan_before"], reference="interpolate",
-                      min_remaining=cfg["ms_min_remaining"])
+    opts, _ = R.multiswing_options(cfg)
     c = R._controller(mp, sol, opts, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
     run = R.multiswing_event_run(mp, sol, c.policy, robot)
     assert run["success"] and max(run["errors_m"]) < R.TOL, run

@@ -19,10 +19,12 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   The multi-swing MPC (our choices, measured in docs/findings.md, session msmpc): the
   law's reference interpolated between the plan's nodes (sampled at 2 ms, a held reference
   fed back the plan's own motion and missed bar 2 by 95 mm at nominal parameters);
-  re-plans at the grasps and at set times before each grasp (``replan_before``; the rest of
-  the swing-up on a step count of its own, 10 ms, not its 589 steps squeezed into the last
-  second); no periodic re-plans early in the swing-up (stretched grids, poor warm starts);
-  20 iLQR iterations and 1 timing step per re-plan; planning with the grasp position
+  re-plans at the grasps (20 iLQR iterations, 1 timing step) and, on the plan's own grid
+  (``period_steps``: the remaining steps kept, not squeezed into the time left), every 30
+  steps in the swing-up's last 1.2 s and every 10 steps within swings 2 and 3 (5
+  iterations, 1 timing step; session 10's ``st5w2``, docs/findings.md: 13 of 24 samples
+  against 10 for re-plans at set times before the grasps, the delayed MPC 5 against 1, at
+  half the CPU time); no re-plans early in the swing-up; planning with the grasp position
   weight x100 (:func:`planning_params`: success is a grasp within 1 cm, while the paper's
   weight accepted a 9 mm miss for less effort from a re-timed grasp's state). The delayed
   MPC plans from the state predicted ``ms_lead`` ahead and waits for each re-plan's CPU
@@ -317,8 +319,8 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 # ---------------------------------------------------------------------- the whole study
 FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samples": 200,
         "spreads": SPREADS, "ms_replan_period": None, "ms_max_iter": 20, "ms_grasp_weight": 100.0,
-        "ms_replan_before": ((0, 1.2, 120), (0, 0.4, 40), (1, 0.4), (2, 0.4)),
-        "ms_replan_before_delayed": ((0, 1.9, 120), (0, 0.9, 40)), "ms_lead": (0.6, 0.2, 0.2),
+        "ms_replan_before": (), "ms_replan_before_delayed": (), "ms_lead": (0.6, 0.2, 0.2),
+        "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
         "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu",
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
@@ -335,6 +337,25 @@ QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples"
 STUDIES = ("multiswing", "hopping", "single_swing")
 
 
+def multiswing_options(cfg=None):
+    """The multi-swing study's MPC options ``(undelayed, delayed)`` from its settings
+    (:data:`FULL` where ``cfg`` is None): re-plans at the grasps (``ms_max_iter``
+    iterations, one timing step), at ``ms_replan_before`` and, on the plan's own grid,
+    every ``ms_period_steps`` (``ms_period_budget``); the delayed one from the state
+    predicted ``ms_lead`` ahead, waiting for each re-plan's ``ms_delay_clock`` time."""
+    cfg = FULL if cfg is None else cfg
+    opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
+                      replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
+                      replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate",
+                      min_remaining=cfg["ms_min_remaining"],
+                      period_steps=cfg["ms_period_steps"],
+                      period_budget=cfg["ms_period_budget"],
+                      temporal_method=cfg["ms_temporal_method"])
+    delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
+                            lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
+    return opts, delayed
+
+
 def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settings) -> dict:
     """The studies (``quick``: coarse plans, a handful of samples, short runs); ``settings``
     override entries of :data:`FULL` / :data:`QUICK` (e.g. fewer samples)."""
@@ -346,13 +367,7 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
     t0 = time.perf_counter()
     res, replans = {"settings": dict(cfg), "quick": quick}, []
     if "multiswing" in studies:
-        opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
-                          replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
-                          replan_before=tuple(cfg["ms_replan_before"]), reference="interpolate",
-                          min_remaining=cfg["ms_min_remaining"],
-                          temporal_method=cfg["ms_temporal_method"])
-        delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
-                                lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
+        opts, delayed = multiswing_options(cfg)
         mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
         if progress:
             progress(f"multiswing plan: from {msol.info['plan_start']}, T1, T2, Tf = "
