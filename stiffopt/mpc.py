@@ -124,7 +124,15 @@ class MPCOptions(NamedTuple):
             or when its computation ends if later (``None``: plan from the measured state):
             with ``apply_delay``, a plan computed in less than ``lead`` then starts where
             and when it was planned to, instead of from a state already ``compute`` old.
-            Not for the re-plans of ``period_steps``, which keep the plan's grid.
+            Not for the re-plans of ``period_steps``, which keep the plan's grid (their
+            lead is ``period_lead_steps``).
+        period_lead_steps: the re-plans of ``period_steps`` plan from the state predicted
+            this many of the newest plan's steps ahead (one ``k``, or one per phase;
+            ``None`` or 0: from the measured state), the rest of the phase on the steps left
+            after them: a lead that is a whole number of steps, so the grid is kept. With
+            ``apply_delay`` a plan computed in less than ``k`` steps takes over at the node
+            it starts from; without a lead it takes over ``compute`` late, from a state it
+            did not plan from. Each step count is compiled by :meth:`warmup`.
         delay_clock: the compute time ``apply_delay`` waits for: ``"wall"`` (elapsed
             time) or ``"cpu"`` (the process's CPU time over the re-plan, what it takes on
             a core of its own: on a CPU shared by several processes the wall time
@@ -162,6 +170,7 @@ class MPCOptions(NamedTuple):
     solver: ILQROptions = ILQROptions()
     reference: str = "hold"
     lead: Optional[float] = None
+    period_lead_steps: Any = None
     replan_before: tuple = ()
     delay_clock: str = "wall"
     temporal_method: str = "quasi-newton"
@@ -284,6 +293,11 @@ class MPCController:
                 or not np.all(np.asarray(0.0 if o.lead is None else o.lead, float) >= 0):
             raise ValueError(f"options.lead: expected None, or one or {self.problem.num_phases} "
                              f"(one per phase) times >= 0 s, received {o.lead}")
+        self._lead_steps = self._period_leads()
+        if self._lead_steps is None:
+            raise ValueError(f"options.period_lead_steps: expected None, or one or "
+                             f"{self.problem.num_phases} (one per phase) integers >= 0, "
+                             f"received {o.period_lead_steps}")
         bad = [e for e in o.replan_before if len(e) not in (2, 3) or not 0 <= int(e[0]) <
                self.problem.num_phases or not float(e[1]) > 0 or (len(e) == 3 and int(e[2]) < 1)]
         if bad:
@@ -355,6 +369,19 @@ class MPCController:
                                                   + 1e-9))
             out.append((int(P), K0))
         return out
+
+    def _period_leads(self):
+        """``options.period_lead_steps`` per phase (integers >= 0), ``None`` if invalid."""
+        k, K1 = self.options.period_lead_steps, self.problem.num_phases
+        if k is None:
+            return [0] * K1
+        per = list(k) if isinstance(k, (tuple, list)) else [k] * K1
+        try:
+            if len(per) != K1 or any(int(v) != float(v) or int(v) < 0 for v in per):
+                return None
+        except (TypeError, ValueError):
+            return None
+        return [int(v) for v in per]
 
     def reset(self):
         """Back to the start of the movement with the original plan (records kept)."""
@@ -461,11 +488,20 @@ class MPCController:
         aligned = periodic and self._steps_of[j] is not None
         lead = 0.0 if o.lead is None or aligned else float(np.broadcast_to(
             np.asarray(o.lead, float), (self.problem.num_phases,))[j])
+        k = self._lead_steps[j] if aligned and steps is not None else 0
+        if k > 0 and steps - k >= 1:        # a lead of k steps of the kept grid
+            src, lj, off = self._source(j)
+            remaining = max(float(src.sol.durations[lj]) - (t - off), self._floor(j))
+            lead = k * remaining / steps
+            if (steps - k) * remaining / steps <= self._floor(j):
+                lead = 0.0
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
         if x_hat is None:
             lead = 0.0
         else:
             x, t = x_hat, t + lead
+            if aligned and k > 0:
+                steps = steps - k
         sp, data, law, d, params = self._warm(j, t, x, steps)
         u_warm, warm_cost = closed_loop_controls(sp, data, *law)
         u_open, open_cost = closed_loop_controls(sp, data, law[0], law[1],
@@ -635,11 +671,12 @@ class MPCController:
                 continue
             (P, K0), T = e, float(self.plan.durations[j])
             n = int(self.plan.u[j].shape[0])
-            for keep in range(min(n - P, K0), 0, -P):
-                if keep * T / n <= self._floor(j):
-                    break
+            keep = min(n - P, K0)
+            while keep >= 1 and keep * T / n > self._floor(j):
                 t = T * (n - keep) / n
                 self.replan(j, t, self._plan_state(j, t), keep, periodic=True)
+                # the next one is due P steps into this one's plan (after its lead)
+                keep -= P + (self._lead_steps[j] if self.replans[-1].lead > 0 else 0)
         del self.replans[n_rec:]
         self.reset()
 

@@ -472,3 +472,63 @@ def test_period_steps_replans_keep_the_plans_grid_and_compile_at_warmup(di_plan)
     for bad in (2.5, ((P, -1.0),), ((P, 1.0, 2),)):
         with pytest.raises(ValueError, match="period_steps"):
             MPCController(prob, sol, MPCOptions(period_steps=bad))
+
+
+def test_period_lead_steps_plan_from_a_node_ahead_and_take_over_there(di_plan):
+    """``period_lead_steps = k``: a re-plan of ``period_steps`` plans from the state the
+    newest plan's law reaches ``k`` steps later (on the model) and keeps the steps after
+    them: it starts on a node of the grid, and with ``apply_delay`` takes over there when
+    computed within the lead (else when ready); every step count of the chain is compiled
+    by ``warmup``."""
+    prob, sol = di_plan
+    N, P, k = len(sol.u[0]), 6, 3
+    T = float(sol.durations[0])
+    dt = T / N
+    opts = MPCOptions(max_iter=3, max_outer=1, period_steps=P, period_budget=(2, 0),
+                      period_lead_steps=k)
+    ctrl = MPCController(prob, sol, opts)
+    ctrl.warmup()
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **kw: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    tj = sol.t[0] - sol.t[0][0]
+    for t in np.arange(0.0, 0.97 * T, 1e-3):
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        ctrl.policy(0, float(t), x)
+    assert lowered == []
+    # each re-plan k steps ahead: the next is due P steps into the plan it made
+    keeps, n = [], N
+    while n - P >= 1 and (n - P) * dt > 0.1 * T:
+        keeps.append(n - P)
+        n = n - P - k
+    assert len(ctrl.replans) == len(keeps) >= 2
+    for i, (r, keep) in enumerate(zip(ctrl.replans, keeps)):
+        assert r.periodic and r.lead == pytest.approx(k * dt, rel=1e-2)
+        # at the plan's nodes, late by the 1 ms sampling of each re-plan so far
+        assert (N - keep) * dt - 1e-9 <= r.t_in_phase < (N - keep) * dt + (i + 1) * 1e-3
+    assert ctrl._active.sol.u[0].shape[0] == keeps[-1] - k
+    # with the compute delay: a plan ready within its lead takes over at the node it
+    # starts from (the clock sampled at 1 ms), one computed later when it is ready
+    late = MPCController(prob, sol, opts._replace(apply_delay=True, delay_clock="cpu"))
+    late.warmup()
+    for t in np.arange(0.0, 0.97 * T, 1e-3):
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        late.policy(0, float(t), x)
+    assert len(late.replans) == len(keeps)
+    for r in late.replans:
+        start = r.clock + max(r.lead, r.cpu_s)
+        assert start - 1e-9 <= r.applied_at < start + 1e-3
+    # the plan starts from the law's state k steps ahead, on a node of the plan's grid
+    ctrl.reset()
+    t0 = (N - keeps[0]) * dt
+    x0 = np.asarray(sol.x[0][N - keeps[0]]) + np.array([0.02, -0.05])
+    rec = ctrl.replan(0, t0, x0, keeps[0], periodic=True)
+    new = ctrl._pending[-1].sol
+    assert new.u[0].shape[0] == keeps[0] - k
+    x_hat = ctrl._predict(0, t0, x0, k * dt, keeps[0])
+    np.testing.assert_allclose(new.x[0][0], x_hat, atol=1e-12)
+    assert not np.allclose(x_hat, sol.x[0][N - keeps[0] + k], atol=1e-3)   # the push is seen
+    assert rec.t_in_phase == pytest.approx(t0) and rec.lead == pytest.approx(k * dt)
+    for bad in (1.5, (1, 2), -1):
+        with pytest.raises(ValueError, match="period_lead_steps"):
+            MPCController(prob, sol, MPCOptions(period_steps=P, period_lead_steps=bad))
