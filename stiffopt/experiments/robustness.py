@@ -223,27 +223,34 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     draw the same robots). Also one event-based run per controller at the nominal
     parameters (``nominal``: grasps and per-bar errors)."""
     mpc_samples = samples if mpc_samples is None else mpc_samples
-    ctrl = {False: _controller(mp, sol, opts, False, params=plan_params),
-            True: _controller(mp, sol, opts if opts_delayed is None else opts_delayed, True,
-                              params=plan_params),
-            None: _law_only(mp, sol, opts.reference)}
     keys = ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
     rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "feedback_event",
                             "mpc", "mpc_delayed")}
     runs = {k: [] for _, k in keys}
-    replans = []
-    nominal_b = _mismatched(mp.params, 0.0, 1, seed)
-    nominal = {key: _event_runs(mp, sol, ctrl[d], nominal_b, 1, f"nominal {key}", replans,
-                                progress)[0] for d, key in keys}
+    replans, nominal = [], {}
+    robots = {s: _mismatched(mp.params, s, samples, seed + int(round(1000 * s)))
+              for s in spreads}
     for s in spreads:
-        pb = _mismatched(mp.params, s, samples, seed + int(round(1000 * s)))
-        for k, v in _batched_rates(mp, sol, pb).items():
+        for k, v in _batched_rates(mp, sol, robots[s]).items():
             rows[k].append(v)
-        for d, key in keys:
-            r = _event_runs(mp, sol, ctrl[d], pb, mpc_samples, f"+-{100 * s:g} % {key}",
+    nominal_b = _mismatched(mp.params, 0.0, 1, seed)
+    # one controller at a time, the compiled programs of the one before freed: each step
+    # count of a controller's re-plans is a program of its own, and with the plan's, the
+    # batched rollouts' and two controllers' in one process LLVM ran out of memory (its
+    # mappings; session 12, the kept-grid re-plans of period_steps)
+    for d, key in keys:
+        jax.clear_caches()
+        c = _law_only(mp, sol, opts.reference) if d is None else _controller(
+            mp, sol, opts if (opts_delayed is None or not d) else opts_delayed, d,
+            params=plan_params)
+        nominal[key] = _event_runs(mp, sol, c, nominal_b, 1, f"nominal {key}", replans,
+                                   progress)[0]
+        for s in spreads:
+            r = _event_runs(mp, sol, c, robots[s], mpc_samples, f"+-{100 * s:g} % {key}",
                             replans, progress)
             runs[key].append(r)
             rows[key].append(float(np.mean([x["success"] for x in r])))
+        del c
     dt = float(np.min(sol.durations / np.asarray(mp.num_steps)))
     k = int(round(timing_ms * 1e-3 / dt))
     shifts = np.random.default_rng(seed + 100).integers(-k, k + 1, size=(samples, 3))
