@@ -85,8 +85,12 @@ def rows_robustness(res):
                  _sizes(res), "results.json settings"))
     for name, t in [("all", r)] + sorted(res["replan_ms_by_study"].items()):
         if t["count"]:
+            # the CPU time too where recorded: on a shared CPU the wall time measures the
+            # other processes' load (the delayed controllers wait for the CPU time)
+            cpu = (f"; CPU {t['cpu_median']:.0f} / {t['cpu_p95']:.0f} / {t['cpu_max']:.0f}"
+                   if t.get("cpu_median") is not None else "")
             rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
-                         f"{t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}",
+                         f"wall {t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}{cpu}",
                          f"{t['count']} re-plans, {100 * t['budget_exhausted']:.0f} % cut by "
                          "the budget"))
     return rows

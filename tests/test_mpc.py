@@ -367,10 +367,10 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
 def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mismatched_robot():
     """The study's multi-swing plan (dt = 10 ms) on the continuous robot, grasps by the state,
     robot 4 of the study's 8 at +-1 % parameter mismatch: the time-indexed law misses bar 1
-    (measured 13.4 mm, docs/robustness/multiswing_s9); the study's MPC (re-plans at the
-    grasps and on the plan's grid in the swing-up's last 1.2 s and within the swings,
-    :func:`~stiffopt.experiments.robustness.multiswing_options`) catches all three within
-    1 cm. (With the plan of session 9, T1 = 5.809 s, the law catches all three
+    (by 13.4 mm with session 9's plan, 10.3 mm with session 12's, J 39.802); the study's
+    MPC (re-plans at the grasps and on the plan's grid in the swing-up's last 1.2 s and
+    within the swings, :func:`~stiffopt.experiments.robustness.multiswing_options`)
+    catches all three within 1 cm (3.1 / 1.6 / 5.9 mm in session 12's study part). (With the plan of session 9, T1 = 5.809 s, the law catches all three
     at the nominal parameters, as the MPC does; with session 8's it missed bar 3 there.)"""
     from stiffopt.experiments import robustness as R
     cfg = R.FULL
