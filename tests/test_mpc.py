@@ -379,6 +379,9 @@ def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mi
     law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, robot)
     assert not law["success"] and law["grasped"] < 3
     opts, _ = R.multiswing_options(cfg)
+    # the plan's programs freed first, as the study does: with them and the controller's
+    # kept-grid step counts in one process LLVM ran out of section memory (session 12)
+    jax.clear_caches()
     c = R._controller(mp, sol, opts, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
     run = R.multiswing_event_run(mp, sol, c.policy, robot)
     assert run["success"] and max(run["errors_m"]) < R.TOL, run
