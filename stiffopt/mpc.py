@@ -489,12 +489,10 @@ class MPCController:
         lead = 0.0 if o.lead is None or aligned else float(np.broadcast_to(
             np.asarray(o.lead, float), (self.problem.num_phases,))[j])
         k = self._lead_steps[j] if aligned and steps is not None else 0
-        if k > 0 and steps - k >= 1:        # a lead of k steps of the kept grid
-            src, lj, off = self._source(j)
-            remaining = max(float(src.sol.durations[lj]) - (t - off), self._floor(j))
-            lead = k * remaining / steps
-            if (steps - k) * remaining / steps <= self._floor(j):
-                lead = 0.0
+        if k > 0:       # a lead of k steps of the kept grid, leaving more than the floor
+            dt = max(self._left(j, t), self._floor(j)) / steps
+            if (steps - k) * dt > self._floor(j):
+                lead = k * dt
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
         if x_hat is None:
             lead = 0.0
