@@ -88,6 +88,27 @@ def test_suite_problem_reaches_the_best_peer_cost(name):
     assert sol.cost <= best + REACH * abs(best), (sol.cost, best, sol.durations.tolist())
 
 
+MULTISTART_NEEDED = [n for n in ("pendulum", "cartpole_free") if n in COST_XFAIL]
+"""The free-time problems whose single start ends in a worse local optimum than a peer's
+(COST_XFAIL, issue 15 item 4): the issue's target allows a multi-start of <= 8 starts."""
+
+
+@pytest.mark.parametrize("name", MULTISTART_NEEDED)
+def test_multistart_of_eight_reaches_the_best_peer_cost_where_one_start_does_not(name):
+    """``solve_multistart`` with 8 log-spaced start durations (its default grid, the same
+    zero control guess) ends CONVERGED at or below the best peer J, and among its distinct
+    optima is a worse one (the valley the single start of the test above ends in)."""
+    sp = {p.name: p for p in problems.all_problems(small=True)}[name]
+    res = so.solve_multistart(sp.stiffopt_problem(), 8, sp.guess)
+    best = PEERS["problems"][name]["best_J"]
+    assert res.best.status == so.Status.CONVERGED, res.best.status.name
+    assert res.best.cost <= best + REACH * abs(best), (res.best.cost, best)
+    assert res.optima[0].cost == pytest.approx(res.best.cost, rel=1e-6)
+    single = _solve(name)
+    assert any(abs(o.cost - single.cost) <= 1e-3 * abs(single.cost) for o in res.optima[1:]), \
+        ([o.cost for o in res.optima], single.cost)
+
+
 def test_trajax_cartpole_ends_at_its_cost_jump_with_a_status_that_says_so():
     """Given iterations enough (1000), trajax's cart-pole does not stop at a stationary point
     but where one node's wrapped angle sits on the jump of its cost (docs/findings.md): the
