@@ -42,6 +42,7 @@ from .codesign import CodesignResult, solve_codesign  # noqa: E402
 from .io import load, save_solution  # noqa: E402
 from . import calibrate  # noqa: E402  (the module: calibrate.calibrate, .Evaluation, ...)
 from .mpc import MPCController, MPCOptions  # noqa: E402
+from .estimation import ParameterEstimator  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -51,4 +52,4 @@ __all__ = ["HybridProblem", "Phase", "Transition", "ProblemData", "CostBreakdown
            "solve_spatiotemporal", "solve_spatiotemporal_batch", "solve_sequential",
            "solve_multistart", "MultistartResult", "LocalOptimum", "solve_codesign",
            "CodesignResult", "load", "save_solution", "calibrate", "MPCController",
-           "MPCOptions", "__version__"]
+           "MPCOptions", "ParameterEstimator", "__version__"]

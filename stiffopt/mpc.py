@@ -61,6 +61,11 @@ periodicity cost is due one cycle later and the first lift-off need not be perfe
 price is a problem twice as long: on the hopper a re-plan took a median 160 ms against 26 ms
 for one cycle (``benchmarks/mpc_replan.py --quick``, loaded 2-core CPU).
 
+Model error (``estimator``, :mod:`stiffopt.estimation`): every re-plan plans with the
+controller's ``params``; with an estimator those are re-fitted to the measured motion
+before each re-plan (the fit's time counts in the re-plan's), so that a robot whose masses
+differ from the model's is planned for as it is, not as the model says (adaptive MPC).
+
 Why these choices: re-planning at events is where a time-indexed law loses its phase (a
 touch-down early or late, a grasp at a different instant); within a long phase (the 5 s
 multi-swing pumping) a fixed rate lets the plan re-time the rest before the error has grown.
@@ -71,6 +76,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, List, NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -245,6 +251,10 @@ class MPCController:
             that cycle's first re-plan is applied.
         wrap: the :class:`~stiffopt.Transition` from phase ``K`` to phase 0 of the next cycle
             (its reset and via-point cost), needed when ``horizon_cycles > 1``.
+        estimator: a :class:`~stiffopt.estimation.ParameterEstimator` (adaptive MPC): the
+            controller records every sample into it and each re-plan plans with its
+            estimate of ``params`` (``None``: ``params`` throughout). The estimate's time
+            counts in the re-plan's compute time (and so in its delay).
 
     ``policy(phase, t_in_phase, x)`` is the control; ``replans`` the records;
     :meth:`timing` the compute-time summary.
@@ -257,6 +267,7 @@ class MPCController:
     params: Any = None
     horizon_cycles: int = 1
     wrap: Optional[Transition] = None
+    estimator: Any = None
     replans: List[Replan] = field(default_factory=list)
 
     def __post_init__(self):
@@ -320,6 +331,12 @@ class MPCController:
             raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
                              f"{o.reference!r}")
         self.params = self.problem.params if self.params is None else self.params
+        if self.estimator is not None:
+            # strongly typed leaves, as the estimates' are: the re-plans' programs are
+            # compiled once for both (a weakly typed Python float would recompile them)
+            self.params = jax.tree_util.tree_map(
+                lambda a: jnp.asarray(a, dtype=jnp.asarray(a).dtype), self.params)
+        self._nominal = self.params
         if not isinstance(self.horizon_cycles, (int, np.integer)) or self.horizon_cycles < 1 \
                 or (self.horizon_cycles > 1 and not self.cyclic):
             raise ValueError(f"horizon_cycles: expected an integer >= 1 (> 1 only with "
@@ -394,6 +411,9 @@ class MPCController:
         self._fired = set()       # the entries of options.replan_before done in this phase
         self._due_steps = None
         self._durations_seen: List[float] = []
+        if self.estimator is not None:
+            self.estimator.reset()
+            self.params = self._nominal
 
     # ------------------------------------------------------------------ planning
     def suffix(self, j: int, steps=None) -> HybridProblem:
@@ -482,6 +502,8 @@ class MPCController:
         max_iter, max_outer = o.period_budget if periodic and o.period_budget is not None \
             else (o.max_iter, o.max_outer)
         t0, c0 = time.perf_counter(), time.process_time()
+        if self.estimator is not None:
+            self.params = self.estimator.update(self._nominal)
         clock = self._phase_start + t
         # a periodic re-plan on period_steps keeps the plan's grid: no lead, which would
         # shift it by a fraction of a step
@@ -604,7 +626,10 @@ class MPCController:
             u = pl.sol.policy(lj, t_in_phase - off, x)
         else:
             u = sampled_law(pl.sol, lj, t_in_phase - off, x)
-        return np.clip(u, self._lo, self._hi)
+        u = np.clip(u, self._lo, self._hi)
+        if self.estimator is not None:
+            self.estimator.record(phase, t_in_phase, x, u)
+        return u
 
     def _due_before(self, j, t):
         """A re-plan of ``options.replan_before`` is due at ``t`` into phase ``j`` (each
@@ -675,6 +700,8 @@ class MPCController:
                 self.replan(j, t, self._plan_state(j, t), keep, periodic=True)
                 # the next one is due P steps into this one's plan (after its lead)
                 keep -= P + (self._lead_steps[j] if self.replans[-1].lead > 0 else 0)
+        if self.estimator is not None:
+            self.estimator.warmup(self._nominal)
         del self.replans[n_rec:]
         self.reset()
 

@@ -102,7 +102,9 @@ def _rows_multiswing_mpc(m, pct):
         {"feedback_event": "feedback (event-based)"}.get(k, k.replace("_", " ")) for k in ks),
              "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
              " / ".join(pct(m[k][i]) for k in ks),
-             f"{m['samples']} batched / {m['mpc_samples']} event-based samples")
+             f"{m['samples']} batched / {m['mpc_samples']} event-based samples" +
+             ("; the MPCs estimate the perturbed parameters online" if m.get("adaptive")
+              else ""))
             for i, e in enumerate(m["mismatch"])]
     rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
         f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),

@@ -189,6 +189,21 @@ def multiswing_event_run(mp, sol, policy, params):
             "errors_m": errors, "t": times}
 
 
+def _with_flipped(p):
+    """The parameters with the mirrored robot of swing 2 recomputed from ``robot``."""
+    return {**p, "robot_flipped": br.flipped(p["robot"])}
+
+
+def multiswing_estimator(mp, window=300, iterations=1):
+    """The adaptive MPC's estimator of the nine parameters the study perturbs
+    (:data:`~stiffopt.experiments.multiswing.ROBUST_SPREAD`) from the measured motion
+    (:class:`~stiffopt.estimation.ParameterEstimator`; the mirrored robot of swing 2 derived
+    from the estimate)."""
+    from ..estimation import ParameterEstimator
+    return ParameterEstimator(mp, ms.ROBUST_SPREAD, window=window, iterations=iterations,
+                              derive=_with_flipped)
+
+
 def planning_params(p, grasp_weight):
     """The multi-swing's parameters with the grasp weights on the gripper's position
     (``Q[:2]``, eq. 44's via-point and terminal costs) scaled by ``grasp_weight``: what the
@@ -214,11 +229,14 @@ def _event_runs(mp, sol, c, pb, n, label, replans, progress):
 
 
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
-                     timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None):
+                     timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None,
+                     estimate=False):
     """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
     of each spread run event-based under the time-indexed law, the MPC (``opts``) and the
     MPC with the compute delay (``opts_delayed``, default ``opts``), the MPCs planning
-    with ``plan_params`` (default the nominal ones). The samples of spread ``s`` use seed
+    with ``plan_params`` (default the nominal ones; with ``estimate``, adaptive: with
+    those parameters' estimates from the measured motion, :func:`multiswing_estimator`).
+    The samples of spread ``s`` use seed
     ``seed + round(1000 s)`` whatever the other spreads (parts of a study run separately
     draw the same robots). Also one event-based run per controller at the nominal
     parameters (``nominal``: grasps and per-bar errors)."""
@@ -242,7 +260,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
         jax.clear_caches()
         c = _law_only(mp, sol, opts.reference) if d is None else _controller(
             mp, sol, opts if (opts_delayed is None or not d) else opts_delayed, d,
-            params=plan_params)
+            params=plan_params, estimator=multiswing_estimator(mp) if estimate else None)
         nominal[key] = _event_runs(mp, sol, c, nominal_b, 1, f"nominal {key}", replans,
                                    progress)[0]
         for s in spreads:
@@ -256,6 +274,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     shifts = np.random.default_rng(seed + 100).integers(-k, k + 1, size=(samples, 3))
     timing = _batched_rates(mp, sol, _mismatched(mp.params, 0.0, samples, seed), shifts)
     return {"mismatch": list(spreads), **rows, "samples": samples, "mpc_samples": mpc_samples,
+            "adaptive": bool(estimate),
             "event_runs": runs, "nominal": nominal,
             "timing_errors": {"ms": timing_ms, "open_loop": timing["open_loop"],
                               "feedback": timing["feedback_time_based"], "mpc": None},
@@ -329,7 +348,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_replan_before": (), "ms_replan_before_delayed": (), "ms_lead": (0.6, 0.2, 0.2),
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
         "ms_min_remaining": 0.04,
-        "ms_delay_clock": "cpu",
+        "ms_delay_clock": "cpu", "ms_estimate": True,
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
@@ -384,7 +403,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         res["multiswing"], r = multiswing_study(
             mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
             spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
-            plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]))
+            plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]),
+            estimate=cfg["ms_estimate"])
         res["mpc_options_multiswing"] = _opts(opts)
         res["mpc_options_multiswing_delayed"] = _opts(delayed)
         replans += r

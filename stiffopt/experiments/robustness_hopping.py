@@ -66,9 +66,11 @@ def liftoff_cost(x, p):
 HOP_WRAP = Transition(_liftoff, liftoff_cost)
 
 
-def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None):
+def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None,
+                estimator=None):
     c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic, params=params,
-                      horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None)
+                      horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None,
+                      estimator=estimator)
     c.warmup()
     return c
 

@@ -1,0 +1,232 @@
+r"""Online estimation of model parameters from the measured motion (adaptive MPC).
+
+A receding-horizon controller (:mod:`stiffopt.mpc`) re-plans with the model it is given.
+Where the robot differs from that model (a mass or an inertia off by a few percent), every
+re-plan makes the same error again, and over a long movement (the multi-swing's 5.8 s
+pumping) the error accumulates in phase. :class:`ParameterEstimator` fits the parameters
+to the motion seen so far, and the controller plans with the estimate
+(``MPCController(estimator=...)``).
+
+The fit is discrete and one step at a time. The estimator records each control sample's
+phase, time, measured state and the control applied from it. For every pair of
+consecutive samples within one phase (no event between them) it forms the residual of the
+problem's own discrete step over the samples' time interval, with the control held:
+
+.. math:: r_k(\theta) = W \bigl(x_{k+1} - F_j(x_k, u_k, t_{k+1} - t_k;\ p(\theta))\bigr).
+
+The estimated parameters are multiplicative, :math:`p_i = \bar p_i e^{\theta_i}` around
+the nominal :math:`\bar p`, each a leaf of the parameter pytree named by its path
+(``"robot.m1"``). :math:`\theta` minimizes
+
+.. math:: \tfrac12 \sum_k |r_k(\theta)|^2 + \tfrac12 \rho \sum_i \theta_i^2,
+
+a prior toward the nominal model that keeps parameter combinations the motion does not
+excite where they were. The minimizer is Levenberg-Marquardt: ``iterations`` steps per
+update, warm-started from the last estimate, with the residuals' Jacobian by ``jax.jacfwd``
+in :math:`\theta`. Each step stays within ``max_log`` of the nominal value per parameter.
+
+The weights :math:`W` are one per state component, fixed at the first update from the
+spread of the recorded steps, :math:`1 / \max(\operatorname{std}_k (x_{k+1} - x_k)_i,
+\epsilon)`. The residual of a component is then measured against how much that component
+moves per step, whatever its unit.
+
+Compiled code: the samples sit in a fixed-size window of the last ``window`` transitions
+(a ring buffer, with a validity mask), so every update runs the same compiled function
+whatever the number of samples so far. The parameter values are traced. ``derive``
+recomputes the parameters that are functions of others (the multi-swing's mirrored robot)
+after each estimate.
+
+Why one-step residuals and not a fit of whole trajectories: they are linear in the data,
+need no integration of the model over the window (which, on an unstable swing, would
+diverge from the robot's motion for any wrong parameter), and a step of 5-10 ms is where
+the problem's own integrator is accurate (RK4: its local error is far below a 1 %
+parameter's effect on one step).
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, Optional, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .phases import discrete_step
+
+
+def _get(tree, path):
+    """The leaf at ``path`` (``"a.b"``) of nested dicts and named tuples."""
+    for key in path.split("."):
+        tree = tree[key] if isinstance(tree, dict) else getattr(tree, key)
+    return tree
+
+
+def _set(tree, path, value):
+    """``tree`` with the leaf at ``path`` replaced (dicts copied, named tuples replaced)."""
+    head, _, rest = path.partition(".")
+    old = tree[head] if isinstance(tree, dict) else getattr(tree, head)
+    new = value if not rest else _set(old, rest, value)
+    if isinstance(tree, dict):
+        return {**tree, head: new}
+    return tree._replace(**{head: new})
+
+
+def _with_theta(nominal, paths, theta, derive):
+    p = nominal
+    for i, path in enumerate(paths):
+        p = _set(p, path, _get(nominal, path) * jnp.exp(theta[i]))
+    return p if derive is None else derive(p)
+
+
+@partial(jax.jit, static_argnums=(0, 1, 2, 3))
+def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, phase, valid,
+               W, rho, lam, max_log):
+    """``(theta, cost, lam, params)`` after ``iterations`` Levenberg-Marquardt steps (the
+    parameters at the new estimate computed here too: no operation outside this compiled
+    function)."""
+    nv = theta.shape[0]
+
+    def residuals(th):
+        p = _with_theta(nominal, paths, th, derive)
+
+        def one(x, u, xn, h, j):
+            pred = jax.lax.switch(j, [lambda x, u, h, F=F: F(x, u, h, p) for F in steps],
+                                  x, u, h)
+            return W * (xn - pred)
+
+        r = jax.vmap(one)(X, U, Xn, dt, phase)
+        return jnp.where(valid[:, None], r, 0.0).ravel()
+
+    def objective(th, r):
+        return 0.5 * jnp.sum(r * r) + 0.5 * rho * jnp.sum(th * th)
+
+    def step(_, c):
+        th, lam = c
+        r = residuals(th)
+        Jm = jax.jacfwd(residuals)(th)
+        g = Jm.T @ r + rho * th
+        H = Jm.T @ Jm + rho * jnp.eye(nv)
+        d = -jnp.linalg.solve(H + lam * jnp.diag(jnp.diag(H)), g)
+        trial = jnp.clip(th + d, -max_log, max_log)
+        better = objective(trial, residuals(trial)) < objective(th, r)
+        return (jnp.where(better, trial, th), jnp.where(better, lam / 3.0, lam * 4.0))
+
+    th, lam = jax.lax.fori_loop(0, iterations, step, (theta, lam))
+    return th, objective(th, residuals(th)), lam, _with_theta(nominal, paths, th, derive)
+
+
+class ParameterEstimator:
+    """Least-squares estimates of named model parameters from the measured motion.
+
+    Args:
+        problem: the :class:`~stiffopt.HybridProblem` whose phases' dynamics (and
+            integrator) model the robot.
+        paths: the parameters to estimate, as paths into the parameter pytree
+            (``"robot.m1"``); each must be a positive scalar leaf.
+        window: how many of the latest sample-to-sample transitions the fit uses.
+        min_samples: no estimate before this many transitions were recorded.
+        prior: :math:`\\rho`, the weight of the prior toward the nominal parameters
+            (module doc), relative to the residuals' weights.
+        iterations: Levenberg-Marquardt steps per update.
+        max_log: bound on :math:`|\\log(p_i / \\bar p_i)|`.
+        derive: ``derive(params) -> params`` recomputing derived parameters after an
+            estimate (``None``: none).
+
+    ``record(phase, t_in_phase, x, u)`` after each control sample; ``update(nominal)``
+    returns the parameters to plan with (the nominal ones until ``min_samples``).
+    ``estimates`` holds ``(samples, {path: ratio to nominal})`` per update.
+    """
+
+    def __init__(self, problem, paths: Sequence[str], *, window: int = 300,
+                 min_samples: int = 100, prior: float = 1e-3, iterations: int = 2,
+                 max_log: float = 0.3, derive: Optional[Callable] = None):
+        if not paths or len(set(paths)) != len(paths):
+            raise ValueError(f"paths: expected distinct parameter paths, received {paths!r}")
+        for name, v, lo in (("window", window, 2), ("min_samples", min_samples, 1),
+                            ("iterations", iterations, 1)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < lo:
+                raise ValueError(f"{name}: expected an integer >= {lo}, received {v!r}")
+        if not (np.isfinite(prior) and prior >= 0):
+            raise ValueError(f"prior: expected a finite number >= 0, received {prior!r}")
+        if not (np.isfinite(max_log) and max_log > 0):
+            raise ValueError(f"max_log: expected a finite number > 0, received {max_log!r}")
+        for path in paths:
+            try:
+                leaf = np.asarray(_get(problem.params, path), float)
+            except (KeyError, TypeError, IndexError, AttributeError):
+                raise ValueError(f"paths: {path!r} is not a leaf of the problem's "
+                                 f"parameters") from None
+            if leaf.shape != () or not leaf > 0:
+                raise ValueError(f"paths: {path!r} must be a positive scalar, received "
+                                 f"{leaf!r}")
+        self.problem, self.paths = problem, tuple(paths)
+        self.window, self.min_samples = int(window), int(min_samples)
+        self.prior, self.iterations, self.max_log = float(prior), int(iterations), float(max_log)
+        self.derive = derive
+        self._steps = tuple(discrete_step(ph.dynamics, problem.integrator)
+                            for ph in problem.phases)
+        self.reset()
+
+    def reset(self):
+        """Forget the samples and the estimate (a new run)."""
+        n, m, w = self.problem.state_dim, self.problem.control_dim, self.window
+        self._X, self._U, self._Xn = np.zeros((w, n)), np.zeros((w, m)), np.zeros((w, n))
+        self._dt, self._phase = np.zeros(w), np.zeros(w, np.int32)
+        self._valid = np.zeros(w, bool)
+        self._count, self._last = 0, None
+        self._theta = np.zeros(len(self.paths))
+        self._lam = 1e-3
+        self._W = None
+        self.estimates = []
+
+    def record(self, phase: int, t_in_phase: float, x, u):
+        """One control sample: the state ``x`` measured at ``t_in_phase`` into ``phase`` and
+        the control ``u`` applied from it. A transition is stored from the previous sample
+        where both lie in the same phase, the later one later (no event between)."""
+        x, u = np.asarray(x, float), np.asarray(u, float)
+        last = self._last
+        if last is not None and last[0] == phase and t_in_phase > last[1] + 1e-12 \
+                and np.all(np.isfinite(x)) and np.all(np.isfinite(last[2])):
+            i = self._count % self.window
+            self._X[i], self._U[i], self._Xn[i] = last[2], last[3], x
+            self._dt[i], self._phase[i], self._valid[i] = t_in_phase - last[1], phase, True
+            self._count += 1
+        self._last = (int(phase), float(t_in_phase), x, u)
+
+    @property
+    def samples(self) -> int:
+        """Transitions recorded so far."""
+        return self._count
+
+    def _fit(self, nominal, theta, valid, W):
+        return _lm_update(self._steps, self.paths, self.derive, self.iterations, nominal,
+                          jnp.asarray(theta), jnp.asarray(self._X), jnp.asarray(self._U),
+                          jnp.asarray(self._Xn), jnp.asarray(self._dt),
+                          jnp.asarray(self._phase), jnp.asarray(valid), jnp.asarray(W),
+                          jnp.asarray(self.prior), jnp.asarray(self._lam),
+                          jnp.asarray(self.max_log))
+
+    def warmup(self, nominal):
+        """Compile the update (on an empty window: nothing is estimated or kept), through
+        the same conversions as :meth:`update`."""
+        self._fit(nominal, np.zeros(len(self.paths)), np.zeros(self.window, bool),
+                  np.ones(self.problem.state_dim))
+
+    def update(self, nominal):
+        """The parameters to plan with: ``nominal`` with the estimated leaves replaced (after
+        ``iterations`` more Levenberg-Marquardt steps on the current window), or ``nominal``
+        itself before ``min_samples`` transitions."""
+        if self._count < self.min_samples:
+            return nominal
+        if self._W is None:     # one weight per state component, fixed from the first window
+            d = (self._Xn - self._X)[self._valid]
+            self._W = 1.0 / np.maximum(np.std(d, axis=0), 1e-9 * max(1.0, np.max(np.abs(d))))
+        theta, cost, lam, params = self._fit(nominal, self._theta, self._valid, self._W)
+        theta = np.asarray(theta)
+        if not (np.all(np.isfinite(theta)) and np.isfinite(float(cost))):
+            raise FloatingPointError(f"parameter estimate not finite (log ratios {theta}, "
+                                     f"fit cost {float(cost)}): the model at the nominal "
+                                     f"parameters or the recorded samples produce NaN or inf")
+        self._theta, self._lam = theta, float(np.clip(lam, 1e-9, 1e6))
+        self.estimates.append((self._count, dict(zip(self.paths, np.exp(theta).tolist()))))
+        return params
