@@ -27,9 +27,14 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   half the CPU time); no re-plans early in the swing-up; planning with the grasp position
   weight x100 (:func:`planning_params`: success is a grasp within 1 cm, while the paper's
   weight accepted a 9 mm miss for less effort from a re-timed grasp's state). The delayed
-  MPC plans from the state predicted ``ms_lead`` ahead and waits for each re-plan's CPU
-  time (``delay_clock="cpu"``: the 2-core CPU shared with other processes made wall
-  times vary 3-10x between identical re-plans).
+  MPC plans from the state predicted ``ms_lead`` ahead (its kept-grid re-plans 15 / 10 /
+  10 steps ahead, ``period_lead_steps``) and waits for each re-plan's CPU time
+  (``delay_clock="cpu"``: the 2-core CPU shared with other processes made wall times vary
+  3-10x between identical re-plans). Both MPCs estimate the nine perturbed parameters from
+  the measured motion before each re-plan (adaptive, ``ms_estimate``,
+  :func:`multiswing_estimator`; session 13: with the nominal model the lead did no better
+  than none, with the estimated one the delayed MPC caught all bars in 8 of 8 at +-1 %
+  against 4 of 8 without the lead).
 * **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`; its delayed MPC
   waits for each re-plan's CPU time too (``hop_delay_clock``, the same reason).
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
@@ -349,6 +354,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
         "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu", "ms_estimate": True,
+        "ms_period_lead_steps_delayed": (15, 10, 10),
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
@@ -368,7 +374,8 @@ def multiswing_options(cfg=None):
     (:data:`FULL` where ``cfg`` is None): re-plans at the grasps (``ms_max_iter``
     iterations, one timing step), at ``ms_replan_before`` and, on the plan's own grid,
     every ``ms_period_steps`` (``ms_period_budget``); the delayed one from the state
-    predicted ``ms_lead`` ahead, waiting for each re-plan's ``ms_delay_clock`` time."""
+    predicted ``ms_lead`` ahead (the kept-grid re-plans ``ms_period_lead_steps_delayed``
+    steps ahead), waiting for each re-plan's ``ms_delay_clock`` time."""
     cfg = FULL if cfg is None else cfg
     opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
                       replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
@@ -378,7 +385,8 @@ def multiswing_options(cfg=None):
                       period_budget=cfg["ms_period_budget"],
                       temporal_method=cfg["ms_temporal_method"])
     delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
-                            lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"])
+                            lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"],
+                            period_lead_steps=cfg["ms_period_lead_steps_delayed"])
     return opts, delayed
 
 
