@@ -52,29 +52,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .phases import discrete_step
-
-
-def _get(tree, path):
-    """The leaf at ``path`` (``"a.b"``) of nested dicts and named tuples."""
-    for key in path.split("."):
-        tree = tree[key] if isinstance(tree, dict) else getattr(tree, key)
-    return tree
-
-
-def _set(tree, path, value):
-    """``tree`` with the leaf at ``path`` replaced (dicts copied, named tuples replaced)."""
-    head, _, rest = path.partition(".")
-    old = tree[head] if isinstance(tree, dict) else getattr(tree, head)
-    new = value if not rest else _set(old, rest, value)
-    if isinstance(tree, dict):
-        return {**tree, head: new}
-    return tree._replace(**{head: new})
+from .temporal.variables import get_param, has_param, set_param
 
 
 def _with_theta(nominal, paths, theta, derive):
     p = nominal
     for i, path in enumerate(paths):
-        p = _set(p, path, _get(nominal, path) * jnp.exp(theta[i]))
+        p = set_param(p, path, get_param(nominal, path) * jnp.exp(theta[i]))
     return p if derive is None else derive(p)
 
 
@@ -101,18 +85,21 @@ def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, p
         return 0.5 * jnp.sum(r * r) + 0.5 * rho * jnp.sum(th * th)
 
     def step(_, c):
-        th, lam = c
-        r = residuals(th)
-        Jm = jax.jacfwd(residuals)(th)
+        th, lam, _f = c
+        r, jvp = jax.linearize(residuals, th)   # the residuals and their Jacobian, one pass
+        Jm = jax.vmap(jvp, out_axes=1)(jnp.eye(nv))
+        f = objective(th, r)
         g = Jm.T @ r + rho * th
         H = Jm.T @ Jm + rho * jnp.eye(nv)
         d = -jnp.linalg.solve(H + lam * jnp.diag(jnp.diag(H)), g)
         trial = jnp.clip(th + d, -max_log, max_log)
-        better = objective(trial, residuals(trial)) < objective(th, r)
-        return (jnp.where(better, trial, th), jnp.where(better, lam / 3.0, lam * 4.0))
+        f_trial = objective(trial, residuals(trial))
+        better = f_trial < f
+        return (jnp.where(better, trial, th), jnp.where(better, lam / 3.0, lam * 4.0),
+                jnp.where(better, f_trial, f))
 
-    th, lam = jax.lax.fori_loop(0, iterations, step, (theta, lam))
-    return th, objective(th, residuals(th)), lam, _with_theta(nominal, paths, th, derive)
+    th, lam, f = jax.lax.fori_loop(0, iterations, step, (theta, lam, jnp.asarray(jnp.inf)))
+    return th, f, lam, _with_theta(nominal, paths, th, derive)
 
 
 class ParameterEstimator:
@@ -151,11 +138,11 @@ class ParameterEstimator:
         if not (np.isfinite(max_log) and max_log > 0):
             raise ValueError(f"max_log: expected a finite number > 0, received {max_log!r}")
         for path in paths:
-            try:
-                leaf = np.asarray(_get(problem.params, path), float)
-            except (KeyError, TypeError, IndexError, AttributeError):
+            if not has_param(problem.params, path) or isinstance(
+                    get_param(problem.params, path), (dict, tuple)):   # absent, or a subtree
                 raise ValueError(f"paths: {path!r} is not a leaf of the problem's "
-                                 f"parameters") from None
+                                 f"parameters")
+            leaf = np.asarray(get_param(problem.params, path), float)
             if leaf.shape != () or not leaf > 0:
                 raise ValueError(f"paths: {path!r} must be a positive scalar, received "
                                  f"{leaf!r}")

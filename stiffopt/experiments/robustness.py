@@ -54,6 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..estimation import ParameterEstimator
 from ..models import brachiator as br
 from ..mpc import MPCController, MPCOptions, replan_summary
 from ..problems import brachiation as bx
@@ -204,7 +205,6 @@ def multiswing_estimator(mp, window=300, iterations=1):
     (:data:`~stiffopt.experiments.multiswing.ROBUST_SPREAD`) from the measured motion
     (:class:`~stiffopt.estimation.ParameterEstimator`; the mirrored robot of swing 2 derived
     from the estimate)."""
-    from ..estimation import ParameterEstimator
     return ParameterEstimator(mp, ms.ROBUST_SPREAD, window=window, iterations=iterations,
                               derive=_with_flipped)
 
