@@ -69,27 +69,37 @@ def multiswing_errors_figure(m: dict):
 
 
 def hopping_figure(h: dict):
+    """The push maps (one panel per controller, where the map was run) beside the hops over
+    uneven ground (where terrains were run): a part of the study may hold either alone."""
     maps = [(k, n) for k, n in (("map_feedback", "time-indexed feedback"), ("map_mpc", "MPC"),
-                                ("map_mpc_delayed", "MPC, compute delay")) if k in h]
-    fig, axes = plt.subplots(1, len(maps) + 1, figsize=(4.3 * len(maps) + 4, 3.8),
-                             gridspec_kw={"width_ratios": [1] * len(maps) + [1.0]})
+                                ("map_mpc_delayed", "MPC, compute delay"))
+            if k in h and np.size(h[k])]
+    ground = bool(h.get("uneven"))
+    if not maps and not ground:
+        raise ValueError("hopping results: neither a push map nor uneven-ground runs to plot")
+    fig, axes = plt.subplots(1, len(maps) + ground, figsize=(4.3 * len(maps) + 4 * ground, 3.8),
+                             squeeze=False)
+    axes = axes[0]
     for a, (key, name) in zip(axes, maps):
         push_map(a, h[key], h["phases"], h["magnitudes_N"], name)
-    axes[0].set_ylabel("push force F_x [N] (0.05 s)")
-    names = sorted(h["uneven"])
-    vals = [h["uneven"][n]["hops"] for n in names]
-    colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0" for n in names]
-    b = axes[-1]
-    b.barh(range(len(names)), vals, color=colors)
-    for i, n in enumerate(names):
-        b.text(vals[i], i, f" {vals[i]}{' fell' if h['uneven'][n]['fell'] else ''}",
-               va="center", fontsize=6)
-    b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
-        "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
-        for n in names], fontsize=6)
-    b.axvline(h["hops_target"], color="k", ls="--", lw=1)
-    b.set_xlabel(f"hops before a fall (of {h['hops_target']})")
-    b.set_title("uneven ground (touch-down on a new height)", fontsize=9)
+    if maps:
+        axes[0].set_ylabel("push force F_x [N] (0.05 s)")
+    if ground:
+        names = sorted(h["uneven"])
+        vals = [h["uneven"][n]["hops"] for n in names]
+        colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0"
+                  for n in names]
+        b = axes[-1]
+        b.barh(range(len(names)), vals, color=colors)
+        for i, n in enumerate(names):
+            b.text(vals[i], i, f" {vals[i]}{' fell' if h['uneven'][n]['fell'] else ''}",
+                   va="center", fontsize=6)
+        b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
+            "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
+            for n in names], fontsize=6)
+        b.axvline(h["hops_target"], color="k", ls="--", lw=1)
+        b.set_xlabel(f"hops before a fall (of {h['hops_target']})")
+        b.set_title("uneven ground (touch-down on a new height)", fontsize=9)
     fig.tight_layout()
     return fig
 

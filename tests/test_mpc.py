@@ -253,6 +253,25 @@ def test_quick_robustness_study_writes_the_interface_keys(tmp_path):
         assert (tmp_path / f).stat().st_size > 0
 
 
+def test_the_hopping_figure_draws_a_part_with_only_a_push_map_or_only_terrains():
+    """A part of the study (benchmarks/robustness_parts.py) may hold the push map or the
+    uneven-ground runs alone: the figure then has only those panels, and with neither it
+    says so instead of drawing an empty map (matplotlib's 'Invalid shape (0,)')."""
+    from stiffopt.robustness_plots import hopping_figure
+    runs = {"feedback_2cm_s1": {"hops": 1000, "fell": False},
+            "mpc_2cm_s1": {"hops": 640, "fell": True}}
+    ground = {"map_feedback": [], "map_mpc": [], "magnitudes_N": [], "phases": [0.0, 0.5],
+              "uneven": runs, "hops_target": 1000}
+    pushes = {**ground, "uneven": {}, "magnitudes_N": [-100.0, 100.0],
+              "map_feedback": [[True, False], [True, True]],
+              "map_mpc": [[True, True], [True, True]]}
+    assert len(hopping_figure(ground).axes) == 1
+    assert len(hopping_figure(pushes).axes) == 2
+    assert len(hopping_figure({**pushes, "uneven": runs}).axes) == 3
+    with pytest.raises(ValueError, match="neither a push map nor uneven-ground runs"):
+        hopping_figure({**ground, "uneven": {}})
+
+
 def lq_time(d, p):
     return 1.0 * jnp.sum(d) ** 2       # nonlinear in the total: the elapsed offsets matter
 
