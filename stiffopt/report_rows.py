@@ -117,9 +117,10 @@ def _rows_multiswing_mpc(m, pct):
 
 def _rows_hopping_mpc(h):
     ks = [k for k in ("feedback", "mpc", "mpc_delayed") if f"pushes_recovered_{k}" in h]
-    rows = [("hopping pushes recovered: " + " / ".join(k.replace("_", " ") for k in ks),
-             ">= 36 (MPC)", " / ".join(str(h[f"pushes_recovered_{k}"]) for k in ks) +
-             f" of {h['pushes_total']}", "6 s runs, recovered: no fall")]
+    rows = [] if not h["pushes_total"] else [   # a part of the study without the push map
+        ("hopping pushes recovered: " + " / ".join(k.replace("_", " ") for k in ks),
+         ">= 36 (MPC)", " / ".join(str(h[f"pushes_recovered_{k}"]) for k in ks) +
+         f" of {h['pushes_total']}", "6 s runs, recovered: no fall")]
     amps = sorted({v.get("amplitude_m") for v in h["uneven"].values()} - {None})
     for A in amps:
         runs = [v for v in h["uneven"].values() if v.get("amplitude_m") == A]
