@@ -1,0 +1,78 @@
+"""Session 14: adaptive multi-swing MPC variants on the study's robots.
+
+    python explore.py PLAN NAME [delayed] SPREAD FIRST COUNT
+
+PLAN: a solution saved by plan.py; NAME: a key of CONF (changes to the study's options,
+robustness.multiswing_options; ``law``: the plan's time-indexed law, no re-plans); robots
+FIRST .. FIRST + COUNT - 1 of the study's 200 at SPREAD (seed round(1000 SPREAD)), after
+one nominal run. Prints one line per robot and a RESULT line; with EXPLORE_OUT=FILE also
+writes the runs as JSON.
+"""
+import json
+import os
+import sys
+import time
+
+from stiffopt.experiments import multiswing as ms
+from stiffopt.experiments import robustness as R
+from stiffopt.io import load
+from stiffopt.mpc import replan_summary
+
+plan, name = sys.argv[1], sys.argv[2]
+delayed = "delayed" in sys.argv[3:]
+spread, first, count = (float(sys.argv[-3]), int(sys.argv[-2]), int(sys.argv[-1]))
+cfg = R.FULL
+CONF = {
+    "study": {},
+    "law": {},
+    "up24": {"period_steps": ((30, 2.4), 10, 10)},
+    "up36": {"period_steps": ((30, 3.6), 10, 10)},
+    "up24p20": {"period_steps": ((20, 2.4), 10, 10)},
+    "g10": {"max_iter": 10},
+}
+sol = load(plan)
+mp = ms.multiswing_problem(cfg["ms_dt"], ms.W_Q)
+opts, opts_d = R.multiswing_options(cfg)
+o = (opts_d if delayed else opts)._replace(**CONF[name])
+t0 = time.time()
+if name == "law":    # the plan's time-indexed law through the same simulator (no re-plans)
+    c = R._law_only(mp, sol, o.reference)
+else:
+    c = R._controller(mp, sol, o, delayed,
+                      params=R.planning_params(mp.params, cfg["ms_grasp_weight"]),
+                      estimator=R.multiswing_estimator(mp) if cfg["ms_estimate"] else None)
+print(f"warmup {time.time() - t0:.0f} s", flush=True)
+pb = R._mismatched(mp.params, spread, 200, int(round(1000 * spread)))
+nominal = R._mismatched(mp.params, 0.0, 1, 0)
+ok, runs = [], []
+t0 = time.time()
+for b in [-1] + list(range(first, first + count)):
+    c.reset()
+    k0 = len(c.replans)
+    r = R.multiswing_event_run(mp, sol, c.policy, R._pick(nominal if b < 0 else pb, max(b, 0)))
+    if b >= 0:
+        ok.append(bool(r["success"]))
+    runs.append({"robot": b, "success": bool(r["success"]), "grasped": r["grasped"],
+                 "errors_mm": [1e3 * e for e in r["errors_m"]]})
+    print(f"{name} {'delayed' if delayed else ''} robot {b} {r['grasped']} grasps "
+          f"{[round(1e3 * e, 1) for e in r['errors_m']]} mm replans {len(c.replans) - k0}",
+          flush=True)
+s = replan_summary(c.replans)
+times = (f"cpu median {s['cpu_median']:.0f} p95 {s['cpu_p95']:.0f} wall median "
+         f"{s['median']:.0f}" if s["count"] else "")
+print(f"RESULT {name} delayed={delayed} spread={spread} robots {first}-{first + count - 1}: "
+      f"{sum(ok)} of {count}; replans {s['count']} {times}; {time.time() - t0:.0f} s", flush=True)
+for j in range(3):
+    for per in (False, True):
+        rs = [r for r in c.replans if r.phase == j and r.periodic == per]
+        if rs:
+            q = replan_summary(rs)
+            print(f"  phase {j} {'periodic' if per else 'event/before'}: {q['count']} re-plans, "
+                  f"cpu median {q['cpu_median']:.0f} p95 {q['cpu_p95']:.0f} ms", flush=True)
+out = os.environ.get("EXPLORE_OUT")
+if out:     # the runs (robot -1: the nominal one) and the re-plan times, as JSON
+    with open(out, "w") as f:
+        json.dump({"config": name, "delayed": delayed, "spread": spread, "first": first,
+                   "count": count, "successes": sum(ok), "runs": runs,
+                   "replan_ms": s, "options": (opts_d if delayed else opts)._replace(
+                       **CONF[name], solver=None)._asdict()}, f, indent=1, default=str)
