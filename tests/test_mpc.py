@@ -274,14 +274,14 @@ def test_the_hopping_figure_draws_a_part_with_only_a_push_map_or_only_terrains()
 
 def test_the_report_of_a_terrain_only_part_has_no_push_row():
     """The report rows of a hopping part without the push map (the committed
-    docs/robustness/hopping_u2s1 part) give its terrains and no 'pushes recovered ... of 0'
+    docs/robustness/hopping_u2s12 parts) give its terrains and no 'pushes recovered ... of 0'
     row; with the map the row is there."""
     import json
     from pathlib import Path
 
     from stiffopt.report_rows import rows_robustness
-    res = json.loads((Path(__file__).parent.parent / "docs/robustness/hopping_u2s1/results.json")
-                     .read_text())
+    part = Path(__file__).parent.parent / "docs/robustness/hopping_u2s12"
+    res = json.loads((part / "results.json").read_text())
     names = [r[0] for r in rows_robustness(res)]
     assert not any(n.startswith("hopping pushes recovered") for n in names), names
     assert any(n.startswith("hops before a fall, +-2 cm ground") for n in names), names
