@@ -68,6 +68,23 @@ def multiswing_errors_figure(m: dict):
     return fig
 
 
+def _uneven_panel(b, h: dict):
+    """Hops before a fall per uneven-ground run, against the hops asked."""
+    names = sorted(h["uneven"])
+    vals = [h["uneven"][n]["hops"] for n in names]
+    colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0" for n in names]
+    b.barh(range(len(names)), vals, color=colors)
+    for i, n in enumerate(names):
+        b.text(vals[i], i, f" {vals[i]}{' fell' if h['uneven'][n]['fell'] else ''}",
+               va="center", fontsize=6)
+    b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
+        "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
+        for n in names], fontsize=6)
+    b.axvline(h["hops_target"], color="k", ls="--", lw=1)
+    b.set_xlabel(f"hops before a fall (of {h['hops_target']})")
+    b.set_title("uneven ground (touch-down on a new height)", fontsize=9)
+
+
 def hopping_figure(h: dict):
     """The push maps (one panel per controller, where the map was run) beside the hops over
     uneven ground (where terrains were run): a part of the study may hold either alone."""
@@ -85,21 +102,7 @@ def hopping_figure(h: dict):
     if maps:
         axes[0].set_ylabel("push force F_x [N] (0.05 s)")
     if ground:
-        names = sorted(h["uneven"])
-        vals = [h["uneven"][n]["hops"] for n in names]
-        colors = ["C3" if "delayed" in n else "C2" if n.startswith("mpc") else "C0"
-                  for n in names]
-        b = axes[-1]
-        b.barh(range(len(names)), vals, color=colors)
-        for i, n in enumerate(names):
-            b.text(vals[i], i, f" {vals[i]}{' fell' if h['uneven'][n]['fell'] else ''}",
-                   va="center", fontsize=6)
-        b.set_yticks(range(len(names)), [n.replace("mpc_delayed", "MPC delay").replace(
-            "mpc", "MPC").replace("_", " +-", 1).replace("_", " ")
-            for n in names], fontsize=6)
-        b.axvline(h["hops_target"], color="k", ls="--", lw=1)
-        b.set_xlabel(f"hops before a fall (of {h['hops_target']})")
-        b.set_title("uneven ground (touch-down on a new height)", fontsize=9)
+        _uneven_panel(axes[-1], h)
     fig.tight_layout()
     return fig
 

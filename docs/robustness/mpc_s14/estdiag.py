@@ -12,17 +12,14 @@ import time
 
 import numpy as np
 
-from stiffopt.experiments import multiswing as ms
+from common import MECHANICAL, setup
 from stiffopt.experiments import robustness as R
-from stiffopt.io import load
 from stiffopt.temporal.variables import get_param
 
 plan, spread, iters, window = sys.argv[1], float(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
 robots = [int(a) for a in sys.argv[5:]]
 cfg = R.FULL
-sol = load(plan)
-mp = ms.multiswing_problem(cfg["ms_dt"], ms.W_Q)
-opts, _ = R.multiswing_options(cfg)
+mp, sol, opts, _ = setup(plan)
 est = R.multiswing_estimator(mp, window=window, iterations=iters)
 t0 = time.time()
 c = R._controller(mp, sol, opts, False, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]),
@@ -38,7 +35,7 @@ for b in robots:
     print(f"iters {iters} window {window} spread {spread} robot {b}: {r['grasped']} grasps "
           f"{[round(1e3 * e, 1) for e in r['errors_m']]} mm; paths {paths}; true ratios "
           f"{np.round(true, 4).tolist()}", flush=True)
-    mech = [i for i, p in enumerate(paths) if p.startswith("robot.") or p == "act.kappa"]
+    mech = [i for i, p in enumerate(paths) if p in MECHANICAL]
     for n, e in est.estimates:
         q = np.array([e[p] for p in paths]) / true
         q[mech] /= np.exp(np.mean(np.log(q[mech])))

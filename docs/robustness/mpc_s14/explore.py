@@ -13,9 +13,8 @@ import os
 import sys
 import time
 
-from stiffopt.experiments import multiswing as ms
+from common import setup
 from stiffopt.experiments import robustness as R
-from stiffopt.io import load
 from stiffopt.mpc import replan_summary
 
 plan, name = sys.argv[1], sys.argv[2]
@@ -30,9 +29,7 @@ CONF = {
     "up24p20": {"period_steps": ((20, 2.4), 10, 10)},
     "g10": {"max_iter": 10},
 }
-sol = load(plan)
-mp = ms.multiswing_problem(cfg["ms_dt"], ms.W_Q)
-opts, opts_d = R.multiswing_options(cfg)
+mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
 t0 = time.time()
 if name == "law":    # the plan's time-indexed law through the same simulator (no re-plans)

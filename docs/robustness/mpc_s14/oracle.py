@@ -14,9 +14,8 @@ import time
 
 import numpy as np
 
-from stiffopt.experiments import multiswing as ms
+from common import MECHANICAL, setup
 from stiffopt.experiments import robustness as R
-from stiffopt.io import load
 from stiffopt.temporal.variables import get_param, set_param
 
 plan = sys.argv[1]
@@ -25,9 +24,7 @@ scaled = "scaled" in sys.argv[2:]
 args = [a for a in sys.argv[2:] if a not in ("delayed", "scaled")]
 spread, robots = float(args[0]), [int(a) for a in args[1:]]
 cfg = R.FULL
-sol = load(plan)
-mp = ms.multiswing_problem(cfg["ms_dt"], ms.W_Q)
-opts, opts_d = R.multiswing_options(cfg)
+mp, sol, opts, opts_d = setup(plan)
 t0 = time.time()
 c = R._controller(mp, sol, opts_d if delayed else opts, delayed,
                   params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
@@ -37,10 +34,9 @@ for b in robots:
     robot = R._pick(pb, b)
     plan_robot = robot
     if scaled:
-        mech = [p for p in ms.ROBUST_SPREAD if p.startswith("robot.") or p == "act.kappa"]
         g = np.exp(np.mean([np.log(float(get_param(robot, p)) / float(get_param(mp.params, p)))
-                            for p in mech]))
-        for p in mech:
+                            for p in MECHANICAL]))
+        for p in MECHANICAL:
             plan_robot = set_param(plan_robot, p, get_param(robot, p) / g)
         plan_robot = R._with_flipped(plan_robot)
         print(f"robot {b}: common factor {g:.5f}", flush=True)
