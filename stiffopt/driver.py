@@ -21,6 +21,8 @@ import contextvars
 from typing import Callable, Sequence
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from .status import RUNNING, Status
 
@@ -107,13 +109,50 @@ class EachStep(Callback):
         self.fn(state)
 
 
+class PackedSummary:
+    """A ``summary`` (state -> dict of arrays) whose row and the state's status are fetched
+    as one float64 vector made by one compiled call: one device-to-host transfer per
+    iteration instead of one per field (trajax's cart-pole, 200 short iterations: 158 against
+    40 us per row, session 15). Values keep their dtypes (integers below 2**53 are exact in
+    float64). Make one per module-level summary, not per solve: each instance compiles."""
+
+    def __init__(self, summary: Callable):
+        self.summary = summary
+        self._pack = jax.jit(lambda s: jnp.concatenate(
+            [jnp.ravel(v).astype(jnp.float64) for v in jax.tree_util.tree_leaves(
+                (summary(s), s.status))]))
+        self._layout = {}
+
+    def __call__(self, state):
+        return self.summary(state)
+
+    def host(self, state):
+        """``(row, status code)`` with plain Python numbers and lists."""
+        key = jax.tree_util.tree_structure(state)
+        if key not in self._layout:
+            shapes = jax.eval_shape(lambda s: (self.summary(s), s.status), state)
+            leaves, tree = jax.tree_util.tree_flatten(shapes)
+            self._layout[key] = (tree, [(v.shape, v.dtype) for v in leaves],
+                                 list(self.summary(state)))    # the summary's key order
+        tree, layout, keys = self._layout[key]
+        flat, out, i = np.asarray(self._pack(state)), [], 0
+        for shape, dtype in layout:
+            size = int(np.prod(shape, dtype=int))
+            out.append(flat[i:i + size].astype(dtype).reshape(shape).tolist())
+            i += size
+        row, code = jax.tree_util.tree_unflatten(tree, out)
+        return {k: row[k] for k in keys}, int(code)
+
+
 def _host_row(summary, state):
+    if isinstance(summary, PackedSummary):
+        return summary.host(state)
     row, code = jax.device_get((summary(state), state.status))
     return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in row.items()}, int(code)
 
 
 def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] = (),
-          summary: Callable = lambda s: {}):
+          summary: Callable = lambda s: {}, lookahead: bool = False):
     """Run a solver from Python: ``init(start)``, then ``step`` until the status is final.
 
     Args:
@@ -124,28 +163,52 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
         callbacks: :class:`Callback` objects, called after every iteration; closed at the end.
         summary: ``summary(state) -> dict`` of arrays fetched once per iteration (the row
             the callbacks get, with plain Python numbers and lists).
+        lookahead: dispatch ``step`` of each state before fetching that state's row, so
+            that the next iteration computes while Python fetches, runs the callbacks and
+            dispatches (JAX's asynchronous dispatch). For a ``step`` that is cheap or
+            useful on a finished state (the fixed-time iLQR step: there it computes the
+            final gains); the computed states are the same either way.
 
     Returns:
-        ``(state, status)``: the last state and its final :class:`~stiffopt.Status`
-        (``INTERRUPTED`` on Ctrl-C, with the state of the last finished iteration).
+        ``(state, status, ahead)``: the last state, its final :class:`~stiffopt.Status`
+        (``INTERRUPTED`` on Ctrl-C, with the state of the last finished iteration) and,
+        with ``lookahead``, ``step(state)`` of that last state (already dispatched; None
+        without ``lookahead`` or after Ctrl-C).
     """
+    def dispatch(state):
+        """``(step(state), interrupted)``, the step dispatched ahead (Ctrl-C during the
+        dispatch is raised after this state's row and callbacks)."""
+        try:
+            return step(state), False
+        except KeyboardInterrupt:
+            return None, True
+
+    ahead, stop = None, False
     try:
         state = init(start)
+        if lookahead:
+            ahead, stop = dispatch(state)
         row, code = _host_row(summary, state)
         for cb in callbacks:
             cb.first(state, row)
         status = None if code == RUNNING else Status(code)
         try:
             while status is None:
-                state = step(state)
+                if stop:
+                    raise KeyboardInterrupt
+                if lookahead:
+                    state = ahead
+                    ahead, stop = dispatch(state)
+                else:
+                    state = step(state)
                 row, code = _host_row(summary, state)
                 for cb in callbacks:
                     cb(state, row)
                 if code != RUNNING:
                     status = Status(code)
         except KeyboardInterrupt:
-            status = Status.INTERRUPTED
+            status, ahead = Status.INTERRUPTED, None
     finally:
         for cb in callbacks:
             cb.close()
-    return state, status
+    return state, status, ahead

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .driver import History, IterationTable, drive
+from .driver import History, IterationTable, PackedSummary, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
 from .checks import invalid
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
@@ -226,11 +226,15 @@ def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> 
 
 
 def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
-           status: Status) -> ILQRState:
+           status: Status, ahead: Optional[ILQRState] = None) -> ILQRState:
     """``state`` with the final ``status`` and the gains at its trajectory
     (:func:`with_final_gains`): one more call of the compiled iLQR step,
-    which on a finished state only recomputes the gains (no code of its own to compile)."""
-    return with_final_gains(state, status, lambda s: jit_step(problem, data, s, opts))
+    which on a finished state only recomputes the gains (no code of its own to compile).
+    ``ahead``: that call already made (:func:`~stiffopt.driver.drive`'s lookahead), used
+    where ``status`` is the state's own (so its input was the same state)."""
+    own = ahead is not None and int(state.status) == int(status)
+    return with_final_gains(state, status, (lambda s: ahead) if own else
+                            (lambda s: jit_step(problem, data, s, opts)))
 
 
 def _to_numpy(p):
@@ -252,6 +256,9 @@ def _summary(state: ILQRState) -> dict:
     if state.gaps is not None:
         row["max_gap"] = max_gap(state.gaps)
     return row
+
+
+_ROW = PackedSummary(_summary)
 
 
 class _FixedTimeHistory(History):
@@ -292,10 +299,9 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     cbs = [history] + ([IterationTable(HEADER, lambda s, row: _row(s))] if verbose else [])
     init = (lambda us: jit_init(problem, data, us, opts)) if xs0 is None else \
         (lambda us: jit_init_guess(problem, data, us, xs0, opts))
-    state, status = drive(init,
-                          lambda s: jit_step(problem, data, s, opts), us0,
-                          cbs + list(callbacks), _summary)
-    state = finish(problem, data, state, opts, status)
+    state, status, ahead = drive(init, lambda s: jit_step(problem, data, s, opts), us0,
+                                 cbs + list(callbacks), _ROW, lookahead=True)
+    state = finish(problem, data, state, opts, status, ahead)
     status = Status(int(state.status))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}

@@ -151,6 +151,50 @@ def test_ctrl_c_returns_best_iterate_with_status(monkeypatch):
     assert sol.cost <= sol.history[0]["cost"]
 
 
+def test_lookahead_computes_the_same_states_and_the_final_gains_step():
+    """drive's lookahead (each step dispatched before its state's row is fetched) changes
+    when the steps run, not what they compute: the same rows and states, bit for bit, and
+    ``ahead`` is the step of the last state (the final gains of the fixed-time solve)."""
+    import jax
+    from stiffopt import driver, ilqr, solver
+    prob = one_phase(N=30)
+    data, opts = prob.data(), solver.traced_options(so.ILQROptions())
+    us = solver.initial_controls(prob, None)
+    runs = {}
+    for look in (False, True):
+        hist = driver.History()
+        runs[look] = driver.drive(lambda u: ilqr.jit_init(prob, data, u, opts),
+                                  lambda s: ilqr.jit_step(prob, data, s, opts), us, [hist],
+                                  solver._ROW, lookahead=look) + (list(hist),)
+    (s0, st0, a0, h0), (s1, st1, a1, h1) = runs[False], runs[True]
+    assert st0 == st1 == so.Status.CONVERGED and a0 is None and h0 == h1 and len(h0) >= 3
+    for x, y in zip(jax.tree_util.tree_leaves(s0), jax.tree_util.tree_leaves(s1)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    gains = ilqr.jit_step(prob, data, s1, opts)
+    for x, y in zip(jax.tree_util.tree_leaves(a1), jax.tree_util.tree_leaves(gains)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_packed_summary_row_is_the_plain_row():
+    """One transfer per row: the same keys in the same order, values and Python types as
+    the row fetched field by field (integers stay integers, vectors lists)."""
+    import jax.numpy as jnp
+    from stiffopt import driver, ilqr, solver
+    prob = one_phase(N=30)
+    data, opts = prob.data(), solver.traced_options(so.ILQROptions())
+    state = ilqr.jit_step(prob, data, ilqr.jit_init(prob, data, solver.initial_controls(
+        prob, None), opts), opts)
+
+    def summary(s):
+        return {"iteration": s.iteration, "cost": s.cost, "u0": s.us[0][0],
+                "flag": s.mu > 0, "mu": s.mu}
+    plain = driver._host_row(summary, state)
+    packed = driver.PackedSummary(summary).host(state)
+    assert packed == plain and list(packed[0]) == list(summary(state))
+    assert isinstance(packed[0]["iteration"], int) and isinstance(packed[0]["u0"], list)
+    assert isinstance(packed[0]["flag"], bool) and packed[1] == int(jnp.asarray(state.status))
+
+
 def test_policy_index_is_robust_to_round_off():
     prob = one_phase(N=20, T=2.0)
     sol = so.solve(prob, options=so.ILQROptions(max_iter=2))

@@ -144,10 +144,10 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
                                           "T": " ".join(f"{d:.4f}" for d in h["durations"])}))
     elif callable(progress):
         cbs.append(EachStep(progress))
-    state, status = drive(lambda u: jit_init(aug, adata, u, opts),
-                          lambda s: jit_step(aug, adata, s, opts), us, cbs + list(callbacks),
-                          summary)
-    state = finish(aug, adata, state, opts, status)
+    state, status, ahead = drive(lambda u: jit_init(aug, adata, u, opts),
+                                 lambda s: jit_step(aug, adata, s, opts), us,
+                                 cbs + list(callbacks), summary, lookahead=True)
+    state = finish(aug, adata, state, opts, status, ahead)
     status = Status(int(state.status))
     durations = durations_of(problem, state)
     final = data._replace(durations=jnp.asarray(durations))

@@ -455,4 +455,4 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
     def step(state):
         return outer_step(problem, variables, update, data, state, opts, settings)
 
-    return drive(init, step, us, callbacks, summary)
+    return drive(init, step, us, callbacks, summary)[:2]
