@@ -128,7 +128,8 @@ class PackedSummary:
 
     def host(self, state):
         """``(row, status code)`` with plain Python numbers and lists."""
-        key = jax.tree_util.tree_structure(state)
+        leaves, struct = jax.tree_util.tree_flatten(state)
+        key = (struct, tuple((np.shape(v), np.result_type(v)) for v in leaves))
         if key not in self._layout:
             shapes = jax.eval_shape(lambda s: (self.summary(s), s.status), state)
             leaves, tree = jax.tree_util.tree_flatten(shapes)
@@ -171,10 +172,18 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
 
     Returns:
         ``(state, status, ahead)``: the last state, its final :class:`~stiffopt.Status`
-        (``INTERRUPTED`` on Ctrl-C, with the state of the last finished iteration) and,
+        (``INTERRUPTED`` on Ctrl-C, with the last state whose row was fetched: a Ctrl-C
+        while waiting for a step returns the state before it, one in the callbacks that
+        state, whose callbacks then ran in part) and,
         with ``lookahead``, ``step(state)`` of that last state (already dispatched; None
         without ``lookahead`` or after Ctrl-C).
     """
+    callbacks = list(callbacks)
+    bad = [type(cb).__name__ for cb in callbacks if not isinstance(cb, Callback)]
+    if bad:
+        raise TypeError(f"callbacks: expected stiffopt.driver.Callback objects (EachStep(fn) "
+                        f"wraps a plain function), received {', '.join(bad)}")
+
     def dispatch(state):
         """``(step(state), interrupted)``, the step dispatched ahead (Ctrl-C during the
         dispatch is raised after this state's row and callbacks)."""
@@ -184,7 +193,9 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
             return None, True
 
     ahead, stop = None, False
-    try:
+    with contextlib.ExitStack() as closing:     # every callback closed, even if one fails
+        for cb in callbacks:
+            closing.callback(cb.close)
         state = init(start)
         if lookahead:
             ahead, stop = dispatch(state)
@@ -192,6 +203,7 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
         for cb in callbacks:
             cb.first(state, row)
         status = None if code == RUNNING else Status(code)
+        done = state        # the last state whose row was fetched
         try:
             while status is None:
                 if stop:
@@ -202,13 +214,13 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
                 else:
                     state = step(state)
                 row, code = _host_row(summary, state)
+                done = state
                 for cb in callbacks:
                     cb(state, row)
                 if code != RUNNING:
                     status = Status(code)
         except KeyboardInterrupt:
-            status, ahead = Status.INTERRUPTED, None
-    finally:
-        for cb in callbacks:
-            cb.close()
+            state, status, ahead, stop = done, Status.INTERRUPTED, None, False
+    if stop:        # Ctrl-C while dispatching the last step ahead: the caller gets it
+        raise KeyboardInterrupt
     return state, status, ahead

@@ -91,7 +91,10 @@ def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, p
         f = objective(th, r)
         g = Jm.T @ r + rho * th
         H = Jm.T @ Jm + rho * jnp.eye(nv)
-        d = -jnp.linalg.solve(H + lam * jnp.diag(jnp.diag(H)), g)
+        # Marquardt's scaling by diag(H); a parameter the window does not excite (a zero
+        # column, possible with prior = 0) is damped by lam alone, not left singular
+        hd = jnp.diag(H)
+        d = -jnp.linalg.solve(H + lam * jnp.diag(jnp.where(hd > 0, hd, 1.0)), g)
         trial = jnp.clip(th + d, -max_log, max_log)
         f_trial = objective(trial, residuals(trial))
         better = f_trial < f
@@ -121,7 +124,10 @@ class ParameterEstimator:
 
     ``record(phase, t_in_phase, x, u)`` after each control sample; ``update(nominal)``
     returns the parameters to plan with (the nominal ones until ``min_samples``).
-    ``estimates`` holds ``(samples, {path: ratio to nominal})`` per update.
+    ``estimates`` holds ``(samples, {path: ratio to nominal})`` per update;
+    ``nonfinite_states`` counts the recorded states that were NaN or inf (no transition to
+    or from them enters the fit). A control that is not finite, a phase out of range or a
+    wrong shape is an error.
     """
 
     def __init__(self, problem, paths: Sequence[str], *, window: int = 300,
@@ -165,12 +171,23 @@ class ParameterEstimator:
         self._lam = 1e-3
         self._W = None
         self.estimates = []
+        self.nonfinite_states = 0
 
     def record(self, phase: int, t_in_phase: float, x, u):
         """One control sample: the state ``x`` measured at ``t_in_phase`` into ``phase`` and
         the control ``u`` applied from it. A transition is stored from the previous sample
         where both lie in the same phase, the later one later (no event between)."""
         x, u = np.asarray(x, float), np.asarray(u, float)
+        K1, n, m = self.problem.num_phases, self.problem.state_dim, self.problem.control_dim
+        if not isinstance(phase, (int, np.integer)) or not 0 <= phase < K1:
+            raise ValueError(f"phase: expected an integer in 0..{K1 - 1}, received {phase!r}")
+        if x.shape != (n,) or u.shape != (m,):
+            raise ValueError(f"x, u: expected shapes ({n},) and ({m},), received {x.shape} "
+                             f"and {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"u: expected a finite control, received {u.tolist()}")
+        if not np.all(np.isfinite(x)):
+            self.nonfinite_states += 1      # no transition to or from it is stored
         last = self._last
         if last is not None and last[0] == phase and t_in_phase > last[1] + 1e-12 \
                 and np.all(np.isfinite(x)) and np.all(np.isfinite(last[2])):

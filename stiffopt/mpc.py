@@ -321,6 +321,19 @@ class MPCController:
             raise ValueError(f"options.replan_before: expected times left above the "
                              f"min_remaining floor ({o.min_remaining} of the phase's planned "
                              f"duration), received {short}")
+        if not (isinstance(o.replan_at_events, (bool, np.bool_)) or (
+                isinstance(o.replan_at_events, tuple) and all(
+                    isinstance(j, (int, np.integer)) and 0 <= j < self.problem.num_phases
+                    for j in o.replan_at_events))):
+            raise ValueError(f"options.replan_at_events: expected True, False or a tuple of "
+                             f"phase indices in 0..{self.problem.num_phases - 1}, received "
+                             f"{o.replan_at_events!r}")
+        if o.time_budget_s is not None and not (np.isfinite(o.time_budget_s)
+                                                and o.time_budget_s > 0):
+            raise ValueError(f"options.time_budget_s: expected None or a finite time > 0 s, "
+                             f"received {o.time_budget_s}")
+        if o.lead is not None and not np.all(np.isfinite(np.asarray(o.lead, float))):
+            raise ValueError(f"options.lead: expected finite times, received {o.lead}")
         if o.delay_clock not in ("wall", "cpu"):
             raise ValueError(f"options.delay_clock: expected 'wall' or 'cpu', received "
                              f"{o.delay_clock!r}")
@@ -516,8 +529,8 @@ class MPCController:
             if (steps - k) * dt > self._floor(j):
                 lead = k * dt
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
-        if x_hat is None:
-            lead = 0.0
+        if x_hat is None or not np.all(np.isfinite(x_hat)):
+            lead = 0.0      # from the measured state (a diverging prediction: recorded lead 0)
         else:
             x, t = x_hat, t + lead
             if aligned and k > 0:
@@ -526,7 +539,9 @@ class MPCController:
         u_warm, warm_cost = closed_loop_controls(sp, data, *law)
         u_open, open_cost = closed_loop_controls(sp, data, law[0], law[1],
                                                  tuple(np.zeros_like(L) for L in law[2]))
-        if not open_cost >= warm_cost:    # NaN too: the law diverges, or does worse
+        # the open-loop shift where the closed-loop law diverges (NaN) or does worse; a
+        # diverging open-loop shift never replaces a finite closed-loop warm start
+        if np.isnan(warm_cost) or open_cost < warm_cost:
             u_warm, warm_cost = law[0], open_cost
         deadline = None if o.time_budget_s is None else t0 + o.time_budget_s
 
@@ -602,8 +617,8 @@ class MPCController:
                 self._cycle += 1
                 self._durations_seen = []
             self._phase, self._last_replan, self._fired = phase, 0.0, set()
-            if o.replan_at_events is True or (isinstance(o.replan_at_events, tuple)
-                                              and phase in o.replan_at_events):
+            if (not isinstance(o.replan_at_events, tuple) and bool(o.replan_at_events)) or (
+                    isinstance(o.replan_at_events, tuple) and phase in o.replan_at_events):
                 self.replan(phase, t_in_phase, x)
         elif self._period_of[phase] is not None and \
                 t_in_phase - self._last_replan >= self._period_of[phase] - 1e-9:
@@ -616,9 +631,14 @@ class MPCController:
             self.replan(phase, t_in_phase, x, self._due_steps)
         self._t_last = t_in_phase
         clock = self._phase_start + t_in_phase
-        while self._pending and self._pending[0].ready <= clock + 1e-12:
-            pl = self._pending.pop(0)
-            if self._local(pl, phase) is not None:   # a plan of a finished horizon: dropped
+        ready = [i for i, pl in enumerate(self._pending) if pl.ready <= clock + 1e-12]
+        if ready:
+            # the newest ready plan supersedes every plan queued before it, ready or not (a
+            # plan with a lead can be due after a newer one without); a plan of a finished
+            # horizon is dropped
+            done, self._pending = self._pending[:ready[-1] + 1], self._pending[ready[-1] + 1:]
+            pl = next((p for p in reversed(done) if self._local(p, phase) is not None), None)
+            if pl is not None:
                 self._active = pl
                 pl.record.applied_at = clock
         pl, lj, off = self._law(phase)
@@ -721,8 +741,11 @@ class MPCController:
     def status(self) -> str:
         """A readable state of the controller: re-plans so far and how many the budget cut."""
         s = self.timing()
+        failed = sum(r.status == Status.NON_FINITE for r in self.replans)
         return (f"{s['count']} re-plans, {100 * s['budget_exhausted']:.0f} % ended by the "
-                f"compute budget (best iterate used), median {s['median']:.1f} ms")
+                f"compute budget (best iterate used), median {s['median']:.1f} ms"
+                + (f", {failed} NON_FINITE (not applied: the previous plan kept)"
+                   if failed else ""))
 
 
 __all__ = ["MPCController", "MPCOptions", "Replan", "sampled_law", "suffix_problem", "repeated_problem",

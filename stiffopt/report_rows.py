@@ -107,7 +107,7 @@ def _rows_multiswing_mpc(m, pct):
               else ""))
             for i, e in enumerate(m["mismatch"])]
     rows.append(("multi-swing, feedback with time-based grasps", "-", " / ".join(
-        f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"])),
+        f"+-{100 * e:g} %: {pct(v)}" for e, v in zip(m["mismatch"], m["feedback_time_based"], strict=True)),
         "feedback column above: state-triggered grasps, as MPC"))
     t = m["timing_errors"]
     rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",

@@ -45,7 +45,7 @@ def multiswing_errors_figure(m: dict):
     for j, ax in enumerate(axes):
         for n, (key, label, color, marker) in enumerate(keys):
             xs, ys = [], []
-            for s, runs in zip(levels, m["event_runs"][key]):
+            for s, runs in zip(levels, m["event_runs"][key], strict=True):
                 e = [r["errors_mm"][j] for r in runs if len(r["errors_mm"]) > j]
                 xs += [s * (1 + 0.08 * (n - 1))] * len(e)
                 ys += e

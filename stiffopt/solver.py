@@ -103,15 +103,16 @@ def first_nonfinite(arrays):
 
 def _hold_last_finite(xs):
     """States from the first non-finite one on held at the last finite state (only for a
-    ``NON_FINITE`` solution, whose message says from where)."""
+    ``NON_FINITE`` solution, whose message says from where); where no state before them is
+    finite (a non-finite initial state) they stay as they are, not zeros."""
     out, last = [], None
     for a in xs:
         a = np.array(a, dtype=float)
         for k in range(a.shape[0]):
             if np.all(np.isfinite(a[k])):
                 last = a[k]
-            else:
-                a[k] = last if last is not None else 0.0
+            elif last is not None:
+                a[k] = last
         out.append(a)
     return tuple(out)
 
@@ -134,7 +135,8 @@ def _checked(status: Status, xs, us, gains):
     where = first_nonfinite(xs)
     if status == Status.NON_FINITE and where is not None:
         message += (f"; the states from phase {where[0]}, node {where[1]} on are not finite "
-                    f"and are shown held at the last finite state")
+                    + ("and are shown held at the last finite state" if where != (0, 0) else
+                       "(the initial state: no finite state to hold, shown as they are)"))
         xs = _hold_last_finite(xs)
     return status, message, tuple(np.asarray(a, dtype=float) for a in xs)
 
@@ -152,6 +154,9 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains)
     info = dict(info or {})
+    if info.get("indefinite_gains"):
+        message += ("; its feedback gains were computed with some Q_uu replaced by the "
+                    "identity (indefinite up to mu_max, INDEFINITE_GAINS)")
     if state.gaps is not None and status != Status.NON_FINITE:
         status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)
@@ -223,6 +228,17 @@ def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> 
     flagged = int(out.status) == int(Status.INDEFINITE_GAINS)
     return state._replace(l=out.l, L=out.L, alpha=jnp.zeros_like(state.alpha),
                           status=out.status if flagged else state.status)
+
+
+def interrupted_stays(stopped: Status, status: Status, info: dict) -> Status:
+    """The status of a solve whose loop ended ``stopped`` and whose final gains' pass gave
+    ``status``: an ``INTERRUPTED`` solve stays ``INTERRUPTED`` (callers act on it: Ctrl-C,
+    the MPC's time budget) where its gains came out indefinite, with
+    ``info["indefinite_gains"]`` (and the message, :func:`make_solution`) saying so."""
+    if stopped == Status.INTERRUPTED and status == Status.INDEFINITE_GAINS:
+        info["indefinite_gains"] = True
+        return Status.INTERRUPTED
+    return status
 
 
 def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
@@ -302,9 +318,9 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     state, status, ahead = drive(init, lambda s: jit_step(problem, data, s, opts), us0,
                                  cbs + list(callbacks), _ROW, lookahead=True)
     state = finish(problem, data, state, opts, status, ahead)
-    status = Status(int(state.status))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}
+    status = interrupted_stays(status, Status(int(state.status)), info)
     if status == Status.CONVERGED:
         info["stop_test"] = stop_test(state, options)
     sol = make_solution(problem, data, state, options, status, list(history), info=info)

@@ -203,3 +203,34 @@ def test_policy_index_is_robust_to_round_off():
     for k in range(20):  # accumulated times land on grid points up to round-off
         np.testing.assert_array_equal(sol.policy(0, t, sol.x[0][k]), sol.u[0][k])
         t += dt
+
+
+def test_an_interrupted_solve_stays_interrupted_when_its_gains_are_indefinite():
+    """Callers act on INTERRUPTED (Ctrl-C, the MPC's time budget): indefinite final gains
+    are then said in info and the message, not put in its place."""
+    from stiffopt.solver import interrupted_stays
+    info = {}
+    assert interrupted_stays(so.Status.INTERRUPTED, so.Status.INDEFINITE_GAINS, info) \
+        == so.Status.INTERRUPTED and info == {"indefinite_gains": True}
+    for stopped in (so.Status.CONVERGED, so.Status.MAX_ITERATIONS):
+        info = {}
+        assert interrupted_stays(stopped, so.Status.INDEFINITE_GAINS, info) \
+            == so.Status.INDEFINITE_GAINS and info == {}
+
+
+def test_a_nonfinite_initial_state_is_shown_as_it_is_not_as_zeros():
+    from stiffopt.solver import _checked
+    xs = (np.array([[np.nan, 0.0], [np.nan, np.nan]]),)
+    status, message, held = _checked(so.Status.NON_FINITE, xs, (np.zeros((1, 1)),), ())
+    assert np.isnan(held[0]).all() == np.isnan(xs[0]).all() and np.isnan(held[0][0, 0])
+    assert "no finite state to hold" in message
+    xs = (np.array([[1.0, 2.0], [np.nan, 0.0]]),)
+    _, message, held = _checked(so.Status.NON_FINITE, xs, (np.zeros((1, 1)),), ())
+    np.testing.assert_array_equal(held[0][1], [1.0, 2.0])
+    assert "held at the last finite state" in message
+
+
+def test_drive_refuses_a_plain_function_as_a_callback():
+    from stiffopt import driver
+    with pytest.raises(TypeError, match="EachStep"):
+        driver.drive(lambda s: s, lambda s: s, None, [print])

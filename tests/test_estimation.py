@@ -121,7 +121,12 @@ def test_a_nan_sample_is_not_stored_and_a_nan_model_is_an_error():
     est.record(0, 0.0, np.zeros(2), np.zeros(1))
     est.record(0, 0.01, np.array([np.nan, 0.0]), np.zeros(1))
     est.record(0, 0.02, np.zeros(2), np.zeros(1))
-    assert est.samples == 0
+    assert est.samples == 0 and est.nonfinite_states == 1
+    for args, match in (((2, 0.03, np.zeros(2), np.zeros(1)), "phase"),
+                        ((0, 0.03, np.zeros(3), np.zeros(1)), "shapes"),
+                        ((0, 0.03, np.zeros(2), np.array([np.nan])), "finite control")):
+        with pytest.raises(ValueError, match=match):
+            est.record(*args)
     record_motion(est, prob, prob.params, steps=10)
     bad = {**prob.params, "body": {"m": jnp.nan, "l": 0.5}}
     with pytest.raises(FloatingPointError, match="not finite"):
@@ -224,3 +229,24 @@ def test_adaptive_mpc_plans_with_the_estimated_mass_and_reaches_the_goal():
     assert np.abs(x - [1.0, 0.0]).max() < 0.01 < 0.1 < err_plain
     adaptive.reset()                          # a new run starts from the nominal model again
     assert float(adaptive.params["m"]) == 1.0 and est.samples == 0
+
+
+def test_a_parameter_the_window_does_not_excite_does_not_stall_the_others_without_prior():
+    """prior = 0 and a damping the window barely shows (every transition starts at rest,
+    so b enters only through the RK4 stages): the mass is still found and b stays at its
+    (true) nominal value; with Marquardt's diag(H) scaling alone every step was rejected
+    and the mass stayed at nominal (this test fails there)."""
+    prob = pendulum()
+    true = {"body": {"m": 1.07, "l": 0.5}, "b": 0.1, "twice_m": 2.14}
+    est = ParameterEstimator(prob, ["body.m", "b"], window=50, min_samples=10, prior=0.0,
+                             iterations=8)
+    F = discrete_step(pend_dyn, prob.integrator)
+    rng = np.random.default_rng(0)
+    for k in range(30):     # every sample from rest at q = 0.3: velocity 0, b unseen
+        x, u = np.array([0.3, 0.0]), rng.uniform(-2.0, 2.0, size=1)
+        est.record(0, 0.0, x, u)
+        est.record(0, 0.01, np.asarray(F(jnp.asarray(x), jnp.asarray(u), 0.01, true)), u)
+        est._last = None
+    p = est.update(prob.params)
+    assert float(p["body"]["m"]) == pytest.approx(1.07, rel=1e-3)
+    assert float(p["b"]) == pytest.approx(0.1, rel=1e-9)

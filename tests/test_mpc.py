@@ -574,3 +574,34 @@ def test_period_lead_steps_plan_from_a_node_ahead_and_take_over_there(di_plan):
     for bad in (1.5, (1, 2), -1):
         with pytest.raises(ValueError, match="period_lead_steps"):
             MPCController(prob, sol, MPCOptions(period_steps=P, period_lead_steps=bad))
+
+
+def test_a_newer_plan_ready_first_supersedes_an_older_one_still_pending(di_plan):
+    """Plans are applied newest first: one re-planned later but ready earlier (no lead)
+    takes over at once, and the older one (a lead that ends later) is dropped, never
+    applied after it."""
+    from stiffopt.mpc import Replan, _Plan
+    prob, sol = di_plan
+    ctrl = MPCController(prob, sol, MPCOptions(replan_at_events=False))
+    x = np.asarray(sol.x[0][0])
+    ctrl.policy(0, 0.0, x)
+    rec = lambda c: Replan(c, 0, 0, c, 0.0, so.Status.MAX_ITERATIONS, True, 1.0, 1.0)  # noqa
+    old, new = _Plan(sol, 0, 0, 0.0, 0.5, rec(0.1)), _Plan(sol, 0, 0, 0.0, 0.25, rec(0.2))
+    ctrl._pending = [old, new]
+    ctrl.policy(0, 0.3, x)
+    assert ctrl._active is new and new.record.applied_at == pytest.approx(0.3)
+    assert ctrl._pending == [] and old.record.applied_at is None
+    ctrl.policy(0, 0.6, x)
+    assert ctrl._active is new
+
+
+def test_options_that_would_silently_turn_the_controller_off_are_rejected(di_plan):
+    prob, sol = di_plan
+    for bad, match in (({"replan_at_events": [0]}, "replan_at_events"),
+                       ({"replan_at_events": (3,)}, "replan_at_events"),
+                       ({"time_budget_s": float("nan")}, "time_budget_s"),
+                       ({"time_budget_s": -1.0}, "time_budget_s"),
+                       ({"lead": float("inf")}, "lead")):
+        with pytest.raises(ValueError, match=match):
+            MPCController(prob, sol, MPCOptions(**bad))
+    MPCController(prob, sol, MPCOptions(replan_at_events=(0,), time_budget_s=0.5))

@@ -44,8 +44,8 @@ import numpy as np
 from ..driver import EachStep, ProgressBar, bars_enabled, drive
 from ..hybrid import HybridProblem, Phase, ProblemData, Transition
 from ..ilqr import ILQRState, jit_step
-from ..solver import (_FixedTimeHistory, _summary, finish, jit_init, make_solution,
-                      stop_test, traced_options)
+from ..solver import (_FixedTimeHistory, _summary, finish, interrupted_stays, jit_init,
+                      make_solution, stop_test, traced_options)
 from ..status import Status
 
 _CACHE: dict = {}
@@ -148,7 +148,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
                                  lambda s: jit_step(aug, adata, s, opts), us,
                                  cbs + list(callbacks), summary, lookahead=True)
     state = finish(aug, adata, state, opts, status, ahead)
-    status = Status(int(state.status))
+    stopped, status = status, Status(int(state.status))
     durations = durations_of(problem, state)
     final = data._replace(durations=jnp.asarray(durations))
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
@@ -158,6 +158,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
             # step (log units, at mu = 0, from the final gains' pass) says how stationary
             "gradient": None, "duration_step": np.asarray(state.l[-1].step).tolist(),
             "finite_difference_gradient": False}
+    status = interrupted_stays(stopped, status, info)
     if status == Status.CONVERGED:
         info["stop_test"] = stop_test(state, options)
     beta = np.asarray(settings.nominal) / durations

@@ -133,7 +133,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
                                resolve=status != Status.INTERRUPTED)
     inner_status = Status(int(inner.status)) if int(inner.status) != RUNNING \
         else Status.MAX_ITERATIONS
-    if inner_status == Status.INDEFINITE_GAINS:
+    indefinite = inner_status == Status.INDEFINITE_GAINS
+    if indefinite and status != Status.INTERRUPTED:
         status = inner_status
     elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
         status = inner_status
@@ -144,6 +145,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist(),
             "finite_difference_gradient": bool(st.fd_mode)}
+    if indefinite and status == Status.INTERRUPTED:     # the interrupt stays the status
+        info["indefinite_gains"] = True
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)
