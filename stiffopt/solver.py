@@ -80,8 +80,22 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
         raise invalid("options.mu_factor", "> 1", options.mu_factor)
     if not 0 <= float(options.reg_alpha) <= 1:
         raise invalid("options.reg_alpha", "a number in [0, 1]", options.reg_alpha)
-    if not np.isfinite(options.mu_init) or options.mu_init < 0:
-        raise invalid("options.mu_init", "a finite number >= 0", options.mu_init)
+    for nm in ("mu_init", "reg_control", "reg_state", "early_tol", "stall_tol",
+               "stall_stationary"):
+        v = float(getattr(options, nm))
+        if not np.isfinite(v) or v < 0:
+            raise invalid(f"options.{nm}", "a finite number >= 0", v)
+    if float(options.reg_control) == 0 and float(options.reg_state) == 0:
+        raise invalid("options.reg_control / reg_state", "at least one > 0",
+                      (options.reg_control, options.reg_state))
+    if np.isnan(float(options.early_below)):
+        raise invalid("options.early_below", "a number (not NaN)", options.early_below)
+    if int(options.stall_iter) < 1:
+        raise invalid("options.stall_iter", "an integer >= 1", options.stall_iter)
+    if float(options.mu_min) > float(options.mu_max):
+        raise invalid("options.mu_min", f"<= mu_max ({options.mu_max})", options.mu_min)
+    if float(options.min_alpha) > 1:
+        raise invalid("options.min_alpha", "a step fraction in (0, 1]", options.min_alpha)
     return options
 
 

@@ -234,3 +234,17 @@ def test_drive_refuses_a_plain_function_as_a_callback():
     from stiffopt import driver
     with pytest.raises(TypeError, match="EachStep"):
         driver.drive(lambda s: s, lambda s: s, None, [print])
+
+
+def test_solver_options_that_would_change_the_iteration_silently_are_rejected():
+    prob = one_phase(N=10)
+    for bad, name in (({"max_iter": 0}, "max_iter"), ({"tol": float("nan")}, "tol"),
+                      ({"reg_state": -1.0}, "reg_state"),
+                      ({"reg_control": 0.0}, "reg_control / reg_state"),
+                      ({"stall_iter": 0}, "stall_iter"), ({"stall_tol": -1e-3}, "stall_tol"),
+                      ({"early_below": float("nan")}, "early_below"),
+                      ({"mu_min": 1e11}, "mu_min"), ({"min_alpha": 2.0}, "min_alpha")):
+        with pytest.raises(ValueError, match=f"options.{name}"):
+            so.solve(prob, options=so.ILQROptions(**bad))
+    assert so.solve(prob, options=so.ILQROptions(reg_control=0.0, reg_state=1.0)).status \
+        == so.Status.CONVERGED
