@@ -28,6 +28,9 @@ CONF = {
     "up36": {"period_steps": ((30, 3.6), 10, 10)},
     "up24p20": {"period_steps": ((20, 2.4), 10, 10)},
     "g10": {"max_iter": 10},
+    # session 15: one early re-plan of the whole remaining movement, 4 s before the planned
+    # grasp of bar 1 (10 ms steps), planned from the state 1.5 s ahead
+    "early40": {"replan_before": ((0, 4.0, 400),), "lead": (1.5, 0.2, 0.2)},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])

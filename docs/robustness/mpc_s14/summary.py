@@ -3,7 +3,9 @@
     python summary.py [--figure OUT.png] FILE.json ...
 
 Per file: controller, mismatch, robots, all three bars caught (with a 95 % Wilson
-interval), how many runs stopped at bar 1, 2 and 3, and the re-plans' CPU times.
+interval), how many runs stopped at bar 1, 2 and 3, and the re-plans' CPU times; files of
+one controller and level (e.g. robots 0-99 and 100-199) also together, as one row and one
+point of the figure.
 """
 import json
 import sys
@@ -25,7 +27,7 @@ args = sys.argv[1:]
 figure = None
 if args and args[0] == "--figure":
     figure, args = args[1], args[2:]
-curves = {}
+groups = {}   # (controller, spread) -> [caught, robots, misses per bar, files]
 for f in args:
     r = json.load(open(f))
     runs = [x for x in r["runs"] if x["robot"] >= 0]
@@ -39,16 +41,27 @@ for f in args:
     t = f"{q['cpu_median']:.0f} / {q['cpu_p95']:.0f}" if q["count"] else "-"
     nom = ("all three" if nominal and nominal[0]["success"] else
            f"{nominal[0]['grasped']} bars" if nominal else "-")
-    curves.setdefault(name, []).append((r["spread"], k, n))
+    g = groups.setdefault((name, r["spread"]), [0, 0, [0, 0, 0], 0])
+    g[0], g[1], g[3] = g[0] + k, g[1] + n, g[3] + 1
+    g[2] = [a + b for a, b in zip(g[2], miss)]
     print(f"| {name} | +-{100 * r['spread']:g} % | {r['first']}-{r['first'] + n - 1} | "
           f"{k} of {n} ({100 * k / n:.0f} %) | {100 * lo:.0f}-{100 * hi:.0f} % | "
           f"{' / '.join(map(str, miss))} | {nom} | {t} |")
+
+curves = {}
+for (name, spread), (k, n, miss, files) in sorted(groups.items()):
+    curves.setdefault(name, []).append((spread, k, n))
+    if files > 1:       # the files of one controller and level together
+        lo, hi = wilson(k, n)
+        print(f"| {name}, together | +-{100 * spread:g} % | {n} robots ({files} runs) | "
+              f"{k} of {n} ({100 * k / n:.1f} %) | {100 * lo:.0f}-{100 * hi:.0f} % | "
+              f"{' / '.join(map(str, miss))} | - | - |")
 
 if figure:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6, 3.8))
+    fig, ax = plt.subplots(figsize=(6, 4.8))
     for i, (name, pts) in enumerate(sorted(curves.items())):
         pts.sort()
         x = np.array([100 * p[0] for p in pts]) * (1 + 0.03 * (i - 1))
@@ -66,6 +79,6 @@ if figure:
     ax.set_ylabel("all three bars caught within 1 cm [%]")
     ax.set_ylim(0, 102)
     ax.set_title("multi-swing, event-based runs (95 % Wilson intervals)", fontsize=9)
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.18), ncol=2)
     fig.tight_layout()
     fig.savefig(figure, dpi=120)
