@@ -129,7 +129,7 @@ class PackedSummary:
     def host(self, state):
         """``(row, status code)`` with plain Python numbers and lists."""
         leaves, struct = jax.tree_util.tree_flatten(state)
-        key = (struct, tuple((np.shape(v), np.result_type(v)) for v in leaves))
+        key = (struct, tuple((np.shape(v), getattr(v, "dtype", type(v))) for v in leaves))
         if key not in self._layout:
             shapes = jax.eval_shape(lambda s: (self.summary(s), s.status), state)
             leaves, tree = jax.tree_util.tree_flatten(shapes)
