@@ -27,6 +27,10 @@ def _configure_compilation_cache():
 
 _configure_compilation_cache()
 
+from .checks import watch_memory_maps as _watch_memory_maps  # noqa: E402
+
+_watch_memory_maps()   # a warning before LLVM aborts at the kernel's limit of memory maps
+
 from .hybrid import (CostBreakdown, HybridProblem, Phase, ProblemData, Transition,  # noqa: E402
                      rollout, switching_times, total_cost, trajectory_cost)
 from .ilqr import ILQROptions  # noqa: E402

@@ -129,3 +129,51 @@ def _check_shapes(problem):
     if getattr(s, "shape", None) != ():
         raise ValueError(f"terminal_cost: expected a scalar, received shape "
                          f"{getattr(s, 'shape', s)}")
+
+
+# ------------------------------------------------------------- memory mappings
+MAP_WARN = 0.8
+"""Fraction of the kernel's limit of memory mappings per process at which
+:func:`watch_memory_maps` warns."""
+
+
+def memory_maps():
+    """``(count, limit)``: this process's memory mappings and the kernel's limit
+    (``vm.max_map_count``), or ``None`` where ``/proc`` does not say (not Linux)."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps", "rb") as f:
+            count = f.read().count(b"\n")
+    except (OSError, ValueError):
+        return None
+    return count, limit
+
+
+_WATCH = {"installed": False, "warned": False}
+
+
+def _after_compile(event: str, duration: float, **kwargs):
+    if event != "/jax/core/compile/backend_compile_duration" or _WATCH["warned"]:
+        return
+    maps = memory_maps()
+    if maps is not None and maps[0] > MAP_WARN * maps[1]:
+        import warnings
+        _WATCH["warned"] = True
+        warnings.warn(
+            f"this process holds {maps[0]} memory mappings of the {maps[1]} the kernel allows "
+            f"(vm.max_map_count): XLA's CPU backend maps the sections of every compiled "
+            f"kernel, and at the limit LLVM aborts the process with 'Cannot allocate memory'. "
+            f"Raise the limit (sudo sysctl -w vm.max_map_count=262144) or compile fewer "
+            f"problem sizes in one process", RuntimeWarning, stacklevel=2)
+
+
+def watch_memory_maps():
+    """After each compilation, warn once per process when the compiled programs fill
+    :data:`MAP_WARN` of the memory mappings the kernel allows a process: the multi-swing
+    MPC's warm-up compiles enough re-plan variants to reach Linux's default of 65530
+    (measured: 61280 mappings 3 min into one warm-up, then the abort of docs/findings.md,
+    session 15). Installed by ``import stiffopt`` (a JAX monitoring listener)."""
+    if not _WATCH["installed"]:
+        jax.monitoring.register_event_duration_secs_listener(_after_compile)
+        _WATCH["installed"] = True

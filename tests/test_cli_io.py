@@ -248,3 +248,24 @@ def test_solver_options_that_would_change_the_iteration_silently_are_rejected():
             so.solve(prob, options=so.ILQROptions(**bad))
     assert so.solve(prob, options=so.ILQROptions(reg_control=0.0, reg_state=1.0)).status \
         == so.Status.CONVERGED
+
+
+def test_a_warning_before_the_process_runs_out_of_memory_mappings(monkeypatch):
+    """At the kernel's limit of memory mappings (vm.max_map_count) LLVM aborts the process
+    mid-compilation; a compilation past MAP_WARN of it warns once, with the fix."""
+    import jax
+    import jax.numpy as jnp
+    from stiffopt import checks
+    monkeypatch.setitem(checks._WATCH, "warned", False)
+    monkeypatch.setattr(checks, "memory_maps", lambda: (90, 100))
+    with pytest.warns(RuntimeWarning, match="max_map_count"):
+        jax.jit(lambda x: x * 3.0 + 0.125)(jnp.arange(7.0)).block_until_ready()
+    assert checks._WATCH["warned"] and checks._WATCH["installed"]
+    monkeypatch.setattr(checks, "memory_maps", lambda: (10, 100))
+    monkeypatch.setitem(checks._WATCH, "warned", False)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jax.jit(lambda x: x * 5.0 - 0.25)(jnp.arange(9.0)).block_until_ready()
+    counted = checks.memory_maps()
+    assert counted is None or 0 < counted[0] < counted[1]
