@@ -186,16 +186,16 @@ class ParameterEstimator:
                              f"and {u.shape}")
         if not np.all(np.isfinite(u)):
             raise ValueError(f"u: expected a finite control, received {u.tolist()}")
-        if not np.all(np.isfinite(x)):
-            self.nonfinite_states += 1      # no transition to or from it is stored
+        finite = bool(np.all(np.isfinite(x)))
+        self.nonfinite_states += not finite     # no transition to or from it is stored
         last = self._last
         if last is not None and last[0] == phase and t_in_phase > last[1] + 1e-12 \
-                and np.all(np.isfinite(x)) and np.all(np.isfinite(last[2])):
+                and finite and last[4]:
             i = self._count % self.window
             self._X[i], self._U[i], self._Xn[i] = last[2], last[3], x
             self._dt[i], self._phase[i], self._valid[i] = t_in_phase - last[1], phase, True
             self._count += 1
-        self._last = (int(phase), float(t_in_phase), x, u)
+        self._last = (int(phase), float(t_in_phase), x, u, finite)
 
     @property
     def samples(self) -> int:

@@ -617,8 +617,8 @@ class MPCController:
                 self._cycle += 1
                 self._durations_seen = []
             self._phase, self._last_replan, self._fired = phase, 0.0, set()
-            if (not isinstance(o.replan_at_events, tuple) and bool(o.replan_at_events)) or (
-                    isinstance(o.replan_at_events, tuple) and phase in o.replan_at_events):
+            ev = o.replan_at_events         # a bool or a tuple of phases (checked)
+            if (phase in ev) if isinstance(ev, tuple) else ev:
                 self.replan(phase, t_in_phase, x)
         elif self._period_of[phase] is not None and \
                 t_in_phase - self._last_replan >= self._period_of[phase] - 1e-9:

@@ -17,8 +17,8 @@ import numpy as np
 from ..driver import EachStep, History, IterationTable, ProgressBar, bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
-from ..solver import (HEADER, _row, check_options, initial_controls, make_solution, solve,
-                      traced_options)
+from ..solver import (HEADER, _row, check_options, initial_controls, interrupted_stays,
+                      make_solution, solve, traced_options)
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
@@ -133,11 +133,6 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
                                resolve=status != Status.INTERRUPTED)
     inner_status = Status(int(inner.status)) if int(inner.status) != RUNNING \
         else Status.MAX_ITERATIONS
-    indefinite = inner_status == Status.INDEFINITE_GAINS
-    if indefinite and status != Status.INTERRUPTED:
-        status = inner_status
-    elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
-        status = inner_status
     beta = np.asarray(settings.nominal) / np.asarray(final.durations)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "temporal": t.as_dict(), "outer_iterations": int(st.iteration),
@@ -145,8 +140,10 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist(),
             "finite_difference_gradient": bool(st.fd_mode)}
-    if indefinite and status == Status.INTERRUPTED:     # the interrupt stays the status
-        info["indefinite_gains"] = True
+    if inner_status == Status.INDEFINITE_GAINS:
+        status = interrupted_stays(status, inner_status, info)
+    elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
+        status = inner_status
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)

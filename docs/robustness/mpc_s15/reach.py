@@ -19,6 +19,7 @@ from stiffopt.experiments import robustness as R
 from stiffopt.io import load
 from stiffopt.problems.multiswing import grasp_errors
 from stiffopt.temporal import solve_spatiotemporal
+from stiffopt.temporal.variables import get_param
 
 plan, spread, robots = sys.argv[1], float(sys.argv[2]), [int(b) for b in sys.argv[3:]]
 mp = ms.multiswing_problem(R.FULL["ms_dt"], ms.W_Q)
@@ -35,8 +36,7 @@ for b in robots:
     e = grasp_errors(s, mp.replace(params=p))
     u = np.asarray(s.u[0])
     at = np.mean(np.isclose(u, lo, atol=1e-4) | np.isclose(u, hi, atol=1e-4), axis=0)
-    ratios = {k: round(float(np.asarray(getattr(true[k.split('.')[0]], k.split('.')[1])) /
-                             np.asarray(getattr(mp.params[k.split('.')[0]], k.split('.')[1]))), 4)
+    ratios = {k: round(float(get_param(true, k) / get_param(mp.params, k)), 4)
               for k in ("robot.m2", "act.kappa")}
     print(f"robot {b} (+-{100 * spread:g} %, {ratios}): J {s.cost:.3f} {s.status.name}, "
           f"T1 T2 Tf {np.round(np.cumsum(s.durations), 3).tolist()}, grasp errors "
