@@ -144,10 +144,13 @@ class MPCOptions(NamedTuple):
             a core of its own: on a CPU shared by several processes the wall time
             measures the others' load; XLA threads count together, so never less than
             the work done).
-        replan_before: ``((phase, s[, steps]), ...)``: re-plan once when the plan's time
-            left in ``phase`` falls to ``s`` seconds, the rest of the phase on ``steps``
-            steps where given (a shortened problem of its own, compiled by
-            :meth:`warmup`; without, the newest plan's step count). Late in a long phase
+        replan_before: ``((phase, s[, steps[, max_iter[, max_outer]]]), ...)``: re-plan once
+            when the plan's time left in ``phase`` falls to ``s`` seconds, the rest of the
+            phase on ``steps`` steps where given (a shortened problem of its own, compiled
+            by :meth:`warmup`; without, or ``None``, the newest plan's step count), with a
+            budget of its own where given (``max_iter`` iterations per inner solve,
+            ``max_outer`` outer steps, default ``max_outer``; without, those of an event
+            re-plan): an early re-plan of the whole rest needs more than a grasp re-plan. Late in a long phase
             the kept step count is a fine grid, expensive to solve: the multi-swing's
             swing-up keeps 589 steps, 1.2 s before the grasp a 2 ms grid. A periodic
             re-plan early in it stretched 10 ms steps to 9 ms and its warm start cost 3
@@ -309,12 +312,14 @@ class MPCController:
             raise ValueError(f"options.period_lead_steps: expected None, or one or "
                              f"{self.problem.num_phases} (one per phase) integers >= 0, "
                              f"received {o.period_lead_steps}")
-        bad = [e for e in o.replan_before if len(e) not in (2, 3) or not 0 <= int(e[0]) <
-               self.problem.num_phases or not float(e[1]) > 0 or (len(e) == 3 and int(e[2]) < 1)]
+        bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5) or not 0 <= int(e[0]) <
+               self.problem.num_phases or not float(e[1]) > 0
+               or (len(e) > 2 and e[2] is not None and int(e[2]) < 1)
+               or (len(e) > 3 and int(e[3]) < 1) or (len(e) > 4 and int(e[4]) < 1)]
         if bad:
             raise ValueError(f"options.replan_before: expected (phase in 0.."
-                             f"{self.problem.num_phases - 1}, seconds > 0[, steps >= 1]) entries, "
-                             f"received {bad}")
+                             f"{self.problem.num_phases - 1}, seconds > 0[, steps >= 1 or None"
+                             f"[, max_iter >= 1[, max_outer >= 1]]]) entries, received {bad}")
         short = [e for e in o.replan_before if float(e[1]) <= o.min_remaining *
                  float(self.plan.durations[int(e[0])])]
         if short:
@@ -423,6 +428,7 @@ class MPCController:
         self._busy_until = 0.0
         self._fired = set()       # the entries of options.replan_before done in this phase
         self._due_steps = None
+        self._due_budget = None
         self._durations_seen: List[float] = []
         if self.estimator is not None:
             self.estimator.reset()
@@ -504,16 +510,17 @@ class MPCController:
         grid = np.linspace(0.0, float(d[0]), X[0].shape[0])
         return np.array([np.interp(lead, grid, X[0][:, i]) for i in range(X[0].shape[1])])
 
-    def replan(self, j: int, t: float, x, steps=None, periodic: bool = False) -> Replan:
+    def replan(self, j: int, t: float, x, steps=None, periodic: bool = False,
+               budget=None) -> Replan:
         """Re-solve the remaining movement from state ``x`` at ``t`` into phase ``j`` (with
         ``options.lead``: from the state predicted ``lead`` seconds later; the rest of
         phase ``j`` on ``steps`` steps where given, default the newest plan's; ``periodic``:
-        with ``options.period_budget``)."""
+        with ``options.period_budget``; ``budget``: ``(max_iter, max_outer)`` instead)."""
         from .solver import solve
         from .temporal import TemporalOptions, solve_spatiotemporal
         o = self.options
-        max_iter, max_outer = o.period_budget if periodic and o.period_budget is not None \
-            else (o.max_iter, o.max_outer)
+        max_iter, max_outer = budget if budget is not None else o.period_budget \
+            if periodic and o.period_budget is not None else (o.max_iter, o.max_outer)
         t0, c0 = time.perf_counter(), time.process_time()
         if self.estimator is not None:
             self.params = self.estimator.update(self._nominal)
@@ -628,7 +635,7 @@ class MPCController:
         elif self._steps_due(phase, t_in_phase):
             self.replan(phase, t_in_phase, x, self._due_steps, periodic=True)
         elif self._due_before(phase, t_in_phase):
-            self.replan(phase, t_in_phase, x, self._due_steps)
+            self.replan(phase, t_in_phase, x, self._due_steps, budget=self._due_budget)
         self._t_last = t_in_phase
         clock = self._phase_start + t_in_phase
         ready = [i for i, pl in enumerate(self._pending) if pl.ready <= clock + 1e-12]
@@ -659,7 +666,8 @@ class MPCController:
         self._fired |= due
         if due:
             last = min(due, key=lambda e: float(e[1]))
-            self._due_steps = int(last[2]) if len(last) > 2 else None
+            self._due_steps = _before_steps(last)
+            self._due_budget = _before_budget(last, self.options)
         return bool(due)
 
     def _steps_due(self, j, t):
@@ -702,13 +710,13 @@ class MPCController:
             if fixed and self._period_of[j] is not None:     # the fixed-time re-plan's code
                 self.replan(j, 0.0, self.plan.x[j][0], periodic=True)
         for e in o.replan_before:
-            if len(e) > 2:
+            if _before_steps(e) is not None:
                 j = int(e[0])
                 t = max(float(self.plan.durations[j]) - float(e[1]), 0.0)
                 x = self._plan_state(j, t)
-                self.replan(j, t, x, int(e[2]))
+                self.replan(j, t, x, _before_steps(e), budget=_before_budget(e, o))
                 if fixed and self._period_of[j] is not None:
-                    self.replan(j, t, x, int(e[2]), periodic=True)
+                    self.replan(j, t, x, _before_steps(e), periodic=True)
         for j, e in enumerate(self._steps_of):       # each step count of period_steps
             if e is None:
                 continue
@@ -746,6 +754,19 @@ class MPCController:
                 f"compute budget (best iterate used), median {s['median']:.1f} ms"
                 + (f", {failed} NON_FINITE (not applied: the previous plan kept)"
                    if failed else ""))
+
+
+def _before_steps(e):
+    """The step count of a ``replan_before`` entry (``None``: the newest plan's)."""
+    return int(e[2]) if len(e) > 2 and e[2] is not None else None
+
+
+def _before_budget(e, o):
+    """The ``(max_iter, max_outer)`` of a ``replan_before`` entry (``None``: an event
+    re-plan's)."""
+    if len(e) < 4:
+        return None
+    return int(e[3]), int(e[4]) if len(e) > 4 else int(o.max_outer)
 
 
 __all__ = ["MPCController", "MPCOptions", "Replan", "sampled_law", "suffix_problem", "repeated_problem",

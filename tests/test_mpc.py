@@ -220,6 +220,29 @@ def test_a_replan_on_its_own_step_count_is_compiled_at_warmup_only(di_plan):
     assert len(ctrl.replans) == 3 and lowered == []
 
 
+def test_a_replan_before_entry_is_solved_with_its_own_budget(di_plan):
+    """``(phase, s, steps, max_iter, max_outer)``: the early re-plan gets its budget, the
+    event re-plans keep theirs; a pushed state needs more than one iteration."""
+    prob, sol = di_plan
+    T = float(sol.durations[0])
+    tj = sol.t[0] - sol.t[0][0]
+
+    def run(entry):
+        ctrl = MPCController(prob, sol, MPCOptions(max_iter=1, max_outer=1,
+                                                   replan_before=(entry,)))
+        for t in np.arange(0.0, 0.6 * T, 0.01):
+            x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+            ctrl.policy(0, float(t), x + np.array([0.2, -0.1]))
+        assert len(ctrl.replans) == 1
+        return ctrl.replans[0]
+
+    short, own = run((0, 0.5 * T)), run((0, 0.5 * T, None, 50, 30))
+    assert short.budget_exhausted and not own.budget_exhausted
+    assert own.status == so.Status.CONVERGED and own.cost < short.cost
+    with pytest.raises(ValueError, match="max_iter"):
+        MPCController(prob, sol, MPCOptions(replan_before=((0, 0.5 * T, None, 0),)))
+
+
 def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_plan):
     prob, _ = di_plan
     a, b = suffix_problem(prob, 0), suffix_problem(prob.replace(x0=np.ones(2)), 0)

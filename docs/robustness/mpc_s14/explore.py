@@ -31,6 +31,9 @@ CONF = {
     # session 15: one early re-plan of the whole remaining movement, 4 s before the planned
     # grasp of bar 1 (10 ms steps), planned from the state 1.5 s ahead
     "early40": {"replan_before": ((0, 4.0, 400),), "lead": (1.5, 0.2, 0.2)},
+    # session 16: the same early re-plan with a budget of its own (100 iterations per inner
+    # solve, 4 outer steps) instead of a grasp re-plan's (20, 1)
+    "early40c": {"replan_before": ((0, 4.0, 400, 100, 4),), "lead": (1.5, 0.2, 0.2)},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
