@@ -34,6 +34,8 @@ CONF = {
     # session 16: the same early re-plan with a budget of its own (100 iterations per inner
     # solve, 4 outer steps) instead of a grasp re-plan's (20, 1)
     "early40c": {"replan_before": ((0, 4.0, 400, 100, 4),), "lead": (1.5, 0.2, 0.2)},
+    # and with 40 iterations and 2 outer steps, to be computed within its 1.5 s lead
+    "early40d": {"replan_before": ((0, 4.0, 400, 40, 2),), "lead": (1.5, 0.2, 0.2)},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
