@@ -23,6 +23,8 @@ spread, first, count = (float(sys.argv[-3]), int(sys.argv[-2]), int(sys.argv[-1]
 cfg = R.FULL
 CONF = {
     "study": {},
+    # the study's configuration up to session 15 (no early re-plan; session 16 added it)
+    "study15": {"replan_before": (), "lead": (0.6, 0.2, 0.2) if delayed else None},
     "law": {},
     "up24": {"period_steps": ((30, 2.4), 10, 10)},
     "up36": {"period_steps": ((30, 3.6), 10, 10)},
@@ -36,6 +38,11 @@ CONF = {
     "early40c": {"replan_before": ((0, 4.0, 400, 100, 4),), "lead": (1.5, 0.2, 0.2)},
     # and with 40 iterations and 2 outer steps, to be computed within its 1.5 s lead
     "early40d": {"replan_before": ((0, 4.0, 400, 40, 2),), "lead": (1.5, 0.2, 0.2)},
+    # and with every delayed re-plan's lead above its CPU time's 95th percentile in the
+    # early40d runs (the early re-plan 4.5 s before the grasp, 2 s ahead; the grasp of bar 1
+    # 0.3 s ahead; the kept-grid re-plans 25 / 15 / 10 steps ahead)
+    "early45r": {"replan_before": ((0, 4.5, 450, 40, 2),), "lead": (2.0, 0.3, 0.2),
+                 "period_lead_steps": (25, 15, 10)},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
@@ -57,10 +64,17 @@ for b in [-1] + list(range(first, first + count)):
     r = R.multiswing_event_run(mp, sol, c.policy, R._pick(nominal if b < 0 else pb, max(b, 0)))
     if b >= 0:
         ok.append(bool(r["success"]))
+    mine = c.replans[k0:]
+    # a delayed re-plan is late where its CPU time exceeded its lead: it then took over
+    # after the instant it planned from (session 16)
+    late = [q for q in mine if delayed and q.cpu_s > q.lead]
     runs.append({"robot": b, "success": bool(r["success"]), "grasped": r["grasped"],
-                 "errors_mm": [1e3 * e for e in r["errors_m"]]})
+                 "errors_mm": [1e3 * e for e in r["errors_m"]], "late": len(late),
+                 "late_phase0": sum(q.phase == 0 for q in late),
+                 "early_cpu_ms": [1e3 * q.cpu_s for q in mine if q.phase == 0 and not q.periodic]})
     print(f"{name} {'delayed' if delayed else ''} robot {b} {r['grasped']} grasps "
-          f"{[round(1e3 * e, 1) for e in r['errors_m']]} mm replans {len(c.replans) - k0}",
+          f"{[round(1e3 * e, 1) for e in r['errors_m']]} mm replans {len(mine)}"
+          + (f" late {len(late)} (swing-up {runs[-1]['late_phase0']})" if delayed else ""),
           flush=True)
 s = replan_summary(c.replans)
 times = (f"cpu median {s['cpu_median']:.0f} p95 {s['cpu_p95']:.0f} wall median "
