@@ -38,10 +38,17 @@ only lowers the cost from there, so a re-plan cut short by its budget is never w
 the model, than keeping the old law.
 
 Compute budget (:class:`MPCOptions`): at most ``max_iter`` iLQR iterations per inner solve and
-``max_outer`` outer iterations, and optionally ``time_budget_s`` seconds (checked after each
-outer iteration; an inner solve is not interrupted). When the budget ends, the best iterate
+``max_outer`` outer iterations, and optionally ``time_budget_s`` seconds and, for a re-plan
+that plans ``lead`` seconds ahead, ``lead_budget`` times its lead (on ``delay_clock``'s clock).
+A time limit is polled within the inner solves too (every
+:data:`~stiffopt.temporal.loop.INTERRUPT_CHUNK` iterations of a re-plan with a timing step,
+every iteration of a fixed-time one; ``solve_spatiotemporal(should_stop=...)``), so a re-plan
+overruns it by at most one chunk and the final gains. When the budget ends, the best iterate
 so far is used (iLQR and the outer loop keep only cost decreases) and the re-plan's record
-says ``budget_exhausted``.
+says ``budget_exhausted``. Why a bound tied to the lead: a delayed plan that takes longer
+than its lead starts after the instant it was planned for, from a state it did not plan
+from; on the multi-swing those late re-plans caught all three bars in 15 of 67 runs against
+24 of 33 on time (docs/findings.md, session 16).
 
 Compute delay (``apply_delay``): each new plan is applied only once the simulated clock has
 advanced by the re-plan's measured compute time; until then the previous plan runs. Re-plans
@@ -94,7 +101,12 @@ class MPCOptions(NamedTuple):
     Attributes:
         max_iter: iLQR iterations per inner solve of a re-plan (budget).
         max_outer: outer (timing) iterations of Algorithm 1 per re-plan (budget).
-        time_budget_s: seconds per re-plan, checked after each outer iteration (``None``: off).
+        time_budget_s: seconds per re-plan on ``delay_clock``'s clock, polled within the
+            inner solves (``None``: off).
+        lead_budget: a re-plan that plans ``lead`` seconds ahead (``lead``,
+            ``period_lead_steps``) stops after this fraction of its lead (with
+            ``time_budget_s``: the smaller; ``None``: off): with ``apply_delay``, a plan
+            then takes over when it was planned to, with the best iterate reached by then.
         replan_period: re-plan every this many seconds within a phase (``None``: at events
             only); one value, or one per phase (``None`` entries: none in that phase).
         period_steps: re-plan every ``P`` steps of the newest plan's grid within a phase, the
@@ -183,6 +195,7 @@ class MPCOptions(NamedTuple):
     replan_before: tuple = ()
     delay_clock: str = "wall"
     temporal_method: str = "quasi-newton"
+    lead_budget: Optional[float] = None
 
 
 @dataclass
@@ -199,7 +212,8 @@ class Replan:
         when the plan took over (``None`` if superseded first); lead: how far ahead of
         the request the plan starts [s] (``options.lead``; 0 where the phase ends first);
         cpu_s: the process's CPU time over the re-plan [s]; periodic: a re-plan of
-        ``options.replan_period`` (with ``options.period_budget``).
+        ``options.replan_period`` (with ``options.period_budget``); timed_out: its time
+        limit (``time_budget_s``, ``lead_budget``) ended it (then also ``budget_exhausted``).
     """
 
     clock: float
@@ -215,6 +229,7 @@ class Replan:
     lead: float = 0.0
     cpu_s: Optional[float] = None
     periodic: bool = False
+    timed_out: bool = False
 
 
 @dataclass
@@ -229,8 +244,9 @@ class _Plan:
 
 # ---------------------------------------------------------------------- the controller
 class _TimeUp(KeyboardInterrupt):
-    """Raised from the outer loop's progress hook when the seconds budget is spent (the
-    solver ends as on Ctrl-C, with the best iterate so far)."""
+    """Raised from a fixed-time re-plan's per-iteration hook, or the outer loop's progress
+    hook, when the time limit is spent (the solver ends as on Ctrl-C, with the best iterate
+    so far)."""
 
 
 @dataclass
@@ -337,6 +353,10 @@ class MPCController:
                                                 and o.time_budget_s > 0):
             raise ValueError(f"options.time_budget_s: expected None or a finite time > 0 s, "
                              f"received {o.time_budget_s}")
+        if o.lead_budget is not None and not (np.isfinite(o.lead_budget)
+                                              and 0 < o.lead_budget <= 1):
+            raise ValueError(f"options.lead_budget: expected None or a fraction of the lead "
+                             f"in (0, 1], received {o.lead_budget}")
         if o.lead is not None and not np.all(np.isfinite(np.asarray(o.lead, float))):
             raise ValueError(f"options.lead: expected finite times, received {o.lead}")
         if o.delay_clock not in ("wall", "cpu"):
@@ -363,6 +383,7 @@ class MPCController:
         self._planning = self.problem if self.horizon_cycles == 1 else \
             repeated_problem(self.problem, self.wrap, self.horizon_cycles)
         self._suffix = {}
+        self._warming = False     # in warmup(): no time limit fires
         self._lo, self._hi = self.problem.bounds()
         self.reset()
 
@@ -550,11 +571,25 @@ class MPCController:
         # diverging open-loop shift never replaces a finite closed-loop warm start
         if np.isnan(warm_cost) or open_cost < warm_cost:
             u_warm, warm_cost = law[0], open_cost
-        deadline = None if o.time_budget_s is None else t0 + o.time_budget_s
+        # the time limit, on the clock the delay is measured with (none while warming up:
+        # every piece compiles then, the polled inner solve included)
+        now = time.process_time if o.delay_clock == "cpu" else time.perf_counter
+        limits = [b for b in (o.time_budget_s, None if o.lead_budget is None or lead <= 0
+                              else o.lead_budget * lead) if b is not None]
+        deadline = None if not limits or self._warming else \
+            (c0 if o.delay_clock == "cpu" else t0) + min(limits)
+
+        fired = []
+
+        def over():
+            if deadline is not None and now() > deadline:
+                fired.append(True)
+            return bool(fired)
 
         def hook(_):
-            if deadline is not None and time.perf_counter() > deadline:
+            if over():
                 raise _TimeUp
+        timed = o.time_budget_s is not None or o.lead_budget is not None
         inner = o.solver._replace(max_iter=int(max_iter))
         if int(max_outer) == 0:
             sol = solve(sp, list(u_warm), options=inner, durations=d, params=params,
@@ -568,16 +603,17 @@ class MPCController:
                                        tol=1e-5, max_outer=int(max_outer),
                                        duration_bounds=reach)
             sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
-                                       params=params, options=inner, progress=hook)
+                                       params=params, options=inner, progress=hook,
+                                       should_stop=over if timed else None)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0
-        timed_out = sol.status == Status.INTERRUPTED and deadline is not None \
-            and time.perf_counter() > deadline
+        timed_out = bool(fired)
         if sol.status == Status.INTERRUPTED and not timed_out:
             raise KeyboardInterrupt
         exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
-                     sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic)
+                     sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic,
+                     timed_out=bool(timed_out))
         self.replans.append(rec)
         if o.delay_clock == "cpu":
             compute = cpu
@@ -703,6 +739,13 @@ class MPCController:
         """Compile every suffix's re-plan once (a re-plan from the plan's own state at the
         start of each phase), then forget those records and start over: the timings of
         :meth:`timing` are then those of compiled code."""
+        self._warming = True
+        try:
+            self._warmup()
+        finally:
+            self._warming = False
+
+    def _warmup(self):
         n_rec, o = len(self.replans), self.options
         fixed = o.period_budget is not None and int(o.period_budget[1]) == 0
         for j in range(self.problem.num_phases):

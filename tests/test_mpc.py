@@ -243,6 +243,89 @@ def test_a_replan_before_entry_is_solved_with_its_own_budget(di_plan):
         MPCController(prob, sol, MPCOptions(replan_before=((0, 0.5 * T, None, 0),)))
 
 
+def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
+    """``solve_spatiotemporal(should_stop=...)``: polled but never stopped, the chunked inner
+    solves give the unpolled result to the last bit; stopped at the k-th poll, the result is
+    ``INTERRUPTED`` with fewer iterations, a cost between the optimum and the first inner
+    solve's start, finite feedback gains, and (stopped within the first inner solve) no
+    gradient (NaN, not computed)."""
+    prob = double_integrator()
+    t = so.TemporalOptions(tol=1e-6)
+    full = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t)
+    polls = []
+    same = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
+                                   should_stop=lambda: polls.append(1) or False)
+    assert full.converged and len(polls) > full.info["outer_iterations"]
+    assert same.cost == full.cost and same.iterations == full.iterations
+    np.testing.assert_array_equal(same.durations, full.durations)
+    start_cost = so.solve(prob, np.zeros(1), options=so.ILQROptions(max_iter=1)).history[0]["cost"]
+    costs = []
+    for k in (1, 10):
+        polls.clear()
+        cut = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
+                                      should_stop=lambda: polls.append(1) or len(polls) > k)
+        assert cut.status == so.Status.INTERRUPTED and len(polls) == k + 1
+        assert cut.iterations < full.iterations
+        assert full.cost < cut.cost < start_cost
+        assert all(np.isfinite(g).all() for g in cut.gains)
+        costs.append(cut.cost)
+    assert costs[1] < costs[0]          # stopped later: a better iterate
+    polls.clear()
+    first = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
+                                    should_stop=lambda: polls.append(1) or len(polls) > 1)
+    assert first.iterations == so.temporal.loop.INTERRUPT_CHUNK
+    assert np.isnan(first.info["gradient"]).all() and first.info["outer_iterations"] == 0
+    with pytest.raises(ValueError, match="should_stop"):
+        so.solve_spatiotemporal(prob, np.zeros(1), should_stop=1.0)
+
+
+def test_a_lead_budget_ends_a_replan_within_its_lead_and_warmup_compiles_the_polled_path(
+        di_plan, monkeypatch):
+    """``lead_budget``: a re-plan that plans ``lead`` seconds ahead stops once its compute
+    reaches that fraction of the lead (here 1 ms of lead: at its first poll), with the
+    best iterate so far and the record saying so; the warm-up ran without a limit and
+    compiled every piece, so the timed re-plans compile nothing."""
+    prob, sol = di_plan
+    x = sol.x[0][10] + np.array([0.0, -0.5])
+    t = float(sol.t[0][10])
+    opts = MPCOptions(max_iter=200, max_outer=40, lead=1e-3, lead_budget=0.5,
+                      apply_delay=True, delay_clock="cpu")
+    ctrl = MPCController(prob, sol, opts)
+    ctrl.warmup()
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    rec = ctrl.replan(0, t, x)
+    assert rec.timed_out and rec.budget_exhausted and rec.status == so.Status.INTERRUPTED
+    assert rec.cost <= rec.warm_cost
+    free = MPCController(prob, sol, opts._replace(lead_budget=None)).replan(0, t, x)
+    assert not free.timed_out and free.status == so.Status.CONVERGED and free.cost < rec.cost
+    assert lowered == []
+    # on a clock that advances 0.1 s per reading, the limit fires at a known poll: in the
+    # first inner solve, in an outer step, in the final re-solve; none of the stops
+    # compiles anything (a compile there would count in the very time being limited)
+    import time as real_time
+    import types
+    ticks = iter(np.arange(1e6) * 0.1)
+    monkeypatch.setattr("stiffopt.mpc.time", types.SimpleNamespace(
+        perf_counter=real_time.perf_counter, process_time=lambda: float(next(ticks))))
+    costs, iterations = [], []
+    for fraction in (0.2, 0.4, 0.6, 0.8):        # stops at the 2nd, 4th, 6th, 8th poll
+        c2 = MPCController(prob, sol, opts._replace(lead=0.9, lead_budget=fraction))
+        c2._suffix = ctrl._suffix       # the warmed-up suffix problems (same compiled code)
+        r = c2.replan(0, t, x)
+        assert r.timed_out and r.status == so.Status.INTERRUPTED and r.cost <= r.warm_cost
+        costs.append(r.cost)
+        iterations.append(c2._pending[-1].sol.iterations)
+    assert lowered == []
+    # a longer limit: more iterations, a plan never worse (the best iterate is kept)
+    assert iterations == sorted(iterations) and iterations[0] < iterations[-1]
+    assert all(b <= a for a, b in zip(costs, costs[1:])) and costs[-1] < costs[0]
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="lead_budget"):
+            MPCController(prob, sol, opts._replace(lead_budget=bad))
+
+
 def test_suffix_problems_compare_equal_and_charge_the_whole_duration_cost(di_plan):
     prob, _ = di_plan
     a, b = suffix_problem(prob, 0), suffix_problem(prob.replace(x0=np.ones(2)), 0)

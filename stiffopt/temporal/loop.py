@@ -38,6 +38,12 @@ solves' precision: from then on the loop measures the gradient and the diagonal 
 central differences of full inner solves (:data:`FD_STEPS`; the acrobot of the suite) and
 tests the stop on them.
 
+A time limit (``should_stop``, from Python only: the receding-horizon controller's compute
+budget) is polled between chunks of :data:`INTERRUPT_CHUNK` inner iterations
+(:func:`polled_inner_solve`, the same iterations as one call), before each outer derivative
+evaluation and in the final re-solve; where it fires the solve ends ``INTERRUPTED`` with the
+best iterate so far (:func:`stopped_state`).
+
 Compiled code: one inner solve (local models, backward pass, line search and, on a finished
 state, the gains only) serves the first solve, every outer step and the final feedback law;
 one function gives the outer gradient and, at the first solve only, the exact Hessian; the
@@ -54,6 +60,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..ilqr import (ILQROptions, ILQRState, converged_to, forward_pass, ilqr_init, ilqr_loop,
                     init_from_rollout)
@@ -179,12 +186,51 @@ def inner_options(update, opts: ILQROptions, s, settings: OuterSettings, cost_re
                          early_below=jnp.asarray(cost_ref, jnp.float64))
 
 
-def first_inner_solve(problem, variables, update, data, us, opts, settings):
+INTERRUPT_CHUNK = 4
+"""Inner iterations between two polls of a solve's ``should_stop`` (a compute deadline,
+:func:`polled_inner_solve`)."""
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _inner_resume(problem, variables, v, data, state: ILQRState, opts: ILQROptions):
+    """:func:`~stiffopt.ilqr.ilqr_loop` continued from ``state`` at the timing ``v``."""
+    return ilqr_loop(problem, unpack(variables, v, data), state, opts)
+
+
+def polled_inner_solve(problem, variables, v, data, us, opts, xs, L, should_stop=None):
+    """``(inner, stopped)``: :func:`inner_solve`, and with ``should_stop`` (a callable of no
+    arguments, e.g. a deadline) run from Python in chunks of :data:`INTERRUPT_CHUNK`
+    iterations, polling it between chunks; ``stopped``: it returned true before the solve
+    ended, and ``inner`` is the iterate so far (iLQR keeps only cost decreases). The chunks
+    are the same iterations as one call (each chunk's cap is a traced ``max_iter``, the
+    state carries the rest); the rollout of the warm start is a call of its own, so every
+    polled solve runs the continued loop and a warm-up compiles it. Not for traced code."""
+    if should_stop is None:
+        return inner_solve(problem, variables, v, data, us, opts, xs, L), False
+    cap, done = int(opts.max_iter), 0
+    at = lambda k: opts._replace(max_iter=jnp.asarray(k, jnp.asarray(opts.max_iter).dtype))  # noqa: E731
+    state = inner_solve(problem, variables, v, data, us, at(0), xs, L)  # the rollout only
+    running = jnp.asarray(RUNNING, jnp.int32)
+    while int(state.status) == int(Status.MAX_ITERATIONS) and done < cap:
+        if should_stop():
+            return state, True
+        done = min(done + INTERRUPT_CHUNK, cap)
+        state = _inner_resume(problem, variables, v, data, state._replace(status=running),
+                              at(done))
+    return state, False
+
+
+def first_inner_solve(problem, variables, update, data, us, opts, settings, should_stop=None):
     """``(v, inner)``: the nominal timing and its inner solve from the open-loop rollout of
-    ``us``; it has no cost to beat, so it may stop at ``inexact_tol``."""
+    ``us``; it has no cost to beat, so it may stop at ``inexact_tol``. With ``should_stop``
+    (:func:`polled_inner_solve`): ``(v, inner, stopped)``."""
     v = jit_pack(variables, data)
     first_opts = inner_options(update, opts, jnp.full(v.shape, jnp.inf), settings, jnp.inf)
-    return v, inner_solve(problem, variables, v, data, us, first_opts, *zero_policy(problem, us))
+    if should_stop is None:
+        return v, inner_solve(problem, variables, v, data, us, first_opts,
+                              *zero_policy(problem, us))
+    return (v,) + polled_inner_solve(problem, variables, v, data, us, first_opts,
+                                     *zero_policy(problem, us), should_stop)
 
 
 @partial(jax.jit, static_argnums=0)
@@ -337,12 +383,14 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
-               settings: OuterSettings) -> OuterState:
+               settings: OuterSettings, should_stop=None) -> OuterState:
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing); with
     ``state.refine`` instead the kept timing re-solved at the full inner tolerance, with the
     exact Hessian there (:data:`MAX_RESTARTS`); with ``state.probe`` a point of the
     finite-difference stencil around it (:data:`FD_STEPS`). In finite-difference mode
-    every inner solve runs at the full tolerance."""
+    every inner solve runs at the full tolerance. With ``should_stop`` (from Python only)
+    it is polled during the inner solve and before the outer derivatives; where it fires
+    the step ends ``INTERRUPTED`` (:func:`stopped_state`)."""
     v_new = jnp.where(state.refine, state.v,
                       jnp.where(state.probe > 0, _probe_point(state, settings),
                                 propose(update, variables, state, settings)))
@@ -350,10 +398,12 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
     full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
                               mu_init=jnp.zeros_like(step_opts.mu_init))
     exact = state.refine | (state.probe > 0) | state.fd_mode
-    inner = inner_solve(problem, variables, v_new, data, state.inner.us,
-                        jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b),
-                                               full, step_opts),
-                        state.inner.xs, state.inner.L)
+    inner, stopped = polled_inner_solve(
+        problem, variables, v_new, data, state.inner.us,
+        jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts),
+        state.inner.xs, state.inner.L, should_stop)
+    if stopped or (should_stop is not None and should_stop()):
+        return stopped_state(state, v_new, inner)
     g_new, H, H_ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new,
                                            data, inner, opts, state.refine, corrected=True)
     return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
@@ -368,9 +418,28 @@ def outer_loop(problem, variables, update, data, us, opts, settings) -> OuterSta
         lambda s: outer_step(problem, variables, update, data, s, opts, settings), state)
 
 
-def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool = True):
-    """``(inner, extra_iterations)``: the inner state of the result, with the feedback gains
-    at its own trajectory, and the iterations this took beyond the outer loop's.
+def stopped_state(state: OuterState, v_new, inner: ILQRState) -> OuterState:
+    """The outer state of a solve stopped by its ``should_stop`` during the inner solve at
+    ``v_new`` (from Python): that solve's iterate where it is finite and below the kept
+    cost (the best iterate so far, its gradient not computed: NaN), else the kept state;
+    status ``INTERRUPTED``, its iterations counted."""
+    # host arithmetic and transfers only: an eager jnp operation (even jnp.asarray of a
+    # NumPy value) compiles on its first use, inside the time limit of a warmed-up controller
+    cost, kept = float(inner.cost), float(state.cost)
+    if np.isfinite(cost) and cost < kept:
+        state = state._replace(v=v_new, cost=inner.cost, inner=inner,
+                               grad=jax.device_put(np.full(state.grad.shape, np.nan)))
+    return state._replace(status=jax.device_put(np.int32(Status.INTERRUPTED)),
+                          inner_iterations=jax.device_put(np.int32(
+                              int(state.inner_iterations) + int(inner.iteration))))
+
+
+def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool = True,
+                should_stop=None):
+    """``(inner, extra_iterations, stopped)``: the inner state of the result, with the
+    feedback gains at its own trajectory, the iterations this took beyond the outer loop's,
+    and whether ``should_stop`` (polled during the re-solve, :func:`polled_inner_solve`)
+    ended that re-solve: then its iterate so far, with the gains at its trajectory.
 
     Where the kept inner solve met the full iLQR tolerance
     (:func:`~stiffopt.ilqr.converged_to`), only its gains are computed: the compiled inner
@@ -383,16 +452,26 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
     (no code of its own)."""
     inner = state.inner
     if int(inner.status) == int(Status.NON_FINITE):
-        return inner, 0
+        return inner, 0, False
+    gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
+                               final_gains=jnp.asarray(True))
+    gains_at = lambda s: inner_solve(problem, variables, state.v, data, s.us,  # noqa: E731
+                                     gains_only, *zero_policy(problem, s.us))
     if not resolve or bool(converged_to(inner, opts.tol)):
-        gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
-                                   final_gains=jnp.asarray(True))
-        gains_at = lambda s: inner_solve(problem, variables, state.v, data, s.us,  # noqa: E731
-                                         gains_only, *zero_policy(problem, s.us))
-        return with_final_gains(inner, int(inner.status), gains_at, reuse=False), 0
+        return with_final_gains(inner, int(inner.status), gains_at, reuse=False), 0, False
     full = opts._replace(final_gains=jnp.asarray(True), mu_init=jnp.zeros_like(opts.mu_init))
-    again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs, inner.L)
-    return again, int(again.iteration)
+    if should_stop is None:
+        again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs,
+                            inner.L)
+        return again, int(again.iteration), False
+    # polled: without the gains step (a stop may come first), then the gains at the end
+    again, stopped = polled_inner_solve(problem, variables, state.v, data, inner.us,
+                                        full._replace(final_gains=jnp.asarray(False)),
+                                        inner.xs, inner.L, should_stop)
+    if int(again.status) == int(Status.NON_FINITE):
+        return again, int(again.iteration), stopped
+    return with_final_gains(again, int(again.status), gains_at, reuse=False), \
+        int(again.iteration), stopped
 
 
 jit_pack = jax.jit(pack, static_argnums=0)
@@ -435,8 +514,14 @@ def _compile_derivatives_in_background(problem, variables, update, data, us, opt
 
 
 def solve_from_python(problem, variables, update, data, us, opts, settings, callbacks=(),
-                      summary=lambda s: {}):
+                      summary=lambda s: {}, should_stop=None):
     """Algorithm 1 run by :func:`stiffopt.driver.drive` over the compiled pieces.
+
+    ``should_stop``: a callable of no arguments polled every :data:`INTERRUPT_CHUNK` inner
+    iterations and before each outer derivative evaluation (a compute deadline); where it
+    returns true the solve ends ``INTERRUPTED`` with the best iterate so far
+    (:func:`stopped_state`; after the first inner solve: that solve's iterate, gradient
+    NaN).
 
     Returns:
         ``(state, status)``: the final :class:`OuterState` and its status (``INTERRUPTED``
@@ -447,12 +532,24 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
     def init(us):
         compiling = _compile_derivatives_in_background(problem, variables, update, data, us,
                                                        opts)
-        v, inner = first_inner_solve(problem, variables, update, data, us, opts, settings)
+        if should_stop is None:
+            v, inner = first_inner_solve(problem, variables, update, data, us, opts, settings)
+        else:
+            v, inner, stopped = first_inner_solve(problem, variables, update, data, us, opts,
+                                                  settings, should_stop)
+            if stopped or should_stop():
+                if compiling is not None:
+                    compiling.join()
+                nv = v.shape[0]     # no gradient (NaN); transfers only: nothing compiles
+                return _start_state(update, v, inner, *jax.device_put(
+                    (np.full(nv, np.nan), np.eye(nv), np.bool_(False))), settings)._replace(
+                    status=jax.device_put(np.int32(Status.INTERRUPTED)))
         if compiling is not None:
             compiling.join()
         return start(problem, variables, update, data, v, inner, opts, settings)
 
     def step(state):
-        return outer_step(problem, variables, update, data, state, opts, settings)
+        return outer_step(problem, variables, update, data, state, opts, settings,
+                          should_stop)
 
     return drive(init, step, us, callbacks, summary)[:2]

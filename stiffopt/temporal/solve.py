@@ -64,7 +64,8 @@ def _table(variables) -> IterationTable:
 def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
                          temporal: Optional[TemporalOptions] = None,
                          options: Optional[ILQROptions] = None, durations=None, params=None,
-                         verbose: bool = False, progress=None, callbacks=()):
+                         verbose: bool = False, progress=None, callbacks=(),
+                         should_stop=None):
     """Algorithm 1: optimize controls, switching instants and final time together.
 
     Args:
@@ -86,6 +87,13 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             default of the enclosing :func:`stiffopt.driver.progress_bars` block.
         callbacks: further :class:`~stiffopt.driver.Callback` objects, called with
             ``(outer_state, row)`` after every outer iteration.
+        should_stop: a callable of no arguments, e.g. ``lambda: time.process_time() >
+            deadline``: polled every :data:`~stiffopt.temporal.loop.INTERRUPT_CHUNK` inner
+            iterations and before each outer derivative evaluation (with ``method="joint"``:
+            after every iteration); where it returns true the solve ends ``INTERRUPTED``
+            with the best iterate so far and its feedback law (a compute budget in seconds
+            that holds within an inner solve, not only between outer steps:
+            :class:`~stiffopt.mpc.MPCOptions`).
 
     Returns:
         :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback
@@ -95,6 +103,9 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         ``temporal.tol``.
     """
     options = check_options(options)
+    if should_stop is not None and not callable(should_stop):
+        raise ValueError(f"should_stop: expected None or a callable of no arguments, received "
+                         f"{type(should_stop).__name__}")
     data = problem.data(durations=durations, params=params)
     t, variables, update, settings = resolve(problem, temporal, data)
     data = data._replace(params=with_floats(data.params, variables.param_names))
@@ -103,14 +114,18 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     feasibility = None
     if x_init is not None:      # close the gaps at the nominal timing first
         feasibility = solve(problem, u_init, x_init=x_init, options=options,
-                            durations=durations, params=params)
+                            durations=durations, params=params,
+                            callbacks=() if should_stop is None else
+                            (EachStep(lambda _: _poll(should_stop)),))
         if feasibility.status in (Status.INFEASIBLE, Status.NON_FINITE, Status.INTERRUPTED):
             return feasibility
         u_init = feasibility.u
     us = initial_controls(problem, u_init)
     if t.method == "joint":
+        stop = [] if should_stop is None else [EachStep(lambda _: _poll(should_stop))]
         sol = solve_joint(problem, data, us, options, t, variables, settings,
-                          list(callbacks) + ([_table_joint()] if verbose else []), progress)
+                          list(callbacks) + stop + ([_table_joint()] if verbose else []),
+                          progress)
         if feasibility is not None:
             sol.iterations += feasibility.iterations
             sol.info["feasibility_solve"] = _feasibility_info(feasibility)
@@ -127,10 +142,14 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     elif callable(progress):
         cbs.append(EachStep(progress))
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
-                                   cbs + list(callbacks), _summary(variables, data))
+                                   cbs + list(callbacks), _summary(variables, data),
+                                   should_stop)
     final = unpack(variables, st.v, data)
-    inner, extra = final_solve(problem, variables, data, st, opts,
-                               resolve=status != Status.INTERRUPTED)
+    inner, extra, stopped = final_solve(problem, variables, data, st, opts,
+                                        resolve=status != Status.INTERRUPTED,
+                                        should_stop=should_stop)
+    if stopped:     # the final re-solve at the kept timing was cut by should_stop
+        status = Status.INTERRUPTED
     inner_status = Status(int(inner.status)) if int(inner.status) != RUNNING \
         else Status.MAX_ITERATIONS
     beta = np.asarray(settings.nominal) / np.asarray(final.durations)
@@ -149,6 +168,13 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         info["feasibility_solve"] = _feasibility_info(feasibility)
     return make_solution(problem, final, inner, options, status, list(history), beta=beta,
                          info=info, iterations=int(st.inner_iterations) + extra)
+
+
+def _poll(should_stop):
+    """Stop a solve driven by :func:`~stiffopt.driver.drive` (as Ctrl-C does: the best
+    state so far, ``INTERRUPTED``) where ``should_stop()``."""
+    if should_stop():
+        raise KeyboardInterrupt
 
 
 BATCH_MODES = ("auto", "vmap", "loop")

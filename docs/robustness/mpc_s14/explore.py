@@ -43,6 +43,14 @@ CONF = {
     # 0.3 s ahead; the kept-grid re-plans 25 / 15 / 10 steps ahead)
     "early45r": {"replan_before": ((0, 4.5, 450, 40, 2),), "lead": (2.0, 0.3, 0.2),
                  "period_lead_steps": (25, 15, 10)},
+    # session 17: every delayed re-plan stops once its CPU time reaches 0.7 of its lead
+    # (MPCOptions.lead_budget, polled within the inner solves), with the best iterate so far
+    "study15l": {"replan_before": (), "lead": (0.6, 0.2, 0.2) if delayed else None,
+                 "lead_budget": 0.7},
+    "early40dl": {"replan_before": ((0, 4.0, 400, 40, 2),), "lead": (1.5, 0.2, 0.2),
+                  "lead_budget": 0.7},
+    "early40cl": {"replan_before": ((0, 4.0, 400, 100, 4),), "lead": (1.5, 0.2, 0.2),
+                  "lead_budget": 0.7},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
@@ -68,13 +76,15 @@ for b in [-1] + list(range(first, first + count)):
     # a delayed re-plan is late where its CPU time exceeded its lead: it then took over
     # after the instant it planned from (session 16)
     late = [q for q in mine if delayed and q.cpu_s > q.lead]
+    cut = [q for q in mine if getattr(q, "timed_out", False)]
     runs.append({"robot": b, "success": bool(r["success"]), "grasped": r["grasped"],
                  "errors_mm": [1e3 * e for e in r["errors_m"]], "late": len(late),
-                 "late_phase0": sum(q.phase == 0 for q in late),
+                 "late_phase0": sum(q.phase == 0 for q in late), "timed_out": len(cut),
                  "early_cpu_ms": [1e3 * q.cpu_s for q in mine if q.phase == 0 and not q.periodic]})
     print(f"{name} {'delayed' if delayed else ''} robot {b} {r['grasped']} grasps "
           f"{[round(1e3 * e, 1) for e in r['errors_m']]} mm replans {len(mine)}"
-          + (f" late {len(late)} (swing-up {runs[-1]['late_phase0']})" if delayed else ""),
+          + (f" late {len(late)} (swing-up {runs[-1]['late_phase0']}) cut {len(cut)}"
+             if delayed else ""),
           flush=True)
 s = replan_summary(c.replans)
 times = (f"cpu median {s['cpu_median']:.0f} p95 {s['cpu_p95']:.0f} wall median "
