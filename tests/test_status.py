@@ -96,12 +96,21 @@ def test_final_solution_comes_from_an_inner_solve_at_full_tolerance():
     assert int(inner.status) == int(so.Status.CONVERGED)
     assert not bool(ilqr.converged_to(inner, opts.tol))     # it stopped at the loose tol
     state = loop.start(prob, variables, rule, data, v, inner, opts, settings)
-    final, extra = loop.final_solve(prob, variables, data, state, opts)
-    assert extra > 0 and bool(ilqr.converged_to(final, opts.tol))
+    final, extra, stopped = loop.final_solve(prob, variables, data, state, opts)
+    assert extra > 0 and bool(ilqr.converged_to(final, opts.tol)) and not stopped
+    # a time limit polled in that re-solve: stopped before its first chunk, the kept solve
+    # with its gains; never stopped, the same re-solve
+    cut, extra, stopped = loop.final_solve(prob, variables, data, state, opts,
+                                           should_stop=lambda: True)
+    assert stopped and extra == 0 and float(cut.cost) == float(inner.cost)
+    assert all(np.isfinite(np.asarray(g)).all() for g in cut.L)
+    same, extra2, stopped = loop.final_solve(prob, variables, data, state, opts,
+                                             should_stop=lambda: False)
+    assert not stopped and float(same.cost) == float(final.cost)
     assert float(final.cost) < float(inner.cost)
     # a kept solve at full tolerance gets its gains only
     full = loop.inner_solve(prob, variables, v, data, us, opts._replace(
         final_gains=jnp.asarray(False)), *loop.zero_policy(prob, us))
     state = loop.start(prob, variables, rule, data, v, full, opts, settings)
-    final, extra = loop.final_solve(prob, variables, data, state, opts)
-    assert extra == 0 and float(final.cost) == float(full.cost)
+    final, extra, stopped = loop.final_solve(prob, variables, data, state, opts)
+    assert extra == 0 and float(final.cost) == float(full.cost) and not stopped
