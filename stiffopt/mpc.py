@@ -43,8 +43,10 @@ that plans ``lead`` seconds ahead, ``lead_budget`` times its lead (on ``delay_cl
 A time limit is polled within the inner solves too (every
 :data:`~stiffopt.temporal.loop.INTERRUPT_CHUNK` iterations of a re-plan with a timing step,
 every iteration of a fixed-time one; ``solve_spatiotemporal(should_stop=...)``), so a re-plan
-overruns it by at most one chunk and the final gains. When the budget ends, the best iterate
-so far is used (iLQR and the outer loop keep only cost decreases) and the re-plan's record
+overruns it by what no poll can stop: the warm start's rollouts, the chunk in progress, one
+outer derivative evaluation and the final gains (on the multi-swing the median re-plans
+overran their limits by up to 30 ms: docs/findings.md, session 17). When the budget ends,
+the best iterate so far is used (iLQR and the outer loop keep only cost decreases) and the re-plan's record
 says ``budget_exhausted``. Why a bound tied to the lead: a delayed plan that takes longer
 than its lead starts after the instant it was planned for, from a state it did not plan
 from; on the multi-swing those late re-plans caught all three bars in 15 of 67 runs against
