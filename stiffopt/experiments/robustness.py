@@ -28,10 +28,13 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   4 s before the planned grasp of bar 1 (``replan_before`` with a budget of its own: 100
   iterations, 4 timing steps; the rest of the swing-up on 10 ms steps, planned from the
   state predicted 1.5 s ahead; session 16: it removes the bar-1 misses, where a 4.6 s
-  drift left the first re-plans 1.2 s before the grasp too little to correct), none in
-  the delayed MPC (session 16: with 40 iterations and 2 timing steps its CPU time
-  exceeded its 1.5 s lead in 67 of 100 runs, and it caught all three bars on 39 of 100
-  robots at +-5 % against 40 without it, docs/findings.md); planning with the grasp position
+  drift left the first re-plans 1.2 s before the grasp too little to correct); in the
+  delayed MPC the same re-plan 5 s before the grasp, planned from the state 2.5 s ahead
+  (the instant the undelayed one plans from), every re-plan limited to 0.7 of its lead
+  (``lead_budget``: the early one stops at 1.75 s CPU with its best iterate, so it is
+  ready when it takes over; session 17, robots 0-99: all bars on 82 / 80 / 69 of 100 at
+  +-1 / 2 / 5 %, against 87 / 61 / 40-45 for the delayed MPC without it; without the limit,
+  session 16, its CPU time exceeded its lead in 67 of 100 runs and it gained nothing); planning with the grasp position
   weight x100 (:func:`planning_params`: success is a grasp within 1 cm, while the paper's
   weight accepted a 9 mm miss for less effort from a re-timed grasp's state). The delayed
   MPC plans from the state predicted ``ms_lead`` ahead (its kept-grid re-plans 15 / 10 /
@@ -358,7 +361,8 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
 FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samples": 200,
         "spreads": SPREADS, "ms_replan_period": None, "ms_max_iter": 20, "ms_grasp_weight": 100.0,
         "ms_replan_before": ((0, 4.0, 400, 100, 4),),
-        "ms_replan_before_delayed": (), "ms_lead": (0.6, 0.2, 0.2),
+        "ms_replan_before_delayed": ((0, 5.0, 400, 100, 4),), "ms_lead": (2.5, 0.2, 0.2),
+        "ms_lead_budget_delayed": 0.7,
         "ms_lead_undelayed": (1.5, 0.2, 0.2),
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
         "ms_min_remaining": 0.04,
@@ -373,6 +377,8 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
          "ms_replan_before": ((0, 4.0, 200, 100, 4),),        # 20 ms steps
+         # the delayed MPC without its early re-plan (CI time), with its lead budget
+         "ms_replan_before_delayed": (), "ms_lead": (0.6, 0.2, 0.2),
          "spreads": (0.01, 0.05), "magnitudes": (-300.0, 300.0),
          "push_phases": (0.0, 0.5), "hops": 10, "hop_seeds": (0,), "swing_N": 100, "swing_samples": 8,
          "swing_mpc_samples": 3}
@@ -386,8 +392,9 @@ def multiswing_options(cfg=None):
     the plan's own grid, every ``ms_period_steps`` (``ms_period_budget``), planned from
     the state predicted ``ms_lead_undelayed`` ahead; the delayed one at
     ``ms_replan_before_delayed``, from the state predicted ``ms_lead`` ahead (the
-    kept-grid re-plans ``ms_period_lead_steps_delayed`` steps ahead), waiting for each
-    re-plan's ``ms_delay_clock`` time."""
+    kept-grid re-plans ``ms_period_lead_steps_delayed`` steps ahead), each re-plan
+    limited to ``ms_lead_budget_delayed`` of its lead and waiting for its
+    ``ms_delay_clock`` time."""
     cfg = FULL if cfg is None else cfg
     opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
                       replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
@@ -399,7 +406,8 @@ def multiswing_options(cfg=None):
                       lead=cfg["ms_lead_undelayed"])
     delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                             lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"],
-                            period_lead_steps=cfg["ms_period_lead_steps_delayed"])
+                            period_lead_steps=cfg["ms_period_lead_steps_delayed"],
+                            lead_budget=cfg["ms_lead_budget_delayed"])
     return opts, delayed
 
 

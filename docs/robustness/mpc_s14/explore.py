@@ -51,6 +51,11 @@ CONF = {
                   "lead_budget": 0.7},
     "early40cl": {"replan_before": ((0, 4.0, 400, 100, 4),), "lead": (1.5, 0.2, 0.2),
                   "lead_budget": 0.7},
+    # the early re-plan 5 s before the grasp of bar 1, planned from the state 2.5 s ahead
+    # (the instant early40c plans from) with 100 iterations and 4 timing steps, limited to
+    # 0.7 of its lead (1.75 s)
+    "early50dl": {"replan_before": ((0, 5.0, 400, 100, 4),), "lead": (2.5, 0.2, 0.2),
+                  "lead_budget": 0.7},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
