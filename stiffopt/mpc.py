@@ -45,7 +45,7 @@ A time limit is polled within the inner solves too (every
 every iteration of a fixed-time one; ``solve_spatiotemporal(should_stop=...)``), so a re-plan
 overruns it by what no poll can stop: the warm start's rollouts, the chunk in progress, one
 outer derivative evaluation and the final gains (on the multi-swing the median re-plans
-overran their limits by up to 30 ms: docs/findings.md, session 17). When the budget ends,
+overran their limits by up to 35 ms: docs/findings.md, session 17). When the budget ends,
 the best iterate so far is used (iLQR and the outer loop keep only cost decreases) and the re-plan's record
 says ``budget_exhausted``. Why a bound tied to the lead: a delayed plan that takes longer
 than its lead starts after the instant it was planned for, from a state it did not plan
