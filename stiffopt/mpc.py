@@ -246,9 +246,9 @@ class _Plan:
 
 # ---------------------------------------------------------------------- the controller
 class _TimeUp(KeyboardInterrupt):
-    """Raised from a fixed-time re-plan's per-iteration hook, or the outer loop's progress
-    hook, when the time limit is spent (the solver ends as on Ctrl-C, with the best iterate
-    so far)."""
+    """Raised from a fixed-time re-plan's per-iteration hook when the time limit is spent
+    (the solver ends as on Ctrl-C, with the best iterate so far; a re-plan with a timing
+    step polls the limit through ``solve_spatiotemporal(should_stop=...)``)."""
 
 
 @dataclass
@@ -605,7 +605,7 @@ class MPCController:
                                        tol=1e-5, max_outer=int(max_outer),
                                        duration_bounds=reach)
             sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
-                                       params=params, options=inner, progress=hook,
+                                       params=params, options=inner,
                                        should_stop=over if timed else None)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0
         timed_out = bool(fired)

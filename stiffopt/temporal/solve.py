@@ -110,21 +110,20 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     t, variables, update, settings = resolve(problem, temporal, data)
     data = data._replace(params=with_floats(data.params, variables.param_names))
     opts = traced_options(options)
+    poller = () if should_stop is None else (EachStep(lambda _: _poll(should_stop)),)
     t0 = time.perf_counter()
     feasibility = None
     if x_init is not None:      # close the gaps at the nominal timing first
         feasibility = solve(problem, u_init, x_init=x_init, options=options,
                             durations=durations, params=params,
-                            callbacks=() if should_stop is None else
-                            (EachStep(lambda _: _poll(should_stop)),))
+                            callbacks=poller)
         if feasibility.status in (Status.INFEASIBLE, Status.NON_FINITE, Status.INTERRUPTED):
             return feasibility
         u_init = feasibility.u
     us = initial_controls(problem, u_init)
     if t.method == "joint":
-        stop = [] if should_stop is None else [EachStep(lambda _: _poll(should_stop))]
         sol = solve_joint(problem, data, us, options, t, variables, settings,
-                          list(callbacks) + stop + ([_table_joint()] if verbose else []),
+                          list(callbacks) + list(poller) + ([_table_joint()] if verbose else []),
                           progress)
         if feasibility is not None:
             sol.iterations += feasibility.iterations
