@@ -35,8 +35,12 @@ from .solution import Solution
 
 
 def _numpy_fn(fn, params):
+    """``fn(x, u, params)`` compiled, called with and returning NumPy arrays. The arrays go
+    to the compiled function as they are: ``jnp.asarray`` on each would dispatch its
+    conversion op by op, which cost 3-4 times the call itself (0.17 against 0.04 ms per
+    call of a small model, measured), paid at every right-hand side of the ODE solver."""
     jf = jax.jit(lambda x, u: fn(x, u, params))
-    return lambda x, u: np.asarray(jf(jnp.asarray(x), jnp.asarray(u)))
+    return lambda x, u: np.asarray(jf(np.asarray(x, dtype=float), np.asarray(u, dtype=float)))
 
 
 @dataclass
@@ -180,7 +184,7 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         armed = t - t_phase >= arm[j] - 1e-12
 
         def ev(tt, z, j=j):
-            return float(gs[j](jnp.asarray(z)))
+            return float(gs[j](np.asarray(z, dtype=float)))
         ev.terminal = True
         ev.direction = phases[j].direction
 
@@ -196,7 +200,7 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             x = r.y_events[0][0].copy()
             event_states.append(x.copy())
             if resets[j] is not None:
-                x = np.asarray(resets[j](jnp.asarray(x)), dtype=float)
+                x = np.asarray(resets[j](x), dtype=float)
             events.append((t, j))
             durations.append(t - t_phase)
             if t - t_phase < tmin[j]:
