@@ -292,6 +292,7 @@ class MPCController:
     replans: List[Replan] = field(default_factory=list)
 
     def __post_init__(self):
+        self._deadline_costs = {}
         if not isinstance(self.options, MPCOptions):
             raise ValueError(f"options: expected stiffopt.mpc.MPCOptions, received "
                              f"{type(self.options).__name__}")
@@ -541,6 +542,7 @@ class MPCController:
         with ``options.period_budget``; ``budget``: ``(max_iter, max_outer)`` instead)."""
         from .solver import solve
         from .temporal import TemporalOptions, solve_spatiotemporal
+        from .temporal.loop import Deadline
         o = self.options
         max_iter, max_outer = budget if budget is not None else o.period_budget \
             if periodic and o.period_budget is not None else (o.max_iter, o.max_outer)
@@ -578,15 +580,11 @@ class MPCController:
         now = time.process_time if o.delay_clock == "cpu" else time.perf_counter
         limits = [b for b in (o.time_budget_s, None if o.lead_budget is None or lead <= 0
                               else o.lead_budget * lead) if b is not None]
-        deadline = None if not limits or self._warming else \
-            (c0 if o.delay_clock == "cpu" else t0) + min(limits)
-
-        fired = []
-
-        def over():
-            if deadline is not None and now() > deadline:
-                fired.append(True)
-            return bool(fired)
+        # the least measured times of the outer derivatives, per shortened problem and
+        # budget (the solve skips one that would cross the limit: loop.Deadline)
+        costs = self._deadline_costs.setdefault((j, steps, int(max_iter), int(max_outer)), {})
+        over = Deadline(now, None if not limits or self._warming else
+                        (c0 if o.delay_clock == "cpu" else t0) + min(limits), costs)
 
         def hook(_):
             if over():
@@ -608,7 +606,7 @@ class MPCController:
                                        params=params, options=inner,
                                        should_stop=over if timed else None)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0
-        timed_out = bool(fired)
+        timed_out = over.fired
         if sol.status == Status.INTERRUPTED and not timed_out:
             raise KeyboardInterrupt
         exhausted = sol.status == Status.MAX_ITERATIONS or timed_out or \

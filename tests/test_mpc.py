@@ -279,6 +279,44 @@ def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
         so.solve_spatiotemporal(prob, np.zeros(1), should_stop=1.0)
 
 
+def test_a_deadline_sizes_the_chunks_to_the_time_left_and_stops_before_crossing_it(
+        monkeypatch):
+    """A :class:`~stiffopt.temporal.loop.Deadline` (the MPC's time limit): on a clock that
+    advances one second per inner iteration, a limit at 10.5 s ends the temporal solve
+    after exactly 10 iterations: the first chunk (one iteration) measures the time per
+    iteration, the later chunks take as many as fit, and the iteration that would cross
+    the limit is not started. A plain ``should_stop`` on the same clock polls every
+    ``INTERRUPT_CHUNK`` iterations and never stops sooner. Far from its limit, the chunked
+    solve is the unpolled one to the last bit."""
+    from stiffopt.temporal import loop
+    prob = double_integrator()
+    t = so.TemporalOptions(tol=1e-6)
+    full = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t)
+    clock, chunks = [0.0], []
+    resume = loop._inner_resume
+
+    def counted(problem, variables, v, data, state, opts):
+        out = resume(problem, variables, v, data, state, opts)
+        ran = int(out.iteration) - int(state.iteration)
+        chunks.append(ran)
+        clock[0] += ran
+        return out
+    monkeypatch.setattr(loop, "_inner_resume", counted)
+    far = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
+                                  should_stop=loop.Deadline(lambda: clock[0], 1e9))
+    assert far.cost == full.cost and far.iterations == full.iterations
+    np.testing.assert_array_equal(far.durations, full.durations)
+    assert chunks[0] == 1 and max(chunks) <= loop.INTERRUPT_CHUNK < full.iterations
+    ran = {}
+    for name, stop in (("deadline", loop.Deadline(lambda: clock[0], 10.5)),
+                       ("plain", lambda: clock[0] > 10.5)):
+        clock[0], chunks[:] = 0.0, []
+        cut = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t, should_stop=stop)
+        assert cut.status == so.Status.INTERRUPTED
+        ran[name] = sum(chunks)
+    assert ran["deadline"] == 10 and ran["plain"] >= 11
+
+
 def test_a_lead_budget_ends_a_replan_within_its_lead_and_warmup_compiles_the_polled_path(
         di_plan, monkeypatch):
     """``lead_budget``: a re-plan that plans ``lead`` seconds ahead stops once its compute
@@ -301,20 +339,41 @@ def test_a_lead_budget_ends_a_replan_within_its_lead_and_warmup_compiles_the_pol
     free = MPCController(prob, sol, opts._replace(lead_budget=None)).replan(0, t, x)
     assert not free.timed_out and free.status == so.Status.CONVERGED and free.cost < rec.cost
     assert lowered == []
-    # on a clock that advances 0.1 s per reading, the limit fires at a known poll: in the
-    # first inner solve, in an outer step, in the final re-solve; none of the stops
-    # compiles anything (a compile there would count in the very time being limited)
+    # on a simulated CPU clock (0.1 s per inner iteration, 0.3 s per outer derivative
+    # evaluation) the limit fires at known points: in the first inner solve, before or in
+    # an outer step, in the final re-solve; none of the stops compiles anything (a compile
+    # there would count in the very time being limited)
     import time as real_time
     import types
-    ticks = iter(np.arange(1e6) * 0.1)
+    from stiffopt.temporal import loop
+    clock = [0.0]
+    resume, derivs = loop._inner_resume, loop.jit_outer_derivatives
+
+    def resume_ticking(problem, variables, v, data, state, o):
+        out = resume(problem, variables, v, data, state, o)
+        clock[0] += 0.1 * (int(out.iteration) - int(state.iteration))
+        return out
+
+    def derivs_ticking(*a, **k):
+        clock[0] += 0.3
+        return derivs(*a, **k)
+    monkeypatch.setattr(loop, "_inner_resume", resume_ticking)
+    monkeypatch.setattr(loop, "jit_outer_derivatives", derivs_ticking)
     monkeypatch.setattr("stiffopt.mpc.time", types.SimpleNamespace(
-        perf_counter=real_time.perf_counter, process_time=lambda: float(next(ticks))))
-    costs, iterations = [], []
-    for fraction in (0.2, 0.4, 0.6, 0.8):        # stops at the 2nd, 4th, 6th, 8th poll
+        perf_counter=real_time.perf_counter, process_time=lambda: clock[0]))
+    costs, iterations, measured = [], [], {}
+    for fraction in (1.0, 0.2, 0.4, 0.6, 0.8):   # limits of 0.9 (measures), 0.18 ... 0.72 s
         c2 = MPCController(prob, sol, opts._replace(lead=0.9, lead_budget=fraction))
         c2._suffix = ctrl._suffix       # the warmed-up suffix problems (same compiled code)
+        c2._deadline_costs = measured   # the derivative times measured by the first
         r = c2.replan(0, t, x)
         assert r.timed_out and r.status == so.Status.INTERRUPTED and r.cost <= r.warm_cost
+        if fraction == 1.0:
+            assert set(next(iter(measured.values()))) == {"start", "step"}
+            continue
+        # stopped before crossing the limit: no inner iteration (0.1 s, measured by the
+        # solve's first) or outer derivative evaluation (0.3 s) begun that did not fit
+        assert r.cpu_s <= fraction * 0.9 + 1e-9
         costs.append(r.cost)
         iterations.append(c2._pending[-1].sol.iterations)
     assert lowered == []

@@ -39,8 +39,9 @@ central differences of full inner solves (:data:`FD_STEPS`; the acrobot of the s
 tests the stop on them.
 
 A time limit (``should_stop``, from Python only: the receding-horizon controller's compute
-budget) is polled between chunks of :data:`INTERRUPT_CHUNK` inner iterations
-(:func:`polled_inner_solve`, the same iterations as one call), before each outer derivative
+budget) is polled between chunks of :data:`INTERRUPT_CHUNK` inner iterations, or of as
+many as fit in the time left of a :class:`Deadline` (:func:`polled_inner_solve`, the same
+iterations as one call), before each outer derivative
 evaluation and in the final re-solve; where it fires the solve ends ``INTERRUPTED`` with the
 best iterate so far (:func:`stopped_state`).
 
@@ -188,7 +189,67 @@ def inner_options(update, opts: ILQROptions, s, settings: OuterSettings, cost_re
 
 INTERRUPT_CHUNK = 4
 """Inner iterations between two polls of a solve's ``should_stop`` (a compute deadline,
-:func:`polled_inner_solve`)."""
+:func:`polled_inner_solve`): the most, where ``should_stop`` is a :class:`Deadline`."""
+
+
+class Deadline:
+    """A time limit that a polled solve can plan around (:func:`polled_inner_solve`).
+
+    Called, it says whether the limit is reached, or with ``ahead`` seconds of work still to
+    do, whether that work would cross it; once it has said so it keeps saying so
+    (``fired``). ``left()`` is the time left. ``step_s`` is the last measured time of one
+    inner iteration on its clock, kept from one inner solve to the next.
+
+    Why (measured, docs/findings.md session 18): with a plain ``should_stop`` the solve polls
+    every :data:`INTERRUPT_CHUNK` iterations, so a chunk begun just before the limit runs
+    on whole. The multi-swing's periodic re-plans of the swing-up's end (about 400 steps,
+    some 9 ms per iteration) had a limit of 65 ms. On a 2-core AMD EPYC they took 106 ms
+    CPU (median), longer than their 93 ms lead. With a :class:`Deadline` the solve runs
+    single iterations near the limit, and it stops before an iteration that would not
+    fit.
+
+    The same holds for the outer derivative evaluations, which no poll can cut: the solve
+    skips one whose measured time (``costs``: the least seen, kept by the caller from one
+    solve to the next) would cross the limit. In those re-plans the first derivatives (with
+    the exact Hessian, some 50 ms) were followed by an outer step stopped at once. With
+    both, the periodic re-plans took 63 ms (median) and were late in 1 run of 100 (100 of
+    100 before); the success rates moved within their run-to-run spread
+    (docs/findings.md, session 18).
+
+    Args:
+        clock: a function of no arguments giving seconds (``time.process_time``,
+            ``time.perf_counter``).
+        at: the limit on that clock (``None``: never; nothing is then measured, e.g. while
+            a warm-up compiles).
+        costs: a dict the deadline keeps its measurements in (``"start"``: the first
+            outer derivatives, with the exact Hessian; ``"step"``: those of an outer
+            step), shared by the deadlines of solves of one problem size.
+    """
+
+    def __init__(self, clock, at=None, costs=None):
+        self.clock, self.at, self.fired, self.step_s = clock, at, False, None
+        self.costs = {} if costs is None else costs
+
+    def left(self) -> float:
+        return float("inf") if self.at is None else self.at - self.clock()
+
+    def __call__(self, ahead: float = 0.0) -> bool:
+        if not self.fired and self.at is not None and self.clock() + ahead > self.at:
+            self.fired = True
+        return self.fired
+
+    def before(self, kind: str) -> bool:
+        """Whether the work ``kind`` (its least measured time) would cross the limit."""
+        return self(self.costs.get(kind, 0.0))
+
+    def timed(self, kind: str, work):
+        """``work()``, its result waited for and its time kept as ``kind``'s (the least
+        seen; only under a limit, so a warm-up's compilation never counts)."""
+        t0 = self.clock()
+        out = jax.block_until_ready(work())
+        if self.at is not None:
+            self.costs[kind] = min(self.costs.get(kind, float("inf")), self.clock() - t0)
+        return out
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -204,19 +265,35 @@ def polled_inner_solve(problem, variables, v, data, us, opts, xs, L, should_stop
     ended, and ``inner`` is the iterate so far (iLQR keeps only cost decreases). The chunks
     are the same iterations as one call (each chunk's cap is a traced ``max_iter``, the
     state carries the rest); the rollout of the warm start is a call of its own, so every
-    polled solve runs the continued loop and a warm-up compiles it. Not for traced code."""
+    polled solve runs the continued loop and a warm-up compiles it. Not for traced code.
+
+    With a :class:`Deadline` the chunks are sized to the time left: as many iterations as
+    fit, by the deadline's measured time per iteration, at most :data:`INTERRUPT_CHUNK`
+    (one, to measure, where nothing is measured yet), and the solve stops before an
+    iteration that would cross the limit, so it overruns by at most the error of that
+    estimate."""
     if should_stop is None:
         return inner_solve(problem, variables, v, data, us, opts, xs, L), False
+    timed = isinstance(should_stop, Deadline)
     cap, done = int(opts.max_iter), 0
     at = lambda k: opts._replace(max_iter=jnp.asarray(k, jnp.asarray(opts.max_iter).dtype))  # noqa: E731
     state = inner_solve(problem, variables, v, data, us, at(0), xs, L)  # the rollout only
     running = jnp.asarray(RUNNING, jnp.int32)
     while int(state.status) == int(Status.MAX_ITERATIONS) and done < cap:
-        if should_stop():
+        step = should_stop.step_s if timed else None
+        if should_stop(step) if step is not None else should_stop():
             return state, True
-        done = min(done + INTERRUPT_CHUNK, cap)
+        k = INTERRUPT_CHUNK
+        if timed:
+            k = 1 if step is None else int(max(1, min(k, should_stop.left() // step)))
+            t0, before = should_stop.clock(), int(state.iteration)
+        done = min(done + k, cap)
         state = _inner_resume(problem, variables, v, data, state._replace(status=running),
                               at(done))
+        if timed:
+            ran = int(state.iteration) - before     # (fetching it waits for the chunk)
+            if ran > 0:
+                should_stop.step_s = (should_stop.clock() - t0) / ran
     return state, False
 
 
@@ -402,10 +479,14 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
         problem, variables, v_new, data, state.inner.us,
         jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts),
         state.inner.xs, state.inner.L, should_stop)
-    if stopped or (should_stop is not None and should_stop()):
+    timed = isinstance(should_stop, Deadline)
+    if stopped or (should_stop is not None and (should_stop.before("step") if timed
+                                                else should_stop())):
         return stopped_state(state, v_new, inner)
-    g_new, H, H_ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v_new,
-                                           data, inner, opts, state.refine, corrected=True)
+    derivs = lambda: jit_outer_derivatives(  # noqa: E731
+        problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
+        corrected=True)
+    g_new, H, H_ok = should_stop.timed("step", derivs) if timed else derivs()
     return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
 
 
@@ -537,7 +618,8 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
         else:
             v, inner, stopped = first_inner_solve(problem, variables, update, data, us, opts,
                                                   settings, should_stop)
-            if stopped or should_stop():
+            if stopped or (should_stop.before("start") if isinstance(should_stop, Deadline)
+                           else should_stop()):
                 if compiling is not None:
                     compiling.join()
                 nv = v.shape[0]     # no gradient (NaN); transfers only: nothing compiles
@@ -546,6 +628,9 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
                     status=jax.device_put(np.int32(Status.INTERRUPTED)))
         if compiling is not None:
             compiling.join()
+        if isinstance(should_stop, Deadline):
+            return should_stop.timed("start", lambda: start(problem, variables, update, data,
+                                                            v, inner, opts, settings))
         return start(problem, variables, update, data, v, inner, opts, settings)
 
     def step(state):
