@@ -211,7 +211,7 @@ class Deadline:
     The same holds for the outer derivative evaluations, which no poll can cut: the solve
     skips one whose measured time (``costs``: the least seen, kept by the caller from one
     solve to the next) would cross the limit. In those re-plans the first derivatives (with
-    the exact Hessian, some 50 ms) were followed by an outer step stopped at once. With
+    the exact Hessian, 34-45 ms) were followed by an outer step stopped at once. With
     both, the periodic re-plans took 63 ms (median) and were late in 1 run of 100 (100 of
     100 before); the success rates moved within their run-to-run spread
     (docs/findings.md, session 18).
