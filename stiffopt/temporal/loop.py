@@ -200,21 +200,20 @@ class Deadline:
     (``fired``). ``left()`` is the time left. ``step_s`` is the last measured time of one
     inner iteration on its clock, kept from one inner solve to the next.
 
-    Why (measured, docs/findings.md session 18): with a plain ``should_stop`` the solve polls
-    every :data:`INTERRUPT_CHUNK` iterations, so a chunk begun just before the limit runs
-    on whole. The multi-swing's periodic re-plans of the swing-up's end (about 400 steps,
-    some 9 ms per iteration) had a limit of 65 ms. On a 2-core AMD EPYC they took 106 ms
-    CPU (median), longer than their 93 ms lead. With a :class:`Deadline` the solve runs
-    single iterations near the limit, and it stops before an iteration that would not
-    fit.
+    With a plain ``should_stop`` the solve polls every :data:`INTERRUPT_CHUNK` iterations,
+    so a chunk begun just before the limit runs on whole; with a :class:`Deadline` it runs
+    single iterations near the limit and stops before one that would not fit. The same
+    holds for the outer derivative evaluations, which no poll can cut: the solve skips one
+    whose measured time (``costs``: the least seen, kept by the caller from one solve to
+    the next) would cross the limit.
 
-    The same holds for the outer derivative evaluations, which no poll can cut: the solve
-    skips one whose measured time (``costs``: the least seen, kept by the caller from one
-    solve to the next) would cross the limit. In those re-plans the first derivatives (with
-    the exact Hessian, 34-45 ms) were followed by an outer step stopped at once. With
-    both, the periodic re-plans took 63 ms (median) and were late in 1 run of 100 (100 of
-    100 before); the success rates moved within their run-to-run spread
-    (docs/findings.md, session 18).
+    Why (measured, docs/findings.md session 18): on a 2-core AMD EPYC the multi-swing's
+    periodic re-plans of the swing-up's end (about 400 steps) took 106 ms CPU (median)
+    against a limit of 65 ms and a lead of 93 ms. What overran was the first outer
+    derivatives (with the exact Hessian, 34-45 ms), followed by an outer step stopped at
+    once; sized chunks alone left the median at 105 ms. With both, the re-plans took 63 ms
+    and were late in 1 run of 100 (100 of 100 before); the success rates moved within
+    their run-to-run spread.
 
     Args:
         clock: a function of no arguments giving seconds (``time.process_time``,
