@@ -279,6 +279,22 @@ def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
         so.solve_spatiotemporal(prob, np.zeros(1), should_stop=1.0)
 
 
+def _ticking_inner_iterations(monkeypatch, clock, seconds, record=None):
+    """Make every inner iteration of a polled solve advance ``clock[0]`` by ``seconds``
+    (``record``: a list that gets each chunk's iteration count)."""
+    from stiffopt.temporal import loop
+    resume = loop._inner_resume
+
+    def ticking(problem, variables, v, data, state, opts):
+        out = resume(problem, variables, v, data, state, opts)
+        ran = int(out.iteration) - int(state.iteration)
+        if record is not None:
+            record.append(ran)
+        clock[0] += seconds * ran
+        return out
+    monkeypatch.setattr(loop, "_inner_resume", ticking)
+
+
 def test_a_deadline_sizes_the_chunks_to_the_time_left_and_stops_before_crossing_it(
         monkeypatch):
     """A :class:`~stiffopt.temporal.loop.Deadline` (the MPC's time limit): on a clock that
@@ -293,15 +309,7 @@ def test_a_deadline_sizes_the_chunks_to_the_time_left_and_stops_before_crossing_
     t = so.TemporalOptions(tol=1e-6)
     full = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t)
     clock, chunks = [0.0], []
-    resume = loop._inner_resume
-
-    def counted(problem, variables, v, data, state, opts):
-        out = resume(problem, variables, v, data, state, opts)
-        ran = int(out.iteration) - int(state.iteration)
-        chunks.append(ran)
-        clock[0] += ran
-        return out
-    monkeypatch.setattr(loop, "_inner_resume", counted)
+    _ticking_inner_iterations(monkeypatch, clock, 1.0, chunks)
     far = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
                                   should_stop=loop.Deadline(lambda: clock[0], 1e9))
     assert far.cost == full.cost and far.iterations == full.iterations
@@ -347,17 +355,12 @@ def test_a_lead_budget_ends_a_replan_within_its_lead_and_warmup_compiles_the_pol
     import types
     from stiffopt.temporal import loop
     clock = [0.0]
-    resume, derivs = loop._inner_resume, loop.jit_outer_derivatives
-
-    def resume_ticking(problem, variables, v, data, state, o):
-        out = resume(problem, variables, v, data, state, o)
-        clock[0] += 0.1 * (int(out.iteration) - int(state.iteration))
-        return out
+    derivs = loop.jit_outer_derivatives
 
     def derivs_ticking(*a, **k):
         clock[0] += 0.3
         return derivs(*a, **k)
-    monkeypatch.setattr(loop, "_inner_resume", resume_ticking)
+    _ticking_inner_iterations(monkeypatch, clock, 0.1)
     monkeypatch.setattr(loop, "jit_outer_derivatives", derivs_ticking)
     monkeypatch.setattr("stiffopt.mpc.time", types.SimpleNamespace(
         perf_counter=real_time.perf_counter, process_time=lambda: clock[0]))

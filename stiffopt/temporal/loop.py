@@ -251,6 +251,17 @@ class Deadline:
         return out
 
 
+def _stops_before(should_stop, kind: str) -> bool:
+    """``should_stop`` polled before the outer derivative work ``kind``: a :class:`Deadline`
+    says whether that work (its least measured time) would cross its limit."""
+    return should_stop.before(kind) if isinstance(should_stop, Deadline) else should_stop()
+
+
+def _timed(should_stop, kind: str, work):
+    """``work()``; under a :class:`Deadline`, waited for and its time kept as ``kind``'s."""
+    return should_stop.timed(kind, work) if isinstance(should_stop, Deadline) else work()
+
+
 @partial(jax.jit, static_argnums=(0, 1))
 def _inner_resume(problem, variables, v, data, state: ILQRState, opts: ILQROptions):
     """:func:`~stiffopt.ilqr.ilqr_loop` continued from ``state`` at the timing ``v``."""
@@ -280,7 +291,7 @@ def polled_inner_solve(problem, variables, v, data, us, opts, xs, L, should_stop
     running = jnp.asarray(RUNNING, jnp.int32)
     while int(state.status) == int(Status.MAX_ITERATIONS) and done < cap:
         step = should_stop.step_s if timed else None
-        if should_stop(step) if step is not None else should_stop():
+        if should_stop(step or 0.0) if timed else should_stop():
             return state, True
         k = INTERRUPT_CHUNK
         if timed:
@@ -478,14 +489,11 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
         problem, variables, v_new, data, state.inner.us,
         jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts),
         state.inner.xs, state.inner.L, should_stop)
-    timed = isinstance(should_stop, Deadline)
-    if stopped or (should_stop is not None and (should_stop.before("step") if timed
-                                                else should_stop())):
+    if stopped or (should_stop is not None and _stops_before(should_stop, "step")):
         return stopped_state(state, v_new, inner)
-    derivs = lambda: jit_outer_derivatives(  # noqa: E731
+    g_new, H, H_ok = _timed(should_stop, "step", lambda: jit_outer_derivatives(
         problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
-        corrected=True)
-    g_new, H, H_ok = should_stop.timed("step", derivs) if timed else derivs()
+        corrected=True))
     return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
 
 
@@ -617,8 +625,7 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
         else:
             v, inner, stopped = first_inner_solve(problem, variables, update, data, us, opts,
                                                   settings, should_stop)
-            if stopped or (should_stop.before("start") if isinstance(should_stop, Deadline)
-                           else should_stop()):
+            if stopped or _stops_before(should_stop, "start"):
                 if compiling is not None:
                     compiling.join()
                 nv = v.shape[0]     # no gradient (NaN); transfers only: nothing compiles
@@ -627,10 +634,8 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
                     status=jax.device_put(np.int32(Status.INTERRUPTED)))
         if compiling is not None:
             compiling.join()
-        if isinstance(should_stop, Deadline):
-            return should_stop.timed("start", lambda: start(problem, variables, update, data,
-                                                            v, inner, opts, settings))
-        return start(problem, variables, update, data, v, inner, opts, settings)
+        return _timed(should_stop, "start", lambda: start(problem, variables, update, data, v,
+                                                          inner, opts, settings))
 
     def step(state):
         return outer_step(problem, variables, update, data, state, opts, settings,
