@@ -7,6 +7,7 @@ merges the parts into the same ``results.json``, figures and report:
 
     python benchmarks/robustness_parts.py run NAME STUDY [key=value ...]   # -> PARTS/NAME.pkl
     python benchmarks/robustness_parts.py report OUT NAME ...            # merge, write OUT
+    python benchmarks/robustness_parts.py report OUT NAME ... --keep OLD/results.json
 
 ``STUDY``: multiswing, hopping or single_swing; ``key=value``: entries of ``FULL`` as Python
 literals (e.g. ``"magnitudes=(100.0, 200.0)"``, ``hop_amplitudes=(0.05,)``). Parts of one
@@ -97,6 +98,9 @@ def main():
     w = sub.add_parser("report")
     w.add_argument("out")
     w.add_argument("names", nargs="+")
+    w.add_argument("--keep", metavar="RESULTS_JSON",
+                   help="an earlier study's results.json: the studies none of the parts "
+                        "ran are taken from it, not re-run (robustness.keep)")
     a = ap.parse_args()
     parts = Path(a.parts)
     if a.cmd == "run":
@@ -120,9 +124,17 @@ def main():
     # each part's settings (the full configuration with its overrides), by part
     res["settings"] = {n: p["settings"] for n, p in zip(a.names, loaded)}
     res["parts"] = list(a.names)
+    note = ""
+    if a.keep:
+        import json
+        res = R.keep(res, json.loads(Path(a.keep).read_text()), a.keep)
+        k = res["kept_from"]
+        note = (f"Not re-run here, kept from `{a.keep}` (parts {k['parts']}): "
+                f"{', '.join(k['studies'])}. The pooled re-plan times and their figure are "
+                "the studies run here; the kept studies' own rows give theirs.")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    _, rows = reproduce_robustness(out, res=res)
+    _, rows = reproduce_robustness(out, res=res, note=note)
     if "multiswing" in res and "event_runs" in res["multiswing"]:
         from stiffopt import plots
         from stiffopt.robustness_plots import multiswing_errors_figure

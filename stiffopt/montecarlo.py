@@ -198,4 +198,19 @@ def success_rate(errors: np.ndarray, tol: float) -> float:
     return float(np.mean(np.all(e <= tol, axis=-1)))
 
 
-__all__: Sequence[str] = ("perturbed_rollouts", "sample_parameters", "success_rate")
+def success_interval(rate: float, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success ``rate`` measured on ``n`` samples (SciPy's
+    ``binomtest``): at 100 samples a measured 80 % is 71-87 %, so rates of one study differ
+    by chance by more than a few points."""
+    from scipy.stats import binomtest
+    if n < 1:
+        raise ValueError(f"success_interval: n = {n}, expected at least one sample")
+    k = round(rate * n)
+    if abs(k - rate * n) > 1e-6 * n:
+        raise ValueError(f"success_interval: rate {rate} is not a count out of {n}")
+    ci = binomtest(k, n).proportion_ci(confidence_level=confidence, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+__all__: Sequence[str] = ("perturbed_rollouts", "sample_parameters", "success_rate",
+                          "success_interval")

@@ -355,9 +355,10 @@ def write_report(out: Path, sections, quick, missing=(), note=""):
     write_html(out, "\n".join(lines))
 
 
-def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
+def reproduce_robustness(out: Path, quick=False, verbose=False, res=None, note=""):
     """Issue 16: open loop, time-indexed feedback and MPC on mismatched robots (``res``:
-    results of :func:`~stiffopt.experiments.robustness.run_robustness` already computed)."""
+    results of :func:`~stiffopt.experiments.robustness.run_robustness` already computed;
+    ``note``: a paragraph for the report's head)."""
     from . import robustness_plots as rp
     from .experiments.robustness import run_robustness
     if res is None:
@@ -375,7 +376,7 @@ def reproduce_robustness(out: Path, quick=False, verbose=False, res=None):
     plots.save(rp.replan_figure(replans), out / "replan_times.png")
     rows = rows_robustness(res)
     write_report(out, [("robustness", out, table(rows, ROBUSTNESS_HEADERS), res["wall_s"])],
-                 quick)
+                 quick, note=note)
     return res, rows
 
 

@@ -92,8 +92,20 @@ def rows_robustness(res):
             rows.append((f"re-plan time, {name} [ms]: median / p95 / max", "<= 50 median",
                          f"wall {t['median']:.0f} / {t['p95']:.0f} / {t['max']:.0f}{cpu}",
                          f"{t['count']} re-plans, {100 * t['budget_exhausted']:.0f} % cut by "
-                         "the budget"))
+                         "the budget" + _kept_note(res, name)))
     return rows
+
+
+def _kept_note(res, name):
+    """Where some studies were kept from an earlier run (``robustness.keep``): what the
+    re-plan row ``name`` ("all" or a study) pools."""
+    kept = res.get("kept_from", {}).get("studies", ())
+    if not kept:
+        return ""
+    if name == "all":
+        run = sorted(set(res["replan_ms_by_study"]) - set(kept))
+        return f"; pooled over the studies run here ({', '.join(run)})"
+    return "; kept from an earlier study, not re-run" if name in kept else ""
 
 
 def _rows_multiswing_mpc(m, pct):
@@ -103,6 +115,7 @@ def _rows_multiswing_mpc(m, pct):
              "target (delayed) " + {0.01: ">= 95 %", 0.02: ">= 90 %", 0.05: ">= 70 %"}.get(e, "-"),
              " / ".join(pct(m[k][i]) for k in ks),
              f"{m['samples']} batched / {m['mpc_samples']} event-based samples" +
+             _intervals(m, i) +
              ("; the MPCs estimate the perturbed parameters online" if m.get("adaptive")
               else ""))
             for i, e in enumerate(m["mismatch"])]
@@ -113,6 +126,18 @@ def _rows_multiswing_mpc(m, pct):
     rows.append((f"multi-swing grasp timing +-{t['ms']:g} ms: open loop / feedback", "-",
                  f"{pct(t['open_loop'])} / {pct(t['feedback'])}", "MPC: not run"))
     return rows
+
+
+def _intervals(m, i):
+    """The 95 % Wilson intervals of the MPCs' rates at mismatch level ``i``."""
+    from .montecarlo import success_interval
+    out = []
+    for k in ("mpc", "mpc_delayed"):
+        runs = m.get("event_runs", {}).get(k)
+        if runs is not None and m[k][i] is not None:
+            lo, hi = success_interval(m[k][i], len(runs[i]))
+            out.append(f"{k.replace('_', ' ')} {100 * lo:.0f}-{100 * hi:.0f} %")
+    return "; 95 % intervals: " + ", ".join(out) if out else ""
 
 
 def _rows_hopping_mpc(h):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .montecarlo import success_interval
 from .plots import plt
 from .plots_hopping import push_map
 
@@ -14,11 +15,26 @@ CONTROLLERS = (("open_loop", "open loop", "0.5", "x"),
                ("mpc", "MPC", "C2", "s"), ("mpc_delayed", "MPC, compute delay applied", "C3", "^"))
 
 
+#: issue 16's targets for the delayed MPC: mismatch -> all three grasps [%]
+MULTISWING_TARGETS = {0.01: 95.0, 0.02: 90.0, 0.05: 70.0}
+
+
 def multiswing_figure(m: dict):
     fig, ax = plt.subplots(figsize=(6.5, 4))
     s = 100 * np.asarray(m["mismatch"])
-    for key, label, color, marker in (c for c in CONTROLLERS if c[0] in m):
-        ax.plot(s, 100 * np.asarray(m[key]), marker=marker, color=color, label=label)
+    shown = [c for c in CONTROLLERS if c[0] in m]
+    for n, (key, label, color, marker) in enumerate(shown):
+        rates = np.asarray(m[key], dtype=float)
+        ci = 100 * np.array([success_interval(v, k) for v, k in
+                             zip(rates, _sample_counts(m, key), strict=True)])
+        # side by side at each level (log axis: a factor), so that the intervals show
+        ax.errorbar(s * (1 + 0.025 * (n - (len(shown) - 1) / 2)), 100 * rates,
+                    yerr=np.abs(ci.T - 100 * rates), marker=marker, color=color, label=label,
+                    capsize=3, lw=1.2)
+    goal = [(v, MULTISWING_TARGETS[e]) for v, e in zip(s, m["mismatch"]) if e in MULTISWING_TARGETS]
+    if goal:
+        ax.scatter(*zip(*goal), marker="_", s=400, color="k", zorder=5,
+                   label="target (issue 16, delayed MPC)")
     ax.set_xscale("log")
     ax.set_xticks(s, [f"{v:g}" for v in s])
     ax.minorticks_off()
@@ -29,10 +45,17 @@ def multiswing_figure(m: dict):
     note = "" if plan is None else ("\nthe plan's own grasp errors on its model: " + " / ".join(
         f"{1e3 * e:.1f}" for e in plan) + " mm (success: all < 10 mm)")
     ax.set_title(f"multi-swing ({m['samples']} samples open loop / feedback, "
-                 f"{m['mpc_samples']} MPC){note}", fontsize=9)
-    ax.legend(fontsize=8)
+                 f"{m['mpc_samples']} MPC; 95 % Wilson intervals){note}", fontsize=9)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax.grid(alpha=0.3)
     return fig
+
+
+def _sample_counts(m: dict, key: str):
+    """Per mismatch level, the number of samples behind ``m[key]``'s rate: the event-based
+    runs where they were kept, the batched samples otherwise."""
+    runs = m.get("event_runs", {}).get(key)
+    return [len(r) for r in runs] if runs is not None else [m["samples"]] * len(m["mismatch"])
 
 
 def multiswing_errors_figure(m: dict):

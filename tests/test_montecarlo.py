@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import stiffopt as so
-from stiffopt.montecarlo import perturbed_rollouts, sample_parameters, success_rate
+from stiffopt.montecarlo import (perturbed_rollouts, sample_parameters, success_interval,
+                                 success_rate)
 
 import lq
 
@@ -158,3 +159,20 @@ def test_event_simulation_arms_late_and_records_pre_reset_states():
     assert late["events"] == []                                       # armed after the crossing
     with pytest.raises(ValueError, match="control_dt"):
         simulate_events([ph], np.array([0.3]), pol, {}, t_end=1.0, control_dt=0.0)
+
+
+def test_the_success_interval_is_wilsons_score_interval():
+    """Against the closed form of the Wilson score interval (z = 1.96 for 95 %), which
+    SciPy's binomtest is not written from: k = 0, 79 and 100 of 100, 3 of 8; and a rate
+    that is not a count out of n is refused rather than rounded."""
+    z = 1.959963984540054
+    for k, n in ((0, 100), (79, 100), (100, 100), (3, 8)):
+        p = k / n
+        mid = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+        np.testing.assert_allclose(success_interval(p, n), (mid - half, mid + half),
+                                   atol=1e-12)
+    with pytest.raises(ValueError, match="not a count out of 8"):
+        success_interval(0.5001, 8)
+    with pytest.raises(ValueError, match="at least one sample"):
+        success_interval(0.0, 0)

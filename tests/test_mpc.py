@@ -460,6 +460,35 @@ def test_the_report_of_a_terrain_only_part_has_no_push_row():
     assert row and row[0][2] == "20 / 40 / 39 of 40", row
 
 
+def test_studies_kept_from_an_earlier_results_json_are_marked_as_such():
+    """``robustness.keep`` fills the studies a run lacks from an earlier results.json
+    unchanged, records where they came from, refuses when there is nothing to keep, and
+    the report's re-plan rows say which times were pooled from the studies run and which
+    study was kept."""
+    import json
+    from pathlib import Path
+
+    from stiffopt.experiments.robustness import keep
+    from stiffopt.report_rows import rows_robustness
+    old = json.loads((Path(__file__).parent.parent / "docs/robustness/results.json").read_text())
+    res = {k: v for k, v in old.items() if k not in ("hopping", "single_swing", "kept_from")
+           and not k.startswith(("mpc_options_hopping", "mpc_options_single"))}
+    out = keep(res, old, "earlier/results.json")
+    assert out["kept_from"]["studies"] == ["hopping", "single_swing"]
+    assert out["kept_from"]["source"] == "earlier/results.json"
+    assert out["hopping"] == old["hopping"] and out["single_swing"] == old["single_swing"]
+    assert out["mpc_options_hopping_delayed"] == old["mpc_options_hopping_delayed"]
+    assert out["multiswing"] is res["multiswing"] and "kept_from" not in res
+    with pytest.raises(ValueError, match="holds none of the studies missing here"):
+        keep(out, old, "earlier/results.json")
+    by = {k: out[k]["replan_ms"] for k in ("multiswing", "hopping", "single_swing")}
+    notes = {r[0]: r[3] for r in rows_robustness({**out, "replan_ms_by_study": by})}
+    assert notes["re-plan time, all [ms]: median / p95 / max"].endswith(
+        "pooled over the studies run here (multiswing)")
+    assert notes["re-plan time, hopping [ms]: median / p95 / max"].endswith("not re-run")
+    assert "kept" not in notes["re-plan time, multiswing [ms]: median / p95 / max"]
+
+
 def lq_time(d, p):
     return 1.0 * jnp.sum(d) ** 2       # nonlinear in the total: the elapsed offsets matter
 

@@ -483,6 +483,29 @@ def merge(parts) -> dict:
     return res
 
 
+def keep(res, old, source) -> dict:
+    """``res`` with the studies it lacks taken from ``old``, the ``results.json`` of an
+    earlier study (``source``: where it came from), not re-run: their results, their MPC
+    options and their re-plan summaries. ``kept_from`` records which studies came from
+    where, with the earlier run's parts, settings and versions. The pooled ``replan_ms``
+    stays that of the studies run (an earlier study's compute times are summaries only)."""
+    studies = [k for k in STUDIES if k not in res and k in old]
+    if not studies:
+        raise ValueError(f"keep: {source} holds none of the studies missing here "
+                         f"(it has {sorted(k for k in STUDIES if k in old)}, these results "
+                         f"{sorted(k for k in STUDIES if k in res)})")
+    out = dict(res)
+    for k in studies:
+        out[k] = old[k]
+        for o in (f"mpc_options_{k}", f"mpc_options_{k}_delayed"):
+            if o in old:
+                out[o] = old[o]
+    out["kept_from"] = {"source": str(source), "studies": studies, "parts": old.get("parts"),
+                        "settings": old.get("settings"), "versions": old.get("versions"),
+                        "wall_s": old.get("wall_s")}
+    return out
+
+
 def _opts(o: MPCOptions) -> dict:
     d = o._asdict()
     d["solver"] = {k: float(v) for k, v in o.solver._asdict().items()}
