@@ -66,20 +66,44 @@ def merge_hopping(parts):
 
 
 def merge_multiswing(parts):
-    """Multi-swing results of parts (e.g. one mismatch level each) as one study: the
-    per-level rows concatenated in the order of the mismatch, the rest from the first."""
+    """Multi-swing results of parts as one study: one mismatch level each, or robots
+    ``mpc_first ...`` of a level each (``ms_mpc_first``), the event-based runs of a level
+    joined in robot order and its rates counted over them; the rest from the first part.
+    Parts of one level must have drawn the same robots: their batched rates agree."""
     from stiffopt.mpc import replan_summary
     ms = [p["multiswing"] for p in parts]
-    levels = [(s, i, k) for i, m in enumerate(ms) for k, s in enumerate(m["mismatch"])]
-    levels.sort()
+    by_level = {}
+    for i, m in enumerate(ms):
+        for k, s in enumerate(m["mismatch"]):
+            by_level.setdefault(s, []).append((m.get("mpc_first", 0), i, k))
     out = dict(ms[0])
-    out["mismatch"] = [s for s, _, _ in levels]
-    for key in ("open_loop", "feedback", "feedback_time_based", "feedback_event", "mpc",
-                "mpc_delayed"):
-        out[key] = [ms[i][key][k] for _, i, k in levels]
-    out["event_runs"] = {key: [ms[i]["event_runs"][key][k] for _, i, k in levels]
-                         for key in ms[0]["event_runs"]}
-    out["mpc_samples"] = "/".join(str(ms[i]["mpc_samples"]) for _, i, _ in levels)
+    out["mismatch"] = sorted(by_level)
+    batched = ("open_loop", "feedback", "feedback_time_based")
+    events = list(ms[0]["event_runs"])
+    for key in batched + tuple(events):
+        out[key] = []
+    out["event_runs"] = {key: [] for key in events}
+    counts = []
+    for s in out["mismatch"]:
+        level = sorted(by_level[s])
+        firsts = [f for f, _, _ in level]
+        ends = [f + len(ms[i]["event_runs"][events[0]][k]) for f, i, k in level]
+        if firsts[0] != 0 or any(e != f for e, f in zip(ends[:-1], firsts[1:])):
+            raise ValueError(f"merge_multiswing: the parts of +-{100 * s:g} % run robots "
+                             f"{list(zip(firsts, ends))}, not one range from 0")
+        for key in batched:
+            vals = [ms[i][key][k] for _, i, k in level]
+            if not np.allclose(vals, vals[0]):
+                raise ValueError(f"merge_multiswing: {key} at +-{100 * s:g} % differs "
+                                 f"between parts ({vals}): not the same robots")
+            out[key].append(vals[0])
+        for key in events:
+            runs = [r for _, i, k in level for r in ms[i]["event_runs"][key][k]]
+            out["event_runs"][key].append(runs)
+            out[key].append(float(np.mean([r["success"] for r in runs])))
+        counts.append(ends[-1])
+    out["mpc_samples"] = "/".join(map(str, counts))
+    out["mpc_first"] = 0
     out["nominal_per_part"] = [m["nominal"] for m in ms]
     replans = [r for p in parts for r in p["_replans"]]
     out["replan_ms"] = replan_summary(replans)

@@ -489,6 +489,49 @@ def test_studies_kept_from_an_earlier_results_json_are_marked_as_such():
     assert "kept" not in notes["re-plan time, multiswing [ms]: median / p95 / max"]
 
 
+def _robustness_parts():
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).parent.parent / "benchmarks/robustness_parts.py"
+    spec = importlib.util.spec_from_file_location("robustness_parts", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _ms_part(levels, first, successes, batched=0.5):
+    """A multi-swing part (the fields merge_multiswing reads): per level, its robots'
+    successes from robot ``first`` on."""
+    runs = {k: [[{"success": bool(x), "grasped": 3 * x, "errors_mm": []} for x in ok]
+                for ok in successes] for k in ("feedback_event", "mpc", "mpc_delayed")}
+    m = {"mismatch": list(levels), "event_runs": runs, "mpc_first": first, "nominal": {},
+         **{k: [batched] * len(levels) for k in ("open_loop", "feedback", "feedback_time_based")},
+         **{k: [float(np.mean(ok)) for ok in successes] for k in runs}}
+    return {"multiswing": m, "_replans": [], "wall_s": 1.0}
+
+
+def test_parts_of_one_mismatch_level_are_joined_in_robot_order():
+    """Robots 0-2 and 3-4 of +-1 % in two parts and +-2 % in a third merge into one level
+    of five robots each (rate 3 of 5, not the mean of the parts' rates); a gap in the
+    robots or batched rates that differ (other robots drawn) are refused."""
+    merge = _robustness_parts().merge_multiswing
+    a = _ms_part([0.01], 0, [[1, 1, 0]])
+    b = _ms_part([0.01], 3, [[0, 1]])
+    c = _ms_part([0.02], 0, [[1, 0, 0, 0, 0]])
+    m = merge([b, c, a])["multiswing"]
+    assert m["mismatch"] == [0.01, 0.02]
+    assert m["mpc"] == [0.6, 0.2] and m["mpc_delayed"] == [0.6, 0.2]
+    assert [r["success"] for r in m["event_runs"]["mpc"][0]] == [True, True, False, False, True]
+    assert m["mpc_samples"] == "5/5" and m["open_loop"] == [0.5, 0.5]
+    with pytest.raises(ValueError, match="not one range from 0"):
+        merge([a, _ms_part([0.01], 4, [[1]])])
+    with pytest.raises(ValueError, match="not the same robots"):
+        merge([a, _ms_part([0.01], 3, [[1]], batched=0.4)])
+    from stiffopt.experiments.robustness import multiswing_study
+    with pytest.raises(ValueError, match=r"robots 2 \.\.\. 4, expected within the 4 drawn"):
+        multiswing_study(None, None, None, samples=4, mpc_samples=3, mpc_first=2)
+
+
 def lq_time(d, p):
     return 1.0 * jnp.sum(d) ** 2       # nonlinear in the total: the elapsed offsets matter
 

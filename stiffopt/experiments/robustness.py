@@ -227,9 +227,9 @@ def planning_params(p, grasp_weight):
     return {**p, "Q": Q.at[:2].multiply(grasp_weight)}
 
 
-def _event_runs(mp, sol, c, pb, n, label, replans, progress):
+def _event_runs(mp, sol, c, pb, n, label, replans, progress, first=0):
     runs = []
-    for b in range(n):
+    for b in range(first, first + n):
         c.reset()
         n0 = len(c.replans)
         r = multiswing_event_run(mp, sol, c.policy, _pick(pb, b))
@@ -237,7 +237,7 @@ def _event_runs(mp, sol, c, pb, n, label, replans, progress):
                      "errors_mm": [round(1e3 * e, 3) for e in r["errors_m"]]})
         replans += c.replans[n0:]
         if progress:
-            progress(f"multiswing {label} {b + 1}/{n}: {sum(x['success'] for x in runs)} "
+            progress(f"multiswing {label} {b + 1}/{first + n}: {sum(x['success'] for x in runs)} "
                      f"succeeded; this one {r['grasped']} grasps, errors "
                      f"{runs[-1]['errors_mm']} mm")
     return runs
@@ -245,7 +245,7 @@ def _event_runs(mp, sol, c, pb, n, label, replans, progress):
 
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
                      timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None,
-                     estimate=False):
+                     estimate=False, mpc_first=0):
     """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
     of each spread run event-based under the time-indexed law, the MPC (``opts``) and the
     MPC with the compute delay (``opts_delayed``, default ``opts``), the MPCs planning
@@ -254,8 +254,15 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     The samples of spread ``s`` use seed
     ``seed + round(1000 s)`` whatever the other spreads (parts of a study run separately
     draw the same robots). Also one event-based run per controller at the nominal
-    parameters (``nominal``: grasps and per-bar errors)."""
-    mpc_samples = samples if mpc_samples is None else mpc_samples
+    parameters (``nominal``: grasps and per-bar errors). ``mpc_first``: the index of the
+    first robot of the event-based runs among the ``samples`` drawn (robots ``mpc_first``
+    ... ``mpc_first + mpc_samples - 1``), so that parts of one level run side by side;
+    ``benchmarks/robustness_parts.py`` joins them."""
+    mpc_samples = samples - mpc_first if mpc_samples is None else mpc_samples
+    if mpc_first < 0 or mpc_first + mpc_samples > samples:
+        raise ValueError(f"multiswing_study: event-based robots {mpc_first} ... "
+                         f"{mpc_first + mpc_samples - 1}, expected within the {samples} "
+                         "drawn")
     keys = ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
     rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "feedback_event",
                             "mpc", "mpc_delayed")}
@@ -280,7 +287,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
                                    progress)[0]
         for s in spreads:
             r = _event_runs(mp, sol, c, robots[s], mpc_samples, f"+-{100 * s:g} % {key}",
-                            replans, progress)
+                            replans, progress, mpc_first)
             runs[key].append(r)
             rows[key].append(float(np.mean([x["success"] for x in r])))
         del c
@@ -289,6 +296,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     shifts = np.random.default_rng(seed + 100).integers(-k, k + 1, size=(samples, 3))
     timing = _batched_rates(mp, sol, _mismatched(mp.params, 0.0, samples, seed), shifts)
     return {"mismatch": list(spreads), **rows, "samples": samples, "mpc_samples": mpc_samples,
+            "mpc_first": mpc_first,
             "adaptive": bool(estimate),
             "event_runs": runs, "nominal": nominal,
             "timing_errors": {"ms": timing_ms, "open_loop": timing["open_loop"],
@@ -365,7 +373,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_lead_budget_delayed": 0.7,
         "ms_lead_undelayed": (1.5, 0.2, 0.2),
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
-        "ms_min_remaining": 0.04,
+        "ms_mpc_first": 0, "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu", "ms_estimate": True,
         "ms_period_lead_steps_delayed": (15, 10, 10),
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
@@ -433,7 +441,7 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
             mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
             spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
             plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]),
-            estimate=cfg["ms_estimate"])
+            estimate=cfg["ms_estimate"], mpc_first=cfg["ms_mpc_first"])
         res["mpc_options_multiswing"] = _opts(opts)
         res["mpc_options_multiswing_delayed"] = _opts(delayed)
         replans += r
