@@ -67,9 +67,11 @@ def merge_hopping(parts):
 
 def merge_multiswing(parts):
     """Multi-swing results of parts as one study: one mismatch level each, or robots
-    ``mpc_first ...`` of a level each (``ms_mpc_first``), the event-based runs of a level
-    joined in robot order and its rates counted over them; the rest from the first part.
-    Parts of one level must have drawn the same robots: their batched rates agree."""
+    ``mpc_first ...`` of a level each (``ms_mpc_first``), or some of the event-based
+    controllers each (``ms_controllers``). A level's event-based runs of each controller
+    are joined in robot order and its rates counted over them; the rest comes from the
+    first part. Parts of one level must have drawn the same robots: their batched rates
+    agree."""
     from stiffopt.mpc import replan_summary
     ms = [p["multiswing"] for p in parts]
     by_level = {}
@@ -79,18 +81,13 @@ def merge_multiswing(parts):
     out = dict(ms[0])
     out["mismatch"] = sorted(by_level)
     batched = ("open_loop", "feedback", "feedback_time_based")
-    events = list(ms[0]["event_runs"])
+    events = [k for k in R.EVENT_CONTROLLERS if any(k in m["event_runs"] for m in ms)]
     for key in batched + tuple(events):
         out[key] = []
     out["event_runs"] = {key: [] for key in events}
-    counts = []
+    counts = {key: [] for key in events}
     for s in out["mismatch"]:
         level = sorted(by_level[s])
-        firsts = [f for f, _, _ in level]
-        ends = [f + len(ms[i]["event_runs"][events[0]][k]) for f, i, k in level]
-        if firsts[0] != 0 or any(e != f for e, f in zip(ends[:-1], firsts[1:])):
-            raise ValueError(f"merge_multiswing: the parts of +-{100 * s:g} % run robots "
-                             f"{list(zip(firsts, ends))}, not one range from 0")
         for key in batched:
             vals = [ms[i][key][k] for _, i, k in level]
             if not np.allclose(vals, vals[0]):
@@ -98,11 +95,20 @@ def merge_multiswing(parts):
                                  f"between parts ({vals}): not the same robots")
             out[key].append(vals[0])
         for key in events:
-            runs = [r for _, i, k in level for r in ms[i]["event_runs"][key][k]]
+            have = [(f, i, k) for f, i, k in level if key in ms[i]["event_runs"]]
+            spans = [(f, f + len(ms[i]["event_runs"][key][k])) for f, i, k in have]
+            if not spans or spans[0][0] != 0 or any(
+                    e != f for (_, e), (f, _) in zip(spans[:-1], spans[1:])):
+                raise ValueError(f"merge_multiswing: the parts of +-{100 * s:g} % run {key} "
+                                 f"on robots {spans}, not one range from 0")
+            runs = [r for _, i, k in have for r in ms[i]["event_runs"][key][k]]
             out["event_runs"][key].append(runs)
             out[key].append(float(np.mean([r["success"] for r in runs])))
-        counts.append(ends[-1])
-    out["mpc_samples"] = "/".join(map(str, counts))
+            counts[key].append(len(runs))
+    out["event_samples"] = counts
+    per = {"/".join(map(str, c)) for c in counts.values()}
+    out["mpc_samples"] = per.pop() if len(per) == 1 else ", ".join(
+        f"{key.replace('_', ' ')} {'/'.join(map(str, c))}" for key, c in counts.items())
     out["mpc_first"] = 0
     out["nominal_per_part"] = [m["nominal"] for m in ms]
     replans = [r for p in parts for r in p["_replans"]]

@@ -499,11 +499,12 @@ def _robustness_parts():
     return mod
 
 
-def _ms_part(levels, first, successes, batched=0.5):
+def _ms_part(levels, first, successes, batched=0.5,
+             keys=("feedback_event", "mpc", "mpc_delayed")):
     """A multi-swing part (the fields merge_multiswing reads): per level, its robots'
-    successes from robot ``first`` on."""
+    successes from robot ``first`` on, for the controllers ``keys``."""
     runs = {k: [[{"success": bool(x), "grasped": 3 * x, "errors_mm": []} for x in ok]
-                for ok in successes] for k in ("feedback_event", "mpc", "mpc_delayed")}
+                for ok in successes] for k in keys}
     m = {"mismatch": list(levels), "event_runs": runs, "mpc_first": first, "nominal": {},
          **{k: [batched] * len(levels) for k in ("open_loop", "feedback", "feedback_time_based")},
          **{k: [float(np.mean(ok)) for ok in successes] for k in runs}}
@@ -525,11 +526,18 @@ def test_parts_of_one_mismatch_level_are_joined_in_robot_order():
     assert m["mpc_samples"] == "5/5" and m["open_loop"] == [0.5, 0.5]
     with pytest.raises(ValueError, match="not one range from 0"):
         merge([a, _ms_part([0.01], 4, [[1]])])
+    # robots 3-4 of the delayed MPC alone: the others keep robots 0-2
+    d = merge([a, _ms_part([0.01], 3, [[1, 1]], keys=("mpc_delayed",))])["multiswing"]
+    assert d["mpc_delayed"] == [0.8] and d["mpc"] == [2 / 3]
+    assert d["event_samples"] == {"feedback_event": [3], "mpc": [3], "mpc_delayed": [5]}
+    assert d["mpc_samples"] == "feedback event 3, mpc 3, mpc delayed 5"
     with pytest.raises(ValueError, match="not the same robots"):
         merge([a, _ms_part([0.01], 3, [[1]], batched=0.4)])
     from stiffopt.experiments.robustness import multiswing_study
     with pytest.raises(ValueError, match=r"robots 2 \.\.\. 4, expected within the 4 drawn"):
         multiswing_study(None, None, None, samples=4, mpc_samples=3, mpc_first=2)
+    with pytest.raises(ValueError, match="expected some of"):
+        multiswing_study(None, None, None, samples=4, controllers=("mpc", "law"))
 
 
 def lq_time(d, p):

@@ -243,9 +243,14 @@ def _event_runs(mp, sol, c, pb, n, label, replans, progress, first=0):
     return runs
 
 
+#: the multi-swing study's event-based controllers: the time-indexed law, the MPC, the MPC
+#: waiting for its compute
+EVENT_CONTROLLERS = ("feedback_event", "mpc", "mpc_delayed")
+
+
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
                      timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None,
-                     estimate=False, mpc_first=0):
+                     estimate=False, mpc_first=0, controllers=EVENT_CONTROLLERS):
     """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
     of each spread run event-based under the time-indexed law, the MPC (``opts``) and the
     MPC with the compute delay (``opts_delayed``, default ``opts``), the MPCs planning
@@ -257,15 +262,21 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     parameters (``nominal``: grasps and per-bar errors). ``mpc_first``: the index of the
     first robot of the event-based runs among the ``samples`` drawn (robots ``mpc_first``
     ... ``mpc_first + mpc_samples - 1``), so that parts of one level run side by side;
-    ``benchmarks/robustness_parts.py`` joins them."""
+    ``benchmarks/robustness_parts.py`` joins them. ``controllers``: which of
+    :data:`EVENT_CONTROLLERS` run event-based (the others are left out of the result)."""
     mpc_samples = samples - mpc_first if mpc_samples is None else mpc_samples
     if mpc_first < 0 or mpc_first + mpc_samples > samples:
         raise ValueError(f"multiswing_study: event-based robots {mpc_first} ... "
                          f"{mpc_first + mpc_samples - 1}, expected within the {samples} "
                          "drawn")
-    keys = ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
-    rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based", "feedback_event",
-                            "mpc", "mpc_delayed")}
+    unknown = set(controllers) - set(EVENT_CONTROLLERS)
+    if unknown or not controllers:
+        raise ValueError(f"multiswing_study: controllers {tuple(controllers)}, expected some "
+                         f"of {EVENT_CONTROLLERS}")
+    keys = tuple(k for k in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
+                 if k[1] in controllers)
+    rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based") + tuple(
+        key for _, key in keys)}
     runs = {k: [] for _, k in keys}
     replans, nominal = [], {}
     robots = {s: _mismatched(mp.params, s, samples, seed + int(round(1000 * s)))
@@ -373,7 +384,8 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_lead_budget_delayed": 0.7,
         "ms_lead_undelayed": (1.5, 0.2, 0.2),
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
-        "ms_mpc_first": 0, "ms_min_remaining": 0.04,
+        "ms_mpc_first": 0, "ms_controllers": EVENT_CONTROLLERS,
+        "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu", "ms_estimate": True,
         "ms_period_lead_steps_delayed": (15, 10, 10),
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
@@ -441,7 +453,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
             mp, msol, opts, samples=cfg["ms_samples"], mpc_samples=cfg["ms_mpc_samples"],
             spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
             plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]),
-            estimate=cfg["ms_estimate"], mpc_first=cfg["ms_mpc_first"])
+            estimate=cfg["ms_estimate"], mpc_first=cfg["ms_mpc_first"],
+            controllers=tuple(cfg["ms_controllers"]))
         res["mpc_options_multiswing"] = _opts(opts)
         res["mpc_options_multiswing_delayed"] = _opts(delayed)
         replans += r
