@@ -508,7 +508,8 @@ def keep(res, old, source) -> dict:
     """``res`` with the studies it lacks taken from ``old``, the ``results.json`` of an
     earlier study (``source``: where it came from), not re-run: their results, their MPC
     options and their re-plan summaries. ``kept_from`` records which studies came from
-    where, with the earlier run's parts, settings and versions. The pooled ``replan_ms``
+    where, with the earlier run's parts, settings and versions (and its own
+    ``kept_from``, as ``earlier``). The pooled ``replan_ms``
     stays that of the studies run (an earlier study's compute times are summaries only)."""
     studies = [k for k in STUDIES if k not in res and k in old]
     if not studies:
@@ -523,7 +524,9 @@ def keep(res, old, source) -> dict:
                 out[o] = old[o]
     out["kept_from"] = {"source": str(source), "studies": studies, "parts": old.get("parts"),
                         "settings": old.get("settings"), "versions": old.get("versions"),
-                        "wall_s": old.get("wall_s")}
+                        "wall_s": old.get("wall_s"),
+                        # where that run had kept some of them from in turn
+                        "earlier": old.get("kept_from")}
     return out
 
 
