@@ -246,6 +246,8 @@ def _event_runs(mp, sol, c, pb, n, label, replans, progress, first=0):
 #: the multi-swing study's event-based controllers: the time-indexed law, the MPC, the MPC
 #: waiting for its compute
 EVENT_CONTROLLERS = ("feedback_event", "mpc", "mpc_delayed")
+#: per event-based controller: None (the law alone) or whether the MPC waits for its compute
+_DELAYED = {"feedback_event": None, "mpc": False, "mpc_delayed": True}
 
 
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
@@ -273,8 +275,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     if unknown or not controllers:
         raise ValueError(f"multiswing_study: controllers {tuple(controllers)}, expected some "
                          f"of {EVENT_CONTROLLERS}")
-    keys = tuple(k for k in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed"))
-                 if k[1] in controllers)
+    keys = tuple((_DELAYED[k], k) for k in EVENT_CONTROLLERS if k in controllers)
     rows = {k: [] for k in ("open_loop", "feedback", "feedback_time_based") + tuple(
         key for _, key in keys)}
     runs = {k: [] for _, k in keys}
@@ -362,7 +363,7 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
             e = np.where(fired, np.minimum(e, TOL), np.maximum(e, np.nextafter(TOL, 1)))
         rates[name] = success_rate(e, TOL)
     replans = []
-    for d, key in ((None, "feedback_event"), (False, "mpc"), (True, "mpc_delayed")):
+    for key, d in _DELAYED.items():
         c = _law_only(prob, sol) if d is None else _controller(prob, sol, opts, d)
         ok = []
         for b in range(mpc_samples):
