@@ -109,6 +109,23 @@ def test_multistart_of_eight_reaches_the_best_peer_cost_where_one_start_does_not
         ([o.cost for o in res.optima], single.cost)
 
 
+def test_state_space_regularization_keeps_the_acrobot_from_creeping():
+    """The small acrobot's free-time solve with the default control-space regularization
+    creeps (damped steps whose gains shrink towards an open-loop step); with the suite's
+    ``STATE_REG`` (Tassa's state-space regularization) it ends CONVERGED in fewer than half
+    the inner iterations, at a J no worse than 0.5 % above the default's (session 20: 1330
+    against 514 iterations, J 0.89 of the default's)."""
+    from suite.run import STATE_REG
+    sp = {p.name: p for p in problems.all_problems(small=True)}["acrobot"]
+    default = _solve("acrobot")
+    sol = so.solve_spatiotemporal(sp.stiffopt_problem(), sp.guess, progress=False,
+                                  options=STATE_REG)
+    assert sol.status == so.Status.CONVERGED, (sol.status.name, sol.iterations)
+    assert default.status == so.Status.CONVERGED, default.status.name
+    assert sol.iterations < 0.5 * default.iterations, (sol.iterations, default.iterations)
+    assert sol.cost <= default.cost * (1 + REACH), (sol.cost, default.cost)
+
+
 def test_trajax_cartpole_ends_at_its_cost_jump_with_a_status_that_says_so():
     """Given iterations enough (1000), trajax's cart-pole does not stop at a stationary point
     but where one node's wrapped angle sits on the jump of its cost (docs/findings.md): the

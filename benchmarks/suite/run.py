@@ -12,6 +12,12 @@ fraction of its iLQR iterations done when the cost first got there; "never" if i
 Ratios: ``time`` = peer time / stiffopt time (> 1: stiffopt faster), ``J`` = stiffopt J /
 peer J (> 1: stiffopt worse).
 
+Besides the default row, each problem is also solved with Tassa's state-space
+regularization instead of the control-space one (:data:`STATE_REG`, row ``stiffopt
+reg_state``; ``--no-state-reg`` skips it), timed the same way and compared with the best
+peer: not a default (on most problems it needs more iterations, measured in
+docs/findings.md), but what a user should try where a solve creeps with damped steps.
+
     python -m suite.run [--quick] [--out DIR] [--trajax-src PATH] [--update-results]
     stiffopt bench --suite [--quick]       (the same, from the command line)
 
@@ -40,10 +46,17 @@ REACH = 0.005
 MARK_BEGIN, MARK_END = "<!-- suite:begin -->", "<!-- suite:end -->"
 
 
-def solve_stiffopt(problem, guess, free_time):
+STATE_REG = so.ILQROptions(reg_control=0.0, reg_state=1.0)
+"""The alternative options of the ``stiffopt reg_state`` rows: :math:`\mu B^T B` in
+:math:`Q_{uu}` and :math:`\mu B^T A` in :math:`Q_{ux}` (equivalent to :math:`V_{xx} + \mu
+I`), so that a large :math:`\mu` keeps the feedback gains of an unstable system instead of
+shrinking them to an open-loop step (the acrobot's swing-up, session 20)."""
+
+
+def solve_stiffopt(problem, guess, free_time, options=None):
     if free_time:
-        return so.solve_spatiotemporal(problem, guess, progress=False)
-    return so.solve(problem, guess)
+        return so.solve_spatiotemporal(problem, guess, progress=False, options=options)
+    return so.solve(problem, guess, options=options)
 
 
 def time_to_reach(sol, wall, J_peer):
@@ -58,17 +71,17 @@ def time_to_reach(sol, wall, J_peer):
     return None
 
 
-def run_ours(name, problem, guess, free_time, repeats):
+def run_ours(name, problem, guess, free_time, repeats, options=None, label="stiffopt"):
     t0 = time.perf_counter()
-    sol = solve_stiffopt(problem, guess, free_time)
+    sol = solve_stiffopt(problem, guess, free_time, options)
     first = time.perf_counter() - t0
     walls = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        sol = solve_stiffopt(problem, guess, free_time)
+        sol = solve_stiffopt(problem, guess, free_time, options)
         walls.append(time.perf_counter() - t0)
     wall = float(np.median(walls))
-    return sol, {"problem": name, "solver": "stiffopt", "status": sol.status.name,
+    return sol, {"problem": name, "solver": label, "status": sol.status.name,
                  "iterations": int(sol.iterations), "solve_s": wall,
                  "compile_s": max(first - wall, 0.0), "J": float(sol.cost),
                  "durations": np.asarray(sol.durations).tolist(),
@@ -147,6 +160,22 @@ def multistart_row(name, prob, guess, peer_rows):
              "J_ratio": float(b.cost) / best["J"]}]
 
 
+def state_reg_row(name, prob, guess, free, ours, peer_rows):
+    """The problem solved with :data:`STATE_REG` (timed as the default row), against the
+    best peer (``time_ratio``, ``J_ratio``) and the default row (``default_time_ratio``:
+    default time / this time; ``default_J_ratio``: this J / default J)."""
+    _, r = run_ours(name, prob, guess, free, REPEATS[0], STATE_REG, "stiffopt reg_state")
+    r["default_time_ratio"] = ours["solve_s"] / r["solve_s"]
+    r["default_J_ratio"] = r["J"] / ours["J"] if ours["J"] else None
+    r["default_iterations"] = ours["iterations"]
+    good = [p for p in peer_rows if p["J"] is not None and np.isfinite(p["J"])]
+    if good:
+        best = min(good, key=lambda p: p["J"])
+        r.update(vs=best["solver"], time_ratio=best["solve_s"] / r["solve_s"],
+                 J_ratio=r["J"] / best["J"] if best["J"] else None)
+    return [r]
+
+
 def _f(v, spec=".4g"):
     if v is None:
         return "-"
@@ -174,6 +203,7 @@ def table(rows):
 def summary(rows):
     """Per peer comparison, slowest (smallest time ratio) first."""
     pr = [r for r in rows if not r["solver"].startswith("stiffopt")]
+    # (the stiffopt rows other than the default have their own sections below)
     pr.sort(key=lambda r: r["time_ratio"])
     worst_J = sorted(pr, key=lambda r: -(r["J_ratio"] or 0))
     ours = [r for r in rows if r["solver"] == "stiffopt"]
@@ -184,6 +214,15 @@ def summary(rows):
     lines += [f"- {r['problem']} vs {r['solver']}: {_f(r['J_ratio'], '.4f')}" for r in worst_J]
     bad = [f"{r['problem']} ({r['status']}, {r['iterations']} iterations)" for r in ours
            if r["status"] != "CONVERGED"]
+    sr = [r for r in rows if r["solver"] == "stiffopt reg_state"]
+    if sr:
+        lines += ["", "State-space regularization (`reg_control = 0, reg_state = 1`) against "
+                  "the default, slowest first (default time / its time; iterations default -> "
+                  "it; its J / default J; its status):", ""]
+        lines += [f"- {r['problem']}: {r['default_time_ratio']:.3g}x, {r['default_iterations']}"
+                  f" -> {r['iterations']} iterations, J ratio {_f(r['default_J_ratio'], '.4f')}"
+                  f", {r['status']}"
+                  for r in sorted(sr, key=lambda r: r["default_time_ratio"])]
     ms = [r for r in rows if r["solver"].startswith("stiffopt multistart")]
     lines += ["", f"Multi-start ({MULTISTARTS} starts) where a peer's J was more than 0.5 % "
               "lower (J and time against the best peer):", ""]
@@ -202,6 +241,8 @@ def main(argv=None):
     ap.add_argument("--trajax-src", default=None, help=f"trajax source (or ${peers.TRAJAX_ENV})")
     ap.add_argument("--no-multistart", dest="multistart", action="store_false",
                     help="skip the multi-start rows (free-time problems a peer beat)")
+    ap.add_argument("--no-state-reg", dest="state_reg", action="store_false",
+                    help="skip the rows with the state-space regularization (STATE_REG)")
     ap.add_argument("--only", nargs="*", default=None, help="problem names to run")
     ap.add_argument("--update-results", action="store_true",
                     help="replace the suite section of benchmarks/RESULTS.md")
@@ -228,13 +269,17 @@ def main(argv=None):
         peer_rows = [_peer_row(name, pn, fn()) for pn, fn in fns.items() if have[pn]]
         compare(ours, sol, peer_rows)
         extra = multistart_row(name, prob, guess, peer_rows) if free and a.multistart else []
+        if a.state_reg:
+            extra = state_reg_row(name, prob, guess, free, ours, peer_rows) + extra
         rows += [ours] + peer_rows + extra
         for line in table([ours] + peer_rows + extra)[2:]:
             print(line, flush=True)
     md = ["## Benchmark suite beyond the paper", "",
           f"`python benchmarks/suite/run.py{' --quick' if a.quick else ''}` "
           f"(`stiffopt bench --suite`), machine: {platform_line()}. stiffopt with default "
-          "options; times after compilation, median of "
+          "options (rows `stiffopt reg_state`: the state-space regularization instead, "
+          "`reg_control = 0, reg_state = 1`, compared with the best peer; `stiffopt "
+          f"multistart {MULTISTARTS}`: {MULTISTARTS} start durations); times after compilation, median of "
           f"{REPEATS[0]}; ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
           "stiffopt worse); 'ours to peer J': stiffopt's time to first reach the peer's J "
           "within 0.5 %.", "", *table(rows), "", *summary(rows), *[f"\nNote: {n}" for n in notes]]
