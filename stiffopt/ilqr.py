@@ -132,6 +132,10 @@ class ILQROptions(NamedTuple):
             (Tassa's schedule as published).
         reg_alpha: an accepted step with line-search step below it raises the
             regularization as a rejected one does (0: never; Tassa's schedule).
+        gains_mu: the regularization of the final gains (``final_gains``), in units of
+            :math:`Q_{uu}`'s curvature along the last step (0: the unregularized model's
+            gains, the default). Where a step's :math:`Q_{uu}` is far below that scale (a
+            bang-bang plan's few unclamped steps) the unregularized gains are huge.
 
     The defaults (``mu_init = 0``, relative ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
     chosen on the whole benchmark suite (``benchmarks/regularization.py``; the table is in
@@ -159,6 +163,7 @@ class ILQROptions(NamedTuple):
     stall_stationary: float = 1e-4
     mu_relative: bool = True
     reg_alpha: float = 0.3
+    gains_mu: float = 0.0
 
 
 _ALPHAS = 0.5 ** jnp.arange(16)

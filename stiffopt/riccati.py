@@ -251,6 +251,9 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
     gains_only = jnp.asarray(gains_only, bool)
     rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
         options.mu_init > 0) & ~gains_only
+    # the final gains at gains_mu times the curvature (a second trip, as mu_init's)
+    gains_reg = gains_only & (options.gains_mu > 0)
+    rel_init = rel_init | gains_reg
 
     def unit(out):
         return _mu_unit(options, out[0], out[3])
@@ -273,7 +276,7 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
         init_now = rel_init & (trip == 1)
         delta = jnp.where((trip == 0) | init_now, delta, grow)
         mu = jnp.where(trip == 0, mu, jnp.where(
-            init_now, options.mu_init * unit(out),
+            init_now, jnp.where(gains_reg, options.gains_mu, options.mu_init) * unit(out),
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
         return run(mu), mu, delta, trip + 1
 

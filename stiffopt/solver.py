@@ -81,7 +81,7 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
     if not 0 <= float(options.reg_alpha) <= 1:
         raise invalid("options.reg_alpha", "a number in [0, 1]", options.reg_alpha)
     for nm in ("mu_init", "reg_control", "reg_state", "early_tol", "stall_tol",
-               "stall_stationary"):
+               "stall_stationary", "gains_mu"):
         v = float(getattr(options, nm))
         if not np.isfinite(v) or v < 0:
             raise invalid(f"options.{nm}", "a finite number >= 0", v)

@@ -229,3 +229,28 @@ def test_python_floats_and_arrays_share_compiled_code():
                                     options=ONE_STEP).cost)
         sizes.append(ilqr.jit_step._cache_size())
     assert sizes[1:] == sizes[:1] * 3, sizes
+
+
+def test_regularized_final_gains_shrink_the_law_and_leave_the_solution():
+    """``gains_mu``: the final feedback gains at that regularization (units of Q_uu's
+    curvature) are smaller at every node than the unregularized ones and vanish as it
+    grows; the controls, states and cost of the solve do not change."""
+    rng = np.random.default_rng(4)
+    n, m, N, T = 3, 2, 12, 1.2
+    p = random_params(rng, n, m)
+    prob = so.HybridProblem([so.Phase(f0, h, N, T)], [], phi, n, m, x0=rng.normal(size=n),
+                            params={k: jnp.asarray(v) for k, v in p.items()})
+    base = so.solve(prob, np.zeros((N, m)))
+    norms = []
+    for g in (0.0, 0.1, 10.0, 1e8):
+        sol = so.solve(prob, np.zeros((N, m)), options=so.ILQROptions(gains_mu=g))
+        np.testing.assert_array_equal(sol.u[0], base.u[0])
+        assert sol.cost == base.cost
+        norms.append(np.linalg.norm(np.asarray(sol.gains[0]), axis=(1, 2)))
+    np.testing.assert_array_equal(norms[0], np.linalg.norm(np.asarray(base.gains[0]), axis=(1, 2)))
+    assert np.all(norms[0] > 0)
+    for a, b in zip(norms, norms[1:]):
+        assert np.all(b < a), (a, b)
+    assert np.all(norms[-1] < 1e-5 * norms[0])
+    with pytest.raises(ValueError, match="gains_mu"):
+        so.solve(prob, np.zeros((N, m)), options=so.ILQROptions(gains_mu=-1.0))

@@ -56,6 +56,11 @@ CONF = {
     # 0.7 of its lead (1.75 s)
     "early50dl": {"replan_before": ((0, 5.0, 400, 100, 4),), "lead": (2.5, 0.2, 0.2),
                   "lead_budget": 0.7},
+    # session 20: the study's configuration, each re-plan's final gains regularized at 0.1
+    # of the curvature of Q_uu (ILQROptions.gains_mu): a cut grasp re-plan's unregularized
+    # gains (up to 2000 at its few unclamped steps) made the nominal robot's controls chatter
+    "gmu10": {"solver": R.ms.SOLVER_OPTIONS._replace(gains_mu=0.1)},
+    "gmu01": {"solver": R.ms.SOLVER_OPTIONS._replace(gains_mu=0.01)},
 }
 mp, sol, opts, opts_d = setup(plan)
 o = (opts_d if delayed else opts)._replace(**CONF[name])
@@ -109,4 +114,5 @@ if out:     # the runs (robot -1: the nominal one) and the re-plan times, as JSO
         json.dump({"config": name, "delayed": delayed, "spread": spread, "first": first,
                    "count": count, "successes": sum(ok), "runs": runs,
                    "replan_ms": s, "options": (opts_d if delayed else opts)._replace(
-                       **CONF[name], solver=None)._asdict()}, f, indent=1, default=str)
+                       **{**CONF[name], "solver": None})._asdict(),
+                   "solver": (opts_d if delayed else opts)._replace(**CONF[name]).solver._asdict()}, f, indent=1, default=str)
