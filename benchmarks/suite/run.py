@@ -47,7 +47,7 @@ MARK_BEGIN, MARK_END = "<!-- suite:begin -->", "<!-- suite:end -->"
 
 
 STATE_REG = so.ILQROptions(reg_control=0.0, reg_state=1.0)
-"""The alternative options of the ``stiffopt reg_state`` rows: :math:`\mu B^T B` in
+r"""The alternative options of the ``stiffopt reg_state`` rows: :math:`\mu B^T B` in
 :math:`Q_{uu}` and :math:`\mu B^T A` in :math:`Q_{ux}` (equivalent to :math:`V_{xx} + \mu
 I`), so that a large :math:`\mu` keeps the feedback gains of an unstable system instead of
 shrinking them to an open-loop step (the acrobot's swing-up, session 20)."""
