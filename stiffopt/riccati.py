@@ -251,9 +251,9 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
     gains_only = jnp.asarray(gains_only, bool)
     rel_init = jnp.asarray(options.mu_relative, bool) & (state.iteration == 0) & (
         options.mu_init > 0) & ~gains_only
-    # the final gains at gains_mu times the curvature (a second trip, as mu_init's)
+    # the final gains at gains_mu times the curvature: a second trip, as mu_init's
     gains_reg = gains_only & (options.gains_mu > 0)
-    rel_init = rel_init | gains_reg
+    second = rel_init | gains_reg       # a first trip at mu = 0 measures the curvature
 
     def unit(out):
         return _mu_unit(options, out[0], out[3])
@@ -267,13 +267,13 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
 
     def cond(c):
         out, mu, _, trip = c
-        return (trip == 0) | (rel_init & (trip == 1)) | (
+        return (trip == 0) | (second & (trip == 1)) | (
             out[4] & (mu <= options.mu_max * unit(out)))
 
     def body(c):
         out, mu, delta, trip = c
         grow = jnp.maximum(options.mu_factor, delta * options.mu_factor)
-        init_now = rel_init & (trip == 1)
+        init_now = second & (trip == 1)
         delta = jnp.where((trip == 0) | init_now, delta, grow)
         mu = jnp.where(trip == 0, mu, jnp.where(
             init_now, jnp.where(gains_reg, options.gains_mu, options.mu_init) * unit(out),

@@ -138,15 +138,23 @@ def compare(ours, sol, rows):
 MULTISTARTS = 8
 
 
+def _finite_J(r):
+    return r["J"] is not None and np.isfinite(r["J"])
+
+
+def _best_peer(peer_rows):
+    """The peer row with the lowest finite J (``None`` if none has one)."""
+    good = [r for r in peer_rows if _finite_J(r)]
+    return min(good, key=lambda r: r["J"]) if good else None
+
+
 def multistart_row(name, prob, guess, peer_rows):
     """Where stiffopt's J is more than 0.5 % above a peer's: ``solve_multistart`` with
     :data:`MULTISTARTS` log-spaced starts (one timed run; compiled code already warm), its
     J and time against the best peer."""
-    good = [r for r in peer_rows if r["J"] is not None and np.isfinite(r["J"])]
-    if not good:
-        return []
-    best = min(good, key=lambda r: r["J"])
-    if not any((r.get("J_ratio") or 0) > 1 + REACH for r in good):
+    best = _best_peer(peer_rows)
+    if best is None or not any((r.get("J_ratio") or 0) > 1 + REACH for r in peer_rows
+                               if _finite_J(r)):
         return []
     t0 = time.perf_counter()
     res = so.solve_multistart(prob, MULTISTARTS, guess)
@@ -168,9 +176,8 @@ def state_reg_row(name, prob, guess, free, ours, peer_rows):
     r["default_time_ratio"] = ours["solve_s"] / r["solve_s"]
     r["default_J_ratio"] = r["J"] / ours["J"] if ours["J"] else None
     r["default_iterations"] = ours["iterations"]
-    good = [p for p in peer_rows if p["J"] is not None and np.isfinite(p["J"])]
-    if good:
-        best = min(good, key=lambda p: p["J"])
+    best = _best_peer(peer_rows)
+    if best is not None:
         r.update(vs=best["solver"], time_ratio=best["solve_s"] / r["solve_s"],
                  J_ratio=r["J"] / best["J"] if best["J"] else None)
     return [r]
@@ -279,8 +286,8 @@ def main(argv=None):
           f"(`stiffopt bench --suite`), machine: {platform_line()}. stiffopt with default "
           "options (rows `stiffopt reg_state`: the state-space regularization instead, "
           "`reg_control = 0, reg_state = 1`, compared with the best peer; `stiffopt "
-          f"multistart {MULTISTARTS}`: {MULTISTARTS} start durations); times after compilation, median of "
-          f"{REPEATS[0]}; ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
+          f"multistart {MULTISTARTS}`: {MULTISTARTS} start durations); times after "
+          f"compilation, median of {REPEATS[0]}; ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
           "stiffopt worse); 'ours to peer J': stiffopt's time to first reach the peer's J "
           "within 0.5 %.", "", *table(rows), "", *summary(rows), *[f"\nNote: {n}" for n in notes]]
     print("\n".join(summary(rows)))
