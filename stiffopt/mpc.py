@@ -601,7 +601,7 @@ class MPCController:
                 reach = (np.asarray(d, float) / r, np.asarray(d, float) * r)
             temporal = TemporalOptions(method=o.temporal_method, trust_radius=o.trust_radius,
                                        tol=1e-5, max_outer=int(max_outer),
-                                       duration_bounds=reach)
+                                       duration_bounds=reach, gradient_at_cap=False)
             sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
                                        params=params, options=inner,
                                        should_stop=over if timed else None)

@@ -157,3 +157,43 @@ def test_solutions_carry_the_gains_of_their_final_trajectory():
         for a, b in zip(L, sol.gains):
             assert np.max(np.abs(b)) > 0
             np.testing.assert_allclose(b, np.asarray(a), rtol=1e-6, atol=1e-9)
+
+
+def test_both_modes_of_the_step_curvature_give_the_same_exact_hessian(monkeypatch):
+    """The costate-weighted curvature is taken forward-over-reverse from
+    REVERSE_HESSIAN_FROM inputs on, forward-over-forward below: the same Hessian of J*."""
+    prob = two_phase(N=(30, 30))
+    layout, data, v, st, _ = solved(prob, tol=1e-13)
+    out = {}
+    for threshold in (0, 10 ** 6):          # every step reverse / every step forward
+        monkeypatch.setattr(sensitivities, "REVERSE_HESSIAN_FROM", threshold)
+        g, H, failed = temporal.optimal_cost_derivatives(prob, layout, v, data, st)
+        assert not bool(failed)
+        out[threshold] = (np.asarray(g), np.asarray(H))
+    np.testing.assert_allclose(out[0][0], out[10 ** 6][0], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(out[0][1], out[10 ** 6][1], rtol=1e-10,
+                               atol=1e-12 * np.abs(out[0][1]).max())
+    assert np.abs(out[0][1]).max() > 0
+
+
+def test_skipping_the_gradient_at_the_outer_cap_keeps_the_solution():
+    """gradient_at_cap=False skips only the derivatives after the last outer iteration:
+    the same timing, controls and cost, the gradient not computed (NaN where the last step
+    was kept), and the cap's status."""
+    prob = two_phase(N=(40, 40))
+    runs = [so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(
+        max_outer=2, gradient_at_cap=flag)) for flag in (True, False)]
+    full, cut = runs
+    assert full.info["outer_iterations"] == cut.info["outer_iterations"] == 2
+    np.testing.assert_array_equal(full.durations, cut.durations)
+    assert full.cost == cut.cost
+    for a, b in zip(full.u, cut.u):
+        np.testing.assert_array_equal(a, b)
+    assert cut.status == so.Status.MAX_ITERATIONS
+    g_full, g_cut = np.asarray(full.info["gradient"]), np.asarray(cut.info["gradient"])
+    assert np.all(np.isfinite(g_full))
+    # the last step was kept here, so its gradient is unknown: NaN, never a stale value
+    assert np.all(np.isnan(g_cut))
+    assert cut.info["temporal"]["gradient_at_cap"] is False
+    with pytest.raises(ValueError, match="gradient_at_cap"):
+        so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(gradient_at_cap="no"))

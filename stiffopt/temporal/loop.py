@@ -307,12 +307,18 @@ def polled_inner_solve(problem, variables, v, data, us, opts, xs, L, should_stop
     return state, False
 
 
+@partial(jax.jit, static_argnums=(0, 1))
+def _first_inner(update, variables, data, opts, settings):
+    """``(v, options)`` of :func:`first_inner_solve`, as one compiled call."""
+    v = pack(variables, data)
+    return v, inner_options(update, opts, jnp.full(v.shape, jnp.inf), settings, jnp.inf)
+
+
 def first_inner_solve(problem, variables, update, data, us, opts, settings, should_stop=None):
     """``(v, inner)``: the nominal timing and its inner solve from the open-loop rollout of
     ``us``; it has no cost to beat, so it may stop at ``inexact_tol``. With ``should_stop``
     (:func:`polled_inner_solve`): ``(v, inner, stopped)``."""
-    v = jit_pack(variables, data)
-    first_opts = inner_options(update, opts, jnp.full(v.shape, jnp.inf), settings, jnp.inf)
+    v, first_opts = _first_inner(update, variables, data, opts, settings)
     if should_stop is None:
         return v, inner_solve(problem, variables, v, data, us, first_opts,
                               *zero_policy(problem, us))
@@ -470,14 +476,38 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
-               settings: OuterSettings, should_stop=None) -> OuterState:
+               settings: OuterSettings, should_stop=None, derivatives: bool = True
+               ) -> OuterState:
     """One outer iteration of Algorithm 1 (line 7, then lines 4-6 at the new timing); with
     ``state.refine`` instead the kept timing re-solved at the full inner tolerance, with the
     exact Hessian there (:data:`MAX_RESTARTS`); with ``state.probe`` a point of the
     finite-difference stencil around it (:data:`FD_STEPS`). In finite-difference mode
     every inner solve runs at the full tolerance. With ``should_stop`` (from Python only)
     it is polled during the inner solve and before the outer derivatives; where it fires
-    the step ends ``INTERRUPTED`` (:func:`stopped_state`)."""
+    the step ends ``INTERRUPTED`` (:func:`stopped_state`). ``derivatives = False`` (from
+    Python only, for the last iteration ``max_outer`` allows:
+    :attr:`~stiffopt.TemporalOptions.gradient_at_cap`) skips the outer derivatives at
+    the new timing: the step is kept or rejected on its cost, the kept gradient is NaN
+    where it was accepted, and a stop its test could not make says ``MAX_ITERATIONS``
+    (:func:`_without_derivatives`)."""
+    v_new, step_opts = _next_inner(update, variables, state, opts, settings)
+    inner, stopped = polled_inner_solve(problem, variables, v_new, data, state.inner.us,
+                                        step_opts, state.inner.xs, state.inner.L, should_stop)
+    if stopped or (should_stop is not None and _stops_before(should_stop, "step")):
+        return stopped_state(state, v_new, inner)
+    if not derivatives:
+        return _without_derivatives(update, state, v_new, inner, settings)
+    g_new, H, H_ok = _timed(should_stop, "step", lambda: jit_outer_derivatives(
+        problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
+        corrected=True))
+    return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _next_inner(update, variables, state: OuterState, opts, settings):
+    """``(v_new, options)``: the timing of the next outer iteration (:func:`outer_step`) and
+    the options of its inner solve, as one compiled call (from Python these were some 30
+    eager operations per outer step)."""
     v_new = jnp.where(state.refine, state.v,
                       jnp.where(state.probe > 0, _probe_point(state, settings),
                                 propose(update, variables, state, settings)))
@@ -485,16 +515,21 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
     full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
                               mu_init=jnp.zeros_like(step_opts.mu_init))
     exact = state.refine | (state.probe > 0) | state.fd_mode
-    inner, stopped = polled_inner_solve(
-        problem, variables, v_new, data, state.inner.us,
-        jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts),
-        state.inner.xs, state.inner.L, should_stop)
-    if stopped or (should_stop is not None and _stops_before(should_stop, "step")):
-        return stopped_state(state, v_new, inner)
-    g_new, H, H_ok = _timed(should_stop, "step", lambda: jit_outer_derivatives(
-        problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
-        corrected=True))
-    return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
+    return v_new, jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts)
+
+
+def _without_derivatives(update, state: OuterState, v_new, inner: ILQRState, settings):
+    """:func:`accept` of the last outer iteration without its derivatives (from Python):
+    the gradient at ``v_new`` NaN, no Hessian; the loop ends at its cap whatever the
+    rule says (a stationarity test on a NaN gradient fails: its ``NO_PROGRESS`` is the
+    cap's ``MAX_ITERATIONS``). Host arithmetic and transfers only (nothing compiles inside
+    a controller's time limit)."""
+    nv = state.v.shape[0]
+    g, H, ok = jax.device_put((np.full(nv, np.nan), np.eye(nv), np.bool_(False)))
+    out = accept(update, state, v_new, inner, g, H, ok, settings)
+    if int(out.status) in (RUNNING, int(Status.NO_PROGRESS)):
+        out = out._replace(status=jax.device_put(np.int32(Status.MAX_ITERATIONS)))
+    return out
 
 
 def outer_loop(problem, variables, update, data, us, opts, settings) -> OuterState:
@@ -602,14 +637,15 @@ def _compile_derivatives_in_background(problem, variables, update, data, us, opt
 
 
 def solve_from_python(problem, variables, update, data, us, opts, settings, callbacks=(),
-                      summary=lambda s: {}, should_stop=None):
+                      summary=lambda s: {}, should_stop=None, gradient_at_cap: bool = True):
     """Algorithm 1 run by :func:`stiffopt.driver.drive` over the compiled pieces.
 
     ``should_stop``: a callable of no arguments polled every :data:`INTERRUPT_CHUNK` inner
     iterations and before each outer derivative evaluation (a compute deadline); where it
     returns true the solve ends ``INTERRUPTED`` with the best iterate so far
     (:func:`stopped_state`; after the first inner solve: that solve's iterate, gradient
-    NaN).
+    NaN). ``gradient_at_cap = False``: the last iteration ``max_outer`` allows skips its
+    outer derivatives (:func:`outer_step` with ``derivatives = False``).
 
     Returns:
         ``(state, status)``: the final :class:`OuterState` and its status (``INTERRUPTED``
@@ -637,8 +673,11 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
         return _timed(should_stop, "start", lambda: start(problem, variables, update, data, v,
                                                           inner, opts, settings))
 
+    cap = int(settings.max_outer)
+
     def step(state):
+        last = not gradient_at_cap and int(state.iteration) + 1 >= cap
         return outer_step(problem, variables, update, data, state, opts, settings,
-                          should_stop)
+                          should_stop, derivatives=not last)
 
     return drive(init, step, us, callbacks, summary)[:2]

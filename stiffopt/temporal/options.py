@@ -53,6 +53,14 @@ class TemporalOptions:
             starts it from a scaled identity, which skips compiling the second-order
             derivatives (the swing's first solve compiles in 10.5 instead of 15 s) at the
             price of more inner iterations.
+        gradient_at_cap: compute the outer derivatives after the last iteration
+            ``max_outer`` allows. They serve only the stop test there and the reported
+            gradient; ``False`` skips them: that iteration's step is kept or rejected on
+            its cost, ``Solution.info["gradient"]`` is NaN where it was kept, and the
+            status is ``MAX_ITERATIONS`` unless the rule stopped without the gradient.
+            The receding-horizon controller's re-plans (``max_outer`` 1-4) skip them
+            (:mod:`stiffopt.mpc`). Solves from Python only: the batched solve always
+            computes them.
     """
 
     method: str = "quasi-newton"
@@ -67,6 +75,7 @@ class TemporalOptions:
     trust_radius: float = 0.1
     inexact_tol: Optional[float] = 1e-4
     exact_hessian: bool = True
+    gradient_at_cap: bool = True
 
     def as_dict(self) -> dict:
         """The settings as JSON-ready values (``Solution.info["temporal"]``)."""
@@ -78,7 +87,8 @@ class TemporalOptions:
                 "max_outer": self.max_outer,
                 "tol": self.tol, "learning_rate": self.learning_rate,
                 "trust_radius": self.trust_radius, "inexact_tol": self.inexact_tol,
-                "exact_hessian": self.exact_hessian}
+                "exact_hessian": self.exact_hessian,
+                "gradient_at_cap": self.gradient_at_cap}
 
 
 class OuterSettings(NamedTuple):
@@ -173,6 +183,9 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if t.inexact_tol is not None and not (np.isfinite(float(t.inexact_tol))
                                           and float(t.inexact_tol) >= 0):
         raise _bad("inexact_tol", "None or a finite number >= 0", t.inexact_tol)
+    for nm in ("exact_hessian", "gradient_at_cap"):
+        if not isinstance(getattr(t, nm), (bool, np.bool_)):
+            raise _bad(nm, "True or False", repr(getattr(t, nm)))
     variables = OuterVariables(idx, names, logs)
     settings = OuterSettings(
         nominal=jnp.asarray(nominal),

@@ -134,6 +134,25 @@ def _cross_only(H, n):
     return jnp.where(keep, H, 0.0)
 
 
+REVERSE_HESSIAN_FROM = 12
+"""The costate-weighted curvature of a step (:func:`_second_order`) is taken
+forward-over-reverse (``jax.hessian``: one reverse pass per input direction) from this many
+inputs ``dim z + dim u`` on, forward-over-forward (``jacfwd(jacfwd)``: a second-order
+tangent per pair of directions) below. Measured at runtime on the 2-core AMD CPU (session
+21, compiled, exact Hessian of :math:`J^*` with its two Riccati passes): the swing (11
+inputs) 0.21 s either way; the multi-swing at 10 ms (13 inputs) 114-122 against 172-208
+ms; a two-cycle hopping re-plan (18 inputs) 25 against 50 ms. Forward-over-forward
+compiles faster (the swing's derivatives 10.4 against 12.6 s, the multi-swing's 38 against
+44 s), which matters below the threshold, where it costs nothing at runtime."""
+
+
+def _hessian_of(f, inputs: int, argnums):
+    """The Hessian of the scalar ``f`` in ``argnums`` (see :data:`REVERSE_HESSIAN_FROM`)."""
+    if inputs >= REVERSE_HESSIAN_FROM:
+        return jax.hessian(f, argnums=argnums)
+    return jax.jacfwd(jax.jacfwd(f, argnums=argnums), argnums=argnums)
+
+
 def _second_order(m: _AugmentedModel, costates, curvature) -> Derivatives:
     r"""The augmented model with its cost Hessians; with ``curvature`` these also get the
     dynamics' and resets' curvature weighted by the costates, :math:`\lambda_{k+1}^T
@@ -159,9 +178,7 @@ def _second_order(m: _AugmentedModel, costates, curvature) -> Derivatives:
             Czz, Cuz = jax.vmap(cross)(z, u, nexts[j])
             Hzz, Huz = Hzz + Czz, Huz + Cuz
         elif curvature:
-            # forward-over-forward: compiles ~35 % faster than jax.hessian's fwd-over-rev
-            # for an RK4 step (benchmarks), and runs once per solve
-            curv = jax.vmap(jax.jacfwd(jax.jacfwd(wf, argnums=(0, 1)), argnums=(0, 1)))
+            curv = jax.vmap(_hessian_of(wf, z.shape[1] + u.shape[1], argnums=(0, 1)))
             (Czz, _), (Cuz, Cuu) = curv(z, u, nexts[j])
             Hzz, Huz, Huu = Hzz + Czz, Huz + Cuz, Huu + Cuu
         lxx.append(Hzz)

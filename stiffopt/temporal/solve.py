@@ -144,7 +144,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         cbs.append(EachStep(progress))
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
                                    cbs + list(callbacks), _summary(variables, data),
-                                   should_stop)
+                                   should_stop, t.gradient_at_cap)
     final = unpack(variables, st.v, data)
     inner, extra, stopped = final_solve(problem, variables, data, st, opts,
                                         resolve=status != Status.INTERRUPTED,
