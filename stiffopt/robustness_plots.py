@@ -145,11 +145,22 @@ def single_swing_figure(s: dict):
 
 
 def replan_figure(replans, target_ms=50.0):
+    """Histograms of the re-plans' wall and CPU times (the delayed controllers wait for
+    the CPU time), on log-spaced bins: the times span three decades (the multi-swing's
+    early re-plans take seconds, the periodic ones tens of ms)."""
     fig, ax = plt.subplots(figsize=(6, 3.2))
-    ms = np.array([1e3 * r.compute_s for r in replans])
-    if len(ms):
-        ax.hist(ms, bins=40, color="C2")
-        ax.axvline(np.median(ms), color="k", label=f"median {np.median(ms):.0f} ms")
+    wall = np.array([1e3 * r.compute_s for r in replans])
+    cpu = np.array([1e3 * r.cpu_s for r in replans if r.cpu_s is not None])
+    both = np.concatenate([wall, cpu])
+    both = both[both > 0]
+    if len(both):
+        bins = np.geomspace(both.min(), both.max(), 50)
+        for ms, name, color in ((wall, "wall", "C0"), (cpu, "CPU", "C2")):
+            if len(ms):
+                ax.hist(ms[ms > 0], bins=bins, histtype="step", color=color, lw=1.5,
+                        label=f"{name}, median {np.median(ms):.0f} ms")
+                ax.axvline(np.median(ms), color=color, lw=0.8)
+        ax.set_xscale("log")
     ax.axvline(target_ms, color="C3", ls="--", label=f"target {target_ms:g} ms")
     ax.set_xlabel("re-plan compute time [ms] (this CPU)")
     ax.set_ylabel("re-plans")
