@@ -134,7 +134,7 @@ def _cross_only(H, n):
     return jnp.where(keep, H, 0.0)
 
 
-REVERSE_HESSIAN_FROM = 12
+REVERSE_HESSIAN_FROM = 14
 """The costate-weighted curvature of a step (:func:`_second_order`) is taken
 forward-over-reverse (``jax.hessian``: one reverse pass per input direction) from this many
 inputs ``dim z + dim u`` on, forward-over-forward (``jacfwd(jacfwd)``: a second-order
@@ -143,7 +143,11 @@ tangent per pair of directions) below. Measured at runtime on the 2-core AMD CPU
 inputs) 0.21 s either way; the multi-swing at 10 ms (13 inputs) 114-122 against 172-208
 ms; a two-cycle hopping re-plan (18 inputs) 25 against 50 ms. Forward-over-forward
 compiles faster (the swing's derivatives 10.4 against 12.6 s, the multi-swing's 38 against
-44 s), which matters below the threshold, where it costs nothing at runtime."""
+44 s). Why 14, not 12: the two modes differ by rounding, and the multi-swing's temporal
+optimization (the robustness study's plan, ``robustness.multiswing_plan``) ended at J
+39.802 forward-over-reverse against 39.783 (IPOPT's optimum at that step) before, so the
+multi-swing keeps forward-over-forward and its results; the hopper (16 inputs in the
+paper's cycle, 18 in a two-cycle re-plan) gains."""
 
 
 def _hessian_of(f, inputs: int, argnums):
