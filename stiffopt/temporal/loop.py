@@ -527,7 +527,7 @@ def _without_derivatives(update, state: OuterState, v_new, inner: ILQRState, set
     nv = state.v.shape[0]
     g, H, ok = jax.device_put((np.full(nv, np.nan), np.eye(nv), np.bool_(False)))
     out = accept(update, state, v_new, inner, g, H, ok, settings)
-    if int(out.status) in (RUNNING, int(Status.NO_PROGRESS)):
+    if int(out.status) == int(Status.NO_PROGRESS):      # (at the cap it is never RUNNING)
         out = out._replace(status=jax.device_put(np.int32(Status.MAX_ITERATIONS)))
     return out
 
