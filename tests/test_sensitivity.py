@@ -197,3 +197,64 @@ def test_skipping_the_gradient_at_the_outer_cap_keeps_the_solution():
     assert cut.info["temporal"]["gradient_at_cap"] is False
     with pytest.raises(ValueError, match="gradient_at_cap"):
         so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(gradient_at_cap="no"))
+
+
+def test_a_given_initial_hessian_starts_the_quasi_newton_matrix_in_place_of_the_exact_one():
+    """initial_hessian replaces the exact Hessian at the start: given the one the first solve
+    computes (``info["outer_hessian"]`` of a one-step solve, whose matrix no BFGS update
+    changed), the same first step to rounding; given four times that matrix, a step of a
+    quarter of it (the same gradient, a trust radius that does not bind); malformed or
+    indefinite matrices, other methods and the batch are refused by name."""
+    prob = two_phase(N=(40, 40))
+
+    def one(H=None, method="quasi-newton"):
+        return so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(
+            method=method, max_outer=1, gradient_at_cap=False, trust_radius=2.0,
+            initial_hessian=H))
+    exact = one()
+    H = np.asarray(exact.info["outer_hessian"])
+    assert H.shape == (2, 2) and np.all(np.isfinite(H))
+    np.testing.assert_allclose(H, H.T, rtol=0, atol=0)
+    assert np.all(np.linalg.eigvalsh(H) > 0)
+    nominal = np.log(np.asarray(prob.data().durations))
+    step = np.log(exact.durations) - nominal
+    assert np.max(np.abs(step)) > 1e-3          # the first step was taken (kept)
+    same = one(H)
+    np.testing.assert_allclose(np.log(same.durations) - nominal, step, rtol=1e-8, atol=1e-12)
+    assert same.cost == pytest.approx(exact.cost, rel=1e-10)
+    assert same.info["temporal"]["initial_hessian"] == H.tolist()
+    quarter = one(4.0 * H)
+    np.testing.assert_allclose(np.log(quarter.durations) - nominal, 0.25 * step, rtol=1e-6,
+                               atol=1e-12)
+    for bad in (np.eye(3), -H, np.array([[1.0, 0.5], [0.0, 1.0]]),
+                np.array([[np.nan, 0.0], [0.0, 1.0]]), "H"):
+        with pytest.raises(ValueError, match="initial_hessian"):
+            one(bad)
+    with pytest.raises(ValueError, match="initial_hessian"):
+        one(H, method="gradient")
+    data = jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), prob.data())
+    with pytest.raises(ValueError, match="initial_hessian"):
+        so.solve_spatiotemporal_batch(prob, data, [np.zeros((2, 40, 1))] * 2,
+                                      temporal=so.TemporalOptions(initial_hessian=H))
+
+
+def test_without_the_final_resolve_the_kept_inner_solve_is_the_result():
+    """final_resolve=False: the kept inner solve (cut at its max_iter) is returned as it is,
+    with its feedback gains: the same timing, the cost of the outer loop's last row, fewer
+    iterations, and the inner status says it stopped at its cap; the default solves it
+    again and ends lower."""
+    from stiffopt.experiments import brachiation as bx
+    prob = bx.swing_problem(N=40)
+    runs = {flag: so.solve_spatiotemporal(
+        prob, options=bx.SOLVER_OPTIONS._replace(max_iter=3),
+        temporal=so.TemporalOptions(max_outer=2, final_resolve=flag)) for flag in (True, False)}
+    full, kept = runs[True], runs[False]
+    np.testing.assert_array_equal(full.durations, kept.durations)
+    assert kept.cost == pytest.approx(kept.history[-1]["cost"], rel=1e-12)
+    assert kept.info["inner_status"] == "MAX_ITERATIONS"
+    assert kept.iterations < full.iterations
+    assert full.cost < kept.cost
+    assert all(np.all(np.isfinite(L)) and np.any(L != 0) for L in kept.gains)
+    assert kept.info["temporal"]["final_resolve"] is False
+    with pytest.raises(ValueError, match="final_resolve"):
+        so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(final_resolve="no"))

@@ -333,11 +333,18 @@ def _start_state(update, v, inner: ILQRState, g, H, ok, settings) -> OuterState:
                              inner.iteration, status, jnp.inf))
 
 
-def start(problem, variables, update, data, v, inner, opts, settings) -> OuterState:
+def start(problem, variables, update, data, v, inner, opts, settings,
+          initial_hessian=None) -> OuterState:
     """The outer state after the first inner solve (gradient and, for the rule's start,
-    the exact Hessian of :math:`J^*`)."""
+    the exact Hessian of :math:`J^*`; with ``initial_hessian``, an ``(nv, nv)`` positive
+    definite matrix validated by :func:`~stiffopt.temporal.options.resolve`, the gradient
+    only and that matrix: the same compiled functions, whose Hessian branch is then not
+    taken)."""
+    given = initial_hessian is not None
     g, H, ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v, data, inner,
-                                     opts, jnp.asarray(True), corrected=True)
+                                     opts, jnp.asarray(not given), corrected=True)
+    if given:
+        H, ok = jax.device_put((np.asarray(initial_hessian, float), np.bool_(True)))
     return _start_state(update, v, inner, g, H, ok, settings)
 
 
@@ -637,7 +644,8 @@ def _compile_derivatives_in_background(problem, variables, update, data, us, opt
 
 
 def solve_from_python(problem, variables, update, data, us, opts, settings, callbacks=(),
-                      summary=lambda s: {}, should_stop=None, gradient_at_cap: bool = True):
+                      summary=lambda s: {}, should_stop=None, gradient_at_cap: bool = True,
+                      initial_hessian=None):
     """Algorithm 1 run by :func:`stiffopt.driver.drive` over the compiled pieces.
 
     ``should_stop``: a callable of no arguments polled every :data:`INTERRUPT_CHUNK` inner
@@ -646,6 +654,8 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
     (:func:`stopped_state`; after the first inner solve: that solve's iterate, gradient
     NaN). ``gradient_at_cap = False``: the last iteration ``max_outer`` allows skips its
     outer derivatives (:func:`outer_step` with ``derivatives = False``).
+    ``initial_hessian``: the quasi-Newton matrix's start instead of the exact Hessian
+    (:func:`start`).
 
     Returns:
         ``(state, status)``: the final :class:`OuterState` and its status (``INTERRUPTED``
@@ -671,7 +681,8 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
         if compiling is not None:
             compiling.join()
         return _timed(should_stop, "start", lambda: start(problem, variables, update, data, v,
-                                                          inner, opts, settings))
+                                                          inner, opts, settings,
+                                                          initial_hessian))
 
     cap = int(settings.max_outer)
 

@@ -61,6 +61,20 @@ class TemporalOptions:
             The receding-horizon controller's re-plans (``max_outer`` 1-4) skip them
             (:mod:`stiffopt.mpc`). Solves from Python only: the batched solve always
             computes them.
+        initial_hessian: ``None`` (default), or an ``(nv, nv)`` symmetric positive definite
+            matrix, the Hessian of :math:`J^*` in the outer variables (log free durations,
+            then free parameters) that starts the quasi-Newton matrix instead of the exact
+            one: the first outer derivatives are then the gradient only. For a sequence of
+            similar solves, e.g. re-plans of one movement (:mod:`stiffopt.mpc`,
+            ``MPCOptions.hessian_reuse``), with the last solve's
+            ``Solution.info["outer_hessian"]``. ``"quasi-newton"`` only; solves from Python
+            only (not the batched solve).
+        final_resolve: where the kept inner solve did not meet the full iLQR tolerance,
+            solve it again there before the result (default;
+            :func:`~stiffopt.temporal.loop.final_solve`). ``False`` returns the kept inner
+            solve as it is, with only its feedback gains computed: for a compute budget
+            that the extra solve would exceed (``MPCOptions.final_resolve``); its status then
+            says how that inner solve ended (``info["inner_status"]``).
     """
 
     method: str = "quasi-newton"
@@ -76,6 +90,8 @@ class TemporalOptions:
     inexact_tol: Optional[float] = 1e-4
     exact_hessian: bool = True
     gradient_at_cap: bool = True
+    initial_hessian: Optional[object] = field(default=None, compare=False)
+    final_resolve: bool = True
 
     def as_dict(self) -> dict:
         """The settings as JSON-ready values (``Solution.info["temporal"]``)."""
@@ -88,7 +104,10 @@ class TemporalOptions:
                 "tol": self.tol, "learning_rate": self.learning_rate,
                 "trust_radius": self.trust_radius, "inexact_tol": self.inexact_tol,
                 "exact_hessian": self.exact_hessian,
-                "gradient_at_cap": self.gradient_at_cap}
+                "gradient_at_cap": self.gradient_at_cap,
+                "initial_hessian": None if self.initial_hessian is None else
+                np.asarray(self.initial_hessian, float).tolist(),
+                "final_resolve": self.final_resolve}
 
 
 class OuterSettings(NamedTuple):
@@ -107,6 +126,29 @@ class OuterSettings(NamedTuple):
 def _bad(name, expected, received):
     from ..checks import invalid
     return invalid(f"temporal.{name}", expected, received)
+
+
+def _check_hessian(t: TemporalOptions, nv: int) -> None:
+    """``initial_hessian``: quasi-Newton only, ``(nv, nv)``, finite, symmetric (to 1e-8 of
+    its largest entry) and positive definite (a Cholesky factor exists)."""
+    if t.method != "quasi-newton":
+        raise _bad("initial_hessian", "None with method " + repr(t.method) +
+                   " (it starts the quasi-Newton matrix)", "a matrix")
+    try:
+        H = np.asarray(t.initial_hessian, dtype=float)
+    except (TypeError, ValueError):
+        raise _bad("initial_hessian", f"a ({nv}, {nv}) matrix",
+                   type(t.initial_hessian).__name__) from None
+    if H.shape != (nv, nv):
+        raise _bad("initial_hessian", f"shape ({nv}, {nv}) (the outer variables)", H.shape)
+    if not np.all(np.isfinite(H)):
+        raise _bad("initial_hessian", "finite entries", H.tolist())
+    if np.max(np.abs(H - H.T), initial=0.0) > 1e-8 * max(np.max(np.abs(H), initial=0.0), 1e-300):
+        raise _bad("initial_hessian", "a symmetric matrix", H.tolist())
+    try:
+        np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        raise _bad("initial_hessian", "a positive definite matrix", H.tolist()) from None
 
 
 def resolve(problem, temporal: Optional[TemporalOptions], data):
@@ -183,10 +225,12 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if t.inexact_tol is not None and not (np.isfinite(float(t.inexact_tol))
                                           and float(t.inexact_tol) >= 0):
         raise _bad("inexact_tol", "None or a finite number >= 0", t.inexact_tol)
-    for nm in ("exact_hessian", "gradient_at_cap"):
+    for nm in ("exact_hessian", "gradient_at_cap", "final_resolve"):
         if not isinstance(getattr(t, nm), (bool, np.bool_)):
             raise _bad(nm, "True or False", repr(getattr(t, nm)))
     variables = OuterVariables(idx, names, logs)
+    if t.initial_hessian is not None:
+        _check_hessian(t, len(idx) + len(names))
     settings = OuterSettings(
         nominal=jnp.asarray(nominal),
         lo=jnp.asarray(np.concatenate([np.log(lo[list(idx)]), plo])),

@@ -144,10 +144,11 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         cbs.append(EachStep(progress))
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
                                    cbs + list(callbacks), _summary(variables, data),
-                                   should_stop, t.gradient_at_cap)
+                                   should_stop, t.gradient_at_cap, t.initial_hessian)
     final = unpack(variables, st.v, data)
     inner, extra, stopped = final_solve(problem, variables, data, st, opts,
-                                        resolve=status != Status.INTERRUPTED,
+                                        resolve=status != Status.INTERRUPTED
+                                        and t.final_resolve,
                                         should_stop=should_stop)
     if stopped:     # the final re-solve at the kept timing was cut by should_stop
         status = Status.INTERRUPTED
@@ -159,7 +160,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "inner_status": inner_status.name, "integrator": problem.integrator,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist(),
-            "finite_difference_gradient": bool(st.fd_mode)}
+            "finite_difference_gradient": bool(st.fd_mode),
+            "outer_hessian": _model_hessian(st)}
     if inner_status == Status.INDEFINITE_GAINS:
         status = interrupted_stays(status, inner_status, info)
     elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
@@ -169,6 +171,27 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         info["feasibility_solve"] = _feasibility_info(feasibility)
     return make_solution(problem, final, inner, options, status, list(history), beta=beta,
                          info=info, iterations=int(st.inner_iterations) + extra)
+
+
+def _model_hessian(st: OuterState):
+    """``Solution.info["outer_hessian"]``: the quasi-Newton model's Hessian at the end of the
+    outer loop (the inverse of its matrix; the exact Hessian where no step updated it), as
+    nested lists, the start of a similar solve (``TemporalOptions.initial_hessian``);
+    ``None`` for the gradient rule or where the matrix is not finite or not positive
+    definite."""
+    Hinv = getattr(st.update, "Hinv", None)
+    if Hinv is None:
+        return None
+    Hinv = np.asarray(Hinv)
+    if not np.all(np.isfinite(Hinv)):
+        return None
+    try:
+        H = np.linalg.inv(Hinv)
+        H = 0.5 * (H + H.T)
+        np.linalg.cholesky(H)       # what initial_hessian requires of it
+    except np.linalg.LinAlgError:
+        return None
+    return H.tolist() if np.all(np.isfinite(H)) else None
 
 
 def _poll(should_stop):
@@ -208,6 +231,9 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
         mode = "loop" if jax.default_backend() == "cpu" else "vmap"
     first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
     t, variables, update, settings = resolve(problem, temporal, first)
+    if t.initial_hessian is not None:
+        raise ValueError("temporal.initial_hessian: expected None in the batched solve (one "
+                         "start matrix per element is not supported), received a matrix")
     if t.method == "joint":
         raise ValueError("temporal.method: the batch runs Algorithm 1's outer loop; expected "
                          "'quasi-newton' or 'gradient', received 'joint' (solve the elements "
