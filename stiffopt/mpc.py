@@ -178,6 +178,20 @@ class MPCOptions(NamedTuple):
             warm start's, the reach of ``max_outer`` trust-region steps). Unbounded, the
             hopper's two-cycle re-plans stretched the stance from 86 to 128 ms for a lower
             cost within the horizon and fell after the next push (measured).
+        hessian_reuse: after a re-plan that computed the exact Hessian of :math:`J^*` for
+            its first timing step, this many re-plans of the same suffix (the same phases
+            left, on any step count) start their quasi-Newton matrix from the newest one's
+            (``Solution.info["outer_hessian"]``, ``TemporalOptions.initial_hessian``): their
+            first outer derivatives are the gradient only. 0 (default): every re-plan
+            computes it. Cleared by :meth:`reset`, so a run does not depend on the runs
+            before it. ``"quasi-newton"`` re-plans only. On the hopper's two-cycle
+            re-plans it cut the first outer derivatives from 14 to 6.3 ms (docs/findings.md,
+            session 22).
+        final_resolve: a timing re-plan (``"quasi-newton"``) whose kept inner solve ended
+            before the full tolerance (at its ``max_iter``, as most do) solves it again, up
+            to ``max_iter`` more iterations, before its gains (default); ``False`` takes its
+            gains at the kept iterate (``TemporalOptions.final_resolve``): fewer iterations
+            per re-plan, less compute.
     """
 
     max_iter: int = 10
@@ -198,6 +212,8 @@ class MPCOptions(NamedTuple):
     delay_clock: str = "wall"
     temporal_method: str = "quasi-newton"
     lead_budget: Optional[float] = None
+    hessian_reuse: int = 0
+    final_resolve: bool = True
 
 
 @dataclass
@@ -232,6 +248,7 @@ class Replan:
     cpu_s: Optional[float] = None
     periodic: bool = False
     timed_out: bool = False
+    hessian_reused: bool = False
 
 
 @dataclass
@@ -365,6 +382,13 @@ class MPCController:
         if o.delay_clock not in ("wall", "cpu"):
             raise ValueError(f"options.delay_clock: expected 'wall' or 'cpu', received "
                              f"{o.delay_clock!r}")
+        if not isinstance(o.final_resolve, (bool, np.bool_)):
+            raise ValueError(f"options.final_resolve: expected True or False, received "
+                             f"{o.final_resolve!r}")
+        if not isinstance(o.hessian_reuse, (int, np.integer)) or isinstance(
+                o.hessian_reuse, (bool, np.bool_)) or o.hessian_reuse < 0:
+            raise ValueError(f"options.hessian_reuse: expected an integer >= 0, received "
+                             f"{o.hessian_reuse!r}")
         if o.temporal_method not in ("quasi-newton", "joint"):
             raise ValueError(f"options.temporal_method: expected 'quasi-newton' or 'joint', "
                              f"received {o.temporal_method!r}")
@@ -451,6 +475,7 @@ class MPCController:
         self._last_replan = 0.0   # time into the current phase of the last re-plan
         self._busy_until = 0.0
         self._fired = set()       # the entries of options.replan_before done in this phase
+        self._hessians = {}       # suffix -> [outer Hessian, re-plans left to reuse it]
         self._due_steps = None
         self._due_budget = None
         self._durations_seen: List[float] = []
@@ -582,7 +607,11 @@ class MPCController:
                               else o.lead_budget * lead) if b is not None]
         # the least measured times of the outer derivatives, per shortened problem and
         # budget (the solve skips one that would cross the limit: loop.Deadline)
-        costs = self._deadline_costs.setdefault((j, steps, int(max_iter), int(max_outer)), {})
+        key = j     # the outer variables of suffix j, whatever its step count
+        kept = self._hessians.get(key) if o.temporal_method == "quasi-newton" else None
+        reuse = kept is not None and kept[1] > 0 and int(max_outer) > 0
+        costs = self._deadline_costs.setdefault((j, steps, int(max_iter), int(max_outer),
+                                                 reuse), {})
         over = Deadline(now, None if not limits or self._warming else
                         (c0 if o.delay_clock == "cpu" else t0) + min(limits), costs)
 
@@ -601,7 +630,9 @@ class MPCController:
                 reach = (np.asarray(d, float) / r, np.asarray(d, float) * r)
             temporal = TemporalOptions(method=o.temporal_method, trust_radius=o.trust_radius,
                                        tol=1e-5, max_outer=int(max_outer),
-                                       duration_bounds=reach, gradient_at_cap=False)
+                                       duration_bounds=reach, gradient_at_cap=False,
+                                       initial_hessian=kept[0] if reuse else None,
+                                       final_resolve=bool(o.final_resolve))
             sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
                                        params=params, options=inner,
                                        should_stop=over if timed else None)
@@ -613,7 +644,15 @@ class MPCController:
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
                      sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic,
-                     timed_out=bool(timed_out))
+                     timed_out=bool(timed_out), hessian_reused=bool(reuse))
+        if o.hessian_reuse and int(max_outer) > 0 and o.temporal_method == "quasi-newton":
+            H = sol.info.get("outer_hessian")
+            if H is None:
+                self._hessians.pop(key, None)   # none to pass on: the next one computes it
+            elif reuse:
+                self._hessians[key] = [H, kept[1] - 1]
+            else:
+                self._hessians[key] = [H, int(o.hessian_reuse)]
         self.replans.append(rec)
         if o.delay_clock == "cpu":
             compute = cpu

@@ -853,3 +853,54 @@ def test_options_that_would_silently_turn_the_controller_off_are_rejected(di_pla
         with pytest.raises(ValueError, match=match):
             MPCController(prob, sol, MPCOptions(**bad))
     MPCController(prob, sol, MPCOptions(replan_at_events=(0,), time_budget_s=0.5))
+
+
+def test_hessian_reuse_passes_each_replans_matrix_to_the_next_ones_without_compiling(di_plan):
+    """``hessian_reuse = 2``: after a re-plan with the exact Hessian, two re-plans start from
+    the newest plan's quasi-Newton matrix (recorded), then one computes it again; reset()
+    forgets the matrix; the reusing re-plans compile nothing, never end above their warm
+    start and stay within 1 % of the cost of the same chain with the exact Hessian each
+    time (each re-plan warm-starts from the newest plan, so the chains part a little)."""
+    prob, sol = di_plan
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    ctrl = MPCController(prob, sol, MPCOptions(max_iter=5, max_outer=1, hessian_reuse=2))
+    plain = MPCController(prob, sol, MPCOptions(max_iter=5, max_outer=1))
+
+    def run(c, ks):
+        return [c.replan(0, float(sol.t[0][k]), sol.x[0][k] + np.array([0.0, -0.05]))
+                for k in ks]
+    first = run(ctrl, [2])
+    before = len(lowered)
+    recs = first + run(ctrl, [4, 6, 8, 10])
+    assert [r.hessian_reused for r in recs] == [False, True, True, False, True]
+    assert lowered[before:] == []
+    ctrl.reset()
+    assert [r.hessian_reused for r in run(ctrl, [4, 6])] == [False, True]
+    ref = run(plain, [2, 4, 6, 8, 10])
+    assert not any(r.hessian_reused for r in ref)
+    for a, b in zip(recs, ref):
+        assert a.status == b.status
+        assert a.cost <= a.warm_cost            # a step is kept only where it lowers J
+        assert a.cost == pytest.approx(b.cost, rel=1e-2)   # (0.3 % apart at most here)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="hessian_reuse"):
+            MPCController(prob, sol, MPCOptions(hessian_reuse=bad))
+
+
+def test_a_replan_without_its_final_resolve_keeps_its_last_inner_iterate(di_plan):
+    """``final_resolve=False``: a re-plan cut at its ``max_iter`` ends at the iterate of its
+    timing step's inner solve, whose cost is no lower than the default's (which solves it
+    again) and never above its warm start; a non-boolean is refused."""
+    prob, sol = di_plan
+    x = sol.x[0][10] + np.array([0.0, -0.3])
+    t = float(sol.t[0][10])
+    recs = {flag: MPCController(prob, sol, MPCOptions(max_iter=2, max_outer=1,
+                                                      final_resolve=flag)).replan(0, t, x)
+            for flag in (True, False)}
+    assert recs[False].cost <= recs[False].warm_cost
+    assert recs[True].cost <= recs[False].cost
+    assert recs[False].budget_exhausted
+    with pytest.raises(ValueError, match="final_resolve"):
+        MPCController(prob, sol, MPCOptions(final_resolve="no"))

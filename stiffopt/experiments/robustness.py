@@ -394,6 +394,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
         "hop_max_outer": 1, "hop_cycles": 2, "hop_delay_clock": "cpu",
         "hop_temporal_method": "quasi-newton", "ms_temporal_method": "quasi-newton",
+        "ms_hessian_reuse": 0, "hop_hessian_reuse": 0, "hop_final_resolve": True,
         "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
@@ -424,7 +425,7 @@ def multiswing_options(cfg=None):
                       period_steps=cfg["ms_period_steps"],
                       period_budget=cfg["ms_period_budget"],
                       temporal_method=cfg["ms_temporal_method"],
-                      lead=cfg["ms_lead_undelayed"])
+                      lead=cfg["ms_lead_undelayed"], hessian_reuse=cfg["ms_hessian_reuse"])
     delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                             lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"],
                             period_lead_steps=cfg["ms_period_lead_steps_delayed"],
@@ -465,7 +466,9 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         # and the MPC re-planning at both events went on)
         opts = MPCOptions(max_iter=cfg["hop_max_iter"], max_outer=cfg["hop_max_outer"],
                           replan_at_events=True, solver=H.SOLVER_OPTIONS,
-                          temporal_method=cfg["hop_temporal_method"])
+                          temporal_method=cfg["hop_temporal_method"],
+                          hessian_reuse=cfg["hop_hessian_reuse"],
+                          final_resolve=cfg["hop_final_resolve"])
         delayed = opts._replace(delay_clock=cfg["hop_delay_clock"])
         prob, hsol, gait = hopping_plan()
         res["hopping"], r = hopping_study(prob, hsol, gait, opts, np.asarray(cfg["magnitudes"]),
