@@ -607,9 +607,12 @@ class MPCController:
                               else o.lead_budget * lead) if b is not None]
         # the least measured times of the outer derivatives, per shortened problem and
         # budget (the solve skips one that would cross the limit: loop.Deadline)
-        key = j     # the outer variables of suffix j, whatever its step count
-        kept = self._hessians.get(key) if o.temporal_method == "quasi-newton" else None
-        reuse = kept is not None and kept[1] > 0 and int(max_outer) > 0
+        # hessian_reuse: a timing re-plan's matrix, kept per suffix j (its outer
+        # variables, whatever its step count)
+        shares = bool(o.hessian_reuse) and int(max_outer) > 0 \
+            and o.temporal_method == "quasi-newton"
+        kept = self._hessians.get(j) if shares else None
+        reuse = kept is not None and kept[1] > 0
         costs = self._deadline_costs.setdefault((j, steps, int(max_iter), int(max_outer),
                                                  reuse), {})
         over = Deadline(now, None if not limits or self._warming else
@@ -645,14 +648,12 @@ class MPCController:
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
                      sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic,
                      timed_out=bool(timed_out), hessian_reused=bool(reuse))
-        if o.hessian_reuse and int(max_outer) > 0 and o.temporal_method == "quasi-newton":
+        if shares:
             H = sol.info.get("outer_hessian")
             if H is None:
-                self._hessians.pop(key, None)   # none to pass on: the next one computes it
-            elif reuse:
-                self._hessians[key] = [H, kept[1] - 1]
+                self._hessians.pop(j, None)     # none to pass on: the next one computes it
             else:
-                self._hessians[key] = [H, int(o.hessian_reuse)]
+                self._hessians[j] = [H, kept[1] - 1 if reuse else int(o.hessian_reuse)]
         self.replans.append(rec)
         if o.delay_clock == "cpu":
             compute = cpu
