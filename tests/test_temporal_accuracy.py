@@ -1,6 +1,7 @@
 """The outer loop is not misled by its inner solves (issue 15 item 3): the gradient of an
 inexact inner solve corrected for its remaining control error, and the restart of the outer
 loop where its step collapsed away from a stationary timing."""
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -170,3 +171,30 @@ def test_the_last_restart_switches_to_finite_difference_gradients():
     collapsed = loop.accept(update, st, st.v, st.inner, wrong, jnp.eye(1), jnp.asarray(False),
                             settings)
     assert int(collapsed.status) == int(so.Status.NO_PROGRESS) and not bool(collapsed.refine)
+
+
+def test_finite_difference_mode_solves_its_inner_problems_with_the_state_space_regularization():
+    """Before the last restart the inner solves keep the user's control-space
+    regularization; in finite-difference mode (loop.FD_REGULARIZATION) they run with the
+    state-space one instead, at the full tolerance, as traced numbers of the same compiled
+    step (no new lowering of the outer step at the switch)."""
+    prob, data, layout, update, settings, opts, state = _started_loop()
+    _, before = loop._next_inner(update, layout, state, opts, settings)
+    assert float(before.reg_control) == 1.0 and float(before.reg_state) == 0.0
+    wrong = jnp.asarray([10.0 * abs(float(state.grad[0])) + 1.0])
+    stuck = loop.accept(update, state, state.v, state.inner, wrong, jnp.eye(1),
+                        jnp.asarray(False), settings)
+    last = stuck._replace(restarts=jnp.asarray(loop.MAX_RESTARTS, jnp.int32))
+    st = loop.outer_step(prob, layout, update, data, last, opts, settings)
+    assert bool(st.fd_mode)
+    lowered = []
+    jax.monitoring.register_event_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    _, fd = loop._next_inner(update, layout, st, opts, settings)
+    assert (float(fd.reg_control), float(fd.reg_state)) == loop.FD_REGULARIZATION
+    assert float(fd.early_tol) == 0.0
+    st2 = loop.outer_step(prob, layout, update, data, st, opts, settings)
+    assert int(st2.probe) == 2 and np.isfinite(float(st2.fd[0]))
+    assert not lowered, lowered
+    own = opts._replace(reg_state=jnp.asarray(3.0))
+    assert float(loop.fd_inner_options(own).reg_state) == 3.0

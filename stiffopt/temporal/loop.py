@@ -522,7 +522,37 @@ def _next_inner(update, variables, state: OuterState, opts, settings):
     full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
                               mu_init=jnp.zeros_like(step_opts.mu_init))
     exact = state.refine | (state.probe > 0) | state.fd_mode
-    return v_new, jax.tree_util.tree_map(lambda a, b: jnp.where(exact, a, b), full, step_opts)
+    pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
+        lambda x, y: jnp.where(c, x, y), a, b)
+    return v_new, pick(state.fd_mode, fd_inner_options(full),
+                       pick(exact, full, step_opts))
+
+
+def fd_inner_options(opts: ILQROptions) -> ILQROptions:
+    """The inner options of finite-difference mode (:data:`FD_STEPS`): ``opts`` with the
+    state-space regularization (:data:`FD_REGULARIZATION`) in place of the control-space
+    one, all traced numbers (nothing recompiles)."""
+    rc, rs = FD_REGULARIZATION
+    return opts._replace(reg_control=jnp.zeros_like(opts.reg_control) + rc,
+                         reg_state=jnp.where(opts.reg_state > 0, opts.reg_state, rs))
+
+
+FD_REGULARIZATION = (0.0, 1.0)
+r"""``(reg_control, reg_state)`` of the inner solves in finite-difference mode
+(:func:`fd_inner_options`; a ``reg_state`` of the user's own is kept): Tassa's
+state-space regularization :math:`\mu B^T B` in :math:`Q_{uu}`, :math:`\mu B^T A` in
+:math:`Q_{ux}`. Why: that mode is entered only after two collapses of the outer loop
+(the acrobot of the suite), and then every inner solve must reach the full tolerance. With
+the control-space :math:`Q_{uu} + \mu I` the acrobot's solves crept to their 200-iteration
+cap, their gains shrunk towards an open-loop step as mu grew; with the state-space one the
+gains stay stabilizing at any mu (docs/findings.md, session 20). Measured (session 23,
+suite acrobot, N = 100): 93 outer / 10422 inner iterations to J 5.824908 at T 3.798 s
+before, 70 / 2624 to J 5.826826 at T 3.781 s (a fixed-time solve from that optimum at the
+same T ends CONVERGED in 10 iterations at the same J: a stationary point of another branch
+of J*(T), 3.3e-4 above the first); the CI acrobot (N = 40) 58 / 2014 before, 58 / 1893
+after at the same J. A fixed stationary point does not depend on the regularization; the
+path to it does. The analytic phase keeps the default: as a default everywhere the
+state-space one took 1.0-2.7x the iterations on the paper's swing (session 20)."""
 
 
 def _without_derivatives(update, state: OuterState, v_new, inner: ILQRState, settings):
