@@ -114,29 +114,44 @@ class PackedSummary:
     as one float64 vector made by one compiled call: one device-to-host transfer per
     iteration instead of one per field (trajax's cart-pole, 200 short iterations: 158 against
     40 us per row, session 15). Values keep their dtypes (integers below 2**53 are exact in
-    float64). Make one per module-level summary, not per solve: each instance compiles."""
+    float64). Make one per module-level summary, not per solve: each instance compiles.
 
-    def __init__(self, summary: Callable):
+    A summary of more than the state, ``summary(state, static, dynamic)`` (``static``
+    hashable, e.g. the outer variables' layout; ``dynamic`` arrays, e.g. the problem's
+    numbers), is bound to one solve's arguments with :meth:`bind`: the same compiled
+    program serves every solve (eager array operations per row cost the temporal solve of
+    the suite's pendulum 2 ms per outer iteration, half its time: session 23)."""
+
+    def __init__(self, summary: Callable, with_args: bool = False):
         self.summary = summary
-        self._pack = jax.jit(lambda s: jnp.concatenate(
-            [jnp.ravel(v).astype(jnp.float64) for v in jax.tree_util.tree_leaves(
-                (summary(s), s.status))]))
+
+        def pack(s, *a):
+            return jnp.concatenate([jnp.ravel(v).astype(jnp.float64)
+                                    for v in jax.tree_util.tree_leaves((summary(s, *a),
+                                                                        s.status))])
+        self._pack = jax.jit(pack, static_argnums=(1,) if with_args else ())
         self._layout = {}
 
-    def __call__(self, state):
-        return self.summary(state)
+    def __call__(self, state, *args):
+        return self.summary(state, *args)
 
-    def host(self, state):
+    def bind(self, static, dynamic) -> "_BoundSummary":
+        """This summary with its arguments after the state fixed (one solve's)."""
+        return _BoundSummary(self, (static, dynamic))
+
+    def host(self, state, *args):
         """``(row, status code)`` with plain Python numbers and lists."""
-        leaves, struct = jax.tree_util.tree_flatten(state)
-        key = (struct, tuple((np.shape(v), getattr(v, "dtype", type(v))) for v in leaves))
+        leaves, struct = jax.tree_util.tree_flatten((state, args[1:]))
+        key = (struct, args[:1],
+               tuple((np.shape(v), getattr(v, "dtype", type(v))) for v in leaves))
         if key not in self._layout:
-            shapes = jax.eval_shape(lambda s: (self.summary(s), s.status), state)
+            shapes = jax.eval_shape(lambda s, *d: (self.summary(s, *args[:1], *d), s.status),
+                                    state, *args[1:])
             leaves, tree = jax.tree_util.tree_flatten(shapes)
             self._layout[key] = (tree, [(v.shape, v.dtype) for v in leaves],
-                                 list(self.summary(state)))    # the summary's key order
+                                 list(shapes[0]))    # the summary's key order
         tree, layout, keys = self._layout[key]
-        flat, out, i = np.asarray(self._pack(state)), [], 0
+        flat, out, i = np.asarray(self._pack(state, *args)), [], 0
         for shape, dtype in layout:
             size = int(np.prod(shape, dtype=int))
             out.append(flat[i:i + size].astype(dtype).reshape(shape).tolist())
@@ -145,8 +160,21 @@ class PackedSummary:
         return {k: row[k] for k in keys}, int(code)
 
 
+class _BoundSummary:
+    """A :class:`PackedSummary` with the arguments after the state fixed."""
+
+    def __init__(self, packed: PackedSummary, args: tuple):
+        self.packed, self.args = packed, args
+
+    def __call__(self, state):
+        return self.packed(state, *self.args)
+
+    def host(self, state):
+        return self.packed.host(state, *self.args)
+
+
 def _host_row(summary, state):
-    if isinstance(summary, PackedSummary):
+    if isinstance(summary, (PackedSummary, _BoundSummary)):
         return summary.host(state)
     row, code = jax.device_get((summary(state), state.status))
     return {k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in row.items()}, int(code)

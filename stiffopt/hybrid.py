@@ -196,14 +196,17 @@ class HybridProblem:
             raise ValueError(f"durations: expected shape ({self.num_phases},), received {d.shape}")
         if not np.all(np.isfinite(d)) or np.any(d <= 0):
             raise ValueError(f"durations: expected finite values > 0, received {d.tolist()}")
-        return ProblemData(
-            x0=jnp.asarray(self.x0 if x0 is None else x0, dtype=jnp.float64),
-            durations=jnp.asarray(d),
-            params=normalize_params(self.params if params is None else params),
-            u_min=jnp.asarray(lo), u_max=jnp.asarray(hi),
-            **({"free_lo": jnp.full(len(self.free_initial), -jnp.inf),
-                "free_hi": jnp.full(len(self.free_initial), jnp.inf)}
-               if self.free_initial else {}))
+        x0 = np.asarray(self.x0 if x0 is None else x0, dtype=np.float64) \
+            if not isinstance(x0, jax.Array) else jnp.asarray(x0, dtype=jnp.float64)
+        free = {"free_lo": np.full(len(self.free_initial), -np.inf),
+                "free_hi": np.full(len(self.free_initial), np.inf)} if self.free_initial else {}
+        # one host-to-device transfer for all the numbers (one per array cost a re-plan of
+        # the hopper some 3 ms: session 23)
+        arrays = jax.device_put({"x0": x0, "durations": np.asarray(d, dtype=np.float64),
+                                 "u_min": np.asarray(lo, dtype=np.float64),
+                                 "u_max": np.asarray(hi, dtype=np.float64), **free})
+        return ProblemData(params=normalize_params(self.params if params is None else params),
+                           **arrays)
 
     def replace(self, **changes) -> "HybridProblem":
         """A copy with some fields changed (validated again)."""
@@ -217,12 +220,18 @@ def normalize_params(params):
     typing), so without this, replacing ``0.01`` by ``jnp.asarray(0.02)`` in ``params`` would
     recompile. Integer and boolean leaves are kept as they are.
     """
-    def leaf(v):
+    leaves, tree = jax.tree_util.tree_flatten(params)
+    host, out = {}, list(leaves)
+    for i, v in enumerate(leaves):
         a = np.asarray(v) if not isinstance(v, jax.Array) else v
         if jnp.issubdtype(a.dtype, jnp.floating) or isinstance(v, float):
-            return jnp.asarray(v, dtype=jnp.float64)
-        return v
-    return jax.tree_util.tree_map(leaf, params)
+            if isinstance(v, jax.Array):
+                out[i] = jnp.asarray(v, dtype=jnp.float64)
+            else:
+                host[i] = np.asarray(v, dtype=np.float64)
+    for i, a in jax.device_put(host).items():      # one transfer for the host numbers
+        out[i] = a
+    return jax.tree_util.tree_unflatten(tree, out)
 
 
 def batch_data(data: ProblemData, size: int, **overrides) -> ProblemData:

@@ -102,7 +102,7 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
 def traced_options(options: ILQROptions) -> ILQROptions:
     """Options as arrays, so that changing them never recompiles (strongly typed, so that
     options derived from them inside the outer loop share their signature)."""
-    return ILQROptions(*(jnp.asarray(np.asarray(v)) for v in options))
+    return ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
 
 
 def first_nonfinite(arrays):

@@ -41,7 +41,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from ..driver import EachStep, ProgressBar, bars_enabled, drive
+from ..driver import EachStep, PackedSummary, ProgressBar, bars_enabled, drive
 from ..hybrid import HybridProblem, Phase, ProblemData, Transition
 from ..ilqr import ILQRState, jit_step
 from ..solver import (_FixedTimeHistory, _summary, finish, interrupted_stays, jit_init,
@@ -115,6 +115,17 @@ def durations_of(problem: HybridProblem, state: ILQRState) -> np.ndarray:
     return np.exp(np.asarray(state.xs[0][0][problem.state_dim:], dtype=float))
 
 
+def _joint_row(s, n, _):
+    """The history row of a joint iteration: the fixed-time row and the durations (the
+    augmented state's last entries at the first node)."""
+    row = _summary(s)
+    row["durations"] = jnp.exp(s.xs[0][0][n:])
+    return row
+
+
+_JOINT_ROW = PackedSummary(_joint_row, with_args=True)
+
+
 def solve_joint(problem, data, us, options, t, variables, settings, callbacks=(),
                 progress=None):
     """Controls and the free durations by one iLQR on :func:`time_scaled` (module
@@ -131,10 +142,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
     history = _FixedTimeHistory()
     n = problem.state_dim
 
-    def summary(s):
-        row = _summary(s)
-        row["durations"] = jnp.exp(s.xs[0][0][n:])
-        return row
+    summary = _JOINT_ROW.bind(n, ())
 
     cbs = [history]
     progress = bars_enabled() if progress is None else progress

@@ -129,8 +129,8 @@ def _typed(state: OuterState) -> OuterState:
 def zero_policy(problem, us):
     """``(xs, L)`` for which :func:`inner_solve` starts from the open-loop rollout of ``us``."""
     n = problem.state_dim
-    xs = tuple(jnp.zeros((u.shape[0] + 1, n)) for u in us)
-    return xs, tuple(jnp.zeros(u.shape + (n,)) for u in us)
+    return jax.device_put((tuple(np.zeros((u.shape[0] + 1, n)) for u in us),
+                           tuple(np.zeros(u.shape + (n,)) for u in us)))
 
 
 @partial(jax.jit, static_argnums=(0, 1))

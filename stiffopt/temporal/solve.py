@@ -14,7 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..driver import EachStep, History, IterationTable, ProgressBar, bars_enabled
+from ..driver import EachStep, History, IterationTable, PackedSummary, ProgressBar, \
+    bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
 from ..solver import (HEADER, _row, check_options, initial_controls, interrupted_stays,
@@ -23,19 +24,26 @@ from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
 from .options import TemporalOptions, resolve
-from .variables import get_param, unpack, with_floats
+from .variables import get_param, jit_unpack, unpack, with_floats
+
+
+def _outer_row(state: OuterState, variables, data) -> dict:
+    """The row of one outer iteration (``Solution.history``)."""
+    d = unpack(variables, state.v, data)
+    row = {"outer": state.iteration, "cost": state.cost, "durations": d.durations,
+           "step": state.step, "inner_iterations": state.inner_iterations}
+    for nm in variables.param_names:
+        row[nm] = get_param(d.params, nm)
+    return row
+
+
+_OUTER_ROW = PackedSummary(_outer_row, with_args=True)
 
 
 def _summary(variables, data):
-    """The row of one outer iteration (``Solution.history``), as arrays fetched at once."""
-    def summary(state: OuterState) -> dict:
-        d = unpack(variables, state.v, data)
-        row = {"outer": state.iteration, "cost": state.cost, "durations": d.durations,
-               "step": state.step, "inner_iterations": state.inner_iterations}
-        for nm in variables.param_names:
-            row[nm] = get_param(d.params, nm)
-        return row
-    return summary
+    """:func:`_outer_row` of this solve, made and fetched as one vector by one compiled
+    call."""
+    return _OUTER_ROW.bind(variables, data)
 
 
 def _feasibility_info(feasibility) -> dict:
@@ -145,7 +153,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
                                    cbs + list(callbacks), _summary(variables, data),
                                    should_stop, t.gradient_at_cap, t.initial_hessian)
-    final = unpack(variables, st.v, data)
+    final = jit_unpack(variables, st.v, data)
     inner, extra, stopped = final_solve(problem, variables, data, st, opts,
                                         resolve=status != Status.INTERRUPTED
                                         and t.final_resolve,

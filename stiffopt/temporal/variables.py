@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from ..hybrid import ProblemData
@@ -96,6 +97,11 @@ def unpack(variables: OuterVariables, v, data: ProblemData) -> ProblemData:
         x = v[nf + i]
         p = set_param(p, name, jnp.exp(x) if name in variables.log_names else x)
     return data._replace(durations=d, params=p)
+
+
+jit_unpack = jax.jit(unpack, static_argnums=0)
+""":func:`unpack` as one compiled call, for callers outside traced code (eagerly its
+scatter and exponentials were a dozen dispatches)."""
 
 
 def nominal_free(variables: OuterVariables, nominal):
