@@ -155,8 +155,10 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool 
         ``(controls, cost)``: per phase ``(N_j, m)`` applied controls and the rollout's
         cost J (eq. 9); with ``states``, also the per-phase ``(N_j+1, n)`` states.
     """
-    u, J, X = _closed_loop(problem, data, tuple(jnp.asarray(u) for u in us),
-                           tuple(jnp.asarray(x) for x in xs), tuple(jnp.asarray(L) for L in Ls))
+    law = jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
+        a, jax.Array) else a for a in part) for part in (us, xs, Ls)))   # one transfer
+    u, J, X = jax.device_get(_closed_loop(problem, data, *law) if states
+                             else _closed_loop(problem, data, *law)[:2] + (None,))
     out = (tuple(np.asarray(a) for a in u), float(J))
     return out + (tuple(np.asarray(a) for a in X),) if states else out
 
