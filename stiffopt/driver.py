@@ -145,11 +145,14 @@ class PackedSummary:
         key = (struct, args[:1],
                tuple((np.shape(v), getattr(v, "dtype", type(v))) for v in leaves))
         if key not in self._layout:
-            shapes = jax.eval_shape(lambda s, *d: (self.summary(s, *args[:1], *d), s.status),
-                                    state, *args[1:])
-            leaves, tree = jax.tree_util.tree_flatten(shapes)
-            self._layout[key] = (tree, [(v.shape, v.dtype) for v in leaves],
-                                 list(shapes[0]))    # the summary's key order
+            order = []
+
+            def traced(s, *d):
+                row = self.summary(s, *args[:1], *d)
+                order.extend(row)       # the summary's key order (pytrees sort dict keys)
+                return row, s.status
+            leaves, tree = jax.tree_util.tree_flatten(jax.eval_shape(traced, state, *args[1:]))
+            self._layout[key] = (tree, [(v.shape, v.dtype) for v in leaves], order)
         tree, layout, keys = self._layout[key]
         flat, out, i = np.asarray(self._pack(state, *args)), [], 0
         for shape, dtype in layout:

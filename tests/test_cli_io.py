@@ -195,6 +195,35 @@ def test_packed_summary_row_is_the_plain_row():
     assert isinstance(packed[0]["flag"], bool) and packed[1] == int(jnp.asarray(state.status))
 
 
+def test_bound_packed_summary_is_the_plain_row_and_compiles_once_for_every_solve():
+    """A summary of the state and one solve's arguments (``PackedSummary(...,
+    with_args=True).bind(static, dynamic)``), as the temporal solve's history row: the row
+    of plain Python values of the eager summary, in its key order; other numbers in the
+    dynamic argument (another solve of the same sizes) lower nothing new."""
+    import jax
+    import jax.numpy as jnp
+    from stiffopt import driver, ilqr, solver
+    prob = one_phase(N=30)
+    data, opts = prob.data(), solver.traced_options(so.ILQROptions())
+    state = ilqr.jit_step(prob, data, ilqr.jit_init(prob, data, solver.initial_controls(
+        prob, None), opts), opts)
+
+    def summary(s, scale, d):
+        return {"cost": s.cost * scale, "durations": jnp.exp(jnp.log(d.durations)),
+                "iteration": s.iteration}
+    packed = driver.PackedSummary(summary, with_args=True)
+    row, code = packed.bind(2.0, data).host(state)
+    plain = driver._host_row(lambda s: summary(s, 2.0, data), state)
+    assert (row, code) == plain and list(row) == ["cost", "durations", "iteration"]
+    assert row["cost"] == 2.0 * float(state.cost) and isinstance(row["iteration"], int)
+    lowered = []
+    jax.monitoring.register_event_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    other = prob.data(durations=[1.7])
+    row2, _ = packed.bind(2.0, other).host(state)
+    assert row2["durations"] == pytest.approx([1.7]) and not lowered, lowered
+
+
 def test_policy_index_is_robust_to_round_off():
     prob = one_phase(N=20, T=2.0)
     sol = so.solve(prob, options=so.ILQROptions(max_iter=2))
