@@ -386,7 +386,9 @@ at most one restart never probes (every other suite problem and the paper's expe
 need none; the hopping point mass from durations (0.218, 0.348, 0.261) one: switching
 there at the first collapse took 64 outer / 113 inner iterations instead of 17 / 34 for
 the same optimum; the acrobot, switched at the first collapse, 75 / 6913 instead of
-93 / 10455)."""
+93 / 10455, both before its inner solves in this mode used :data:`FD_REGULARIZATION`;
+with it, switched at the first collapse, 71 / 3096 instead of 70 / 2624, and the hopping
+point mass 64 / 113 as before: session 23)."""
 
 
 def _fd_model(v, cost, fd, settings):
