@@ -196,8 +196,9 @@ class HybridProblem:
             raise ValueError(f"durations: expected shape ({self.num_phases},), received {d.shape}")
         if not np.all(np.isfinite(d)) or np.any(d <= 0):
             raise ValueError(f"durations: expected finite values > 0, received {d.tolist()}")
-        x0 = np.asarray(self.x0 if x0 is None else x0, dtype=np.float64) \
-            if not isinstance(x0, jax.Array) else jnp.asarray(x0, dtype=jnp.float64)
+        x0 = self.x0 if x0 is None else x0
+        x0 = jnp.asarray(x0, dtype=jnp.float64) if isinstance(x0, jax.Array) \
+            else np.asarray(x0, dtype=np.float64)
         free = {"free_lo": np.full(len(self.free_initial), -np.inf),
                 "free_hi": np.full(len(self.free_initial), np.inf)} if self.free_initial else {}
         # one host-to-device transfer for all the numbers (one per array cost a re-plan of

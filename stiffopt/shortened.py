@@ -157,8 +157,8 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool 
     """
     law = jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
         a, jax.Array) else a for a in part) for part in (us, xs, Ls)))   # one transfer
-    u, J, X = jax.device_get(_closed_loop(problem, data, *law) if states
-                             else _closed_loop(problem, data, *law)[:2] + (None,))
+    u, J, X = _closed_loop(problem, data, *law)
+    u, J, X = jax.device_get((u, J, X if states else None))
     out = (tuple(np.asarray(a) for a in u), float(J))
     return out + (tuple(np.asarray(a) for a in X),) if states else out
 

@@ -423,6 +423,11 @@ def _probe_point(state: OuterState, settings):
     return jnp.clip(state.v + e, settings.lo, settings.hi)
 
 
+def _pick(c, a, b):
+    """The pytree ``a`` where ``c``, else ``b`` (leaf by leaf, traced)."""
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
 @partial(jax.jit, static_argnums=0)
 def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
            settings: OuterSettings) -> OuterState:
@@ -442,11 +447,9 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
                                          inner.cost, g_rule, settings)
     probing = state.probe > 0
     refined = state.refine & jnp.isfinite(inner.cost) & (inner.cost <= state.cost)
-    pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
-        lambda x, y: jnp.where(c, x, y), a, b)
     ok = jnp.where(state.refine, refined, ok) & ~probing
-    rule_state = pick(refined, update.init(g_new, H, H_ok, settings),
-                      pick(state.refine | probing, state.update, rule_state))
+    rule_state = _pick(refined, update.init(g_new, H, H_ok, settings),
+                       _pick(state.refine | probing, state.update, rule_state))
     stop = jnp.where(state.refine, jnp.where(refined, RUNNING, int(Status.NO_PROGRESS)), stop)
     # finite-difference mode: an accepted step is followed by the stencil, whose model
     # decides the stop
@@ -461,15 +464,15 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     last = probing & (state.probe >= 2 * nv)
     g_fd, H_fd, g_ok, h_ok = _fd_model(state.v, state.cost, fd, settings)
     use_fd = last & g_ok
-    rule_state = pick(use_fd, update.refresh(rule_state, g_fd, H_fd, h_ok, settings),
-                      rule_state)
+    rule_state = _pick(use_fd, update.refresh(rule_state, g_fd, H_fd, h_ok, settings),
+                       rule_state)
     Hinv_fd = jnp.diag(1.0 / jnp.diag(H_fd))
     stop = jnp.where(use_fd & h_ok & stationary(state.v, g_fd, Hinv_fd, state.cost, settings),
                      int(Status.CONVERGED), stop)
     probe = jnp.where(start_probes, 1, jnp.where(probing & ~last, state.probe + 1, 0))
     s = v_new - state.v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
-    keep = lambda a, b: pick(ok, a, b)  # noqa: E731
+    keep = lambda a, b: _pick(ok, a, b)  # noqa: E731
     it = state.iteration + 1
     again = (stop == int(Status.NO_PROGRESS)) & ~state.refine & ~state.fd_mode & (
         state.restarts < MAX_RESTARTS) & (it < settings.max_outer)
@@ -524,10 +527,8 @@ def _next_inner(update, variables, state: OuterState, opts, settings):
     full = step_opts._replace(early_tol=jnp.zeros_like(step_opts.early_tol),
                               mu_init=jnp.zeros_like(step_opts.mu_init))
     exact = state.refine | (state.probe > 0) | state.fd_mode
-    pick = lambda c, a, b: jax.tree_util.tree_map(  # noqa: E731
-        lambda x, y: jnp.where(c, x, y), a, b)
-    return v_new, pick(state.fd_mode, fd_inner_options(full),
-                       pick(exact, full, step_opts))
+    return v_new, _pick(state.fd_mode, fd_inner_options(full),
+                        _pick(exact, full, step_opts))
 
 
 def fd_inner_options(opts: ILQROptions) -> ILQROptions:
