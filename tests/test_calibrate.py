@@ -140,7 +140,7 @@ def test_new_weights_never_recompile():
     """Weights are traced numbers: a second family member reuses every compiled function."""
     from stiffopt import calibrate as cal
     from stiffopt import temporal
-    jits = (temporal.loop.inner_solve, temporal.loop.accept,
+    jits = (temporal.inner.inner_solve, temporal.loop.accept,
             temporal.sensitivities.jit_outer_derivatives, cal._jit_param_gradient)
     family(TRUE)
     n = [f._cache_size() for f in jits]

@@ -273,7 +273,7 @@ def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
     polls.clear()
     first = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
                                     should_stop=lambda: polls.append(1) or len(polls) > 1)
-    assert first.iterations == so.temporal.loop.INTERRUPT_CHUNK
+    assert first.iterations == so.temporal.inner.INTERRUPT_CHUNK
     assert np.isnan(first.info["gradient"]).all() and first.info["outer_iterations"] == 0
     with pytest.raises(ValueError, match="should_stop"):
         so.solve_spatiotemporal(prob, np.zeros(1), should_stop=1.0)
@@ -282,8 +282,8 @@ def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
 def _ticking_inner_iterations(monkeypatch, clock, seconds, record=None):
     """Make every inner iteration of a polled solve advance ``clock[0]`` by ``seconds``
     (``record``: a list that gets each chunk's iteration count)."""
-    from stiffopt.temporal import loop
-    resume = loop._inner_resume
+    from stiffopt.temporal import inner
+    resume = inner._inner_resume
 
     def ticking(problem, variables, v, data, state, opts):
         out = resume(problem, variables, v, data, state, opts)
@@ -292,31 +292,31 @@ def _ticking_inner_iterations(monkeypatch, clock, seconds, record=None):
             record.append(ran)
         clock[0] += seconds * ran
         return out
-    monkeypatch.setattr(loop, "_inner_resume", ticking)
+    monkeypatch.setattr(inner, "_inner_resume", ticking)
 
 
 def test_a_deadline_sizes_the_chunks_to_the_time_left_and_stops_before_crossing_it(
         monkeypatch):
-    """A :class:`~stiffopt.temporal.loop.Deadline` (the MPC's time limit): on a clock that
+    """A :class:`~stiffopt.temporal.inner.Deadline` (the MPC's time limit): on a clock that
     advances one second per inner iteration, a limit at 10.5 s ends the temporal solve
     after exactly 10 iterations: the first chunk (one iteration) measures the time per
     iteration, the later chunks take as many as fit, and the iteration that would cross
     the limit is not started. A plain ``should_stop`` on the same clock polls every
     ``INTERRUPT_CHUNK`` iterations and never stops sooner. Far from its limit, the chunked
     solve is the unpolled one to the last bit."""
-    from stiffopt.temporal import loop
+    from stiffopt.temporal import inner
     prob = double_integrator()
     t = so.TemporalOptions(tol=1e-6)
     full = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t)
     clock, chunks = [0.0], []
     _ticking_inner_iterations(monkeypatch, clock, 1.0, chunks)
     far = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t,
-                                  should_stop=loop.Deadline(lambda: clock[0], 1e9))
+                                  should_stop=inner.Deadline(lambda: clock[0], 1e9))
     assert far.cost == full.cost and far.iterations == full.iterations
     np.testing.assert_array_equal(far.durations, full.durations)
-    assert chunks[0] == 1 and max(chunks) <= loop.INTERRUPT_CHUNK < full.iterations
+    assert chunks[0] == 1 and max(chunks) <= inner.INTERRUPT_CHUNK < full.iterations
     ran = {}
-    for name, stop in (("deadline", loop.Deadline(lambda: clock[0], 10.5)),
+    for name, stop in (("deadline", inner.Deadline(lambda: clock[0], 10.5)),
                        ("plain", lambda: clock[0] > 10.5)):
         clock[0], chunks[:] = 0.0, []
         cut = so.solve_spatiotemporal(prob, np.zeros(1), temporal=t, should_stop=stop)

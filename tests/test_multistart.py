@@ -61,7 +61,7 @@ def test_multistart_finds_both_valleys_and_returns_the_better():
 def test_multistart_other_start_values_do_not_recompile():
     prob = _problem()
     so.solve_multistart(prob, starts=np.array([[0.4], [2.5]]))
-    fns = (temporal.loop.inner_solve, temporal.sensitivities.jit_outer_derivatives,
+    fns = (temporal.inner.inner_solve, temporal.sensitivities.jit_outer_derivatives,
            temporal.loop.propose, temporal.loop.accept)
     before = [f._cache_size() for f in fns]
     res = so.solve_multistart(prob, starts=np.array([[0.5], [2.0]]),

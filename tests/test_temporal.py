@@ -153,7 +153,7 @@ def test_temporal_options_are_validated():
 def test_temporal_solve_compiles_once_and_never_again_for_new_numbers():
     from stiffopt import temporal
     prob = one_phase(N=30)  # a structure no other test compiles
-    jits = (temporal.loop.inner_solve, temporal.loop.accept,
+    jits = (temporal.inner.inner_solve, temporal.loop.accept,
             temporal.sensitivities.jit_outer_derivatives)
     before = [f._cache_size() for f in jits]
     solve_spatiotemporal(prob, temporal=TemporalOptions(tol=1e-7))

@@ -10,7 +10,7 @@ import stiffopt as so
 from stiffopt import ilqr
 from stiffopt.solver import initial_controls, traced_options
 from stiffopt.status import RUNNING
-from stiffopt.temporal import loop, options as temporal_options, sensitivities
+from stiffopt.temporal import inner, loop, options as temporal_options, sensitivities
 
 
 def _integrator(w=4.0, c=0.3, T=1.0, N=40):
@@ -175,7 +175,7 @@ def test_the_last_restart_switches_to_finite_difference_gradients():
 
 def test_finite_difference_mode_solves_its_inner_problems_with_the_state_space_regularization():
     """Before the last restart the inner solves keep the user's control-space
-    regularization; in finite-difference mode (loop.FD_REGULARIZATION) they run with the
+    regularization; in finite-difference mode (inner.FD_REGULARIZATION) they run with the
     state-space one instead, at the full tolerance, as traced numbers of the same compiled
     step (no new lowering of the outer step at the switch)."""
     prob, data, layout, update, settings, opts, state = _started_loop()
@@ -191,10 +191,10 @@ def test_finite_difference_mode_solves_its_inner_problems_with_the_state_space_r
     jax.monitoring.register_event_listener(
         lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
     _, fd = loop._next_inner(update, layout, st, opts, settings)
-    assert (float(fd.reg_control), float(fd.reg_state)) == loop.FD_REGULARIZATION
+    assert (float(fd.reg_control), float(fd.reg_state)) == inner.FD_REGULARIZATION
     assert float(fd.early_tol) == 0.0
     st2 = loop.outer_step(prob, layout, update, data, st, opts, settings)
     assert int(st2.probe) == 2 and np.isfinite(float(st2.fd[0]))
     assert not lowered, lowered
     own = opts._replace(reg_state=jnp.asarray(3.0))
-    assert float(loop.fd_inner_options(own).reg_state) == 3.0
+    assert float(inner.fd_inner_options(own).reg_state) == 3.0

@@ -18,6 +18,8 @@ Follow the durations through the package:
   cost :math:`J^*(v)` (augmented model, costates);
 * :mod:`~stiffopt.temporal.updates` -- the outer update rules (``init/propose/update``):
   the paper's gradient step of eq. 30 and the quasi-Newton trust region (default);
+* :mod:`~stiffopt.temporal.inner` -- the inner solves at a fixed timing: their warm start,
+  how precisely each must end, and their time limit (chunks polled from Python);
 * :mod:`~stiffopt.temporal.loop` -- the loop itself (first solve, outer step, final gains),
   run from Python by :func:`stiffopt.driver.drive` or traced whole for a batch;
 * :mod:`~stiffopt.temporal.solve` -- :func:`solve_spatiotemporal` and

@@ -96,14 +96,14 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         callbacks: further :class:`~stiffopt.driver.Callback` objects, called with
             ``(outer_state, row)`` after every outer iteration.
         should_stop: a callable of no arguments, e.g. ``lambda: time.process_time() >
-            deadline``: polled every :data:`~stiffopt.temporal.loop.INTERRUPT_CHUNK` inner
-            iterations (a :class:`~stiffopt.temporal.loop.Deadline`: every chunk of as
+            deadline``: polled every :data:`~stiffopt.temporal.inner.INTERRUPT_CHUNK` inner
+            iterations (a :class:`~stiffopt.temporal.inner.Deadline`: every chunk of as
             many as fit in its time left, stopping before an iteration that would cross
             it) and before each outer derivative evaluation (with ``method="joint"``:
             after every iteration); where it returns true the solve ends ``INTERRUPTED``
             with the best iterate so far and its feedback law (a compute budget in seconds
             that holds within an inner solve, not only between outer steps:
-            :class:`~stiffopt.mpc.MPCOptions`).
+            :class:`~stiffopt.MPCOptions`).
 
     Returns:
         :class:`~stiffopt.Solution` with ``durations``, ``beta`` (eq. 29) and the feedback

@@ -15,7 +15,7 @@ An update rule is a static (hashable) object with the shape of an optax transfor
 
 and two flags the loop reads: ``exact_hessian`` (compute the Hessian at the first solve) and
 ``inexact_inner`` (whether inner solves may stop early, see
-:func:`~stiffopt.temporal.loop.inner_options`). :func:`update_rule` resolves the user's
+:func:`~stiffopt.temporal.inner.inner_options`). :func:`update_rule` resolves the user's
 ``method`` once, before anything is traced.
 
 Rules:
