@@ -46,7 +46,17 @@ receding-horizon controller (MPC), with and without its measured compute delay.
   than none, with the estimated one the delayed MPC caught all bars in 8 of 8 at +-1 %
   against 4 of 8 without the lead).
 * **Hopping** (Sect. 6): :mod:`~stiffopt.experiments.robustness_hopping`; its delayed MPC
-  waits for each re-plan's CPU time too (``hop_delay_clock``, the same reason).
+  waits for each re-plan's CPU time too (``hop_delay_clock``, the same reason). Each re-plan
+  (two cycles ahead) runs 3 iLQR iterations per inner solve and one timing step
+  (``hop_max_iter``, ``hop_max_outer``), starts its quasi-Newton matrix from the previous
+  re-plan's (``hop_hessian_reuse``; the first re-plan of each phase computes the exact
+  Hessian) and keeps its last inner iterate without a final re-solve
+  (``hop_final_resolve``). Why (session 24, two processes side by side on the first half of
+  the push map): 61.2 ms CPU per re-plan (median) against 82.2 ms with 5 iterations, the
+  exact Hessian and the re-solve, the same 20 of 20 pushes recovered by both MPCs; over the
+  whole study the undelayed MPC lost one push the slower budget recovered (+400 N late in
+  the cycle; 39 of 40, the delayed MPC 40), and every controller hopped 1000 times without
+  a fall on every terrain.
 * **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
 
 Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
@@ -391,10 +401,10 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_period_lead_steps_delayed": (15, 10, 10),
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
-        "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 5,
+        "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 3,
         "hop_max_outer": 1, "hop_cycles": 2, "hop_delay_clock": "cpu",
         "hop_temporal_method": "quasi-newton", "ms_temporal_method": "quasi-newton",
-        "ms_hessian_reuse": 0, "hop_hessian_reuse": 0, "hop_final_resolve": True,
+        "ms_hessian_reuse": 0, "hop_hessian_reuse": 1000, "hop_final_resolve": False,
         "swing_N": 200,
         "swing_samples": 200, "swing_mpc_samples": 50}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
