@@ -13,6 +13,7 @@ from typing import Any, NamedTuple, Optional
 
 import numpy as np
 
+from .checks import invalid
 from .hybrid import HybridProblem
 from .ilqr import ILQROptions, Status
 from .shortened import REFERENCES
@@ -173,6 +174,12 @@ class Replan:
     hessian_reused: bool = False
 
 
+def _per_phase(name: str, what: str, received, problem: HybridProblem) -> ValueError:
+    """The error of an option given as one value or one per phase (to ``raise``)."""
+    return invalid(f"options.{name}", f"None, or one or {problem.num_phases} (one per phase) "
+                   f"{what}", received)
+
+
 def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     """``(periods, steps_of, lead_steps)``: ``options`` checked against ``problem`` and its
     ``plan``, and its per-phase schedule: ``replan_period`` per phase (``None``: no
@@ -191,18 +198,14 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"{o.max_iter} / {o.max_outer}")
     periods = _periods(options, problem)
     if periods is None:
-        raise ValueError(f"options.replan_period: expected None, or one or "
-                         f"{problem.num_phases} (one per phase) times > 0 s or None, "
-                         f"received {o.replan_period}")
+        raise _per_phase("replan_period", "times > 0 s or None", o.replan_period, problem)
     if len(plan.u) != problem.num_phases:
         raise ValueError(f"plan: expected {problem.num_phases} phases, received "
                          f"{len(plan.u)}")
     steps_of = _period_steps(options, problem, plan)
     if steps_of is None:
-        raise ValueError(f"options.period_steps: expected None, or one or "
-                         f"{problem.num_phases} (one per phase) entries P or (P, S) "
-                         f"(integer P >= 1 steps, S > 0 s) or None, received "
-                         f"{o.period_steps}")
+        raise _per_phase("period_steps", "entries P or (P, S) (integer P >= 1 steps, "
+                         "S > 0 s) or None", o.period_steps, problem)
     if o.period_budget is not None and (
             np.ndim(o.period_budget) != 1 or len(o.period_budget) != 2
             or int(o.period_budget[0]) < 1 or int(o.period_budget[1]) < 0):
@@ -213,13 +216,10 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"{o.min_remaining}")
     if o.lead is not None and not (np.ndim(o.lead) == 0 or len(o.lead) == problem.num_phases) \
             or not np.all(np.asarray(0.0 if o.lead is None else o.lead, float) >= 0):
-        raise ValueError(f"options.lead: expected None, or one or {problem.num_phases} "
-                         f"(one per phase) times >= 0 s, received {o.lead}")
+        raise _per_phase("lead", "times >= 0 s", o.lead, problem)
     lead_steps = _period_leads(options, problem)
     if lead_steps is None:
-        raise ValueError(f"options.period_lead_steps: expected None, or one or "
-                         f"{problem.num_phases} (one per phase) integers >= 0, "
-                         f"received {o.period_lead_steps}")
+        raise _per_phase("period_lead_steps", "integers >= 0", o.period_lead_steps, problem)
     bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5) or not 0 <= int(e[0]) <
            problem.num_phases or not float(e[1]) > 0
            or (len(e) > 2 and e[2] is not None and int(e[2]) < 1)
