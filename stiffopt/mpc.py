@@ -91,7 +91,7 @@ import numpy as np
 
 from .hybrid import HybridProblem, Transition
 from .ilqr import Status
-from .mpc_options import MPCOptions, Replan, _before_budget, _before_steps, resolve
+from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
 from .shortened import (_with_x0, closed_loop_controls, replan_summary, repeated_problem,
                         sampled_law, shift_plan, suffix_problem)
 from .driver import EachStep
@@ -454,8 +454,8 @@ class MPCController:
         self._fired |= due
         if due:
             last = min(due, key=lambda e: float(e[1]))
-            self._due_steps = _before_steps(last)
-            self._due_budget = _before_budget(last, self.options)
+            self._due_steps = before_steps(last)
+            self._due_budget = before_budget(last, self.options)
         return bool(due)
 
     def _steps_due(self, j, t):
@@ -505,13 +505,13 @@ class MPCController:
             if fixed and self._period_of[j] is not None:     # the fixed-time re-plan's code
                 self.replan(j, 0.0, self.plan.x[j][0], periodic=True)
         for e in o.replan_before:
-            if _before_steps(e) is not None:
+            if before_steps(e) is not None:
                 j = int(e[0])
                 t = max(float(self.plan.durations[j]) - float(e[1]), 0.0)
                 x = self._plan_state(j, t)
-                self.replan(j, t, x, _before_steps(e), budget=_before_budget(e, o))
+                self.replan(j, t, x, before_steps(e), budget=before_budget(e, o))
                 if fixed and self._period_of[j] is not None:
-                    self.replan(j, t, x, _before_steps(e), periodic=True)
+                    self.replan(j, t, x, before_steps(e), periodic=True)
         for j, e in enumerate(self._steps_of):       # each step count of period_steps
             if e is None:
                 continue

@@ -323,12 +323,12 @@ def _period_leads(options, problem):
     return [int(v) for v in per]
 
 
-def _before_steps(e):
+def before_steps(e):
     """The step count of a ``replan_before`` entry (``None``: the newest plan's)."""
     return int(e[2]) if len(e) > 2 and e[2] is not None else None
 
 
-def _before_budget(e, o):
+def before_budget(e, o):
     """The ``(max_iter, max_outer)`` of a ``replan_before`` entry (``None``: an event
     re-plan's)."""
     if len(e) < 4:

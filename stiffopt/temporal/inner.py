@@ -148,13 +148,13 @@ class Deadline:
         return out
 
 
-def _stops_before(should_stop, kind: str) -> bool:
+def stops_before(should_stop, kind: str) -> bool:
     """``should_stop`` polled before the outer derivative work ``kind``: a :class:`Deadline`
     says whether that work (its least measured time) would cross its limit."""
     return should_stop.before(kind) if isinstance(should_stop, Deadline) else should_stop()
 
 
-def _timed(should_stop, kind: str, work):
+def timed_work(should_stop, kind: str, work):
     """``work()``; under a :class:`Deadline`, waited for and its time kept as ``kind``'s."""
     return should_stop.timed(kind, work) if isinstance(should_stop, Deadline) else work()
 

@@ -66,8 +66,8 @@ import numpy as np
 from ..ilqr import ILQRState, converged_to, ilqr_init
 from ..solver import with_final_gains
 from ..status import RUNNING, Status
-from .inner import (_stops_before, _timed, fd_inner_options, inner_options, inner_solve,
-                    polled_inner_solve, zero_policy)
+from .inner import (fd_inner_options, inner_options, inner_solve, polled_inner_solve,
+                    stops_before, timed_work, zero_policy)
 from .options import OuterSettings
 from .sensitivities import jit_outer_derivatives
 from .updates import stationary
@@ -325,11 +325,11 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
     v_new, step_opts = _next_inner(update, variables, state, opts, settings)
     inner, stopped = polled_inner_solve(problem, variables, v_new, data, state.inner.us,
                                         step_opts, state.inner.xs, state.inner.L, should_stop)
-    if stopped or (should_stop is not None and _stops_before(should_stop, "step")):
+    if stopped or (should_stop is not None and stops_before(should_stop, "step")):
         return stopped_state(state, v_new, inner)
     if not derivatives:
         return _without_derivatives(update, state, v_new, inner, settings)
-    g_new, H, H_ok = _timed(should_stop, "step", lambda: jit_outer_derivatives(
+    g_new, H, H_ok = timed_work(should_stop, "step", lambda: jit_outer_derivatives(
         problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
         corrected=True))
     return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
@@ -497,7 +497,7 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
         else:
             v, inner, stopped = first_inner_solve(problem, variables, update, data, us, opts,
                                                   settings, should_stop)
-            if stopped or _stops_before(should_stop, "start"):
+            if stopped or stops_before(should_stop, "start"):
                 if compiling is not None:
                     compiling.join()
                 nv = v.shape[0]     # no gradient (NaN); transfers only: nothing compiles
@@ -506,9 +506,8 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
                     status=jax.device_put(np.int32(Status.INTERRUPTED)))
         if compiling is not None:
             compiling.join()
-        return _timed(should_stop, "start", lambda: start(problem, variables, update, data, v,
-                                                          inner, opts, settings,
-                                                          initial_hessian))
+        return timed_work(should_stop, "start", lambda: start(
+            problem, variables, update, data, v, inner, opts, settings, initial_hessian))
 
     cap = int(settings.max_outer)
 

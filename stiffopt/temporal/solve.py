@@ -38,12 +38,8 @@ def _outer_row(state: OuterState, variables, data) -> dict:
 
 
 _OUTER_ROW = PackedSummary(_outer_row, with_args=True)
-
-
-def _summary(variables, data):
-    """:func:`_outer_row` of this solve, made and fetched as one vector by one compiled
-    call."""
-    return _OUTER_ROW.bind(variables, data)
+"""The outer row, made and fetched as one vector by one compiled call (bound to one solve's
+variables and data)."""
 
 
 def _feasibility_info(feasibility) -> dict:
@@ -151,7 +147,7 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     elif callable(progress):
         cbs.append(EachStep(progress))
     st, status = solve_from_python(problem, variables, update, data, us, opts, settings,
-                                   cbs + list(callbacks), _summary(variables, data),
+                                   cbs + list(callbacks), _OUTER_ROW.bind(variables, data),
                                    should_stop, t.gradient_at_cap, t.initial_hessian)
     final = jit_unpack(variables, st.v, data)
     inner, extra, stopped = final_solve(problem, variables, data, st, opts,
