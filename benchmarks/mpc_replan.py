@@ -24,6 +24,8 @@ import numpy as np
 from stiffopt.problems import hopping as H
 from stiffopt.experiments import multiswing as ms
 from stiffopt.experiments import robustness as R
+from stiffopt.experiments import robustness_brachiation as B
+from stiffopt.experiments import robustness_hopping as RH
 from stiffopt.io import atomic_write
 from stiffopt.mpc import MPCController, MPCOptions, replan_summary
 
@@ -32,7 +34,7 @@ def replans(prob, sol, opts, points, rng, scale, cycles=1, aligned=False):
     """Re-plans from perturbed states at the fractions ``points`` of each phase; with
     ``aligned`` the re-plans of ``opts.period_steps`` (at a node, the steps left kept)."""
     c = MPCController(prob, sol, opts, cyclic=cycles > 1, horizon_cycles=cycles,
-                      wrap=R.HOP_WRAP if cycles > 1 else None)
+                      wrap=RH.HOP_WRAP if cycles > 1 else None)
     c.warmup()
     for j, frac in points:
         k = int(frac * (len(sol.t[j]) - 1))
@@ -56,7 +58,7 @@ def main():
     rng = np.random.default_rng(0)
     reps = 3 if a.quick else 10
     rows = {}
-    prob, sol, _ = R.hopping_plan()
+    prob, sol, _ = RH.hopping_plan()
     pts = [(j, f) for j in (0, 1) for f in np.linspace(0.0, 0.8, reps)]
     for it, outer in ((5, 1), (10, 2)):
         rows[f"hopping cycle, {it} iter / {outer} outer"] = replans(
@@ -74,7 +76,7 @@ def main():
         prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS,
                               temporal_method="joint"), pts, rng, 1e-3, cycles=2)
     if not a.quick:
-        mp, msol = R.multiswing_plan(0.01, R.FULL["ms_outer"])
+        mp, msol = B.multiswing_plan(0.01, R.FULL["ms_outer"])
         pts = [(j, f) for j in (0, 1, 2) for f in np.linspace(0.0, 0.8, reps)]
         rows["multi-swing remaining, 5 iter / 1 outer"] = replans(
             mp, msol, MPCOptions(max_iter=5, max_outer=1, solver=ms.SOLVER_OPTIONS), pts, rng,

@@ -324,7 +324,7 @@ def find_repo(start=None) -> Path:
 
 def _simulate_mpc(a, prob, sol, dist, d):
     from .problems import brachiation as bx
-    from .experiments.robustness import swing_run
+    from .experiments.robustness_brachiation import swing_run
     from .io import write_json
     from .mpc import MPCController, MPCOptions
     if prob.num_phases != 1 or prob.initial_state is not None:

@@ -68,7 +68,10 @@ also plans the next cycle (the wrap transition between them carries the lift-off
 a via-point cost that puts the planned lift-off where the real one happens), so the
 periodicity cost is due one cycle later and the first lift-off need not be perfect. The
 price is a problem twice as long: on the hopper a re-plan took a median 160 ms against 26 ms
-for one cycle (``benchmarks/mpc_replan.py --quick``, loaded 2-core CPU).
+for one cycle (``benchmarks/mpc_replan.py --quick``, loaded 2-core CPU). ``tail_steps``
+plans the cycles after the current one on fewer steps (the tail only shapes where the
+current cycle ends; it is re-planned on the full grid when its cycle comes, warm-started
+with the tail re-sampled: :func:`~stiffopt.shortened.regrid`).
 
 Model error (``estimator``, :mod:`stiffopt.estimation`): every re-plan plans with the
 controller's ``params``; with an estimator those are re-fitted to the measured motion
@@ -93,7 +96,7 @@ from .hybrid import HybridProblem, Transition
 from .ilqr import Status
 from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
 from .shortened import (_with_x0, closed_loop_controls, replan_summary, repeated_problem,
-                        sampled_law, shift_plan, suffix_problem)
+                        regrid, sampled_law, shift_plan, suffix_problem)
 from .driver import EachStep
 from .solution import Solution
 
@@ -136,6 +139,9 @@ class MPCController:
             that cycle's first re-plan is applied.
         wrap: the :class:`~stiffopt.Transition` from phase ``K`` to phase 0 of the next cycle
             (its reset and via-point cost), needed when ``horizon_cycles > 1``.
+        tail_steps: with ``horizon_cycles > 1``, the step counts of the phases of the cycles
+            after the current one, one per phase (``None``: the problem's): a coarser tail
+            of the horizon, re-sampled onto the problem's grid when its cycle comes.
         estimator: a :class:`~stiffopt.estimation.ParameterEstimator` (adaptive MPC): the
             controller records every sample into it and each re-plan plans with its
             estimate of ``params`` (``None``: ``params`` throughout). The estimate's time
@@ -152,6 +158,7 @@ class MPCController:
     params: Any = None
     horizon_cycles: int = 1
     wrap: Optional[Transition] = None
+    tail_steps: Optional[tuple] = None
     estimator: Any = None
     replans: List[Replan] = field(default_factory=list)
 
@@ -171,8 +178,11 @@ class MPCController:
             raise ValueError(f"horizon_cycles: expected an integer >= 1 (> 1 only with "
                              f"cyclic=True), received {self.horizon_cycles!r} (cyclic="
                              f"{self.cyclic})")
+        if self.tail_steps is not None and self.horizon_cycles == 1:
+            raise ValueError(f"tail_steps: expected None with horizon_cycles 1, received "
+                             f"{self.tail_steps!r}")
         self._planning = self.problem if self.horizon_cycles == 1 else \
-            repeated_problem(self.problem, self.wrap, self.horizon_cycles)
+            repeated_problem(self.problem, self.wrap, self.horizon_cycles, self.tail_steps)
         self._suffix = {}
         self._warming = False     # in warmup(): no time limit fires
         self._lo, self._hi = self.problem.bounds()
@@ -247,10 +257,17 @@ class MPCController:
         src, lj, off = self._source(j)
         t_local = t - off
         remaining = max(float(src.sol.durations[lj]) - t_local, self._floor(j))
-        steps = int(src.sol.u[lj].shape[0]) if steps is None else int(steps)
-        us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining, steps)
-        sp = self.suffix(j, steps)
+        if steps is None:   # the newest plan's grid, unless it holds phase j in its tail
+            in_tail = src.j0 + lj >= self.problem.num_phases
+            steps = self._planning.phases[j].num_steps if in_tail else \
+                int(src.sol.u[lj].shape[0])
+        us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining, int(steps))
+        sp = self.suffix(j, int(steps))
         us, xs, Ls, d = self._extend(us, xs, Ls, d, j, sp.num_phases)
+        # every phase on the suffix's grid (a coarse tail becomes the current cycle, the
+        # periodic plan's phases become the tail)
+        us, xs, Ls = (tuple(p) for p in zip(*(regrid(u, xx, L, ph.num_steps)
+                                             for u, xx, L, ph in zip(us, xs, Ls, sp.phases))))
         done = np.zeros(self._planning.num_phases)
         done[:j] = self._done_durations(j)
         done[j] = t

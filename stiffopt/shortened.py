@@ -6,7 +6,8 @@ of the same structure shares compiled code; its parameters are ``(params, offset
 offsets carrying the finished phases' durations and the time already spent in phase ``j``
 (for a duration cost on the whole movement). :func:`shift_plan` moves a plan to the current
 time on the suffix's grids; :func:`closed_loop_controls` runs its feedback law (eq. 27) on the
-model from the measured state: the warm start of a re-plan. :func:`sampled_law` is a plan's
+model from the measured state: the warm start of a re-plan; :func:`regrid` puts one phase of
+a plan on another step count (a coarse tail of the horizon). :func:`sampled_law` is a plan's
 law between its nodes; :func:`replan_summary` the compute-time summary of re-plans.
 """
 from __future__ import annotations
@@ -78,12 +79,14 @@ def suffix_problem(problem: HybridProblem, j: int, steps=None) -> HybridProblem:
                          duration_cost=dc, initial_state=None)
 
 
-def repeated_problem(problem: HybridProblem, wrap: Transition, cycles: int) -> HybridProblem:
+def repeated_problem(problem: HybridProblem, wrap: Transition, cycles: int,
+                     tail_steps=None) -> HybridProblem:
     """``cycles`` copies of a repeating movement back to back (phases ``0..K, 0..K, ...``),
     ``wrap`` the transition from phase ``K`` of one cycle to phase 0 of the next, the
     terminal cost at the end of the last: the horizon of a receding-horizon controller that
     plans past the end of the current cycle. No duration cost (it would be charged on one
-    cycle's durations)."""
+    cycle's durations). ``tail_steps``: the step counts of the phases of every cycle after
+    the first, one per phase (``None``: the problem's): a coarser tail of the horizon."""
     if int(cycles) < 1:
         raise ValueError(f"cycles: expected an integer >= 1, received {cycles}")
     if problem.duration_cost is not None and int(cycles) > 1:
@@ -92,8 +95,34 @@ def repeated_problem(problem: HybridProblem, wrap: Transition, cycles: int) -> H
     if not isinstance(wrap, Transition):
         raise ValueError(f"wrap: expected a stiffopt.Transition, received "
                          f"{type(wrap).__name__}")
+    tail = list(problem.phases)
+    if tail_steps is not None:
+        steps = tuple(tail_steps) if isinstance(tail_steps, (tuple, list)) else ()
+        if len(steps) != problem.num_phases or not all(
+                isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 1
+                for n in steps):
+            raise ValueError(f"tail_steps: expected None or {problem.num_phases} integers "
+                             f">= 1 (one per phase), received {tail_steps!r}")
+        tail = [Phase(ph.dynamics, ph.running_cost, int(n), ph.duration, ph.name)
+                for ph, n in zip(problem.phases, steps)]
     trs = (list(problem.transitions) + [wrap]) * (int(cycles) - 1) + list(problem.transitions)
-    return problem.replace(phases=list(problem.phases) * int(cycles), transitions=trs)
+    return problem.replace(phases=list(problem.phases) + tail * (int(cycles) - 1),
+                           transitions=trs)
+
+
+def regrid(u, x, L, steps: int):
+    """One phase's plan ``(u (N, m), x (N+1, n), L (N, m, n))`` on ``steps`` equal steps of
+    the same duration: controls and gains held (zero-order, as the plan applies them),
+    states interpolated linearly. The same arrays where ``steps == N``."""
+    u, x, L = np.asarray(u), np.asarray(x), np.asarray(L)
+    N = u.shape[0]
+    if int(steps) == N:
+        return u, x, L
+    old = np.linspace(0.0, 1.0, N + 1)
+    new = np.linspace(0.0, 1.0, int(steps) + 1)
+    k = _step_index(old, new[:-1])
+    x_new = np.stack([np.interp(new, old, x[:, i]) for i in range(x.shape[1])], axis=1)
+    return u[k], x_new, L[k]
 
 
 def _with_x0(problem: HybridProblem, x0) -> HybridProblem:
@@ -209,5 +238,5 @@ def replan_summary(replans) -> dict:
     return out
 
 
-__all__ = ["suffix_problem", "repeated_problem", "shift_plan", "closed_loop_controls",
+__all__ = ["suffix_problem", "repeated_problem", "regrid", "shift_plan", "closed_loop_controls",
            "sampled_law", "replan_summary"]

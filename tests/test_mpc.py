@@ -533,7 +533,7 @@ def test_parts_of_one_mismatch_level_are_joined_in_robot_order():
     assert d["mpc_samples"] == "feedback event 3, mpc 3, mpc delayed 5"
     with pytest.raises(ValueError, match="not the same robots"):
         merge([a, _ms_part([0.01], 3, [[1]], batched=0.4)])
-    from stiffopt.experiments.robustness import multiswing_study
+    from stiffopt.experiments.robustness_brachiation import multiswing_study
     with pytest.raises(ValueError, match=r"robots 2 \.\.\. 4, expected within the 4 drawn"):
         multiswing_study(None, None, None, samples=4, mpc_samples=3, mpc_first=2)
     with pytest.raises(ValueError, match="expected some of"):
@@ -634,18 +634,71 @@ def test_a_two_cycle_horizon_plans_into_the_next_cycle_and_its_law_runs_there():
 
 
 
+def test_a_coarse_tail_plans_the_next_cycle_on_fewer_steps_and_resamples_it_when_it_comes():
+    """tail_steps (issue 16, a cheaper two-cycle re-plan): the cycle after the current one
+    is planned on the given step counts; when that cycle comes, its re-plan starts from the
+    tail re-sampled onto the problem's grid; the problem's own counts as the tail change
+    nothing; no recompilation in later cycles; bad counts are rejected."""
+    from lq import psi, reset
+    from stiffopt.mpc import repeated_problem
+    from stiffopt.shortened import regrid
+    rng = np.random.default_rng(5)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 5))
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
+    wrap = so.Transition(reset, psi)
+    two = repeated_problem(prob, wrap, 2, tail_steps=(3, 2))
+    assert [ph.num_steps for ph in two.phases] == [7, 5, 3, 2]
+    for bad in ((3,), (3, 0), (3, 2.0), (3, True), 5):
+        with pytest.raises(ValueError, match="tail_steps"):
+            repeated_problem(prob, wrap, 2, tail_steps=bad)
+    with pytest.raises(ValueError, match="tail_steps"):
+        MPCController(prob, sol, cyclic=True, tail_steps=(3, 2))     # one cycle
+    # regrid: controls and gains held, states linear; the same arrays on the same grid
+    u, x, L = np.arange(4.0)[:, None], np.linspace(0, 4, 5)[:, None] * [1.0, -2.0], \
+        np.arange(4.0)[:, None, None] * np.ones((4, 1, 2))
+    u8, x8, L8 = regrid(u, x, L, 8)
+    np.testing.assert_array_equal(u8[:, 0], np.repeat(np.arange(4.0), 2))
+    np.testing.assert_allclose(x8, np.linspace(0, 4, 9)[:, None] * [1.0, -2.0])
+    np.testing.assert_array_equal(L8[:, 0, 0], np.repeat(np.arange(4.0), 2))
+    assert all(a is b for a, b in zip(regrid(u, x, L, 4), (u, x, L)))
+    np.testing.assert_array_equal(regrid(u, x, L, 2)[0][:, 0], [0.0, 2.0])
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    opts = MPCOptions(max_iter=5, max_outer=2, replan_at_events=True)
+    costs = {}
+    for tail in (None, (7, 5), (3, 2)):
+        c = MPCController(prob, sol, opts, cyclic=True, horizon_cycles=2, wrap=wrap,
+                          tail_steps=tail)
+        x1 = sol.x[1][0] + 0.3
+        c.policy(0, 0.0, sol.x[0][0])
+        c.policy(1, 0.0, x1)                     # re-plans phase 1 + the next cycle's tail
+        assert [u.shape[0] for u in c._active.sol.u] == [5] + list(tail or (7, 5))
+        x = sol.x[0][0] + 0.1
+        c.policy(0, 0.0, x)                      # the next cycle: its tail is re-sampled
+        assert [u.shape[0] for u in c._active.sol.u] == [7, 5] + list(tail or (7, 5))
+        before = len(lowered)
+        for k in range(3):
+            c.policy(1, 0.0, x1 + 0.05 * k)
+            c.policy(0, 0.0, x)
+        assert lowered[before:] == [] and c.replans[-1].cycle == 4
+        costs[tail] = [r.cost for r in c.replans]
+    assert costs[(7, 5)] == costs[None]
+    assert costs[(3, 2)] != costs[None] and np.all(np.isfinite(costs[(3, 2)]))
+
+
 @pytest.mark.slow
 def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_after():
     """The hopping study's -400 N push at 75 % of the cycle (6 s run): the time-indexed law
     falls, the MPC re-planning at touch-down and lift-off two cycles ahead hops on."""
-    from stiffopt.experiments import robustness as R
+    from stiffopt.experiments import robustness_hopping as RH
     from stiffopt.problems import hopping as H
-    prob, sol, gait = R.hopping_plan()
+    prob, sol, gait = RH.hopping_plan()
     push = ((1.0 + 0.75 * sol.final_time, 0.05, -400.0),)
-    _, fell_fb = R.hop_run(H.policy_of(sol), gait["x0"], 6.0, pushes=push)
-    ctrl = R._controller(prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS),
-                         cyclic=True, cycles=2)
-    hops, fell = R.hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)
+    _, fell_fb = RH.hop_run(H.policy_of(sol), gait["x0"], 6.0, pushes=push)
+    ctrl = RH._controller(prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS),
+                          cyclic=True, cycles=2)
+    hops, fell = RH.hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)
     assert fell_fb and not fell and hops >= 10
     assert {r.phase for r in ctrl.replans} == {0, 1}
 
@@ -660,18 +713,20 @@ def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mi
     catches all three within 1 cm (3.1 / 1.6 / 5.9 mm in session 12's study part). (With the plan of session 9, T1 = 5.809 s, the law catches all three
     at the nominal parameters, as the MPC does; with session 8's it missed bar 3 there.)"""
     from stiffopt.experiments import robustness as R
+    from stiffopt.experiments import robustness_brachiation as B
+    from stiffopt.experiments.robustness_hopping import _controller
     cfg = R.FULL
-    mp, sol = R.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
-    robot = R._pick(R._mismatched(mp.params, 0.01, 200, 10), 3)   # the study: 200 drawn
-    law = R.multiswing_event_run(mp, sol, R._law_only(mp, sol, "interpolate").policy, robot)
+    mp, sol = B.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+    robot = B._pick(B._mismatched(mp.params, 0.01, 200, 10), 3)   # the study: 200 drawn
+    law = B.multiswing_event_run(mp, sol, B._law_only(mp, sol, "interpolate").policy, robot)
     assert not law["success"] and law["grasped"] < 3
     opts, _ = R.multiswing_options(cfg)
     # the plan's programs freed first, as the study does: with them and the controller's
     # kept-grid step counts in one process LLVM ran out of section memory (session 12)
     jax.clear_caches()
-    c = R._controller(mp, sol, opts, params=R.planning_params(mp.params, cfg["ms_grasp_weight"]))
-    run = R.multiswing_event_run(mp, sol, c.policy, robot)
-    assert run["success"] and max(run["errors_m"]) < R.TOL, run
+    c = _controller(mp, sol, opts, params=B.planning_params(mp.params, cfg["ms_grasp_weight"]))
+    run = B.multiswing_event_run(mp, sol, c.policy, robot)
+    assert run["success"] and max(run["errors_m"]) < B.TOL, run
     assert {r.phase for r in c.replans} == {0, 1, 2}
 
 

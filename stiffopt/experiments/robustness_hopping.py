@@ -67,10 +67,10 @@ HOP_WRAP = Transition(_liftoff, liftoff_cost)
 
 
 def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None,
-                estimator=None):
+                estimator=None, tail_steps=None):
     c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic, params=params,
                       horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None,
-                      estimator=estimator)
+                      tail_steps=tail_steps, estimator=estimator)
     c.warmup()
     return c
 
@@ -116,15 +116,16 @@ def hop_run(policy, x0, t_end, ground=None, pushes=()):
 
 
 def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0.05),
-                  seeds=(0,), cycles=2, progress=None, opts_delayed=None):
+                  seeds=(0,), cycles=2, progress=None, opts_delayed=None, tail_steps=None):
     """The push map (6 s runs; recovered: no fall) and runs of ``hops`` hops over uneven
     ground (one terrain per amplitude and seed) for the time-indexed law, the MPC
     (``opts``) and the MPC with its compute delay (``opts_delayed``, default ``opts``; e.g.
-    its ``delay_clock``), the MPC planning ``cycles`` cycles ahead.
+    its ``delay_clock``), the MPC planning ``cycles`` cycles ahead (the cycles after the
+    current one on ``tail_steps`` steps per phase where given).
     ``hops_uneven_*``: the fewest hops before a fall over the largest amplitude's runs (at
     most ``hops``)."""
     ctrl = {d: _controller(prob, sol, opts if not d or opts_delayed is None else opts_delayed,
-                           delay=d, cyclic=True, cycles=cycles)
+                           delay=d, cyclic=True, cycles=cycles, tail_steps=tail_steps)
             for d in (False, True)}
     fb = H.policy_of(sol)
     names = (("feedback", None), ("mpc", False), ("mpc_delayed", True))

@@ -144,7 +144,7 @@ inputs) 0.21 s either way; the multi-swing at 10 ms (13 inputs) 114-122 against 
 ms; a two-cycle hopping re-plan (18 inputs) 25 against 50 ms. Forward-over-forward
 compiles faster (the swing's derivatives 10.4 against 12.6 s, the multi-swing's 38 against
 44 s). Why 14, not 12: the two modes differ by rounding, and the multi-swing's temporal
-optimization (the robustness study's plan, ``robustness.multiswing_plan``) ended at J
+optimization (the robustness study's plan, ``robustness_brachiation.multiswing_plan``) ended at J
 39.802 forward-over-reverse against 39.783 (IPOPT's optimum at that step) before, so the
 multi-swing keeps forward-over-forward and its results; the hopper (16 inputs in the
 paper's cycle, 18 in a two-cycle re-plan) gains."""
