@@ -1,7 +1,8 @@
 """Re-plan compute time of the receding-horizon controller (stiffopt.mpc) on this CPU.
 
 One hopping cycle (flight + stance, N = 100 + 40, RK4), the two-cycle horizon the hopping
-study re-plans (``horizon_cycles = 2``: the rest of this cycle and the next), and the
+study re-plans (``horizon_cycles = 2``: the rest of this cycle and the next; also with the
+next cycle on 25 flight / 40 stance steps, ``tail_steps``, as the study plans it), and the
 remaining multi-swing
 (dt = 10 ms, N = 520 + 70 + 80), re-planned from perturbed states at several points of the
 movement with the studies' budget (5 iLQR iterations, 1 timing iteration) and a larger
@@ -30,11 +31,11 @@ from stiffopt.io import atomic_write
 from stiffopt.mpc import MPCController, MPCOptions, replan_summary
 
 
-def replans(prob, sol, opts, points, rng, scale, cycles=1, aligned=False):
+def replans(prob, sol, opts, points, rng, scale, cycles=1, aligned=False, tail_steps=None):
     """Re-plans from perturbed states at the fractions ``points`` of each phase; with
     ``aligned`` the re-plans of ``opts.period_steps`` (at a node, the steps left kept)."""
     c = MPCController(prob, sol, opts, cyclic=cycles > 1, horizon_cycles=cycles,
-                      wrap=RH.HOP_WRAP if cycles > 1 else None)
+                      wrap=RH.HOP_WRAP if cycles > 1 else None, tail_steps=tail_steps)
     c.warmup()
     for j, frac in points:
         k = int(frac * (len(sol.t[j]) - 1))
@@ -64,9 +65,12 @@ def main():
         rows[f"hopping cycle, {it} iter / {outer} outer"] = replans(
             prob, sol, MPCOptions(max_iter=it, max_outer=outer, solver=H.SOLVER_OPTIONS), pts,
             rng, 1e-3)
-    rows["hopping, two cycles ahead (the studies'), 5 iter / 1 outer"] = replans(
-        prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS), pts, rng, 1e-3,
-        cycles=2)
+    # the full grid and the study's coarser next cycle, from the same perturbed states
+    tail = R.FULL["hop_tail_steps"]
+    for label, t in (("", None), (f", next on {tail} steps", tail)):
+        rows[f"hopping, two cycles ahead{label}, 5 iter / 1 outer"] = replans(
+            prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS), pts,
+            np.random.default_rng(1), 1e-3, cycles=2, tail_steps=t)
     # the same re-plans by the joint iLQR over controls and remaining durations
     # (MPCOptions.temporal_method = "joint": 5 iterations in all)
     rows["hopping cycle, joint, 5 iter"] = replans(
@@ -92,9 +96,9 @@ def main():
                                      period_steps=(None, 10, 10), period_budget=(it, outer),
                                      min_remaining=R.FULL["ms_min_remaining"]),
                 pts, rng, 1e-3, aligned=True)
-    print(f"{'case':58s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
+    print(f"{'case':70s} {'count':>5} {'median':>8} {'p95':>8} {'max':>8}  [ms]")
     for k, r in rows.items():
-        print(f"{k:58s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")
+        print(f"{k:70s} {r['count']:5d} {r['median']:8.1f} {r['p95']:8.1f} {r['max']:8.1f}")
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "mpc_replan.json", json.dumps(rows, indent=1))
