@@ -64,7 +64,13 @@ merging of parts); the studies themselves are in
   stance steps (``hop_tail_steps``; the current cycle keeps 100 and 40). Why (session 25,
   side by side on the first half of the push map): 37.4 against 45.8 ms CPU per re-plan
   (median) with the full grid, the same 20 of 20 pushes recovered by both MPCs.
-* **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate.
+* **Single swing** (Sect. 4) with +-5 % mismatch, MPC re-planning at a fixed rate (every
+  0.1 s, 5 iLQR iterations and one timing step with the exact Hessian and the final
+  re-solve: ``swing_max_iter``, ``swing_hessian_reuse``, ``swing_final_resolve``). The
+  hopper's cheaper budget does not carry over (session 25, side by side, the same 50
+  robots): 3 iterations, the reused Hessian and no re-solve took 54 against 89 ms CPU per
+  re-plan (median) but caught the bar on 34 against 52 % (MPC) and 36 against 60 %
+  (delayed MPC).
 
 Plans: the multi-swing plan is Algorithm 1 at dt = 10 ms (20 ms with ``quick``) from the
 initialization chain of :mod:`~stiffopt.experiments.multiswing`, the temporal solve started
@@ -106,7 +112,8 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "hop_temporal_method": "quasi-newton", "ms_temporal_method": "quasi-newton",
         "ms_hessian_reuse": 0, "hop_hessian_reuse": 1000, "hop_final_resolve": False,
         "swing_N": 200,
-        "swing_samples": 200, "swing_mpc_samples": 50}
+        "swing_samples": 200, "swing_mpc_samples": 50, "swing_max_iter": 5,
+        "swing_hessian_reuse": 0, "swing_final_resolve": True, "swing_delay_clock": "wall"}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
          "ms_replan_before": ((0, 4.0, 200, 100, 4),),        # 20 ms steps
          # the delayed MPC without its early re-plan (CI time), with its lead budget
@@ -192,7 +199,10 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
         res["mpc_options_hopping_delayed"] = _opts(delayed)
         replans += r
     if "single_swing" in studies:
-        opts = MPCOptions(max_iter=5, max_outer=1, replan_period=0.1, solver=bx.SOLVER_OPTIONS)
+        opts = MPCOptions(max_iter=cfg["swing_max_iter"], max_outer=1, replan_period=0.1,
+                          solver=bx.SOLVER_OPTIONS, hessian_reuse=cfg["swing_hessian_reuse"],
+                          final_resolve=cfg["swing_final_resolve"],
+                          delay_clock=cfg["swing_delay_clock"])
         sp, ssol = swing_plan(cfg["swing_N"])
         res["single_swing"], r = swing_study(sp, ssol, opts, samples=cfg["swing_samples"],
                                              mpc_samples=cfg["swing_mpc_samples"],
