@@ -195,10 +195,10 @@ def render(md_text: str, base=".", tolerance: float = TOLERANCE) -> str:
 
 def write(out, md_text: str, tolerance: float = TOLERANCE) -> Path:
     """Write ``out/report.html`` rendered from ``md_text`` (images relative to ``out``)."""
-    from .io import _atomic_write
+    from .io import atomic_write
     out = Path(out)
     page = render(md_text, base=out, tolerance=tolerance)
-    _atomic_write(out / "report.html", lambda fh: fh.write(page.encode()))
+    atomic_write(out / "report.html", lambda fh: fh.write(page.encode()))
     return out / "report.html"
 
 

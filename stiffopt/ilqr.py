@@ -84,7 +84,7 @@ from .hybrid import HybridProblem, ProblemData, rollout
 from .phases import (Derivatives, accepts_with_gaps, derivatives,  # noqa: F401 (re-exported)
                      expected_reduction, finite_cost, forward_pass, gaps_closed, linearize,
                      quadratize, trajectory_cost)
-from .riccati import (UNROLL, FreeStep, _mu_unit, backward_pass, curvature,  # noqa: F401 (re-exported)
+from .riccati import (UNROLL, FreeStep, mu_unit, backward_pass, curvature,  # noqa: F401 (re-exported)
                       regularized_backward, stationarity)
 
 
@@ -335,7 +335,7 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     # curvature (mu_relative); an accepted step shorter than reg_alpha raises mu as a
     # rejection does (Levenberg-Marquardt: the model is trusted less where only a short step
     # of it held).
-    unit = _mu_unit(options, l, dV2)
+    unit = mu_unit(options, l, dV2)
     dec = jnp.minimum(1.0 / options.mu_factor, delta / options.mu_factor)
     mu_dec = jnp.where(mu * dec > options.mu_min * unit, mu * dec, 0.0)
     inc = jnp.maximum(options.mu_factor, delta * options.mu_factor)

@@ -68,9 +68,6 @@ def atomic_write(path, data):
     return path
 
 
-_atomic_write = atomic_write  # the former private name
-
-
 def write_outputs(text: str, out_path, committed_path=None, update: bool = False):
     """Write a generated document to ``out_path``; also refresh its committed copy
     ``committed_path`` (e.g. ``benchmarks/RESULTS.md``) only when ``update`` is set.

@@ -95,7 +95,7 @@ import numpy as np
 from .hybrid import HybridProblem, Transition
 from .ilqr import Status
 from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
-from .shortened import (_with_x0, closed_loop_controls, replan_summary, repeated_problem,
+from .shortened import (with_x0, closed_loop_controls, replan_summary, repeated_problem,
                         regrid, sampled_law, shift_plan, suffix_problem)
 from .driver import EachStep
 from .solution import Solution
@@ -272,7 +272,7 @@ class MPCController:
         done[:j] = self._done_durations(j)
         done[j] = t
         params = (self.params, jnp.asarray(done))
-        sp = _with_x0(sp, x)
+        sp = with_x0(sp, x)
         return sp, sp.data(durations=d, params=params), (us, xs, Ls), d, params
 
     def _predict(self, j: int, t: float, x, lead: float, steps=None):

@@ -36,7 +36,7 @@ def save(fig, path):
                                                        format=fmt))
 
 
-def _save_animation(anim, fig, path, fps):
+def save_animation(anim, fig, path, fps):
     return _written(fig, path, lambda tmp: anim.save(tmp, writer=PillowWriter(fps=fps)))
 
 
@@ -202,7 +202,7 @@ def swing_animation(xs, robot, bars, path, fps=25, seconds=None, title=""):
         line.set_data([p[i, 0], e[i, 0], g[i, 0]], [p[i, 1], e[i, 1], g[i, 1]])
         return (line,)
 
-    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=True), fig, path, fps)
+    return save_animation(FuncAnimation(fig, update, frames=len(idx), blit=True), fig, path, fps)
 
 
 # ------------------------------------------------------------------------ multi-swing
@@ -268,7 +268,7 @@ def multiswing_animation(data: dict, d_bars, path, fps=20):
         line.set_data([pv[0], e[0], g[0]], [pv[1], e[1], g[1]])
         return (line,)
 
-    return _save_animation(FuncAnimation(fig, update, frames=len(frames), blit=True), fig, path,
+    return save_animation(FuncAnimation(fig, update, frames=len(frames), blit=True), fig, path,
                            fps)
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.animation import FuncAnimation
 
-from .plots import _save_animation, plt
+from .plots import save_animation, plt
 
 
 def _hopper_segments(x, body=0.25):
@@ -107,5 +107,5 @@ def hopping_animation(sim, path, fps=25, t_end=4.0):
         ax.set_title(f"t = {ts[i]:.2f} s")
         return leg, body
 
-    return _save_animation(FuncAnimation(fig, update, frames=len(idx), blit=False), fig, path,
+    return save_animation(FuncAnimation(fig, update, frames=len(idx), blit=False), fig, path,
                            fps)

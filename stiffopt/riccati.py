@@ -206,7 +206,7 @@ def curvature(l, dV2):
     return jnp.where((ll > 0) & jnp.isfinite(h) & (h > 0), h, 1.0)
 
 
-def _mu_unit(options, l, dV2):
+def mu_unit(options, l, dV2):
     """The unit of ``mu_init``, ``mu_min`` and ``mu_max``: :func:`curvature` where
     ``options.mu_relative``, else 1 (absolute, Tassa's)."""
     return jnp.where(jnp.asarray(options.mu_relative, bool), curvature(l, dV2), 1.0)
@@ -256,7 +256,7 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
     second = rel_init | gains_reg       # a first trip at mu = 0 measures the curvature
 
     def unit(out):
-        return _mu_unit(options, out[0], out[3])
+        return mu_unit(options, out[0], out[3])
 
     # one step before the stall test can fire, the schedule restarts from mu = 0: the
     # stationarity measure of its first positive definite pass (the Newton decrement where

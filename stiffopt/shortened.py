@@ -125,7 +125,7 @@ def regrid(u, x, L, steps: int):
     return u[k], x_new, L[k]
 
 
-def _with_x0(problem: HybridProblem, x0) -> HybridProblem:
+def with_x0(problem: HybridProblem, x0) -> HybridProblem:
     """A shallow copy with another ``x0`` (a number: same equality and hash, no validation)."""
     p = copy.copy(problem)
     object.__setattr__(p, "x0", np.asarray(x0, dtype=float))

@@ -274,12 +274,12 @@ def _to_numpy(p):
 HEADER = f"{'iter':>5} {'cost':>14} {'expected':>11} {'reduction':>11} {'mu':>9} {'alpha':>8}"
 
 
-def _row(s: ILQRState) -> str:
+def iteration_row(s: ILQRState) -> str:
     return (f"{int(s.iteration):5d} {float(s.cost):14.8g} {float(s.expected):11.3e} "
             f"{float(s.dcost):11.3e} {float(s.mu):9.2e} {float(s.alpha):8.4f}")
 
 
-def _summary(state: ILQRState) -> dict:
+def state_summary(state: ILQRState) -> dict:
     """The history row of an iteration (the first has only its cost)."""
     row = {"iteration": state.iteration, "cost": state.cost, "expected": state.expected,
            "mu": state.mu, "alpha": state.alpha}
@@ -288,10 +288,10 @@ def _summary(state: ILQRState) -> dict:
     return row
 
 
-_ROW = PackedSummary(_summary)
+_ROW = PackedSummary(state_summary)
 
 
-class _FixedTimeHistory(History):
+class FixedTimeHistory(History):
     def first(self, state, row):
         self.append({k: row[k] for k in ("iteration", "cost", "max_gap") if k in row})
 
@@ -325,8 +325,8 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     xs0 = initial_states(problem, x_init)
     opts = traced_options(options)
     t0 = time.perf_counter()
-    history = _FixedTimeHistory()
-    cbs = [history] + ([IterationTable(HEADER, lambda s, row: _row(s))] if verbose else [])
+    history = FixedTimeHistory()
+    cbs = [history] + ([IterationTable(HEADER, lambda s, row: iteration_row(s))] if verbose else [])
     init = (lambda us: jit_init(problem, data, us, opts)) if xs0 is None else \
         (lambda us: jit_init_guess(problem, data, us, xs0, opts))
     state, status, ahead = drive(init, lambda s: jit_step(problem, data, s, opts), us0,

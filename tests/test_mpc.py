@@ -696,7 +696,7 @@ def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_af
     prob, sol, gait = RH.hopping_plan()
     push = ((1.0 + 0.75 * sol.final_time, 0.05, -400.0),)
     _, fell_fb = RH.hop_run(H.policy_of(sol), gait["x0"], 6.0, pushes=push)
-    ctrl = RH._controller(prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS),
+    ctrl = RH.controller(prob, sol, MPCOptions(max_iter=5, max_outer=1, solver=H.SOLVER_OPTIONS),
                           cyclic=True, cycles=2)
     hops, fell = RH.hop_run(ctrl.policy, gait["x0"], 6.0, pushes=push)
     assert fell_fb and not fell and hops >= 10
@@ -714,7 +714,7 @@ def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mi
     at the nominal parameters, as the MPC does; with session 8's it missed bar 3 there.)"""
     from stiffopt.experiments import robustness as R
     from stiffopt.experiments import robustness_brachiation as B
-    from stiffopt.experiments.robustness_hopping import _controller
+    from stiffopt.experiments.robustness_hopping import controller
     cfg = R.FULL
     mp, sol = B.multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
     robot = B._pick(B._mismatched(mp.params, 0.01, 200, 10), 3)   # the study: 200 drawn
@@ -724,7 +724,7 @@ def test_the_multiswing_mpc_catches_the_bars_the_time_indexed_law_misses_on_a_mi
     # the plan's programs freed first, as the study does: with them and the controller's
     # kept-grid step counts in one process LLVM ran out of section memory (session 12)
     jax.clear_caches()
-    c = _controller(mp, sol, opts, params=B.planning_params(mp.params, cfg["ms_grasp_weight"]))
+    c = controller(mp, sol, opts, params=B.planning_params(mp.params, cfg["ms_grasp_weight"]))
     run = B.multiswing_event_run(mp, sol, c.policy, robot)
     assert run["success"] and max(run["errors_m"]) < B.TOL, run
     assert {r.phase for r in c.replans} == {0, 1, 2}

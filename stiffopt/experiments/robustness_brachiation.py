@@ -17,7 +17,7 @@ from ..mpc import MPCController, MPCOptions, replan_summary
 from ..problems import brachiation as bx
 from ..simulate import EventPhase, simulate_events
 from . import multiswing as ms
-from .robustness_hopping import _controller
+from .robustness_hopping import controller
 
 SPREADS = (0.005, 0.01, 0.02, 0.05)
 #: control period of the event-based brachiation runs [s] (every controller): a re-planned
@@ -238,7 +238,7 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     # mappings; session 12, the kept-grid re-plans of period_steps)
     for d, key in keys:
         jax.clear_caches()
-        c = _law_only(mp, sol, opts.reference) if d is None else _controller(
+        c = _law_only(mp, sol, opts.reference) if d is None else controller(
             mp, sol, opts if (opts_delayed is None or not d) else opts_delayed, d,
             params=plan_params, estimator=multiswing_estimator(mp) if estimate else None)
         nominal[key] = _event_runs(mp, sol, c, nominal_b, 1, f"nominal {key}", replans,
@@ -310,7 +310,7 @@ def swing_study(prob, sol, opts, samples, mpc_samples, spread=0.05, seed=7, prog
         rates[name] = success_rate(e, TOL)
     replans = []
     for key, d in _DELAYED.items():
-        c = _law_only(prob, sol) if d is None else _controller(prob, sol, opts, d)
+        c = _law_only(prob, sol) if d is None else controller(prob, sol, opts, d)
         ok = []
         for b in range(mpc_samples):
             n0 = len(c.replans)

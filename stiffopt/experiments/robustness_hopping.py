@@ -66,7 +66,7 @@ def liftoff_cost(x, p):
 HOP_WRAP = Transition(_liftoff, liftoff_cost)
 
 
-def _controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None,
+def controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None,
                 estimator=None, tail_steps=None):
     c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic, params=params,
                       horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None,
@@ -124,7 +124,7 @@ def hopping_study(prob, sol, gait, opts, mags, phases, hops, amplitudes=(0.02, 0
     current one on ``tail_steps`` steps per phase where given).
     ``hops_uneven_*``: the fewest hops before a fall over the largest amplitude's runs (at
     most ``hops``)."""
-    ctrl = {d: _controller(prob, sol, opts if not d or opts_delayed is None else opts_delayed,
+    ctrl = {d: controller(prob, sol, opts if not d or opts_delayed is None else opts_delayed,
                            delay=d, cyclic=True, cycles=cycles, tail_steps=tail_steps)
             for d in (False, True)}
     fb = H.policy_of(sol)

@@ -44,7 +44,7 @@ import numpy as np
 from ..driver import EachStep, PackedSummary, ProgressBar, bars_enabled, drive
 from ..hybrid import HybridProblem, Phase, ProblemData, Transition
 from ..ilqr import ILQRState, jit_step
-from ..solver import (_FixedTimeHistory, _summary, finish, interrupted_stays, jit_init,
+from ..solver import (FixedTimeHistory, state_summary, finish, interrupted_stays, jit_init,
                       make_solution, stop_test, traced_options)
 from ..status import Status
 
@@ -118,7 +118,7 @@ def durations_of(problem: HybridProblem, state: ILQRState) -> np.ndarray:
 def _joint_row(s, n, _):
     """The history row of a joint iteration: the fixed-time row and the durations (the
     augmented state's last entries at the first node)."""
-    row = _summary(s)
+    row = state_summary(s)
     row["durations"] = jnp.exp(s.xs[0][0][n:])
     return row
 
@@ -139,7 +139,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
     adata = scaled_data(problem, data, settings.lo, settings.hi)
     opts = traced_options(options)
     t0 = time.perf_counter()
-    history = _FixedTimeHistory()
+    history = FixedTimeHistory()
     n = problem.state_dim
 
     summary = _JOINT_ROW.bind(n, ())

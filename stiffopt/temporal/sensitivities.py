@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from ..hybrid import initial_state, total_cost
 from ..phases import phase_models
 from ..ilqr import Derivatives, ILQROptions, ILQRState, backward_pass
-from ..riccati import _mu_unit
+from ..riccati import mu_unit
 from .variables import OuterVariables, unpack
 
 def outer_gradient(problem, variables, v, data, us):
@@ -229,7 +229,7 @@ def _outer_gradient(problem, variables, v, data, st: ILQRState) -> _OuterGradien
 def _floored_pass(problem, data, d, us, mu, options):
     """The backward pass of the model ``d`` (with the value at the first node) at
     ``max(mu, options.mu_min * unit)``: the unit is the inner schedule's
-    (:func:`~stiffopt.riccati._mu_unit`, the curvature of :math:`Q_{uu}` along the step of a
+    (:func:`~stiffopt.riccati.mu_unit`, the curvature of :math:`Q_{uu}` along the step of a
     first pass at ``mu`` where ``options.mu_relative``), so that the floor scales with the
     cost as the inner solve's does. Both trips run one traced pass (``fori_loop``): the
     augmented pass compiles once.
@@ -245,7 +245,7 @@ def _floored_pass(problem, data, d, us, mu, options):
     def trip(i, c):
         m, _ = c
         out = run(m)
-        floored = jnp.maximum(mu, options.mu_min * _mu_unit(options, out[0], out[3]))
+        floored = jnp.maximum(mu, options.mu_min * mu_unit(options, out[0], out[3]))
         return jnp.where(i == 0, floored, m), out
 
     mu = jnp.asarray(mu, jnp.float64)
@@ -262,7 +262,7 @@ def _value_hessian(problem, variables, v, data, adjoint: _OuterGradient, us, mu,
 
     With ``mu_floor = options`` (:class:`~stiffopt.ILQROptions`) the regularization is
     ``max(mu, options.mu_min * unit)``, the unit that of the inner solve's schedule
-    (:func:`~stiffopt.riccati._mu_unit`: the :func:`~stiffopt.riccati.curvature` of
+    (:func:`~stiffopt.riccati.mu_unit`: the :func:`~stiffopt.riccati.curvature` of
     :math:`Q_{uu}` along the step of a first pass at ``mu`` where ``options.mu_relative``,
     else 1), so that the floor scales with the cost as the inner solve's does."""
     n = problem.state_dim

@@ -18,7 +18,7 @@ from ..driver import EachStep, History, IterationTable, PackedSummary, ProgressB
     bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
-from ..solver import (HEADER, _row, check_options, initial_controls, interrupted_stays,
+from ..solver import (HEADER, iteration_row, check_options, initial_controls, interrupted_stays,
                       make_solution, solve, traced_options)
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
@@ -50,7 +50,7 @@ def _feasibility_info(feasibility) -> dict:
 
 def _table_joint() -> IterationTable:
     return IterationTable(HEADER + "  durations [s]",
-                          lambda s, h: _row(s) + "  " + " ".join(f"{x:.5f}"
+                          lambda s, h: iteration_row(s) + "  " + " ".join(f"{x:.5f}"
                                                                  for x in h["durations"]))
 
 
