@@ -95,8 +95,8 @@ import numpy as np
 from .hybrid import HybridProblem, Transition
 from .ilqr import Status
 from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
-from .shortened import (with_x0, closed_loop_controls, replan_summary, repeated_problem,
-                        regrid, sampled_law, shift_plan, suffix_problem)
+from .shortened import (closed_loop_controls, interp_states, regrid, repeated_problem,
+                        replan_summary, sampled_law, shift_plan, suffix_problem, with_x0)
 from .driver import EachStep
 from .solution import Solution
 
@@ -286,7 +286,7 @@ class MPCController:
             return None
         _, _, X = closed_loop_controls(sp, data, *law, states=True)
         grid = np.linspace(0.0, float(d[0]), X[0].shape[0])
-        return np.array([np.interp(lead, grid, X[0][:, i]) for i in range(X[0].shape[1])])
+        return interp_states(lead, grid, np.asarray(X[0]))
 
     def replan(self, j: int, t: float, x, steps=None, periodic: bool = False,
                budget=None) -> Replan:
@@ -549,7 +549,7 @@ class MPCController:
         """The plan's state ``t`` into phase ``j`` (linear between its nodes)."""
         p = self.plan
         tj = p.t[j] - p.t[j][0]
-        return np.array([np.interp(t, tj, p.x[j][:, i]) for i in range(p.x[j].shape[1])])
+        return interp_states(t, tj, np.asarray(p.x[j]))
 
     # ------------------------------------------------------------------ reporting
     def timing(self) -> dict:

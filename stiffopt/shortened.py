@@ -121,8 +121,7 @@ def regrid(u, x, L, steps: int):
     old = np.linspace(0.0, 1.0, N + 1)
     new = np.linspace(0.0, 1.0, int(steps) + 1)
     k = _step_index(old, new[:-1])
-    x_new = np.stack([np.interp(new, old, x[:, i]) for i in range(x.shape[1])], axis=1)
-    return u[k], x_new, L[k]
+    return u[k], interp_states(new, old, x), L[k]
 
 
 def with_x0(problem: HybridProblem, x0) -> HybridProblem:
@@ -133,6 +132,12 @@ def with_x0(problem: HybridProblem, x0) -> HybridProblem:
 
 
 # ---------------------------------------------------------------------- warm start
+def interp_states(t, tj, x):
+    """States ``x`` ``(N+1, n)`` on grid ``tj`` linearly interpolated at ``t`` (a time:
+    ``(n,)``; an array of times: ``(len(t), n)``), held at the ends outside the grid."""
+    return np.stack([np.interp(t, tj, x[:, i]) for i in range(x.shape[1])], axis=-1)
+
+
 def _step_index(tj, t):
     """Index of the step of grid ``tj`` ``(N+1,)`` that holds time ``t`` (as Solution.policy)."""
     N = len(tj) - 1
@@ -158,8 +163,7 @@ def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None
     N = sol.u[phase].shape[0] if steps is None else int(steps)
     grid = t + np.linspace(0.0, remaining, N + 1)
     k = _step_index(tj, grid[:-1])
-    x_new = np.stack([np.interp(grid, tj, sol.x[phase][:, i], right=sol.x[phase][-1, i])
-                      for i in range(sol.x[phase].shape[1])], axis=1)
+    x_new = interp_states(grid, tj, np.asarray(sol.x[phase]))
     us = (np.asarray(sol.u[phase])[k],) + tuple(np.asarray(u) for u in sol.u[phase + 1:])
     xs = (x_new,) + tuple(np.asarray(x) for x in sol.x[phase + 1:])
     Ls = (np.asarray(sol.gains[phase])[k],) + tuple(np.asarray(L) for L in sol.gains[phase + 1:])
@@ -238,5 +242,5 @@ def replan_summary(replans) -> dict:
     return out
 
 
-__all__ = ["suffix_problem", "repeated_problem", "regrid", "shift_plan", "closed_loop_controls",
+__all__ = ["suffix_problem", "repeated_problem", "regrid", "interp_states", "shift_plan", "closed_loop_controls",
            "sampled_law", "replan_summary"]
