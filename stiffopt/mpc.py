@@ -71,7 +71,11 @@ price is a problem twice as long: on the hopper a re-plan took a median 160 ms a
 for one cycle (``benchmarks/mpc_replan.py --quick``, loaded 2-core CPU). ``tail_steps``
 plans the cycles after the current one on fewer steps (the tail only shapes where the
 current cycle ends; it is re-planned on the full grid when its cycle comes, warm-started
-with the tail re-sampled: :func:`~stiffopt.shortened.regrid`).
+with the tail re-sampled: :func:`~stiffopt.shortened.regrid`). ``lookahead_steps`` does the
+same within one movement (``horizon_cycles = 1``): the phases after the one a re-plan starts
+in are planned on fewer steps (they only shape how the current phase ends) and re-planned on
+their own grid at their event; until that re-plan is applied (a delayed one), the robot runs
+the look-ahead's law.
 
 Model error (``estimator``, :mod:`stiffopt.estimation`): every re-plan plans with the
 controller's ``params``; with an estimator those are re-fitted to the measured motion
@@ -96,7 +100,8 @@ from .hybrid import HybridProblem, Transition
 from .ilqr import Status
 from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
 from .shortened import (closed_loop_controls, interp_states, regrid, repeated_problem,
-                        replan_summary, sampled_law, shift_plan, suffix_problem, with_x0)
+                        replan_summary, sampled_law, shift_plan, step_counts,
+                        suffix_problem, with_x0)
 from .driver import EachStep
 from .solution import Solution
 
@@ -142,6 +147,11 @@ class MPCController:
         tail_steps: with ``horizon_cycles > 1``, the step counts of the phases of the cycles
             after the current one, one per phase (``None``: the problem's): a coarser tail
             of the horizon, re-sampled onto the problem's grid when its cycle comes.
+        lookahead_steps: with ``horizon_cycles == 1``, the step counts of the phases after
+            the one a re-plan starts in, one entry per phase (``None`` entries and
+            ``None``: the problem's): a coarser look-ahead (the multi-swing's swings 2 and
+            3 while the swing-up is re-planned), re-sampled onto the problem's grid when
+            its phase comes.
         estimator: a :class:`~stiffopt.estimation.ParameterEstimator` (adaptive MPC): the
             controller records every sample into it and each re-plan plans with its
             estimate of ``params`` (``None``: ``params`` throughout). The estimate's time
@@ -159,6 +169,7 @@ class MPCController:
     horizon_cycles: int = 1
     wrap: Optional[Transition] = None
     tail_steps: Optional[tuple] = None
+    lookahead_steps: Optional[tuple] = None
     estimator: Any = None
     replans: List[Replan] = field(default_factory=list)
 
@@ -181,6 +192,13 @@ class MPCController:
         if self.tail_steps is not None and self.horizon_cycles == 1:
             raise ValueError(f"tail_steps: expected None with horizon_cycles 1, received "
                              f"{self.tail_steps!r}")
+        if self.lookahead_steps is not None:
+            if self.horizon_cycles > 1:
+                raise ValueError(f"lookahead_steps: expected None with horizon_cycles > 1 "
+                                 f"(tail_steps coarsens the later cycles), received "
+                                 f"{self.lookahead_steps!r}")
+            self.lookahead_steps = step_counts("lookahead_steps", self.lookahead_steps,
+                                               self.problem.num_phases, allow_none=True)
         self._planning = self.problem if self.horizon_cycles == 1 else \
             repeated_problem(self.problem, self.wrap, self.horizon_cycles, self.tail_steps)
         self._suffix = {}
@@ -211,7 +229,8 @@ class MPCController:
         if steps == self._planning.phases[j].num_steps:
             steps = None
         if (j, steps) not in self._suffix:
-            self._suffix[(j, steps)] = suffix_problem(self._planning, j, steps)
+            self._suffix[(j, steps)] = suffix_problem(self._planning, j, steps,
+                                                      self.lookahead_steps)
         return self._suffix[(j, steps)]
 
     def _local(self, pl: _Plan, j: int):
@@ -257,10 +276,8 @@ class MPCController:
         src, lj, off = self._source(j)
         t_local = t - off
         remaining = max(float(src.sol.durations[lj]) - t_local, self._floor(j))
-        if steps is None:   # the newest plan's grid, unless it holds phase j in its tail
-            in_tail = src.j0 + lj >= self.problem.num_phases
-            steps = self._planning.phases[j].num_steps if in_tail else \
-                int(src.sol.u[lj].shape[0])
+        if steps is None:
+            steps = self._grid(src, lj, j)
         us, xs, Ls, d = shift_plan(src.sol, lj, max(t_local, 0.0), remaining, int(steps))
         sp = self.suffix(j, int(steps))
         us, xs, Ls, d = self._extend(us, xs, Ls, d, j, sp.num_phases)
@@ -274,6 +291,14 @@ class MPCController:
         params = (self.params, jnp.asarray(done))
         sp = with_x0(sp, x)
         return sp, sp.data(durations=d, params=params), (us, xs, Ls), d, params
+
+    def _grid(self, src: _Plan, lj: int, j: int) -> int:
+        """The step count a re-plan of phase ``j`` starts from: the newest plan's grid where
+        it planned phase ``j`` as its first phase (``lj == 0``), the problem's where it
+        holds phase ``j`` later (its look-ahead or its next cycles' tail, on
+        ``lookahead_steps`` / ``tail_steps``: a phase is re-planned on its own grid when
+        it comes)."""
+        return int(src.sol.u[lj].shape[0]) if lj == 0 else self._planning.phases[j].num_steps
 
     def _predict(self, j: int, t: float, x, lead: float, steps=None):
         """The state ``lead`` seconds after ``t`` into phase ``j``: the newest plan's law
@@ -483,7 +508,7 @@ class MPCController:
             return False
         P, K0 = self._steps_of[j]
         src, lj, off = self._source(j)
-        n = int(src.sol.u[lj].shape[0])
+        n = self._grid(src, lj, j)
         keep, dt = min(n - P, K0), float(src.sol.durations[lj]) / n
         if keep < 1 or keep * dt <= self._floor(j) or ("steps", keep) in self._fired \
                 or self._left(j, t) > keep * dt + 1e-9:

@@ -7,8 +7,9 @@ offsets carrying the finished phases' durations and the time already spent in ph
 (for a duration cost on the whole movement). :func:`shift_plan` moves a plan to the current
 time on the suffix's grids; :func:`closed_loop_controls` runs its feedback law (eq. 27) on the
 model from the measured state: the warm start of a re-plan; :func:`regrid` puts one phase of
-a plan on another step count (a coarse tail of the horizon). :func:`sampled_law` is a plan's
-law between its nodes; :func:`replan_summary` the compute-time summary of re-plans.
+a plan on another step count (a coarse tail or look-ahead of the horizon).
+:func:`sampled_law` is a plan's law between its nodes; :func:`replan_summary` the
+compute-time summary of re-plans.
 """
 from __future__ import annotations
 
@@ -54,16 +55,35 @@ def _suffix_duration_cost(fn, j):
     return _WRAPPED[key]
 
 
-def suffix_problem(problem: HybridProblem, j: int, steps=None) -> HybridProblem:
+def step_counts(name: str, counts, num_phases: int, allow_none: bool = False) -> tuple:
+    """``counts`` checked as one step count per phase: integers >= 1 (no bools; ``None``
+    entries, the problem's own count, where ``allow_none``)."""
+    c = tuple(counts) if isinstance(counts, (tuple, list)) else ()
+    if len(c) != num_phases or not all(
+            (n is None and allow_none) or (isinstance(n, (int, np.integer))
+                                           and not isinstance(n, bool) and n >= 1) for n in c):
+        raise ValueError(f"{name}: expected None or {num_phases} integers >= 1 (one per phase"
+                         f"{'; None: the problem' + chr(39) + 's' if allow_none else ''}), "
+                         f"received {counts!r}")
+    return tuple(None if n is None else int(n) for n in c)
+
+
+def suffix_problem(problem: HybridProblem, j: int, steps=None, later=None) -> HybridProblem:
     """The remaining movement from phase ``j`` (phases ``j..K``), parameters
     ``(params, offsets)``, no ``initial_state`` map (the measured state is the state);
-    phase ``j`` on ``steps`` steps where given (another structure: compiled once)."""
+    phase ``j`` on ``steps`` steps where given (another structure: compiled once); the
+    phases after it on ``later[k]`` steps where given (one entry per phase ``k`` of
+    ``problem``, ``None``: its own count): a coarser look-ahead."""
     if not 0 <= j < problem.num_phases:
         raise ValueError(f"j: expected a phase index in 0..{problem.num_phases - 1}, received {j}")
     if steps is not None and not int(steps) >= 1:
         raise ValueError(f"steps: expected None or an integer >= 1, received {steps}")
-    phases = [Phase(_lift(ph.dynamics, 3), _lift(ph.running_cost, 3), ph.num_steps,
-                    ph.duration, ph.name) for ph in problem.phases[j:]]
+    later = (None,) * problem.num_phases if later is None else \
+        step_counts("later", later, problem.num_phases, allow_none=True)
+    phases = [Phase(_lift(ph.dynamics, 3), _lift(ph.running_cost, 3),
+                    ph.num_steps if k == j or later[k] is None else later[k],
+                    ph.duration, ph.name)
+              for k, ph in enumerate(problem.phases) if k >= j]
     if steps is not None:
         phases[0] = Phase(phases[0].dynamics, phases[0].running_cost, int(steps),
                           phases[0].duration, phases[0].name)
@@ -97,13 +117,8 @@ def repeated_problem(problem: HybridProblem, wrap: Transition, cycles: int,
                          f"{type(wrap).__name__}")
     tail = list(problem.phases)
     if tail_steps is not None:
-        steps = tuple(tail_steps) if isinstance(tail_steps, (tuple, list)) else ()
-        if len(steps) != problem.num_phases or not all(
-                isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 1
-                for n in steps):
-            raise ValueError(f"tail_steps: expected None or {problem.num_phases} integers "
-                             f">= 1 (one per phase), received {tail_steps!r}")
-        tail = [Phase(ph.dynamics, ph.running_cost, int(n), ph.duration, ph.name)
+        steps = step_counts("tail_steps", tail_steps, problem.num_phases)
+        tail = [Phase(ph.dynamics, ph.running_cost, n, ph.duration, ph.name)
                 for ph, n in zip(problem.phases, steps)]
     trs = (list(problem.transitions) + [wrap]) * (int(cycles) - 1) + list(problem.transitions)
     return problem.replace(phases=list(problem.phases) + tail * (int(cycles) - 1),

@@ -687,6 +687,54 @@ def test_a_coarse_tail_plans_the_next_cycle_on_fewer_steps_and_resamples_it_when
     assert costs[(3, 2)] != costs[None] and np.all(np.isfinite(costs[(3, 2)]))
 
 
+def test_a_coarse_lookahead_plans_the_later_phases_on_fewer_steps_and_resamples_them_when_they_come():
+    """lookahead_steps (issue 16, a cheaper multi-swing re-plan): a re-plan in phase 0 plans
+    phase 1 on the given count; at phase 1's event its re-plan starts on the problem's grid,
+    warm-started with the look-ahead re-sampled; the problem's own counts (or None
+    entries) change nothing; no recompilation in later runs; bad counts are rejected."""
+    from stiffopt.shortened import regrid
+    rng = np.random.default_rng(6)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(7, 6))
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(max_outer=5))
+    assert [ph.num_steps for ph in suffix_problem(prob, 0, 4, (None, 3)).phases] == [4, 3]
+    assert [ph.num_steps for ph in suffix_problem(prob, 1, None, (2, 3)).phases] == [6]
+    for bad in ((3,), (None, 0), (None, 2.0), (None, True), 5):
+        with pytest.raises(ValueError, match="lookahead_steps"):
+            MPCController(prob, sol, lookahead_steps=bad)
+    with pytest.raises(ValueError, match="lookahead_steps"):
+        MPCController(prob, sol, cyclic=True, horizon_cycles=2, wrap=so.Transition(
+            lambda x, p: x), lookahead_steps=(None, 3))
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    opts = MPCOptions(max_iter=5, max_outer=2, replan_at_events=True, replan_period=0.3)
+    costs = {}
+    for look in (None, (None, 6), (7, 6), (None, 3)):
+        c = MPCController(prob, sol, opts, lookahead_steps=look)
+        for run in range(2):
+            c.reset()
+            n0 = len(c.replans)
+            x = sol.x[0][0] + 0.05 * run
+            c.policy(0, 0.0, x)
+            c.policy(0, 0.31, sol.x[0][2])           # a periodic re-plan in phase 0
+            ahead = 3 if look == (None, 3) else 6
+            assert [u.shape[0] for u in c._active.sol.u] == [7, ahead]
+            ahead_plan = c._active.sol
+            x1 = sol.x[1][0] + 0.1
+            _, _, (us, xs, Ls), _, _ = c._warm(1, 0.0, x1)     # phase 1's warm start
+            np.testing.assert_array_equal(us[0], regrid(ahead_plan.u[1], ahead_plan.x[1],
+                                                        ahead_plan.gains[1], 6)[0])
+            c.policy(1, 0.0, x1)                     # its event: re-planned on its own grid
+            assert [u.shape[0] for u in c._active.sol.u] == [6]
+            assert all(np.isfinite(r.cost) for r in c.replans[n0:])
+            if run == 0:
+                before = len(lowered)
+        assert lowered[before:] == []                # the second run compiled nothing
+        costs[look] = [r.cost for r in c.replans]
+    assert costs[(None, 6)] == costs[None] and costs[(7, 6)] == costs[None]
+    assert costs[(None, 3)] != costs[None]
+
+
 @pytest.mark.slow
 def test_the_two_cycle_hopping_mpc_recovers_a_push_the_time_indexed_law_falls_after():
     """The hopping study's -400 N push at 75 % of the cycle (6 s run): the time-indexed law

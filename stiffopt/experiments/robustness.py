@@ -104,7 +104,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_mpc_first": 0, "ms_controllers": EVENT_CONTROLLERS,
         "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu", "ms_estimate": True,
-        "ms_period_lead_steps_delayed": (15, 10, 10),
+        "ms_period_lead_steps_delayed": (15, 10, 10), "ms_lookahead_steps": None,
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 3,
@@ -173,7 +173,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
             spreads=tuple(cfg["spreads"]), progress=progress, opts_delayed=delayed,
             plan_params=planning_params(mp.params, cfg["ms_grasp_weight"]),
             estimate=cfg["ms_estimate"], mpc_first=cfg["ms_mpc_first"],
-            controllers=tuple(cfg["ms_controllers"]))
+            controllers=tuple(cfg["ms_controllers"]),
+            lookahead_steps=cfg["ms_lookahead_steps"])
         res["mpc_options_multiswing"] = _opts(opts)
         res["mpc_options_multiswing_delayed"] = _opts(delayed)
         replans += r

@@ -198,7 +198,8 @@ _DELAYED = {"feedback_event": None, "mpc": False, "mpc_delayed": True}
 
 def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_samples=None,
                      timing_ms=10.0, progress=None, opts_delayed=None, plan_params=None,
-                     estimate=False, mpc_first=0, controllers=EVENT_CONTROLLERS):
+                     estimate=False, mpc_first=0, controllers=EVENT_CONTROLLERS,
+                     lookahead_steps=None):
     """Success rates against the parameter spread; ``mpc_samples`` (default ``samples``)
     of each spread run event-based under the time-indexed law, the MPC (``opts``) and the
     MPC with the compute delay (``opts_delayed``, default ``opts``), the MPCs planning
@@ -211,7 +212,9 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
     first robot of the event-based runs among the ``samples`` drawn (robots ``mpc_first``
     ... ``mpc_first + mpc_samples - 1``), so that parts of one level run side by side;
     ``benchmarks/robustness_parts.py`` joins them. ``controllers``: which of
-    :data:`EVENT_CONTROLLERS` run event-based (the others are left out of the result)."""
+    :data:`EVENT_CONTROLLERS` run event-based (the others are left out of the result).
+    ``lookahead_steps``: the MPCs' step counts of the phases after the one re-planned
+    (:class:`~stiffopt.mpc.MPCController`; ``None``: the plan's)."""
     mpc_samples = samples - mpc_first if mpc_samples is None else mpc_samples
     if mpc_first < 0 or mpc_first + mpc_samples > samples:
         raise ValueError(f"multiswing_study: event-based robots {mpc_first} ... "
@@ -240,7 +243,8 @@ def multiswing_study(mp, sol, opts, samples, spreads=SPREADS, seed=0, mpc_sample
         jax.clear_caches()
         c = _law_only(mp, sol, opts.reference) if d is None else controller(
             mp, sol, opts if (opts_delayed is None or not d) else opts_delayed, d,
-            params=plan_params, estimator=multiswing_estimator(mp) if estimate else None)
+            params=plan_params, estimator=multiswing_estimator(mp) if estimate else None,
+            lookahead_steps=lookahead_steps)
         nominal[key] = _event_runs(mp, sol, c, nominal_b, 1, f"nominal {key}", replans,
                                    progress)[0]
         for s in spreads:

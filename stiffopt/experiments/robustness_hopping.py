@@ -67,10 +67,12 @@ HOP_WRAP = Transition(_liftoff, liftoff_cost)
 
 
 def controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None,
-                estimator=None, tail_steps=None):
+                estimator=None, tail_steps=None, lookahead_steps=None):
+    """A study's MPC (``delay``: waiting for its compute), compiled (warmed up)."""
     c = MPCController(prob, sol, opts._replace(apply_delay=delay), cyclic=cyclic, params=params,
                       horizon_cycles=cycles, wrap=HOP_WRAP if cycles > 1 else None,
-                      tail_steps=tail_steps, estimator=estimator)
+                      tail_steps=tail_steps, lookahead_steps=lookahead_steps,
+                      estimator=estimator)
     c.warmup()
     return c
 
