@@ -62,9 +62,9 @@ def step_counts(name: str, counts, num_phases: int, allow_none: bool = False) ->
     if len(c) != num_phases or not all(
             (n is None and allow_none) or (isinstance(n, (int, np.integer))
                                            and not isinstance(n, bool) and n >= 1) for n in c):
+        own = "; None: the problem's own" if allow_none else ""
         raise ValueError(f"{name}: expected None or {num_phases} integers >= 1 (one per phase"
-                         f"{'; None: the problem' + chr(39) + 's' if allow_none else ''}), "
-                         f"received {counts!r}")
+                         f"{own}), received {counts!r}")
     return tuple(None if n is None else int(n) for n in c)
 
 
