@@ -319,9 +319,6 @@ class MPCController:
         ``options.lead``: from the state predicted ``lead`` seconds later; the rest of
         phase ``j`` on ``steps`` steps where given, default the newest plan's; ``periodic``:
         with ``options.period_budget``; ``budget``: ``(max_iter, max_outer)`` instead)."""
-        from .solver import solve
-        from .temporal import TemporalOptions, solve_spatiotemporal
-        from .temporal.inner import Deadline
         o = self.options
         max_iter, max_outer = budget if budget is not None else o.period_budget \
             if periodic and o.period_budget is not None else (o.max_iter, o.max_outer)
@@ -329,22 +326,13 @@ class MPCController:
         if self.estimator is not None:
             self.params = self.estimator.update(self._nominal)
         clock = self._phase_start + t
-        # a periodic re-plan on period_steps keeps the plan's grid: no lead, which would
-        # shift it by a fraction of a step
-        aligned = periodic and self._steps_of[j] is not None
-        lead = 0.0 if o.lead is None or aligned else float(np.broadcast_to(
-            np.asarray(o.lead, float), (self.problem.num_phases,))[j])
-        k = self._lead_steps[j] if aligned and steps is not None else 0
-        if k > 0:       # a lead of k steps of the kept grid, leaving more than the floor
-            dt = max(self._left(j, t), self._floor(j)) / steps
-            if (steps - k) * dt > self._floor(j):
-                lead = k * dt
+        lead, k = self._lead(j, t, steps, periodic)
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
         if x_hat is None or not np.all(np.isfinite(x_hat)):
             lead = 0.0      # from the measured state (a diverging prediction: recorded lead 0)
         else:
             x, t = x_hat, t + lead
-            if aligned and k > 0:
+            if k > 0:       # the kept grid's steps after the lead
                 steps = steps - k
         sp, data, law, d, params = self._warm(j, t, x, steps)
         u_warm, warm_cost = closed_loop_controls(sp, data, *law)
@@ -354,45 +342,15 @@ class MPCController:
         # diverging open-loop shift never replaces a finite closed-loop warm start
         if np.isnan(warm_cost) or open_cost < warm_cost:
             u_warm, warm_cost = law[0], open_cost
-        # the time limit, on the clock the delay is measured with (none while warming up:
-        # every piece compiles then, the polled inner solve included)
-        now = time.process_time if o.delay_clock == "cpu" else time.perf_counter
-        limits = [b for b in (o.time_budget_s, None if o.lead_budget is None or lead <= 0
-                              else o.lead_budget * lead) if b is not None]
-        # the least measured times of the outer derivatives, per shortened problem and
-        # budget (the solve skips one that would cross the limit: inner.Deadline)
         # hessian_reuse: a timing re-plan's matrix, kept per suffix j (its outer
         # variables, whatever its step count)
         shares = bool(o.hessian_reuse) and int(max_outer) > 0 \
             and o.temporal_method == "quasi-newton"
         kept = self._hessians.get(j) if shares else None
         reuse = kept is not None and kept[1] > 0
-        costs = self._deadline_costs.setdefault((j, steps, int(max_iter), int(max_outer),
-                                                 reuse), {})
-        over = Deadline(now, None if not limits or self._warming else
-                        (c0 if o.delay_clock == "cpu" else t0) + min(limits), costs)
-
-        def hook(_):
-            if over():
-                raise _TimeUp
-        timed = o.time_budget_s is not None or o.lead_budget is not None
-        inner = o.solver._replace(max_iter=int(max_iter))
-        if int(max_outer) == 0:
-            sol = solve(sp, list(u_warm), options=inner, durations=d, params=params,
-                        callbacks=(EachStep(hook),))
-        else:
-            reach = None
-            if o.temporal_method == "joint":    # as far as max_outer trust-region steps
-                r = np.exp(float(o.trust_radius) * int(max_outer))
-                reach = (np.asarray(d, float) / r, np.asarray(d, float) * r)
-            temporal = TemporalOptions(method=o.temporal_method, trust_radius=o.trust_radius,
-                                       tol=1e-5, max_outer=int(max_outer),
-                                       duration_bounds=reach, gradient_at_cap=False,
-                                       initial_hessian=kept[0] if reuse else None,
-                                       final_resolve=bool(o.final_resolve))
-            sol = solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
-                                       params=params, options=inner,
-                                       should_stop=over if timed else None)
+        over = self._deadline((j, steps, int(max_iter), int(max_outer), reuse), lead, t0, c0)
+        sol = self._solve(sp, u_warm, d, params, int(max_iter), int(max_outer), over,
+                          kept[0] if reuse else None)
         compute, cpu = time.perf_counter() - t0, time.process_time() - c0
         timed_out = over.fired
         if sol.status == Status.INTERRUPTED and not timed_out:
@@ -417,6 +375,67 @@ class MPCController:
             self._busy_until = start + compute if o.apply_delay else clock
             self._pending.append(_Plan(sol, j, self._cycle, t, ready, rec))
         return rec
+
+    def _lead(self, j, t, steps, periodic):
+        """``(lead [s], k)``: how far ahead of ``t`` into phase ``j`` a re-plan plans from
+        (``options.lead``), and ``k`` the steps of the kept grid that lead spans for a
+        periodic re-plan on ``period_steps`` (``period_lead_steps``; 0 otherwise)."""
+        o = self.options
+        # a periodic re-plan on period_steps keeps the plan's grid: no lead in seconds,
+        # which would shift it by a fraction of a step
+        aligned = periodic and self._steps_of[j] is not None
+        lead = 0.0 if o.lead is None or aligned else float(np.broadcast_to(
+            np.asarray(o.lead, float), (self.problem.num_phases,))[j])
+        k = self._lead_steps[j] if aligned and steps is not None else 0
+        if k > 0:       # a lead of k steps of the kept grid, leaving more than the floor
+            dt = max(self._left(j, t), self._floor(j)) / steps
+            if (steps - k) * dt > self._floor(j):
+                lead = k * dt
+        return lead, k
+
+    def _deadline(self, key, lead, t0, c0):
+        """The re-plan's time limit (:class:`~stiffopt.temporal.inner.Deadline`) on the clock
+        the delay is measured with, started at ``t0`` (wall) / ``c0`` (CPU): the least of
+        ``time_budget_s`` and ``lead_budget`` times the lead; none while warming up (every
+        piece compiles then, the polled inner solve included). It keeps the least measured
+        times of the outer derivatives per ``key`` (the shortened problem and the budget),
+        so that the solve skips one that would cross the limit."""
+        from .temporal.inner import Deadline
+        o = self.options
+        now = time.process_time if o.delay_clock == "cpu" else time.perf_counter
+        limits = [b for b in (o.time_budget_s, None if o.lead_budget is None or lead <= 0
+                              else o.lead_budget * lead) if b is not None]
+        costs = self._deadline_costs.setdefault(key, {})
+        return Deadline(now, None if not limits or self._warming else
+                        (c0 if o.delay_clock == "cpu" else t0) + min(limits), costs)
+
+    def _solve(self, sp, u_warm, d, params, max_iter, max_outer, over, hessian):
+        """One re-plan's solve within its budget: fixed durations (``max_outer == 0``, the
+        limit ``over`` polled every iteration) or Algorithm 1 with ``max_outer`` timing
+        steps (``over`` polled by the solver), its quasi-Newton matrix started from
+        ``hessian`` where given."""
+        from .solver import solve
+        from .temporal import TemporalOptions, solve_spatiotemporal
+        o = self.options
+        inner = o.solver._replace(max_iter=max_iter)
+        if max_outer == 0:
+            def hook(_):
+                if over():
+                    raise _TimeUp
+            return solve(sp, list(u_warm), options=inner, durations=d, params=params,
+                         callbacks=(EachStep(hook),))
+        reach = None
+        if o.temporal_method == "joint":    # as far as max_outer trust-region steps
+            r = np.exp(float(o.trust_radius) * max_outer)
+            reach = (np.asarray(d, float) / r, np.asarray(d, float) * r)
+        temporal = TemporalOptions(method=o.temporal_method, trust_radius=o.trust_radius,
+                                   tol=1e-5, max_outer=max_outer, duration_bounds=reach,
+                                   gradient_at_cap=False, initial_hessian=hessian,
+                                   final_resolve=bool(o.final_resolve))
+        timed = o.time_budget_s is not None or o.lead_budget is not None
+        return solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
+                                    params=params, options=inner,
+                                    should_stop=over if timed else None)
 
     def _floor(self, j):
         """The shortest horizon of phase ``j`` a re-plan gets [s] (``min_remaining`` of its
