@@ -21,12 +21,14 @@ and the time. Reaching ``max_events`` before ``t_end`` is reported as ``capped``
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 from scipy.integrate import solve_ivp
 
 from .hybrid import HybridProblem
@@ -34,13 +36,49 @@ from .phases import feedback_law, initial_state, phase_models, through_phases
 from .solution import Solution
 
 
+_COMPILED = weakref.WeakKeyDictionary()
+"""Per user callable, its compiled wrappers, one per parameter structure (see
+:func:`_compiled`)."""
+
+
+def _compiled(fn, params):
+    """``(jf, flat)``: ``jf(*args, flat) = fn(*args, params)`` compiled once per callable and
+    parameter structure, and ``params`` as the one flat array ``flat``
+    (``jax.flatten_util.ravel_pytree``; its inverse restores every leaf's dtype). The
+    parameters are an argument of the compiled function, not constants baked into it, so
+    the simulation of another robot (other numbers, the same structure) runs the code
+    compiled for the first (a closure over ``params`` compiled anew at every call: 2-30
+    compilations per multi-swing run, and as many more memory mappings of compiled
+    kernels, measured in session 27). One flat array, not the pytree: the 39 leaves of the
+    multi-swing's parameters passed one by one cost 30 us more per call (measured), paid at
+    every right-hand side of the ODE solver."""
+    flat, unravel = ravel_pytree(params)
+    key = (jax.tree_util.tree_structure(params),
+           tuple((np.shape(a), jnp.result_type(a)) for a in jax.tree_util.tree_leaves(params)))
+    try:
+        per_fn = _COMPILED.setdefault(fn, {})
+    except TypeError:       # a callable without weak references: compiled for this call
+        per_fn = {}
+    if key not in per_fn:
+        per_fn[key] = jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1])))
+    return per_fn[key], flat
+
+
 def _numpy_fn(fn, params):
-    """``fn(x, u, params)`` compiled, called with and returning NumPy arrays. The arrays go
-    to the compiled function as they are: ``jnp.asarray`` on each would dispatch its
-    conversion op by op, which cost 3-4 times the call itself (0.17 against 0.04 ms per
-    call of a small model, measured), paid at every right-hand side of the ODE solver."""
-    jf = jax.jit(lambda x, u: fn(x, u, params))
-    return lambda x, u: np.asarray(jf(np.asarray(x, dtype=float), np.asarray(u, dtype=float)))
+    """``fn(x, u, params)`` compiled (:func:`_compiled`), called with and returning NumPy
+    arrays. The arrays go to the compiled function as they are: ``jnp.asarray`` on each
+    would dispatch its conversion op by op, which cost 3-4 times the call itself (0.17
+    against 0.04 ms per call of a small model, measured), paid at every right-hand side of
+    the ODE solver."""
+    jf, flat = _compiled(fn, params)
+    return lambda x, u: np.asarray(jf(np.asarray(x, dtype=float), np.asarray(u, dtype=float),
+                                      flat))
+
+
+def _numpy_map(fn, params):
+    """``fn(x, params)`` (a guard or a reset) compiled as :func:`_numpy_fn`."""
+    jf, flat = _compiled(fn, params)
+    return lambda x: jf(np.asarray(x, dtype=float), flat)
 
 
 @dataclass
@@ -163,9 +201,8 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         run stopped at ``max_events`` before ``t_end``).
     """
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
-    gs = [jax.jit(lambda x, g=ph.guard: g(x, params)) for ph in phases]
-    resets = [None if ph.reset is None else jax.jit(lambda x, r=ph.reset: r(x, params))
-              for ph in phases]
+    gs = [_numpy_map(ph.guard, params) for ph in phases]
+    resets = [None if ph.reset is None else _numpy_map(ph.reset, params) for ph in phases]
     P = len(phases)
     cdt = np.broadcast_to(np.asarray(control_dt, dtype=float), (P,))
     arm = np.broadcast_to(np.asarray(arm_after, dtype=float), (P,))

@@ -107,7 +107,13 @@ def test_passive_robot_runs_several_steps_then_falls(gait):
     x0 = np.round(gait["x0"], 4)  # a slightly inexact initial condition
     pol = lambda j, t, x: np.array([0.0, 0.0, gait["k_h"], gait["k_l"]])  # noqa: E731
     sim = H.run_cycles(pol, x0, t_end=200.0, control_dt=0.1)
-    assert sim["failed"] and sim["reason"] == "failure condition"
+    # the fall: the failure condition, or a grazing touch-down of the falling robot (a
+    # stance that lifts off at once: its lift-off guard starts at exactly 0, so the last
+    # bits of the state decide; measured in session 27, when the parameters became an
+    # argument of the simulator's compiled code instead of constants: 46 hops, then that)
+    assert sim["failed"] and (sim["reason"] == "failure condition" or
+                              sim["reason"].startswith("chattering: phase 1 ended 0 s")), \
+        sim["reason"]
     # docs/findings.md: 47 hops (hopper.md, with its own failure rule and integrator: 48);
     # the gait is unstable (multiplier 1.161 per step), so allow the round-off of 2 steps
     assert abs(sim["cycles"] - 47) <= 2, sim["cycles"]

@@ -40,3 +40,31 @@ def test_bad_min_phase_is_rejected():
     with pytest.raises(ValueError, match="min_phase"):
         simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
                         t_end=1.0, min_phase=-1.0)
+
+
+def _spring(k_of):
+    """A mass on a spring (stiffness ``p["k"]``), ending when it crosses x = 0 downward."""
+    return EventPhase(lambda x, u, p: jnp.array([x[1], -k_of(p) * x[0] + u[0]]),
+                      lambda x, p: x[0], -1.0, None)
+
+
+def test_another_robot_runs_the_code_compiled_for_the_first():
+    """Parameters reach the simulator's compiled functions as an argument: a second run with
+    other numbers (the same structure) compiles nothing, and each run still crosses x = 0
+    at the analytic quarter period pi / (2 sqrt(k)) of its own stiffness."""
+    import jax
+    ph = _spring(lambda p: p["k"])
+    compiled = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **k: compiled.append(name)
+        if name == "/jax/core/compile/backend_compile_duration" else None)
+    runs = []
+    for k in (4.0, 9.0, 16.0):
+        n0 = len(compiled)
+        sim = simulate_events([ph], np.array([1.0, 0.0]), lambda j, t, x: np.zeros(1),
+                              {"k": jnp.asarray(k)}, t_end=2.0, max_events=1, control_dt=0.05,
+                              rtol=1e-10, atol=1e-12)
+        runs.append((len(compiled) - n0, sim["events"][0][0]))
+    assert [c for c, _ in runs[1:]] == [0, 0], runs
+    np.testing.assert_allclose([t for _, t in runs], [np.pi / (2 * np.sqrt(k)) for k in
+                                                     (4.0, 9.0, 16.0)], rtol=1e-7)

@@ -77,13 +77,18 @@ def controller(prob, sol, opts, delay=False, cyclic=False, cycles=1, params=None
     return c
 
 
+def _terrain_guard(x, q):
+    """Touch-down on the cell of ground under the foot."""
+    f = hp.foot(x)
+    i = jnp.clip(jnp.floor(f[0] / CELL).astype(int) + 5, 0, q["ground"].shape[0] - 1)
+    return hp.touchdown_guard(x, q["hop"]) - q["ground"][i]
+
+
 def _terrain_phases():
-    def guard(x, q):
-        f = hp.foot(x)
-        i = jnp.clip(jnp.floor(f[0] / CELL).astype(int) + 5, 0, q["ground"].shape[0] - 1)
-        return hp.touchdown_guard(x, q["hop"]) - q["ground"][i]
+    """The hopper's phases with the touch-down on uneven ground (module-level callables:
+    every terrain runs the code compiled for the first)."""
     ph = H.event_phases()
-    return [EventPhase(ph[0].dynamics, guard, -1.0, ph[0].reset), ph[1]]
+    return [EventPhase(ph[0].dynamics, _terrain_guard, -1.0, ph[0].reset), ph[1]]
 
 
 def _relative(policy):

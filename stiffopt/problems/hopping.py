@@ -140,13 +140,36 @@ def passive_cycle(x0, k_h, k_l, p=hp.HopperParams()):
 
 
 # ------------------------------------------------------------------ event-based running, task errors
+def _flight(x, u, q):
+    return hp.flight_dynamics(x, u, q["hop"])
+
+
+def _touchdown(x, q):
+    return hp.touchdown_guard(x, q["hop"])
+
+
+def _touchdown_reset(x, q):
+    return hp.touchdown_reset(x, q["hop"])
+
+
+def _stance(x, u, q):
+    return hp.stance_dynamics(x, u, q["hop"])
+
+
+def _liftoff(x, q):
+    return hp.liftoff_guard(x, q["hop"])
+
+
+def _liftoff_reset(x, q):
+    return hp.liftoff_reset(x)
+
+
 def event_phases(p=hp.HopperParams()):
-    return [EventPhase(lambda x, u, q: hp.flight_dynamics(x, u, q["hop"]),
-                       lambda x, q: hp.touchdown_guard(x, q["hop"]), -1.0,
-                       lambda x, q: hp.touchdown_reset(x, q["hop"])),
-            EventPhase(lambda x, u, q: hp.stance_dynamics(x, u, q["hop"]),
-                       lambda x, q: hp.liftoff_guard(x, q["hop"]), 1.0,
-                       lambda x, q: hp.liftoff_reset(x))]
+    """Flight and stance for :func:`stiffopt.simulate.simulate_events` (parameters
+    ``{"hop": HopperParams}``). Module-level callables, so that every simulation, of any
+    hopper, runs the code compiled for the first."""
+    return [EventPhase(_flight, _touchdown, -1.0, _touchdown_reset),
+            EventPhase(_stance, _liftoff, 1.0, _liftoff_reset)]
 
 
 def fallen(x, p=hp.HopperParams()):
