@@ -21,7 +21,7 @@ and the time. Reaching ``max_events`` before ``t_end`` is reported as ``capped``
 """
 from __future__ import annotations
 
-import weakref
+from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Callable, Optional, Sequence
 
@@ -36,9 +36,12 @@ from .phases import feedback_law, initial_state, phase_models, through_phases
 from .solution import Solution
 
 
-_COMPILED = weakref.WeakKeyDictionary()
-"""Per user callable, its compiled wrappers, one per parameter structure (see
-:func:`_compiled`)."""
+_COMPILED: "OrderedDict" = OrderedDict()
+"""The compiled wrappers of :func:`_compiled`, per user callable and parameter structure,
+the least recently used dropped beyond :data:`COMPILED_KEPT` (a wrapper holds its callable:
+a cache keyed weakly by the callable would never let it go)."""
+
+COMPILED_KEPT = 64
 
 
 def _compiled(fn, params):
@@ -55,13 +58,18 @@ def _compiled(fn, params):
     flat, unravel = ravel_pytree(params)
     key = (jax.tree_util.tree_structure(params),
            tuple((np.shape(a), jnp.result_type(a)) for a in jax.tree_util.tree_leaves(params)))
+    key = (fn, key)
     try:
-        per_fn = _COMPILED.setdefault(fn, {})
-    except TypeError:       # a callable without weak references: compiled for this call
-        per_fn = {}
-    if key not in per_fn:
-        per_fn[key] = jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1])))
-    return per_fn[key], flat
+        hash(key)
+    except TypeError:       # an unhashable callable: compiled for this call only
+        return jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1]))), flat
+    if key in _COMPILED:
+        _COMPILED.move_to_end(key)
+    else:
+        _COMPILED[key] = jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1])))
+        while len(_COMPILED) > COMPILED_KEPT:
+            _COMPILED.popitem(last=False)
+    return _COMPILED[key], flat
 
 
 def _numpy_fn(fn, params):
