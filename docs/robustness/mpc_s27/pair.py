@@ -24,8 +24,8 @@ def mcnemar(b, c):
 study = json.loads((here.parent / "results.json").read_text())["multiswing"]
 i = study["mismatch"].index(0.01)
 V = {"nolimit": load("diag_nolimit_0.01_0-100.json"),
-     "nolimit_nolead12": load("diag_nolimit_nolead12_0.01_0-65.json", "diag_nolimit_nolead12_0.01_66-34.json"),
-     "delayed_nolead12": load("diag_delayed_nolead12_0.01_0-100.json"),
+     "nolimit_nolead12": load("diag_nolimit_nolead12_0.01_0-66.json", "diag_nolimit_nolead12_0.01_66-34.json"),
+     "delayed_nolead12": load("diag_delayed_nolead12_0.01_0-31.json"),
      "undelayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc"][i])),
      "delayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc_delayed"][i]))}
 base = V["nolimit"]
