@@ -56,19 +56,20 @@ def _compiled(fn, params):
     multi-swing's parameters passed one by one cost 30 us more per call (measured), paid at
     every right-hand side of the ODE solver."""
     flat, unravel = ravel_pytree(params)
-    key = (jax.tree_util.tree_structure(params),
+    key = (fn, jax.tree_util.tree_structure(params),
            tuple((np.shape(a), jnp.result_type(a)) for a in jax.tree_util.tree_leaves(params)))
-    key = (fn, key)
     try:
         hash(key)
     except TypeError:       # an unhashable callable: compiled for this call only
-        return jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1]))), flat
-    if key in _COMPILED:
-        _COMPILED.move_to_end(key)
-    else:
-        _COMPILED[key] = jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1])))
+        key = None
+    if key not in _COMPILED:
+        jf = jax.jit(lambda *a: fn(*a[:-1], unravel(a[-1])))
+        if key is None:
+            return jf, flat
+        _COMPILED[key] = jf
         while len(_COMPILED) > COMPILED_KEPT:
             _COMPILED.popitem(last=False)
+    _COMPILED.move_to_end(key)
     return _COMPILED[key], flat
 
 
