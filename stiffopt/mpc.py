@@ -521,20 +521,29 @@ class MPCController:
 
     def _steps_due(self, j, t):
         """A re-plan of ``options.period_steps`` is due at ``t`` into phase ``j``: ``P`` steps
-        of the newest plan's phase have passed since it starts; it keeps the steps left
+        of the newest plan's phase have passed since it starts (since its request with
+        ``options.period_pipelined``: :meth:`_ahead`); it keeps the steps left
         (``self._due_steps``), once each, and none within the ``min_remaining`` floor."""
         if self._steps_of[j] is None:
             return False
         P, K0 = self._steps_of[j]
         src, lj, off = self._source(j)
         n = self._grid(src, lj, j)
-        keep, dt = min(n - P, K0), float(src.sol.durations[lj]) / n
+        keep, dt = min(n - P + self._ahead(src, lj, j), K0), float(src.sol.durations[lj]) / n
         if keep < 1 or keep * dt <= self._floor(j) or ("steps", keep) in self._fired \
                 or self._left(j, t) > keep * dt + 1e-9:
             return False
         self._fired.add(("steps", keep))
         self._due_steps = keep
         return True
+
+    def _ahead(self, src: _Plan, lj: int, j: int) -> int:
+        """The steps of phase ``j`` between the request of plan ``src`` and its start where
+        the next re-plan of ``period_steps`` counts from the request
+        (``options.period_pipelined``, a kept-grid re-plan with its lead); 0 otherwise."""
+        rec = src.record
+        aligned = rec is not None and rec.periodic and rec.lead > 0 and lj == 0
+        return self._lead_steps[j] if self.options.period_pipelined and aligned else 0
 
     def _law(self, j):
         where = self._local(self._active, j)
@@ -582,8 +591,10 @@ class MPCController:
             while keep >= 1 and keep * T / n > self._floor(j):
                 t = T * (n - keep) / n
                 self.replan(j, t, self._plan_state(j, t), keep, periodic=True)
-                # the next one is due P steps into this one's plan (after its lead)
-                keep -= P + (self._lead_steps[j] if self.replans[-1].lead > 0 else 0)
+                # the next one is due P steps into this one's plan (after its lead), or P
+                # steps after this one's request (period_pipelined)
+                led = self.replans[-1].lead > 0 and not o.period_pipelined
+                keep -= P + (self._lead_steps[j] if led else 0)
         if self.estimator is not None:
             self.estimator.warmup(self._nominal)
         del self.replans[n_rec:]

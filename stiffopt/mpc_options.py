@@ -76,6 +76,13 @@ class MPCOptions(NamedTuple):
             ``apply_delay`` a plan computed in less than ``k`` steps takes over at the node
             it starts from; without a lead it takes over ``compute`` late, from a state it
             did not plan from. Each step count is compiled by :meth:`~stiffopt.mpc.MPCController.warmup`.
+        period_pipelined: with ``period_lead_steps`` ``k <= P``, a re-plan of
+            ``period_steps`` is due ``P`` steps after the newest one was *requested*
+            (each computed while the plan before it runs), instead of ``P`` steps after the
+            newest plan *starts* (``False``, default): with ``k = P`` the default re-plans
+            every ``2P`` steps, this every ``P``. Twice as many step counts compile in
+            :meth:`~stiffopt.mpc.MPCController.warmup`. Session 27 (docs/findings.md): on
+            the multi-swing the halved rate, not the time limit, cost the delayed MPC.
         delay_clock: the compute time ``apply_delay`` waits for: ``"wall"`` (elapsed
             time) or ``"cpu"`` (the process's CPU time over the re-plan, what it takes on
             a core of its own: on a CPU shared by several processes the wall time
@@ -131,6 +138,7 @@ class MPCOptions(NamedTuple):
     reference: str = "hold"
     lead: Optional[float] = None
     period_lead_steps: Any = None
+    period_pipelined: bool = False
     replan_before: tuple = ()
     delay_clock: str = "wall"
     temporal_method: str = "quasi-newton"
@@ -220,6 +228,16 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     lead_steps = _period_leads(options, problem)
     if lead_steps is None:
         raise _per_phase("period_lead_steps", "integers >= 0", o.period_lead_steps, problem)
+    if not isinstance(o.period_pipelined, (bool, np.bool_)):
+        raise ValueError(f"options.period_pipelined: expected True or False, received "
+                         f"{o.period_pipelined!r}")
+    ahead = [j for j, (e, k) in enumerate(zip(steps_of, lead_steps))
+             if o.period_pipelined and e is not None and k > e[0]]
+    if ahead:
+        raise ValueError(f"options.period_lead_steps: expected at most period_steps' P with "
+                         f"period_pipelined (a re-plan is due before the plan before it "
+                         f"starts otherwise), received {o.period_lead_steps!r} for P "
+                         f"{[steps_of[j][0] for j in ahead]} in phases {ahead}")
     bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5) or not 0 <= int(e[0]) <
            problem.num_phases or not float(e[1]) > 0
            or (len(e) > 2 and e[2] is not None and int(e[2]) < 1)

@@ -927,6 +927,47 @@ def test_period_lead_steps_plan_from_a_node_ahead_and_take_over_there(di_plan):
             MPCController(prob, sol, MPCOptions(period_steps=P, period_lead_steps=bad))
 
 
+def test_pipelined_period_steps_are_due_every_P_steps_of_request_time(di_plan):
+    """``period_pipelined``: a re-plan with a lead of ``k <= P`` steps is due ``P`` steps
+    after the one before it was requested (not ``P`` steps after that plan starts, ``k``
+    later), so the rate is one per ``P`` steps whatever the lead; every step count of the
+    chain is compiled by ``warmup``; a lead longer than ``P`` is refused."""
+    prob, sol = di_plan
+    N, P, k = len(sol.u[0]), 4, 3
+    T = float(sol.durations[0])
+    dt = T / N
+    opts = MPCOptions(max_iter=3, max_outer=1, period_steps=P, period_budget=(2, 0),
+                      period_lead_steps=k, period_pipelined=True)
+    ctrl = MPCController(prob, sol, opts)
+    ctrl.warmup()
+    lowered = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda name, *a, **kw: lowered.append(name) if "jaxpr_to_mlir" in name else None)
+    tj = sol.t[0] - sol.t[0][0]
+    for t in np.arange(0.0, 0.97 * T, 1e-3):
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        ctrl.policy(0, float(t), x)
+    assert lowered == []
+    keeps = [n for n in range(N - P, 0, -P) if n * dt > 0.1 * T]
+    assert len(ctrl.replans) == len(keeps) >= 3
+    for i, (r, keep) in enumerate(zip(ctrl.replans, keeps)):
+        assert r.periodic
+        assert (N - keep) * dt - 1e-9 <= r.t_in_phase < (N - keep) * dt + (i + 1) * 1e-3
+        if (keep - k) * dt > 0.1 * T:       # the lead, where it leaves more than the floor
+            assert r.lead == pytest.approx(k * dt, rel=1e-2)
+    # the default on the same schedule re-plans every P + k steps: fewer re-plans
+    serial = MPCController(prob, sol, opts._replace(period_pipelined=False))
+    serial.warmup()
+    for t in np.arange(0.0, 0.97 * T, 1e-3):
+        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
+        serial.policy(0, float(t), x)
+    assert len(serial.replans) < len(ctrl.replans)
+    with pytest.raises(ValueError, match="period_lead_steps"):
+        MPCController(prob, sol, opts._replace(period_lead_steps=P + 1))
+    with pytest.raises(ValueError, match="period_pipelined"):
+        MPCController(prob, sol, opts._replace(period_pipelined="yes"))
+
+
 def test_a_newer_plan_ready_first_supersedes_an_older_one_still_pending(di_plan):
     """Plans are applied newest first: one re-planned later but ready earlier (no lead)
     takes over at once, and the older one (a lead that ends later) is dropped, never

@@ -14,7 +14,10 @@ re-plan of the swing-up: 4 s before the grasp, from the state 1.5 s ahead),
 planned from the measured state, without a time limit, each applied once its CPU time has
 passed), ``fixed`` (the study's delayed one, its periodic re-plans at fixed durations:
 ``period_budget=(5, 0)``), ``fixed_lead35`` (that, and the grasp re-plans 0.35 s ahead
-instead of 0.2).
+instead of 0.2); session 28: ``pipelined`` (the study's delayed one with
+``period_pipelined``: its periodic re-plans of swings 2 and 3, each 10 steps ahead, due
+every 10 steps of request time instead of 10 steps after the newest plan starts) and
+``nolimit_pipelined`` (that without the time limit and the delay).
 Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD.json here."""
 import sys, time, json
 from pathlib import Path
@@ -44,6 +47,9 @@ o, delay = {"delayed": (delayed, True), "nolimit": (delayed._replace(lead_budget
                 lead=(opts.lead[0],) + tuple(delayed.lead[1:])), False),
             "delayed_nolead12": (delayed._replace(period_lead_steps=(15, 0, 0)), True),
             "fixed": (delayed._replace(period_budget=(5, 0)), True),
+            "pipelined": (delayed._replace(period_pipelined=True), True),
+            "nolimit_pipelined": (delayed._replace(lead_budget=None, period_pipelined=True),
+                                  False),
             "fixed_lead35": (delayed._replace(period_budget=(5, 0), lead=(2.5, 0.35, 0.35)), True)}[variant]
 t0 = time.time()
 c = controller(mp, sol, o, delay, params=B.planning_params(mp.params, R.FULL["ms_grasp_weight"]),
