@@ -105,6 +105,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_min_remaining": 0.04,
         "ms_delay_clock": "cpu", "ms_estimate": True,
         "ms_period_lead_steps_delayed": (15, 10, 10), "ms_lookahead_steps": None,
+        "ms_period_budget_delayed": (5, 1), "ms_period_pipelined_delayed": False,
         "magnitudes": (-400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0),
         "push_phases": (0.0, 0.25, 0.5, 0.75, 0.9), "hops": 1000,
         "hop_amplitudes": (0.02, 0.05), "hop_seeds": (0, 1, 2), "hop_max_iter": 3,
@@ -131,9 +132,10 @@ def multiswing_options(cfg=None):
     the plan's own grid, every ``ms_period_steps`` (``ms_period_budget``), planned from
     the state predicted ``ms_lead_undelayed`` ahead; the delayed one at
     ``ms_replan_before_delayed``, from the state predicted ``ms_lead`` ahead (the
-    kept-grid re-plans ``ms_period_lead_steps_delayed`` steps ahead), each re-plan
-    limited to ``ms_lead_budget_delayed`` of its lead and waiting for its
-    ``ms_delay_clock`` time."""
+    kept-grid re-plans ``ms_period_lead_steps_delayed`` steps ahead, with
+    ``ms_period_budget_delayed``, due every ``ms_period_steps`` of request time where
+    ``ms_period_pipelined_delayed``), each re-plan limited to ``ms_lead_budget_delayed`` of
+    its lead and waiting for its ``ms_delay_clock`` time."""
     cfg = FULL if cfg is None else cfg
     opts = MPCOptions(max_iter=cfg["ms_max_iter"], max_outer=1,
                       replan_period=cfg["ms_replan_period"], solver=ms.SOLVER_OPTIONS,
@@ -146,7 +148,9 @@ def multiswing_options(cfg=None):
     delayed = opts._replace(replan_before=tuple(cfg["ms_replan_before_delayed"]),
                             lead=cfg["ms_lead"], delay_clock=cfg["ms_delay_clock"],
                             period_lead_steps=cfg["ms_period_lead_steps_delayed"],
-                            lead_budget=cfg["ms_lead_budget_delayed"])
+                            lead_budget=cfg["ms_lead_budget_delayed"],
+                            period_budget=cfg["ms_period_budget_delayed"],
+                            period_pipelined=cfg["ms_period_pipelined_delayed"])
     return opts, delayed
 
 

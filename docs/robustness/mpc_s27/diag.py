@@ -17,7 +17,13 @@ passed), ``fixed`` (the study's delayed one, its periodic re-plans at fixed dura
 instead of 0.2); session 28: ``pipelined`` (the study's delayed one with
 ``period_pipelined``: its periodic re-plans of swings 2 and 3, each 10 steps ahead, due
 every 10 steps of request time instead of 10 steps after the newest plan starts) and
-``nolimit_pipelined`` (that without the time limit and the delay).
+``nolimit_pipelined`` (that without the time limit and the delay), ``fixed_pipelined``
+(``fixed`` with ``period_pipelined``, swings 2 and 3 every 10 steps from 5 steps ahead) and
+``fixed_pipelined5`` (that every 5 steps from 5 steps ahead), ``fixed_pipelined10``
+(``fixed`` with ``period_pipelined``: every 10 steps from 10 steps ahead), ``pipelined_cheap``
+(``pipelined`` with cheaper timing re-plans: the quasi-Newton matrix reused,
+``hessian_reuse=1000``, and no final re-solve, ``final_resolve=False``, as the hopping
+study's).
 Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD.json here."""
 import sys, time, json
 from pathlib import Path
@@ -50,6 +56,15 @@ o, delay = {"delayed": (delayed, True), "nolimit": (delayed._replace(lead_budget
             "pipelined": (delayed._replace(period_pipelined=True), True),
             "nolimit_pipelined": (delayed._replace(lead_budget=None, period_pipelined=True),
                                   False),
+            "fixed_pipelined": (delayed._replace(period_budget=(5, 0), period_pipelined=True,
+                                                 period_lead_steps=(15, 5, 5)), True),
+            "fixed_pipelined10": (delayed._replace(period_budget=(5, 0),
+                                                   period_pipelined=True), True),
+            "pipelined_cheap": (delayed._replace(period_pipelined=True, hessian_reuse=1000,
+                                                 final_resolve=False), True),
+            "fixed_pipelined5": (delayed._replace(
+                period_budget=(5, 0), period_pipelined=True, period_lead_steps=(15, 5, 5),
+                period_steps=(delayed.period_steps[0], 5, 5)), True),
             "fixed_lead35": (delayed._replace(period_budget=(5, 0), lead=(2.5, 0.35, 0.35)), True)}[variant]
 t0 = time.time()
 c = controller(mp, sol, o, delay, params=B.planning_params(mp.params, R.FULL["ms_grasp_weight"]),

@@ -1,5 +1,5 @@
-"""Session 27: the +-1 % variants of diag.py on robots 0-99, paired with the one without a
-time limit (``nolimit``) and with sessions 19-20's study rows (``results.json``):
+"""Sessions 27-28: the +-1 % variants of diag.py on robots 0-99, paired with the one without
+a time limit (``nolimit``) and with sessions 19-20's study rows (``results.json``):
 python pair.py  (in this folder; writes pair.txt)"""
 import json
 from math import comb
@@ -26,6 +26,17 @@ i = study["mismatch"].index(0.01)
 V = {"nolimit": load("diag_nolimit_0.01_0-100.json"),
      "nolimit_nolead12": load("diag_nolimit_nolead12_0.01_0-66.json", "diag_nolimit_nolead12_0.01_66-34.json"),
      "delayed_nolead12": load("diag_delayed_nolead12_0.01_0-31.json"),
+     "pipelined": load("diag_pipelined_0.01_0-50.json", "diag_pipelined_0.01_50-50.json"),
+     "nolimit_pipelined": load("diag_nolimit_pipelined_0.01_0-50.json",
+                               "diag_nolimit_pipelined_0.01_50-50.json"),
+     "fixed_pipelined": load("diag_fixed_pipelined_0.01_0-50.json",
+                             "diag_fixed_pipelined_0.01_50-50.json"),
+     "fixed_pipelined10": load("diag_fixed_pipelined10_0.01_0-50.json",
+                               "diag_fixed_pipelined10_0.01_50-50.json"),
+     "pipelined_cheap": load("diag_pipelined_cheap_0.01_0-50.json",
+                             "diag_pipelined_cheap_0.01_50-50.json"),
+     "fixed_pipelined5": load("diag_fixed_pipelined5_0.01_0-50.json",
+                              "diag_fixed_pipelined5_0.01_50-50.json"),
      "undelayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc"][i])),
      "delayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc_delayed"][i]))}
 base = V["nolimit"]
