@@ -81,8 +81,9 @@ class MPCOptions(NamedTuple):
             (each computed while the plan before it runs), instead of ``P`` steps after the
             newest plan *starts* (``False``, default): with ``k = P`` the default re-plans
             every ``2P`` steps, this every ``P``. Twice as many step counts compile in
-            :meth:`~stiffopt.mpc.MPCController.warmup`. Session 27 (docs/findings.md): on
-            the multi-swing the halved rate, not the time limit, cost the delayed MPC.
+            :meth:`~stiffopt.mpc.MPCController.warmup`. Not the studies' default: on the
+            multi-swing's delayed MPC it gained 8 of 100 robots on one machine and lost 5
+            on another, neither significant (docs/findings.md, sessions 28-29).
         delay_clock: the compute time ``apply_delay`` waits for: ``"wall"`` (elapsed
             time) or ``"cpu"`` (the process's CPU time over the re-plan, what it takes on
             a core of its own: on a CPU shared by several processes the wall time

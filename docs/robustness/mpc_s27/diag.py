@@ -24,7 +24,8 @@ every 10 steps of request time instead of 10 steps after the newest plan starts)
 (``pipelined`` with cheaper timing re-plans: the quasi-Newton matrix reused,
 ``hessian_reuse=1000``, and no final re-solve, ``final_resolve=False``, as the hopping
 study's).
-Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD.json here."""
+Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD_WHICH.json in the
+current folder (this one in session 27, ../mpc_s29 in session 29)."""
 import sys, time, json
 from pathlib import Path
 import numpy as np
@@ -82,4 +83,4 @@ for b in robots:
                 "cpu_ms_median": round(1e3 * float(np.median([q.cpu_s for q in rp])), 1)})
     print(spread, b, r["success"], out[-1]["errors_mm"], "ok", ok, "of", len(out), round(time.time() - t1), "s", flush=True)
 print("RESULT", variant, spread, which, "ok", ok, "of", len(out))
-(here / f"diag_{variant}_{spread}_{which.replace(':', '-')}.json").write_text(json.dumps(out))
+(Path.cwd() / f"diag_{variant}_{spread}_{which.replace(':', '-')}.json").write_text(json.dumps(out))

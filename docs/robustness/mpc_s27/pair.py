@@ -1,7 +1,13 @@
-"""Sessions 27-28: the +-1 % variants of diag.py on robots 0-99, paired with the one without
-a time limit (``nolimit``) and with sessions 19-20's study rows (``results.json``):
-python pair.py  (in this folder; writes pair.txt)"""
+"""Sessions 27 and 29: the +-1 % variants of diag.py on robots 0-99, paired with one of them.
+
+    python pair.py               # session 27's runs here, against ``nolimit``; pair.txt
+    python pair.py DIR BASE      # every diag_VARIANT_0.01_*.json in DIR against BASE;
+                                 # DIR/pair.txt (session 29: ../mpc_s29 delayed)
+
+The default also pairs with sessions 19-20's study rows (``results.json``)."""
 import json
+import re
+import sys
 from math import comb
 from pathlib import Path
 here = Path(__file__).resolve().parent
@@ -21,25 +27,26 @@ def mcnemar(b, c):
     return min(1.0, 2 * sum(comb(b + c, i) for i in range(k + 1)) / 2 ** (b + c)) if b + c else 1.0
 
 
+def variants(folder):
+    """Every variant with diag_VARIANT_0.01_*.json in ``folder``, its halves merged."""
+    names = sorted({re.match(r"diag_(.+)_0\.01_", f.name).group(1)
+                    for f in folder.glob("diag_*_0.01_*.json")})
+    return {n: load(*(f.name for f in sorted(folder.glob(f"diag_{n}_0.01_*.json"))))
+            for n in names}
+
+
 study = json.loads((here.parent / "results.json").read_text())["multiswing"]
 i = study["mismatch"].index(0.01)
 V = {"nolimit": load("diag_nolimit_0.01_0-100.json"),
      "nolimit_nolead12": load("diag_nolimit_nolead12_0.01_0-66.json", "diag_nolimit_nolead12_0.01_66-34.json"),
      "delayed_nolead12": load("diag_delayed_nolead12_0.01_0-31.json"),
-     "pipelined": load("diag_pipelined_0.01_0-50.json", "diag_pipelined_0.01_50-50.json"),
-     "nolimit_pipelined": load("diag_nolimit_pipelined_0.01_0-50.json",
-                               "diag_nolimit_pipelined_0.01_50-50.json"),
-     "fixed_pipelined": load("diag_fixed_pipelined_0.01_0-50.json",
-                             "diag_fixed_pipelined_0.01_50-50.json"),
-     "fixed_pipelined10": load("diag_fixed_pipelined10_0.01_0-50.json",
-                               "diag_fixed_pipelined10_0.01_50-50.json"),
-     "pipelined_cheap": load("diag_pipelined_cheap_0.01_0-50.json",
-                             "diag_pipelined_cheap_0.01_50-50.json"),
-     "fixed_pipelined5": load("diag_fixed_pipelined5_0.01_0-50.json",
-                              "diag_fixed_pipelined5_0.01_50-50.json"),
      "undelayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc"][i])),
      "delayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc_delayed"][i]))}
-base = V["nolimit"]
+base_name = "nolimit"
+if len(sys.argv) > 1:
+    here, base_name = Path(sys.argv[1]).resolve(), sys.argv[2]
+    V = variants(here)
+base = V[base_name]
 lines = []
 for name, R in V.items():
     rb = sorted(k for k in set(base) & set(R) if k < 100)
@@ -49,7 +56,7 @@ for name, R in V.items():
     c = sum(R[k]["success"] and not base[k]["success"] for k in rb)
     miss = [sum(1 for k in rb if not R[k]["success"] and len(R[k]["errors_mm"]) == j + 1) for j in range(3)]
     lines.append(f"{name}: robots {rb[0]}-{rb[-1]} ({len(rb)}), all three bars {sum(R[k]['success'] for k in rb)} "
-                 f"(nolimit {sum(base[k]['success'] for k in rb)}); caught by nolimit only {b}, by this only {c}, "
+                 f"({base_name} {sum(base[k]['success'] for k in rb)}); caught by {base_name} only {b}, by this only {c}, "
                  f"exact McNemar p {mcnemar(b, c):.3f}; missed bar 1/2/3 {miss}")
 print("\n".join(lines))
 (here / "pair.txt").write_text("\n".join(lines) + "\n")
