@@ -279,6 +279,14 @@ def test_a_polled_solve_is_the_same_solve_and_a_stop_keeps_its_best_iterate():
         so.solve_spatiotemporal(prob, np.zeros(1), should_stop=1.0)
 
 
+def _drive_along_plan(ctrl, sol):
+    """The controller's policy along the plan's own states of phase 0, sampled every 1 ms
+    up to 0.97 of the phase."""
+    tj = sol.t[0] - sol.t[0][0]
+    for t in np.arange(0.0, 0.97 * float(sol.durations[0]), 1e-3):
+        ctrl.policy(0, float(t), np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)]))
+
+
 def _ticking_inner_iterations(monkeypatch, clock, seconds, record=None):
     """Make every inner iteration of a polled solve advance ``clock[0]`` by ``seconds``
     (``record``: a list that gets each chunk's iteration count)."""
@@ -839,10 +847,7 @@ def test_period_steps_replans_keep_the_plans_grid_and_compile_at_warmup(di_plan)
     lowered = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda name, *a, **k: lowered.append(name) if "jaxpr_to_mlir" in name else None)
-    tj = sol.t[0] - sol.t[0][0]
-    for t in np.arange(0.0, 0.97 * T, 1e-3):       # on the plan, sampled at 1 ms
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        ctrl.policy(0, float(t), x)
+    _drive_along_plan(ctrl, sol)
     assert lowered == []
     kept = [n for n in range(N - P, 0, -P) if n > 0.1 * N]   # above the min_remaining floor
     assert len(ctrl.replans) == len(kept) == 3 and all(r.periodic for r in ctrl.replans)
@@ -855,9 +860,7 @@ def test_period_steps_replans_keep_the_plans_grid_and_compile_at_warmup(di_plan)
                                                period_budget=(2, 0)))
     late.warmup()
     del lowered[:]
-    for t in np.arange(0.0, 0.97 * T, 1e-3):
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        late.policy(0, float(t), x)
+    _drive_along_plan(late, sol)
     assert lowered == []
     first = int(np.floor(0.5 * N))                    # 12 steps in the last half
     assert [r.t_in_phase // dt for r in late.replans] == [N - first, N - first + P]
@@ -884,10 +887,7 @@ def test_period_lead_steps_plan_from_a_node_ahead_and_take_over_there(di_plan):
     lowered = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda name, *a, **kw: lowered.append(name) if "jaxpr_to_mlir" in name else None)
-    tj = sol.t[0] - sol.t[0][0]
-    for t in np.arange(0.0, 0.97 * T, 1e-3):
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        ctrl.policy(0, float(t), x)
+    _drive_along_plan(ctrl, sol)
     assert lowered == []
     # each re-plan k steps ahead: the next is due P steps into the plan it made
     keeps, n = [], N
@@ -904,9 +904,7 @@ def test_period_lead_steps_plan_from_a_node_ahead_and_take_over_there(di_plan):
     # starts from (the clock sampled at 1 ms), one computed later when it is ready
     late = MPCController(prob, sol, opts._replace(apply_delay=True, delay_clock="cpu"))
     late.warmup()
-    for t in np.arange(0.0, 0.97 * T, 1e-3):
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        late.policy(0, float(t), x)
+    _drive_along_plan(late, sol)
     assert len(late.replans) == len(keeps)
     for r in late.replans:
         start = r.clock + max(r.lead, r.cpu_s)
@@ -943,10 +941,7 @@ def test_pipelined_period_steps_are_due_every_P_steps_of_request_time(di_plan):
     lowered = []
     jax.monitoring.register_event_duration_secs_listener(
         lambda name, *a, **kw: lowered.append(name) if "jaxpr_to_mlir" in name else None)
-    tj = sol.t[0] - sol.t[0][0]
-    for t in np.arange(0.0, 0.97 * T, 1e-3):
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        ctrl.policy(0, float(t), x)
+    _drive_along_plan(ctrl, sol)
     assert lowered == []
     keeps = [n for n in range(N - P, 0, -P) if n * dt > 0.1 * T]
     assert len(ctrl.replans) == len(keeps) >= 3
@@ -958,9 +953,7 @@ def test_pipelined_period_steps_are_due_every_P_steps_of_request_time(di_plan):
     # the default on the same schedule re-plans every P + k steps: fewer re-plans
     serial = MPCController(prob, sol, opts._replace(period_pipelined=False))
     serial.warmup()
-    for t in np.arange(0.0, 0.97 * T, 1e-3):
-        x = np.array([np.interp(t, tj, sol.x[0][:, i]) for i in range(2)])
-        serial.policy(0, float(t), x)
+    _drive_along_plan(serial, sol)
     assert len(serial.replans) < len(ctrl.replans)
     with pytest.raises(ValueError, match="period_lead_steps"):
         MPCController(prob, sol, opts._replace(period_lead_steps=P + 1))

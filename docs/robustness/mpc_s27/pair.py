@@ -13,10 +13,10 @@ from pathlib import Path
 here = Path(__file__).resolve().parent
 
 
-def load(*names):
+def load(*names, folder=here):
     out = {}
     for n in names:
-        f = here / n
+        f = folder / n
         if f.exists():
             out.update({r["robot"]: r for r in json.loads(f.read_text())})
     return out
@@ -31,8 +31,8 @@ def variants(folder):
     """Every variant with diag_VARIANT_0.01_*.json in ``folder``, its halves merged."""
     names = sorted({re.match(r"diag_(.+)_0\.01_", f.name).group(1)
                     for f in folder.glob("diag_*_0.01_*.json")})
-    return {n: load(*(f.name for f in sorted(folder.glob(f"diag_{n}_0.01_*.json"))))
-            for n in names}
+    return {n: load(*(f.name for f in sorted(folder.glob(f"diag_{n}_0.01_*.json"))),
+                    folder=folder) for n in names}
 
 
 study = json.loads((here.parent / "results.json").read_text())["multiswing"]
@@ -44,8 +44,10 @@ V = {"nolimit": load("diag_nolimit_0.01_0-100.json"),
      "delayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc_delayed"][i]))}
 base_name = "nolimit"
 if len(sys.argv) > 1:
-    here, base_name = Path(sys.argv[1]).resolve(), sys.argv[2]
-    V = variants(here)
+    out_dir, base_name = Path(sys.argv[1]).resolve(), sys.argv[2]
+    V = variants(out_dir)
+else:
+    out_dir = here
 base = V[base_name]
 lines = []
 for name, R in V.items():
@@ -59,4 +61,4 @@ for name, R in V.items():
                  f"({base_name} {sum(base[k]['success'] for k in rb)}); caught by {base_name} only {b}, by this only {c}, "
                  f"exact McNemar p {mcnemar(b, c):.3f}; missed bar 1/2/3 {miss}")
 print("\n".join(lines))
-(here / "pair.txt").write_text("\n".join(lines) + "\n")
+(out_dir / "pair.txt").write_text("\n".join(lines) + "\n")
