@@ -224,14 +224,17 @@ def normalize_params(params):
     leaves, tree = jax.tree_util.tree_flatten(params)
     host, out = {}, list(leaves)
     for i, v in enumerate(leaves):
-        a = np.asarray(v) if not isinstance(v, jax.Array) else v
-        if jnp.issubdtype(a.dtype, jnp.floating) or isinstance(v, float):
-            if isinstance(v, jax.Array):
-                out[i] = jnp.asarray(v, dtype=jnp.float64)
-            else:
-                host[i] = np.asarray(v, dtype=np.float64)
-    for i, a in jax.device_put(host).items():      # one transfer for the host numbers
-        out[i] = a
+        if isinstance(v, jax.Array):
+            # already strongly typed float64 (a re-plan's parameters, every time): kept as
+            # it is (the conversion below returns the same array, at some 16 us a leaf)
+            if v.dtype != jnp.float64 or v.weak_type:
+                if jnp.issubdtype(v.dtype, jnp.floating):
+                    out[i] = jnp.asarray(v, dtype=jnp.float64)
+        elif jnp.issubdtype(np.asarray(v).dtype, jnp.floating) or isinstance(v, float):
+            host[i] = np.asarray(v, dtype=np.float64)
+    if host:
+        for i, a in jax.device_put(host).items():      # one transfer for the host numbers
+            out[i] = a
     return jax.tree_util.tree_unflatten(tree, out)
 
 

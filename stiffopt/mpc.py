@@ -33,7 +33,8 @@ planned. The first inner iterate is then the *closed-loop* rollout of that law f
 measured state (:func:`closed_loop_controls`), i.e. what the time-indexed feedback law would
 do, or the shifted open-loop controls where their rollout costs less (on the multi-swing's
 swings, whose controls are mostly saturated, the law's rollout from a state measured
-mid-swing cost up to 17400 against the plan's 25: docs/findings.md, session msmpc); iLQR
+mid-swing cost up to 17400 against the plan's 25: docs/findings.md, session msmpc; both
+rollouts in one compiled call, :func:`~stiffopt.shortened.warm_start`); iLQR
 only lowers the cost from there, so a re-plan cut short by its budget is never worse, on
 the model, than keeping the old law.
 
@@ -96,12 +97,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .hybrid import HybridProblem, Transition
+from .hybrid import HybridProblem, Transition, normalize_params
 from .ilqr import Status
 from .mpc_options import MPCOptions, Replan, before_budget, before_steps, resolve
 from .shortened import (closed_loop_controls, interp_states, regrid, repeated_problem,
                         replan_summary, sampled_law, shift_plan, step_counts,
-                        suffix_problem, with_x0)
+                        suffix_problem, warm_start, with_x0)
 from .driver import EachStep
 from .solution import Solution
 
@@ -183,6 +184,11 @@ class MPCController:
             # compiled once for both (a weakly typed Python float would recompile them)
             self.params = jax.tree_util.tree_map(
                 lambda a: jnp.asarray(a, dtype=jnp.asarray(a).dtype), self.params)
+        else:
+            # on the device once, as every solve would put them there: each re-plan
+            # transferred the multi-swing's 32 Python floats three times, 1.3 ms each
+            # (session 30)
+            self.params = normalize_params(self.params)
         self._nominal = self.params
         if not isinstance(self.horizon_cycles, (int, np.integer)) or self.horizon_cycles < 1 \
                 or (self.horizon_cycles > 1 and not self.cyclic):
@@ -335,13 +341,9 @@ class MPCController:
             if k > 0:       # the kept grid's steps after the lead
                 steps = steps - k
         sp, data, law, d, params = self._warm(j, t, x, steps)
-        u_warm, warm_cost = closed_loop_controls(sp, data, *law)
-        u_open, open_cost = closed_loop_controls(sp, data, law[0], law[1],
-                                                 tuple(np.zeros_like(L) for L in law[2]))
-        # the open-loop shift where the closed-loop law diverges (NaN) or does worse; a
-        # diverging open-loop shift never replaces a finite closed-loop warm start
-        if np.isnan(warm_cost) or open_cost < warm_cost:
-            u_warm, warm_cost = law[0], open_cost
+        # the closed-loop law's controls, or the open-loop shift where that law diverges
+        # (NaN) or does worse
+        u_warm, warm_cost = warm_start(sp, data, *law)
         # hessian_reuse: a timing re-plan's matrix, kept per suffix j (its outer
         # variables, whatever its step count)
         shares = bool(o.hessian_reuse) and int(max_outer) > 0 \

@@ -6,7 +6,8 @@ of the same structure shares compiled code; its parameters are ``(params, offset
 offsets carrying the finished phases' durations and the time already spent in phase ``j``
 (for a duration cost on the whole movement). :func:`shift_plan` moves a plan to the current
 time on the suffix's grids; :func:`closed_loop_controls` runs its feedback law (eq. 27) on the
-model from the measured state: the warm start of a re-plan; :func:`regrid` puts one phase of
+model from the measured state, and :func:`warm_start` chooses between that and the
+plan's feedforward alone: the warm start of a re-plan; :func:`regrid` puts one phase of
 a plan on another step count (a coarse tail or look-ahead of the horizon).
 :func:`sampled_law` is a plan's law between its nodes; :func:`replan_summary` the
 compute-time summary of re-plans.
@@ -211,6 +212,34 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool 
     return out + (tuple(np.asarray(a) for a in X),) if states else out
 
 
+@partial(jax.jit, static_argnums=0)
+def _closed_and_open(problem: HybridProblem, data, us, xs, Ls):
+    """:func:`_closed_loop`'s controls and cost for the law and for its feedforward alone
+    (the gains zero), the two rollouts batched (``vmap``): one compiled call."""
+    def run(closed):
+        law = Law(xs, None, tuple(jnp.where(closed, L, 0.0) for L in Ls), data.u_min,
+                  data.u_max)
+        xs_cl, u_cl = rollout_phases(phase_models(problem, data), data.x0, us, law)
+        return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total
+    return jax.vmap(run)(jnp.asarray([True, False]))
+
+
+def warm_start(problem: HybridProblem, data, us, xs, Ls):
+    """``(controls, cost)`` of a re-plan's warm start: the feedback law ``(us, xs, Ls)`` run
+    on the model from ``data.x0`` (:func:`closed_loop_controls`), or the feedforward ``us``
+    alone where that law diverges (NaN) or costs more than the open-loop rollout of ``us``
+    (its cost then the open-loop one; a diverging open-loop rollout never replaces a finite
+    closed-loop one). Both rollouts run in one compiled call: a re-plan of the multi-swing
+    paid 0.7 ms for each as its own call (session 30)."""
+    law = jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
+        a, jax.Array) else a for a in part) for part in (us, xs, Ls)))   # one transfer
+    u, J = jax.device_get(_closed_and_open(problem, data, *law))
+    closed_cost, open_cost = float(J[0]), float(J[1])
+    if np.isnan(closed_cost) or open_cost < closed_cost:
+        return tuple(us), open_cost
+    return tuple(np.asarray(a[0]) for a in u), closed_cost
+
+
 # ---------------------------------------------------------------------- the law, records
 REFERENCES = ("hold", "interpolate")
 
@@ -258,4 +287,4 @@ def replan_summary(replans) -> dict:
 
 
 __all__ = ["suffix_problem", "repeated_problem", "regrid", "interp_states", "shift_plan", "closed_loop_controls",
-           "sampled_law", "replan_summary"]
+           "warm_start", "sampled_law", "replan_summary"]

@@ -101,8 +101,24 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
 
 def traced_options(options: ILQROptions) -> ILQROptions:
     """Options as arrays, so that changing them never recompiles (strongly typed, so that
-    options derived from them inside the outer loop share their signature)."""
-    return ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
+    options derived from them inside the outer loop share their signature). The arrays of
+    options of plain numbers are kept (:data:`_TRACED`, by value and type): an MPC re-plan
+    transfers the same options every time, 0.6 ms of a 25 ms re-plan (session 30)."""
+    try:
+        key = tuple((type(v), v) for v in options)
+        hit = _TRACED.get(key)
+    except TypeError:           # an unhashable field (an array): transferred each time
+        return ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
+    if hit is None:
+        hit = ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
+        if len(_TRACED) >= 256:
+            _TRACED.clear()
+        _TRACED[key] = hit
+    return hit
+
+
+_TRACED: dict = {}
+""":func:`traced_options`' arrays of the options seen (immutable, so shared), at most 256."""
 
 
 def first_nonfinite(arrays):

@@ -231,6 +231,31 @@ def test_python_floats_and_arrays_share_compiled_code():
     assert sizes[1:] == sizes[:1] * 3, sizes
 
 
+def test_normalized_numbers_are_strong_float64_and_kept_where_they_already_are():
+    """normalize_params and traced_options, the per-solve conversions of an MPC re-plan:
+    every floating leaf comes out a strongly typed float64 array (a weakly typed JAX
+    scalar, a float32 array, a Python or NumPy float), one that already is one is the same
+    object, integers and booleans stay as they are; equal options give the same arrays,
+    options that differ only in a number's type do not, and an array field still works."""
+    from stiffopt.hybrid import normalize_params
+    from stiffopt.solver import traced_options
+    strong = jnp.asarray(np.arange(3.0))
+    p = {"strong": strong, "weak": jnp.asarray(2.0), "f32": jnp.ones(2, jnp.float32),
+         "py": 3.0, "np": np.float64(4.0), "int": 3, "bool": True, "ints": np.arange(2)}
+    q = normalize_params(p)
+    assert q["strong"] is strong
+    for k in ("weak", "f32", "py", "np"):
+        assert q[k].dtype == jnp.float64 and not q[k].weak_type, k
+        np.testing.assert_array_equal(np.asarray(q[k]), np.asarray(p[k], dtype=float))
+    assert q["int"] == 3 and q["bool"] is True and q["ints"].dtype == np.arange(2).dtype
+    a, b = traced_options(so.ILQROptions(max_iter=7)), traced_options(so.ILQROptions(max_iter=7))
+    assert all(x is y for x, y in zip(a, b)) and int(a.max_iter) == 7
+    c = traced_options(so.ILQROptions(max_iter=7, tol=1))        # an int tolerance
+    assert c.tol.dtype != a.tol.dtype and float(c.tol) == 1.0
+    d = traced_options(so.ILQROptions(tol=jnp.asarray(1e-3)))     # unhashable: converted
+    assert float(d.tol) == 1e-3 and d.tol.dtype == jnp.float64
+
+
 def test_regularized_final_gains_shrink_the_law_and_leave_the_solution():
     """``gains_mu``: the final feedback gains at that regularization (units of Q_uu's
     curvature) are smaller at every node than the unregularized ones and vanish as it

@@ -101,6 +101,34 @@ def test_shift_by_zero_reproduces_the_plan_and_by_dt_its_later_controls():
     assert d[0] == pytest.approx(7 * dt) and d[1] == sol.durations[1]
 
 
+def test_the_warm_start_is_the_cheaper_of_the_law_and_its_feedforward():
+    """warm_start (both rollouts in one compiled call) against closed_loop_controls run
+    twice: the law's controls and cost where it does better, the feedforward with the
+    open-loop cost where the law does worse or diverges (NaN gains), never a zero."""
+    from stiffopt.shortened import closed_loop_controls, warm_start, with_x0
+    rng = np.random.default_rng(3)
+    prob = switched_problem(random_params(rng, 2, 1), rng.normal(size=2), N=(8, 6))
+    sol = so.solve(prob)
+    moved = with_x0(prob, np.asarray(sol.x[0][0]) + 0.3)
+    data = moved.data(durations=sol.durations)
+    zeros = tuple(np.zeros_like(L) for L in sol.gains)
+    u_open, J_open = closed_loop_controls(moved, data, sol.u, sol.x, zeros)
+    for scale in (1.0, -40.0, np.nan):       # the law, a destabilizing one, a diverging one
+        gains = tuple(scale * np.asarray(L) for L in sol.gains)
+        u_cl, J_cl = closed_loop_controls(moved, data, sol.u, sol.x, gains)
+        u, J = warm_start(moved, data, sol.u, sol.x, gains)
+        if scale == 1.0:
+            assert J_cl < J_open
+            assert J == pytest.approx(J_cl, rel=1e-12)
+            for a, b in zip(u, u_cl):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+        else:
+            assert np.isnan(J_cl) or J_cl > J_open
+            assert J == pytest.approx(J_open, rel=1e-12)
+            for a, b in zip(u, sol.u):
+                np.testing.assert_array_equal(a, b)
+
+
 def test_a_budget_of_one_iteration_is_reported_and_its_best_iterate_used(di_plan):
     prob, sol = di_plan
     x = sol.x[0][10] + np.array([0.0, -0.5])

@@ -24,8 +24,15 @@ every 10 steps of request time instead of 10 steps after the newest plan starts)
 (``pipelined`` with cheaper timing re-plans: the quasi-Newton matrix reused,
 ``hessian_reuse=1000``, and no final re-solve, ``final_resolve=False``, as the hopping
 study's).
+Session 30: ``fixed_pipelined_lead3`` (``fixed_pipelined`` with swings 2 and 3 every 10 steps
+from 3 steps ahead: the same rate, a third of the latency) and ``nolimit_lead3``
+(``nolimit`` with swings 2 and 3 planned 3 steps ahead instead of 10: the latency alone,
+deterministic), ``nolimit_fixed_lead3`` (``fixed_pipelined_lead3`` without the time limit
+and the delay: what its re-plans give when they are on time) and ``fixed2_pipelined_lead3``
+(``fixed_pipelined_lead3`` with two iterations per periodic re-plan instead of five, so that
+they fit their limit).
 Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD_WHICH.json in the
-current folder (this one in session 27, ../mpc_s29 in session 29)."""
+current folder (this one in session 27, ../mpc_s29 in session 29, ../mpc_s30 in session 30)."""
 import sys, time, json
 from pathlib import Path
 import numpy as np
@@ -66,6 +73,15 @@ o, delay = {"delayed": (delayed, True), "nolimit": (delayed._replace(lead_budget
             "fixed_pipelined5": (delayed._replace(
                 period_budget=(5, 0), period_pipelined=True, period_lead_steps=(15, 5, 5),
                 period_steps=(delayed.period_steps[0], 5, 5)), True),
+            "fixed_pipelined_lead3": (delayed._replace(
+                period_budget=(5, 0), period_pipelined=True, period_lead_steps=(15, 3, 3)), True),
+            "nolimit_fixed_lead3": (delayed._replace(
+                lead_budget=None, period_budget=(5, 0), period_pipelined=True,
+                period_lead_steps=(15, 3, 3)), False),
+            "fixed2_pipelined_lead3": (delayed._replace(
+                period_budget=(2, 0), period_pipelined=True, period_lead_steps=(15, 3, 3)), True),
+            "nolimit_lead3": (delayed._replace(lead_budget=None,
+                                               period_lead_steps=(15, 3, 3)), False),
             "fixed_lead35": (delayed._replace(period_budget=(5, 0), lead=(2.5, 0.35, 0.35)), True)}[variant]
 t0 = time.time()
 c = controller(mp, sol, o, delay, params=B.planning_params(mp.params, R.FULL["ms_grasp_weight"]),
