@@ -30,7 +30,8 @@ from 3 steps ahead: the same rate, a third of the latency) and ``nolimit_lead3``
 deterministic), ``nolimit_fixed_lead3`` (``fixed_pipelined_lead3`` without the time limit
 and the delay: what its re-plans give when they are on time) and ``fixed2_pipelined_lead3``
 (``fixed_pipelined_lead3`` with two iterations per periodic re-plan instead of five, so that
-they fit their limit).
+they fit their limit), ``nolimit_fixed2_lead3`` (that without the limit and the delay) and
+``fixed2_pipelined_lead4`` (``fixed2_pipelined_lead3`` 4 steps ahead: a limit of 25 ms).
 Prints one line per robot and a RESULT line; writes diag_VARIANT_SPREAD_WHICH.json in the
 current folder (this one in session 27, ../mpc_s29 in session 29, ../mpc_s30 in session 30)."""
 import sys, time, json
@@ -80,6 +81,11 @@ o, delay = {"delayed": (delayed, True), "nolimit": (delayed._replace(lead_budget
                 period_lead_steps=(15, 3, 3)), False),
             "fixed2_pipelined_lead3": (delayed._replace(
                 period_budget=(2, 0), period_pipelined=True, period_lead_steps=(15, 3, 3)), True),
+            "nolimit_fixed2_lead3": (delayed._replace(
+                lead_budget=None, period_budget=(2, 0), period_pipelined=True,
+                period_lead_steps=(15, 3, 3)), False),
+            "fixed2_pipelined_lead4": (delayed._replace(
+                period_budget=(2, 0), period_pipelined=True, period_lead_steps=(15, 4, 4)), True),
             "nolimit_lead3": (delayed._replace(lead_budget=None,
                                                period_lead_steps=(15, 3, 3)), False),
             "fixed_lead35": (delayed._replace(period_budget=(5, 0), lead=(2.5, 0.35, 0.35)), True)}[variant]

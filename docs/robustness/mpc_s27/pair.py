@@ -3,6 +3,9 @@
     python pair.py               # session 27's runs here, against ``nolimit``; pair.txt
     python pair.py DIR BASE      # every diag_VARIANT_0.01_*.json in DIR against BASE;
                                  # DIR/pair.txt (session 29: ../mpc_s29 delayed)
+    python pair.py DIR BASE 0.02 # the same at another spread: DIR/pair_0.02.txt (session 30)
+    python pair.py DIR BASE 0.01 BASE_DIR   # BASE's runs read from BASE_DIR (session 30:
+                                 # mpc_s30/before against ../mpc_s29 delayed)
 
 The default also pairs with sessions 19-20's study rows (``results.json``)."""
 import json
@@ -27,11 +30,12 @@ def mcnemar(b, c):
     return min(1.0, 2 * sum(comb(b + c, i) for i in range(k + 1)) / 2 ** (b + c)) if b + c else 1.0
 
 
-def variants(folder):
-    """Every variant with diag_VARIANT_0.01_*.json in ``folder``, its halves merged."""
-    names = sorted({re.match(r"diag_(.+)_0\.01_", f.name).group(1)
-                    for f in folder.glob("diag_*_0.01_*.json")})
-    return {n: load(*(f.name for f in sorted(folder.glob(f"diag_{n}_0.01_*.json"))),
+def variants(folder, spread="0.01"):
+    """Every variant with diag_VARIANT_SPREAD_*.json in ``folder``, its halves merged."""
+    tag = re.escape(spread)
+    names = sorted({re.match(rf"diag_(.+)_{tag}_", f.name).group(1)
+                    for f in folder.glob(f"diag_*_{spread}_*.json")})
+    return {n: load(*(f.name for f in sorted(folder.glob(f"diag_{n}_{spread}_*.json"))),
                     folder=folder) for n in names}
 
 
@@ -42,10 +46,13 @@ V = {"nolimit": load("diag_nolimit_0.01_0-100.json"),
      "delayed_nolead12": load("diag_delayed_nolead12_0.01_0-31.json"),
      "undelayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc"][i])),
      "delayed MPC, sessions 19-20": dict(enumerate(study["event_runs"]["mpc_delayed"][i]))}
-base_name = "nolimit"
+base_name, spread = "nolimit", "0.01"
 if len(sys.argv) > 1:
     out_dir, base_name = Path(sys.argv[1]).resolve(), sys.argv[2]
-    V = variants(out_dir)
+    spread = sys.argv[3] if len(sys.argv) > 3 else spread
+    V = variants(out_dir, spread)
+    if len(sys.argv) > 4:
+        V = {base_name: variants(Path(sys.argv[4]).resolve(), spread)[base_name], **V}
 else:
     out_dir = here
 base = V[base_name]
@@ -61,4 +68,5 @@ for name, R in V.items():
                  f"({base_name} {sum(base[k]['success'] for k in rb)}); caught by {base_name} only {b}, by this only {c}, "
                  f"exact McNemar p {mcnemar(b, c):.3f}; missed bar 1/2/3 {miss}")
 print("\n".join(lines))
-(out_dir / "pair.txt").write_text("\n".join(lines) + "\n")
+(out_dir / ("pair.txt" if spread == "0.01" else f"pair_{spread}.txt")).write_text(
+    "\n".join(lines) + "\n")
