@@ -187,13 +187,22 @@ def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None
     return us, xs, Ls, d
 
 
-@partial(jax.jit, static_argnums=0)
-def _closed_loop(problem: HybridProblem, data, us, xs, Ls):
+def _run_law(problem: HybridProblem, data, us, xs, Ls):
     """The law ``(us, xs, Ls)`` from ``data.x0``: the one closed-loop rollout of
-    :func:`stiffopt.phases.rollout_phases` (no feedforward step)."""
+    :func:`stiffopt.phases.rollout_phases` (no feedforward step), ``(controls, cost,
+    states)``."""
     law = Law(xs, None, Ls, data.u_min, data.u_max)
     xs_cl, u_cl = rollout_phases(phase_models(problem, data), data.x0, us, law)
     return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total, xs_cl
+
+
+_closed_loop = jax.jit(_run_law, static_argnums=0)
+
+
+def _on_device(us, xs, Ls):
+    """A law's arrays on the device in one transfer (JAX arrays kept as they are)."""
+    return jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
+        a, jax.Array) else a for a in part) for part in (us, xs, Ls)))
 
 
 def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool = False):
@@ -204,9 +213,7 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool 
         ``(controls, cost)``: per phase ``(N_j, m)`` applied controls and the rollout's
         cost J (eq. 9); with ``states``, also the per-phase ``(N_j+1, n)`` states.
     """
-    law = jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
-        a, jax.Array) else a for a in part) for part in (us, xs, Ls)))   # one transfer
-    u, J, X = _closed_loop(problem, data, *law)
+    u, J, X = _closed_loop(problem, data, *_on_device(us, xs, Ls))
     u, J, X = jax.device_get((u, J, X if states else None))
     out = (tuple(np.asarray(a) for a in u), float(J))
     return out + (tuple(np.asarray(a) for a in X),) if states else out
@@ -214,13 +221,10 @@ def closed_loop_controls(problem: HybridProblem, data, us, xs, Ls, states: bool 
 
 @partial(jax.jit, static_argnums=0)
 def _closed_and_open(problem: HybridProblem, data, us, xs, Ls):
-    """:func:`_closed_loop`'s controls and cost for the law and for its feedforward alone
+    """:func:`_run_law`'s controls and cost for the law and for its feedforward alone
     (the gains zero), the two rollouts batched (``vmap``): one compiled call."""
     def run(closed):
-        law = Law(xs, None, tuple(jnp.where(closed, L, 0.0) for L in Ls), data.u_min,
-                  data.u_max)
-        xs_cl, u_cl = rollout_phases(phase_models(problem, data), data.x0, us, law)
-        return u_cl, trajectory_cost(problem, data, xs_cl, u_cl).total
+        return _run_law(problem, data, us, xs, tuple(jnp.where(closed, L, 0.0) for L in Ls))[:2]
     return jax.vmap(run)(jnp.asarray([True, False]))
 
 
@@ -231,9 +235,7 @@ def warm_start(problem: HybridProblem, data, us, xs, Ls):
     (its cost then the open-loop one; a diverging open-loop rollout never replaces a finite
     closed-loop one). Both rollouts run in one compiled call: a re-plan of the multi-swing
     paid 0.7 ms for each as its own call (session 30)."""
-    law = jax.device_put(tuple(tuple(np.asarray(a, dtype=np.float64) if not isinstance(
-        a, jax.Array) else a for a in part) for part in (us, xs, Ls)))   # one transfer
-    u, J = jax.device_get(_closed_and_open(problem, data, *law))
+    u, J = jax.device_get(_closed_and_open(problem, data, *_on_device(us, xs, Ls)))
     closed_cost, open_cost = float(J[0]), float(J[1])
     if np.isnan(closed_cost) or open_cost < closed_cost:
         return tuple(us), open_cost

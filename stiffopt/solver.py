@@ -104,16 +104,17 @@ def traced_options(options: ILQROptions) -> ILQROptions:
     options derived from them inside the outer loop share their signature). The arrays of
     options of plain numbers are kept (:data:`_TRACED`, by value and type): an MPC re-plan
     transfers the same options every time, 0.6 ms of a 25 ms re-plan (session 30)."""
+    def transfer():
+        return ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
     try:
         key = tuple((type(v), v) for v in options)
         hit = _TRACED.get(key)
     except TypeError:           # an unhashable field (an array): transferred each time
-        return ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
+        return transfer()
     if hit is None:
-        hit = ILQROptions(*jax.device_put(tuple(np.asarray(v) for v in options)))
         if len(_TRACED) >= 256:
             _TRACED.clear()
-        _TRACED[key] = hit
+        hit = _TRACED[key] = transfer()
     return hit
 
 
