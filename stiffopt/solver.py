@@ -1,7 +1,8 @@
 """Fixed-time solve of a hybrid problem: iLQR with jumps (Algorithm 1, lines 4-6).
 
 :func:`solve` validates the initial guess, runs the compiled
-:func:`stiffopt.ilqr.ilqr_step` through :func:`stiffopt.driver.drive` (iteration table with
+:func:`stiffopt.ilqr.ilqr_step`, up to :data:`CHUNK` iterations per compiled call
+(:func:`jit_chunk`), through :func:`stiffopt.driver.drive` (iteration table with
 ``verbose``, a clean stop on Ctrl-C with the best iterate so far) and returns a
 :class:`~stiffopt.Solution` whose feedback gains are recomputed at the final trajectory
 (:func:`finish`).
@@ -15,11 +16,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .driver import History, IterationTable, PackedSummary, drive
+from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
 from .checks import invalid
-from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop,
-                   jit_cost_breakdown, jit_init, jit_step)
+from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop, ilqr_step,
+                   jit_cost_breakdown, jit_init)
 from .phases import max_gap
 from .shooting import gap_report, initial_states, jit_init_guess
 from .solution import Solution
@@ -273,15 +274,17 @@ def interrupted_stays(stopped: Status, status: Status, info: dict) -> Status:
 
 
 def finish(problem: HybridProblem, data: ProblemData, state: ILQRState, opts,
-           status: Status, ahead: Optional[ILQRState] = None) -> ILQRState:
+           status: Status, ahead: Optional[ILQRState] = None, row=None) -> ILQRState:
     """``state`` with the final ``status`` and the gains at its trajectory
     (:func:`with_final_gains`): one more call of the compiled iLQR step,
     which on a finished state only recomputes the gains (no code of its own to compile).
     ``ahead``: that call already made (:func:`~stiffopt.driver.drive`'s lookahead), used
-    where ``status`` is the state's own (so its input was the same state)."""
+    where ``status`` is the state's own (so its input was the same state); ``row``: the
+    solve's :func:`jit_chunk` row (default :data:`FIXED_ROW`), so that the call is the
+    solve's own compiled program."""
     own = ahead is not None and int(state.status) == int(status)
     return with_final_gains(state, status, (lambda s: ahead) if own else
-                            (lambda s: jit_step(problem, data, s, opts)))
+                            (lambda s: jit_chunk(problem, row or FIXED_ROW, data, s, opts, ONE)[0]))
 
 
 def _to_numpy(p):
@@ -306,6 +309,25 @@ def state_summary(state: ILQRState) -> dict:
 
 
 _ROW = PackedSummary(state_summary)
+
+CHUNK = 16
+"""Iterations of the fixed-time solve per compiled call (:func:`~stiffopt.driver.drive`'s
+``chunk``): each call costs a dispatch and a transfer (about 0.5 ms on a 2-core CPU, as
+much as a small problem's iteration); 16 keeps a Ctrl-C or a progress row within a
+fraction of a second on problems whose iteration takes milliseconds."""
+ONE = np.int32(1)
+
+
+def _chunk(problem: HybridProblem, row, data: ProblemData, state: ILQRState, opts, limit):
+    """Up to ``limit`` iLQR iterations with their history rows (:func:`chunk_loop`);
+    ``row``: ``(PackedSummary, its static arguments)``, e.g. ``(_ROW, ())``."""
+    packed, args = row
+    return chunk_loop(lambda s: ilqr_step(problem, data, s, opts),
+                      lambda s: packed.traced(s, *args), CHUNK, limit, state)
+
+
+jit_chunk = jax.jit(_chunk, static_argnums=(0, 1))
+FIXED_ROW = (_ROW, ())
 
 
 class FixedTimeHistory(History):
@@ -346,8 +368,8 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     cbs = [history] + ([IterationTable(HEADER, lambda s, row: iteration_row(s))] if verbose else [])
     init = (lambda us: jit_init(problem, data, us, opts)) if xs0 is None else \
         (lambda us: jit_init_guess(problem, data, us, xs0, opts))
-    state, status, ahead = drive(init, lambda s: jit_step(problem, data, s, opts), us0,
-                                 cbs + list(callbacks), _ROW, lookahead=True)
+    state, status, ahead = drive(init, lambda s, k: jit_chunk(problem, FIXED_ROW, data, s, opts, k), us0,
+                                 cbs + list(callbacks), _ROW, lookahead=True, chunk=CHUNK)
     state = finish(problem, data, state, opts, status, ahead)
     info = {"solve_time_s": time.perf_counter() - t0, "options": options._asdict(),
             "integrator": problem.integrator, "num_steps": list(problem.num_steps)}

@@ -133,22 +133,64 @@ def test_help_of_every_subcommand(capsys):
         assert "usage: stiffopt " + sub in capsys.readouterr().out
 
 
-def test_ctrl_c_returns_best_iterate_with_status(monkeypatch):
-    from stiffopt import ilqr, solver
-    prob = one_phase(N=20)
+@pytest.mark.parametrize("per_iteration", [True, False])
+def test_ctrl_c_returns_best_iterate_with_status(monkeypatch, per_iteration):
+    """Ctrl-C while the second compiled call is dispatched: the solve returns the state of
+    the first, ``INTERRUPTED``. With a callback that reads the state each call is one
+    iteration; without, one chunk of up to ``CHUNK`` iterations (here 4 of them)."""
+    from stiffopt import driver, solver
+    from test_regularization import _swing_up
+    prob = _swing_up(20)        # 17 iterations
     calls = {"n": 0}
-    real = ilqr.jit_step
+    real = solver.jit_chunk
 
-    def step(*a):
+    def chunk(problem, row, data, s, opts, limit):
         calls["n"] += 1
         if calls["n"] == 2:
             raise KeyboardInterrupt
-        return real(*a)
-    monkeypatch.setattr(solver, "jit_step", step)
-    sol = so.solve(prob)
+        return real(problem, row, data, s, opts, np.minimum(limit, 4))
+    monkeypatch.setattr(solver, "jit_chunk", chunk)
+    cbs = (driver.EachStep(lambda s: None),) if per_iteration else ()
+    sol = so.solve(prob, np.zeros(1), callbacks=cbs)
     assert sol.status == so.Status.INTERRUPTED and "interrupted" in sol.message
-    assert sol.iterations == 1 and np.isfinite(sol.cost)
+    assert sol.iterations == (1 if per_iteration else 4) and np.isfinite(sol.cost)
+    assert len(sol.history) == sol.iterations + 1
     assert sol.cost <= sol.history[0]["cost"]
+
+
+def test_chunked_drive_computes_the_same_states_rows_and_final_gains():
+    """Several iterations per compiled call (drive's ``chunk``, :func:`chunk_loop`) change
+    how often Python sees the solve, not what it computes: the rows, the final state and
+    the final gains' step of the one-iteration-per-call drive; a callback that reads the
+    state gets each iteration's own (one iteration per call)."""
+    import jax
+    from stiffopt import driver, ilqr, solver
+    from test_regularization import _swing_up
+    prob = _swing_up(20)        # 17 iterations
+    data, opts = prob.data(), solver.traced_options(so.ILQROptions())
+    us = solver.initial_controls(prob, np.zeros(1))
+    chunk = jax.jit(lambda d, s, k: driver.chunk_loop(
+        lambda z: ilqr.ilqr_step(prob, d, z, opts), solver._ROW.traced, 3, k, s))
+    init = lambda u: ilqr.jit_init(prob, data, u, opts)  # noqa: E731
+    hist = driver.History()
+    plain = driver.drive(init, lambda s: ilqr.jit_step(prob, data, s, opts), us, [hist],
+                         solver._ROW, lookahead=True)
+    runs = {}
+    for reads in (False, True):
+        h, seen = driver.History(), []
+        cbs = [h] + ([driver.EachStep(lambda s: seen.append(int(s.iteration)))] if reads else [])
+        runs[reads] = driver.drive(init, lambda s, k: chunk(data, s, k), us, cbs, solver._ROW,
+                                   lookahead=True, chunk=3) + (list(h), seen)
+    assert len(hist) >= 6     # more than one chunk
+    for s, status, ahead, h, seen in runs.values():
+        assert status == plain[1] == so.Status.CONVERGED and len(h) == len(hist)
+        for a, b in zip(h, hist):
+            assert a.keys() == b.keys()
+            np.testing.assert_allclose([a[k] for k in a], [b[k] for k in b], rtol=1e-12)
+        for x, y in zip(jax.tree_util.tree_leaves((s, ahead)),
+                        jax.tree_util.tree_leaves(plain[::2])):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-10, atol=1e-12)
+    assert runs[True][4] == list(range(1, len(hist)))
 
 
 def test_lookahead_computes_the_same_states_and_the_final_gains_step():

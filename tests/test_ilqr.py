@@ -192,29 +192,29 @@ def test_invalid_initial_guess_and_options():
 
 
 def test_changing_numbers_does_not_recompile():
-    from stiffopt import ilqr
+    from stiffopt import solver
     rng = np.random.default_rng(5)
     prob = switched_problem(random_params(rng, 3, 2), rng.normal(size=3))
     so.solve(prob, options=ONE_STEP)
-    before = ilqr.jit_step._cache_size()
+    before = solver.jit_chunk._cache_size()
     for s in range(3):
         p2 = {k: jnp.asarray(v) for k, v in random_params(np.random.default_rng(s), 3, 2).items()}
         so.solve(prob.replace(params=p2, x0=rng.normal(size=3)), durations=[0.5 + s, 0.9],
                  options=so.ILQROptions(max_iter=2, tol=1e-3 * (s + 1)))
-    assert ilqr.jit_step._cache_size() == before
+    assert solver.jit_chunk._cache_size() == before
 
 
 def test_python_floats_and_arrays_share_compiled_code():
-    from stiffopt import ilqr
+    from stiffopt import solver
     rng = np.random.default_rng(6)
     p = random_params(rng, 3, 2)
     prob = switched_problem(p, rng.normal(size=3))
     so.solve(prob, options=ONE_STEP)
-    before = ilqr.jit_step._cache_size()
+    before = solver.jit_chunk._cache_size()
     p2 = {k: np.asarray(v) for k, v in p.items()}   # NumPy instead of JAX arrays
     p2["Qv"] = np.asarray(p["Qv"], dtype=np.float32) * 2.0  # and float32: normalized
     so.solve(prob.replace(params=p2), options=ONE_STEP)
-    assert ilqr.jit_step._cache_size() == before
+    assert solver.jit_chunk._cache_size() == before
     # nested Python lists are pytrees of floats, not matrices: refused before tracing
     # with the callable named (they are not converted to arrays)
     with pytest.raises(ValueError, match="running_cost"):
@@ -227,7 +227,7 @@ def test_python_floats_and_arrays_share_compiled_code():
     for Q in (1e6, np.float64(2e6), jnp.asarray(3e6), 4e6):
         assert np.isfinite(so.solve(base.replace(params=dict(base.params, Q=Q)),
                                     options=ONE_STEP).cost)
-        sizes.append(ilqr.jit_step._cache_size())
+        sizes.append(solver.jit_chunk._cache_size())
     assert sizes[1:] == sizes[:1] * 3, sizes
 
 

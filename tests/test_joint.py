@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import stiffopt as so
-from stiffopt import ilqr, phases
+from stiffopt import ilqr, phases, solver
 from stiffopt.hybrid import batch_data
 from stiffopt.riccati import backward_pass
 from stiffopt.temporal import TemporalOptions, solve_spatiotemporal
@@ -129,12 +129,12 @@ def test_curvature_along_the_free_parameter_is_exact():
 def test_joint_solve_compiles_once_for_new_numbers():
     prob = one_phase(N=35)     # a structure no other test compiles
     solve_spatiotemporal(prob, temporal=JOINT)
-    before = ilqr.jit_step._cache_size()
+    before = solver.jit_chunk._cache_size()
     p2 = dict(prob.params, w=2.0, D=jnp.array([1.3]))
     sol = solve_spatiotemporal(prob.replace(params=p2, x0=np.array([0.1, 0.0])), durations=[1.5],
                                temporal=TemporalOptions(method="joint",
                                                         duration_bounds=(0.3, 6.0)))
-    assert ilqr.jit_step._cache_size() == before
+    assert solver.jit_chunk._cache_size() == before
     assert sol.final_time == pytest.approx((36 * 1.2 ** 2 / 2.0) ** 0.25, rel=5e-3)
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import stiffopt as so
-from stiffopt import ilqr
+from stiffopt import ilqr, solver
 
 
 def _pendulum(x, u, p):
@@ -83,9 +83,9 @@ def test_curvature_is_the_rayleigh_quotient_of_quu_along_the_step():
 def test_regularization_options_are_traced():
     prob = _swing_up(12)
     _solve(prob, 1.0, max_iter=3)
-    before = ilqr.jit_step._cache_size()
+    before = solver.jit_chunk._cache_size()
     _solve(prob, 1.0, max_iter=3, mu_relative=False, mu_min=1e-2, mu_init=0.5, reg_alpha=0.1)
-    assert ilqr.jit_step._cache_size() == before
+    assert solver.jit_chunk._cache_size() == before
 
 
 def _scaled_integrator(c, N=20):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import stiffopt as so
-from stiffopt import ilqr, shooting
+from stiffopt import ilqr, shooting, solver
 
 import lq
 from test_temporal import T_star, one_phase
@@ -153,11 +153,11 @@ def test_bad_state_guesses_are_refused():
 def test_new_state_guesses_do_not_recompile():
     prob = _lq()
     so.solve(prob, x_init=_guess(prob, 2), options=so.ILQROptions(max_iter=2))
-    sizes = (ilqr.jit_step._cache_size(), shooting.jit_init_guess._cache_size())
+    sizes = (solver.jit_chunk._cache_size(), shooting.jit_init_guess._cache_size())
     for seed in (3, 4):
         so.solve(prob.replace(x0=np.ones(3) * seed), x_init=_guess(prob, seed),
                  options=so.ILQROptions(max_iter=2, tol=1e-6 * seed))
-    assert (ilqr.jit_step._cache_size(), shooting.jit_init_guess._cache_size()) == sizes
+    assert (solver.jit_chunk._cache_size(), shooting.jit_init_guess._cache_size()) == sizes
 
 
 def test_free_timing_from_a_state_guess_reaches_the_analytic_duration():

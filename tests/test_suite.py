@@ -38,18 +38,19 @@ def _marks(name, xfails):
 
 
 STATUS_XFAIL = {
-    "trajax_cartpole": "issue 15 item 1: MAX_ITERATIONS at the 200-iteration cap, still "
-                       "descending (J 244; 221 at COST_JUMP after 323 iterations with "
-                       "max_iter 1000): every node whose angle crosses the wrapped-angle cost's "
-                       "jump limits the steps (docs/findings.md)",
+    "trajax_cartpole": "issue 15 item 1: MAX_ITERATIONS at the 200-iteration cap (J 35508, "
+                       "still creeping with 1000): the terminal angle ended past the jump of "
+                       "the wrapped-angle cost, where its gradient points away from the goal; "
+                       "which side a path ends on is decided by rounding (docs/findings.md, "
+                       "session 31)",
 }
 COST_XFAIL = {
     "pendulum": "issue 15 item 4: a local optimum in T and u (J 68.8 at T 3.54 s, gradient "
                 "2e-4); started at IPOPT's T 3.60 s stiffopt itself reaches J 7.3 at T 4.74 s",
     "cartpole_free": "issue 15 items 2, 4: CONVERGED at J 51.2, T 3.16 s, a worse local "
                      "optimum in T and u than IPOPT's (solve_multistart finds better ones)",
-    "trajax_cartpole": "issue 15 item 1: J 244 at the cap, against trajax's 101, limited by the "
-                       "wrapped-angle cost's jump (see STATUS_XFAIL)",
+    "trajax_cartpole": "issue 15 item 1: J 35508 at the cap, against trajax's 101, on the wrong "
+                       "side of the wrapped-angle cost's jump (see STATUS_XFAIL)",
 }
 NAMES = [sp.name for sp in problems.all_problems(small=True)] + [SWING]
 
@@ -126,18 +127,29 @@ def test_state_space_regularization_keeps_the_acrobot_from_creeping():
     assert sol.cost <= default.cost * (1 + REACH), (sol.cost, default.cost)
 
 
-def test_trajax_cartpole_ends_at_its_cost_jump_with_a_status_that_says_so():
-    """Given iterations enough (1000), trajax's cart-pole does not stop at a stationary point
-    but where one node's wrapped angle sits on the jump of its cost (docs/findings.md): the
-    status is COST_JUMP, and the final trajectory has a node whose wrapped angle error is at
-    the jump (0 or 2 pi to 1e-9)."""
+def test_fixed_time_solve_computes_the_iterates_of_the_compiled_loop():
+    """The fixed-time solve (chunks of iterations driven from Python, ``solver.jit_chunk``)
+    and ``ilqr_loop`` (one compiled loop: the temporal solve's inner solves) run the same
+    compiled iteration: on the small fixed-time cart-pole (113 iterations, the
+    regularization engaged) the same controls, gains and cost to the last bit, with a
+    callback that reads the state (one iteration per call) or without. (Before session 31
+    the solve's step was compiled on its own and its controls differed from the loop's by
+    1e-13 here, and on trajax's cart-pole its J by 244 against 35508.)"""
+    import jax
     import numpy as np
-    sp = problems.trajax_cartpole()
-    sol = so.solve(sp.stiffopt_problem(), sp.guess, options=so.ILQROptions(max_iter=1000))
-    assert sol.status == so.Status.COST_JUMP, (sol.status.name, sol.iterations)
-    assert sol.iterations < 1000
-    a = np.mod(np.asarray(sol.x[0])[:, 1] - np.pi, 2 * np.pi)
-    assert np.min(np.minimum(a, 2 * np.pi - a)) < 1e-9
+    from stiffopt import driver, ilqr, solver
+    sp = {p.name: p for p in problems.all_problems(small=True)}["cartpole_fixed"]
+    prob = sp.stiffopt_problem()
+    data, opts = prob.data(), solver.traced_options(so.ILQROptions())
+    us = solver.initial_controls(prob, sp.guess)
+    loop = jax.jit(lambda d, u: ilqr.ilqr_loop(prob, d, ilqr.ilqr_init(prob, d, u, opts), opts))
+    ref = loop(data, us)
+    for cbs in ((), (driver.EachStep(lambda s: None),)):
+        sol = so.solve(prob, sp.guess, callbacks=cbs)
+        assert sol.status == so.Status.CONVERGED and sol.iterations == int(ref.iteration) > 50
+        assert max(h["mu"] for h in sol.history[1:]) > 0 and sol.cost == float(ref.cost)
+        np.testing.assert_array_equal(sol.u[0], np.asarray(ref.us[0]))
+        np.testing.assert_array_equal(sol.gains[0], np.asarray(ref.L[0]))
 
 
 def test_casadi_formulation_evaluates_the_same_functions_as_stiffopt():

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import stiffopt as so
-from stiffopt import ilqr
+from stiffopt import ilqr, solver
 from lq import random_params, switched_problem
 
 COST_KEYS = ("Q", "R", "q", "Qf", "Qv")
@@ -106,10 +106,10 @@ def test_the_jump_test_tells_a_jump_from_smooth_and_kinked_costs():
 def test_termination_options_are_traced():
     prob = _lq()
     so.solve(prob, options=so.ILQROptions(max_iter=3))
-    before = ilqr.jit_step._cache_size()
+    before = solver.jit_chunk._cache_size()
     so.solve(prob, options=so.ILQROptions(max_iter=3, stall_tol=1e-3, stall_iter=2, tol=1e-6,
                                           stall_stationary=1e-2))
-    assert ilqr.jit_step._cache_size() == before
+    assert solver.jit_chunk._cache_size() == before
 
 
 def _sine(x, u, p):

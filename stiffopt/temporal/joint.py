@@ -43,9 +43,9 @@ import numpy as np
 
 from ..driver import EachStep, PackedSummary, ProgressBar, bars_enabled, drive
 from ..hybrid import HybridProblem, Phase, ProblemData, Transition
-from ..ilqr import ILQRState, jit_step
-from ..solver import (FixedTimeHistory, state_summary, finish, interrupted_stays, jit_init,
-                      make_solution, stop_test, traced_options)
+from ..ilqr import ILQRState
+from ..solver import (CHUNK, FixedTimeHistory, state_summary, finish, interrupted_stays,
+                      jit_chunk, jit_init, make_solution, stop_test, traced_options)
 from ..status import Status
 
 _CACHE: dict = {}
@@ -143,6 +143,7 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
     n = problem.state_dim
 
     summary = _JOINT_ROW.bind(n, ())
+    row = (_JOINT_ROW, (n, ()))
 
     cbs = [history]
     progress = bars_enabled() if progress is None else progress
@@ -153,9 +154,9 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
     elif callable(progress):
         cbs.append(EachStep(progress))
     state, status, ahead = drive(lambda u: jit_init(aug, adata, u, opts),
-                                 lambda s: jit_step(aug, adata, s, opts), us,
-                                 cbs + list(callbacks), summary, lookahead=True)
-    state = finish(aug, adata, state, opts, status, ahead)
+                                 lambda s, k: jit_chunk(aug, row, adata, s, opts, k), us,
+                                 cbs + list(callbacks), summary, lookahead=True, chunk=CHUNK)
+    state = finish(aug, adata, state, opts, status, ahead, row)
     stopped, status = status, Status(int(state.status))
     durations = durations_of(problem, state)
     final = data._replace(durations=jnp.asarray(durations))
