@@ -215,9 +215,14 @@ def temporal_starts(problem, multi, starts, max_outer) -> dict:
             for T1 in sorted({T_NOMINAL[0], *starts})}
 
 
-CONTINUATIONS = 3
+CONTINUATIONS = 8
 """At most this many continuations of the lowest-J capped temporal solve
-(:func:`continue_capped`)."""
+(:func:`continue_capped`). 8, not 3 (session 31): the start from T1 = 5.4 s converges after
+one continuation with this code, but after four with a program that differs only in its
+rounding (the fixed-time solve compiled as a loop of iterations: 41.44, 41.25, 39.979,
+39.9698 at the cap, then 39.9696 ``CONVERGED`` at the same times to 1 ms); with 3 the result
+fell to another start's 41.580. A continuation that ends below its cap stops the chain, so
+the extra allowance costs nothing where it is not needed."""
 
 
 def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) -> dict:
@@ -243,12 +248,14 @@ def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) ->
     return out
 
 
-def timing_candidates(problem, multi, starts, max_outer) -> dict:
+def timing_candidates(problem, multi, starts, max_outer, times=None) -> dict:
     """``{"T1 = ... s": Solution}``: :func:`temporal_starts` with the lowest-J capped one
-    continued (:func:`continue_capped`), the candidates of :func:`pick_result` at one step
-    (the robustness study's plan, ``benchmarks/casadi_multiswing.py --rule``)."""
+    continued (:func:`continue_capped`, at most ``times`` times, default
+    :data:`CONTINUATIONS`), the candidates of :func:`pick_result` at one step (the robustness
+    study's plan, ``benchmarks/casadi_multiswing.py --rule``)."""
     return continue_capped(problem, {f"T1 = {T1:g} s": s for T1, s in temporal_starts(
-        problem, multi, starts, max_outer).items()}, max_outer)
+        problem, multi, starts, max_outer).items()}, max_outer,
+        CONTINUATIONS if times is None else times)
 
 
 def pick_result(solutions: dict) -> str:

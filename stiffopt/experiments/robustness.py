@@ -102,7 +102,7 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "ms_lead_undelayed": (1.5, 0.2, 0.2),
         "ms_period_steps": ((30, 1.2), 10, 10), "ms_period_budget": (5, 1),
         "ms_mpc_first": 0, "ms_controllers": EVENT_CONTROLLERS,
-        "ms_min_remaining": 0.04,
+        "ms_min_remaining": 0.04, "ms_continuations": ms.CONTINUATIONS,
         "ms_delay_clock": "cpu", "ms_estimate": True,
         "ms_period_lead_steps_delayed": (15, 10, 10), "ms_lookahead_steps": None,
         "ms_period_budget_delayed": (5, 1), "ms_period_pipelined_delayed": False,
@@ -116,6 +116,8 @@ FULL = {"ms_dt": 0.01, "ms_outer": ms.OUTER_CAP, "ms_samples": 200, "ms_mpc_samp
         "swing_samples": 200, "swing_mpc_samples": 50, "swing_max_iter": 5,
         "swing_hessian_reuse": 0, "swing_final_resolve": True, "swing_delay_clock": "wall"}
 QUICK = {**FULL, "ms_dt": 0.02, "ms_outer": 4, "ms_samples": 8, "ms_mpc_samples": 3,
+         # 4 timing steps never converge: 3 continuations of the capped chain (CI time)
+         "ms_continuations": 3,
          "ms_replan_before": ((0, 4.0, 200, 100, 4),),        # 20 ms steps
          # the delayed MPC without its early re-plan (CI time), with its lead budget
          "ms_replan_before_delayed": (), "ms_lead": (0.6, 0.2, 0.2),
@@ -166,7 +168,8 @@ def run_robustness(quick: bool = False, progress=None, studies=STUDIES, **settin
     res, replans = {"settings": dict(cfg), "quick": quick}, []
     if "multiswing" in studies:
         opts, delayed = multiswing_options(cfg)
-        mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"])
+        mp, msol = multiswing_plan(cfg["ms_dt"], cfg["ms_outer"],
+                                   continuations=cfg["ms_continuations"])
         if progress:
             progress(f"multiswing plan: from {msol.info['plan_start']}, T1, T2, Tf = "
                      f"{', '.join(f'{t:.3f}' for t in msol.switching_times)}, "

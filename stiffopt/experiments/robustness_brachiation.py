@@ -31,12 +31,13 @@ TOL = ms.GRASP_RADIUS
 
 
 # ---------------------------------------------------------------------- plans
-def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
+def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS,
+                    continuations=ms.CONTINUATIONS):
     """Algorithm 1 on the multi-swing at step ``dt``, chosen as ``reproduce multiswing``
     chooses its result: from the initialization chain at dt = 10 ms, one temporal solve
     (``max_outer`` timing steps) from each swing-up duration in ``starts`` (and the nominal
-    one), the lowest-J one continued while it ends at its cap
-    (:func:`~stiffopt.experiments.multiswing.continue_capped`), and of these the lowest J
+    one), the lowest-J one continued while it ends at its cap, at most ``continuations``
+    times (:func:`~stiffopt.experiments.multiswing.continue_capped`), and of these the lowest J
     that ended ``CONVERGED``, else the lowest J
     (:func:`~stiffopt.experiments.multiswing.pick_result`). For ``dt`` < 10 ms that optimum,
     its controls held over the finer steps
@@ -46,7 +47,7 @@ def multiswing_plan(dt, max_outer, fine_outer=5, starts=ms.TEMPORAL_STARTS):
     from ..temporal import solve_spatiotemporal
     coarse = max(dt, 0.01)
     mp, _, multi = ms.solve_chain(coarse)
-    sols = ms.timing_candidates(mp, multi, starts, max_outer)
+    sols = ms.timing_candidates(mp, multi, starts, max_outer, continuations)
     start = ms.pick_result(sols)
     sol = sols[start]
     if dt < coarse - 1e-12:
