@@ -216,9 +216,6 @@ class _BoundSummary:
     def host(self, state):
         return self.packed.host(state, *self.args)
 
-    def traced(self, state):
-        return self.packed.traced(state, *self.args)
-
     def host_rows(self, state, rows, count):
         return self.packed.host_rows(state, rows, count, *self.args)
 
@@ -264,8 +261,9 @@ def drive(init: Callable, step: Callable, start, callbacks: Sequence[Callback] =
         step: ``step(state) -> state`` (compiled).
         start: the argument of ``init``.
         callbacks: :class:`Callback` objects, called after every iteration; closed at the end.
-        summary: ``summary(state) -> dict`` of arrays fetched once per iteration (the row
-            the callbacks get, with plain Python numbers and lists).
+        summary: ``summary(state) -> dict`` of arrays, each iteration's row (the row the
+            callbacks get, with plain Python numbers and lists), fetched once per
+            compiled call.
         lookahead: dispatch ``step`` of each state before fetching that state's row, so
             that the next iteration computes while Python fetches, runs the callbacks and
             dispatches (JAX's asynchronous dispatch). For a ``step`` that is cheap or
