@@ -248,14 +248,13 @@ def continue_capped(problem, solutions: dict, max_outer, times=CONTINUATIONS) ->
     return out
 
 
-def timing_candidates(problem, multi, starts, max_outer, times=None) -> dict:
+def timing_candidates(problem, multi, starts, max_outer, times=CONTINUATIONS) -> dict:
     """``{"T1 = ... s": Solution}``: :func:`temporal_starts` with the lowest-J capped one
-    continued (:func:`continue_capped`, at most ``times`` times, default
-    :data:`CONTINUATIONS`), the candidates of :func:`pick_result` at one step (the robustness
-    study's plan, ``benchmarks/casadi_multiswing.py --rule``)."""
+    continued (:func:`continue_capped`, at most ``times`` times), the candidates of
+    :func:`pick_result` at one step (the robustness study's plan,
+    ``benchmarks/casadi_multiswing.py --rule``)."""
     return continue_capped(problem, {f"T1 = {T1:g} s": s for T1, s in temporal_starts(
-        problem, multi, starts, max_outer).items()}, max_outer,
-        CONTINUATIONS if times is None else times)
+        problem, multi, starts, max_outer).items()}, max_outer, times)
 
 
 def pick_result(solutions: dict) -> str:

@@ -142,8 +142,8 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
     history = FixedTimeHistory()
     n = problem.state_dim
 
-    summary = _JOINT_ROW.bind(n, ())
-    row = (_JOINT_ROW, (n, ()))
+    row = (_JOINT_ROW, (n, ()))         # the compiled chunk's row, and its host side:
+    summary = _JOINT_ROW.bind(*row[1])
 
     cbs = [history]
     progress = bars_enabled() if progress is None else progress
