@@ -6,8 +6,13 @@ each problem is compiled once (a warm-up solve with the first candidate), then e
 candidate is solved and timed once (the candidates' times come from the same process,
 side by side). Peers' times are in ``benchmarks/RESULTS.md`` (suite section).
 
-    python benchmarks/regularization.py [--quick] [--only NAME ...]
+    python benchmarks/regularization.py [--quick] [--fixed] [--only NAME ...]
         [--candidate NAME field=value,field=value ...] [--out FILE]
+
+``--fixed``: the fixed-time solves alone (the inner solver without the outer loop, whose
+iteration totals follow its path): every problem at its start durations and, for a
+free-time one, also at the durations of its temporal optimum (computed once, with the
+first candidate), rows ``NAME@start`` and ``NAME@opt``.
 
 Without ``--candidate`` it runs the defaults only (candidate ``default``). Prints one row per
 problem and candidate, then the totals and the worst case per candidate; writes JSON.
@@ -54,13 +59,30 @@ def parse_candidate(text):
     return name, fields
 
 
-def solve(problem, guess, free, options):
+def solve(problem, guess, free, options, durations=None):
     t0 = time.perf_counter()
-    if free:
+    if durations is not None:
+        sol = so.solve(problem, guess, options=options, durations=durations)
+    elif free:
         sol = so.solve_spatiotemporal(problem, guess, options=options, progress=False)
     else:
         sol = so.solve(problem, guess, options=options)
     return sol, time.perf_counter() - t0
+
+
+def expand(items, fixed, only, first):
+    """``(name, problem, guess, free, durations)``: the cases selected by ``only``, with
+    ``fixed`` each at its start durations and a free-time one also at its optimum's."""
+    for name, prob, guess, free in items:
+        if only and not any(name.startswith(o) for o in only):
+            continue
+        if not fixed:
+            yield name, prob, guess, free, None
+            continue
+        yield name + "@start", prob, guess, False, np.asarray(prob.durations)
+        if free:
+            opt = solve(prob, guess, True, first)[0]
+            yield name + "@opt", prob, guess, False, np.asarray(opt.durations)
 
 
 def main(argv=None):
@@ -69,16 +91,17 @@ def main(argv=None):
     ap.add_argument("--only", nargs="*", default=None, help="problem names (prefixes)")
     ap.add_argument("--candidate", action="append", default=None,
                     help='"NAME field=value,..." (repeatable)')
+    ap.add_argument("--fixed", action="store_true",
+                    help="fixed-time solves at the start and optimal durations")
     ap.add_argument("--out", default="bench/regularization.json")
     a = ap.parse_args(argv)
     cands = [parse_candidate(c) for c in (a.candidate or ["default"])]
     rows = []
-    for name, prob, guess, free in cases(a.quick):
-        if a.only and not any(name.startswith(o) for o in a.only):
-            continue
-        solve(prob, guess, free, so.ILQROptions(**cands[0][1]))      # compile
+    for name, prob, guess, free, dur in expand(cases(a.quick), a.fixed, a.only,
+                                               so.ILQROptions(**cands[0][1])):
+        solve(prob, guess, free, so.ILQROptions(**cands[0][1]), dur)      # compile
         for cname, fields in cands:
-            sol, wall = solve(prob, guess, free, so.ILQROptions(**fields))
+            sol, wall = solve(prob, guess, free, so.ILQROptions(**fields), dur)
             r = {"problem": name, "candidate": cname, "status": sol.status.name,
                  "iterations": int(sol.iterations), "outer": sol.info.get("outer_iterations"),
                  "J": float(sol.cost), "durations": np.asarray(sol.durations).tolist(),
