@@ -17,7 +17,8 @@ Problems: the paper's swing (d_start 0.42 m, d_target 0.46 m) at T* 0.8065 s and
 0.38 -> 0.62 m at its T* 0.813 s, the suite's
 box-limited problems at their start durations, and, where example-robot-data is installed
 (the bench extra), Crocoddyl's torque-boxed double pendulum (``crocoddyl_peer.py``).
-Prints one row per problem and writes JSON.
+Prints one row per problem and writes JSON, and next to it a figure (``.png``): the accepted
+step of every iteration, the clipping-limited ones marked.
 """
 from __future__ import annotations
 
@@ -106,6 +107,32 @@ def measure(prob, durations, guess, max_iter):
     return rows, ilqr.Status(int(state.status)).name, float(state.cost)
 
 
+def figure(results, path):
+    """Accepted step per iteration, one panel per problem; clipping-limited steps marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    shown = [r for r in results if r["short_steps"]]
+    fig, axes = plt.subplots(len(shown), 1, figsize=(7, 1.6 * len(shown) + 0.6), sharex=True,
+                             squeeze=False)
+    for ax, r in zip(axes[:, 0], shown):
+        a = np.array([max(row["alpha"], 2.0 ** -16) for row in r["rows"]])
+        lim = np.array([row["clipping_limited"] for row in r["rows"]])
+        it = np.arange(1, len(a) + 1)
+        ax.semilogy(it, a, color="0.6", lw=0.8)
+        ax.semilogy(it[~lim], a[~lim], ".", color="C0", ms=4, label="other")
+        ax.semilogy(it[lim], a[lim], "x", color="C3", ms=4, label="clipping-limited")
+        ax.set_ylim(2.0 ** -17, 2.0)
+        ax.set_ylabel("step")
+        ax.set_title(f"{r['problem']}: {r['clipping_limited']} of {r['short_steps']} short "
+                     f"steps clipping-limited", fontsize=8, loc="left")
+    axes[0, 0].legend(frameon=False, fontsize=7, loc="lower right")
+    axes[-1, 0].set_xlabel("iteration (rejected steps at the bottom)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--N", type=int, default=400, help="steps of the swing and pendulum")
@@ -132,7 +159,9 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(out, json.dumps({"N": a.N, "max_iter": a.max_iter, "problems": results},
                                  indent=2))
-    print(f"wrote {out}")
+    fig = out.with_suffix(".png")
+    figure(results, fig)
+    print(f"wrote {out}, {fig}")
     return 0
 
 
