@@ -14,7 +14,8 @@ does not.
     python benchmarks/box_clipping.py [--N 400] [--max-iter 200] [--out FILE]
 
 Problems: the paper's swing (d_start 0.42 m, d_target 0.46 m) at T* 0.8065 s and the swing
-0.38 -> 0.62 m at its T* 0.813 s, the suite's
+0.38 -> 0.62 m at its T* 0.813 s, the multi-swing with w_q = 1000 at its nominal durations
+(dt 10 ms, from its experiment's chain start), the suite's
 box-limited problems at their start durations, and, where example-robot-data is installed
 (the bench extra), Crocoddyl's torque-boxed double pendulum (``crocoddyl_peer.py``).
 Prints one row per problem and writes JSON, and next to it a figure (``.png``): the accepted
@@ -57,6 +58,7 @@ def cases(N):
         d = prob.data()
         if np.any(np.isfinite(d.u_min)) or np.any(np.isfinite(d.u_max)):
             out.append((sp.name, prob, np.asarray(prob.durations), sp.guess))
+    out.append(multiswing_case())
     try:
         import crocoddyl_peer as cp
         _, P = cp.pendulum_numbers()
@@ -78,6 +80,19 @@ def _full_steps(prob, data, free, prev, options):
 
 
 _jit_full_steps = jax.jit(_full_steps, static_argnums=0)
+
+
+def multiswing_case(dt=0.01, w_q=1000.0):
+    """The multi-swing at the issue's stiffer joint-limit penalty, fixed nominal durations,
+    started as its experiment's chain is (the swing-up solved alone from the pumping law,
+    zeros after it)."""
+    from stiffopt.problems import multiswing as ms
+    sp = ms.swingup_problem(dt, w_q)
+    s0 = so.solve(sp, ms.pumping_controls(sp.num_steps[0], ms.T_NOMINAL[0]),
+                  options=ms.SOLVER_OPTIONS)
+    mp = ms.multiswing_problem(dt, w_q)
+    guess = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
+    return (f"multiswing_wq{w_q:g}_dt{dt:g}", mp, np.asarray(ms.T_NOMINAL), guess)
 
 
 def measure(prob, durations, guess, max_iter):
