@@ -124,9 +124,9 @@ def measure(prob, durations, guess, max_iter):
 
 def figure(results, path):
     """Accepted step per iteration, one panel per problem; clipping-limited steps marked."""
-    import matplotlib
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from stiffopt.plots import save        # Agg, atomic write
     shown = [r for r in results if r["short_steps"]]
     fig, axes = plt.subplots(len(shown), 1, figsize=(7, 1.6 * len(shown) + 0.6), sharex=True,
                              squeeze=False)
@@ -144,8 +144,7 @@ def figure(results, path):
     axes[0, 0].legend(frameon=False, fontsize=7, loc="lower right")
     axes[-1, 0].set_xlabel("iteration (rejected steps at the bottom)")
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None):
