@@ -14,10 +14,10 @@ does not.
     python benchmarks/box_clipping.py [--N 400] [--max-iter 200] [--out FILE]
 
 Problems: the paper's swing (d_start 0.42 m, d_target 0.46 m) at T* 0.8065 s and the swing
-0.38 -> 0.62 m at its T* 0.813 s, the multi-swing with w_q = 1000 at its nominal durations
-(dt 10 ms, from its experiment's chain start), the suite's
-box-limited problems at their start durations, and, where example-robot-data is installed
-(the bench extra), Crocoddyl's torque-boxed double pendulum (``crocoddyl_peer.py``).
+0.38 -> 0.62 m at its T* 0.813 s (T* of N = 400), the multi-swing with w_q = 1000 at its
+nominal durations (dt 10 ms, from its experiment's chain start), the suite's box-limited
+problems at their start durations, and, where example-robot-data is installed (the bench
+extra), Crocoddyl's torque-boxed double pendulum (``crocoddyl_peer.py``) at N 100 and N.
 Prints one row per problem and writes JSON, and next to it a figure (``.png``): the accepted
 step of every iteration, the clipping-limited ones marked.
 """
