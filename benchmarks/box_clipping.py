@@ -86,12 +86,9 @@ def multiswing_case(dt=0.01, w_q=1000.0):
     """The multi-swing at the issue's stiffer joint-limit penalty, fixed nominal durations,
     started as its experiment's chain is (the swing-up solved alone from the pumping law,
     zeros after it)."""
+    from stiffopt.experiments.multiswing import chain_start
     from stiffopt.problems import multiswing as ms
-    sp = ms.swingup_problem(dt, w_q)
-    s0 = so.solve(sp, ms.pumping_controls(sp.num_steps[0], ms.T_NOMINAL[0]),
-                  options=ms.SOLVER_OPTIONS)
-    mp = ms.multiswing_problem(dt, w_q)
-    guess = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
+    mp, guess, _ = chain_start(dt, w_q)
     return (f"multiswing_wq{w_q:g}_dt{dt:g}", mp, np.asarray(ms.T_NOMINAL), guess)
 
 

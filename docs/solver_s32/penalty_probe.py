@@ -21,7 +21,6 @@ for w in (1e1, 1e2, 1e3, 1e4, 1e5, 1e6):
     s = so.solve(pp.replace(params=dict(params)), u, durations=dur)
     u = np.asarray(s.u[0]); tot += s.iterations
     viol = float(np.max(np.maximum(u - hi, 0) + np.maximum(lo - u, 0)))
-    feas = so.solve(prob, np.clip(u, lo, hi), durations=dur, options=so.ILQROptions(max_iter=1))
     print(f"w={w:.0e} {s.status.name} it={s.iterations} J_pen={s.cost:.6f} max_viol={viol:.2e}")
 print("total", tot, f"{time.time()-t0:.1f}s")
 fin = so.solve(prob, np.clip(u, lo, hi), durations=dur)

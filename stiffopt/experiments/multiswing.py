@@ -63,11 +63,20 @@ def _chain_at(dt, w_q, options):
     """Pumping law -> swing-up alone -> multi-phase at step ``dt`` (no refinement); cached:
     the full experiment starts both its fixed-time and its temporal solves from it."""
     from ..solver import solve
+    mp, u_init, s0 = chain_start(dt, w_q, options)
+    return mp, u_init, solve(mp, u_init, options=options), s0
+
+
+def chain_start(dt=0.005, w_q=W_Q, options=SOLVER_OPTIONS):
+    """The chain's first two links: the swing-up solved alone from the pumping law, then the
+    multi-phase problem's start (its controls, zeros after them). Returns ``(problem,
+    u_init, swing-up solution)``."""
+    from ..solver import solve
     sp = swingup_problem(dt, w_q)
     s0 = solve(sp, pumping_controls(sp.num_steps[0], T_NOMINAL[0]), options=options)
     mp = multiswing_problem(dt, w_q)
     u_init = [s0.u[0], np.zeros((mp.num_steps[1], 2)), np.zeros((mp.num_steps[2], 2))]
-    return mp, u_init, solve(mp, u_init, options=options), s0
+    return mp, u_init, s0
 
 
 def solve_chain(dt=0.005, w_q=W_Q, verbose=False, options=SOLVER_OPTIONS, coarse=COARSE_DT):
