@@ -63,22 +63,24 @@ def _with_theta(nominal, paths, theta, derive):
 
 
 @partial(jax.jit, static_argnums=(0, 1, 2, 3))
-def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, phase, valid,
+def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, branch, valid,
                W, rho, lam, max_log):
     """``(theta, cost, lam, params)`` after ``iterations`` Levenberg-Marquardt steps (the
     parameters at the new estimate computed here too: no operation outside this compiled
-    function)."""
+    function); ``branch``: per sample, the index into ``steps`` of its phase's step."""
     nv = theta.shape[0]
 
     def residuals(th):
         p = _with_theta(nominal, paths, th, derive)
 
         def one(x, u, xn, h, j):
+            if len(steps) == 1:
+                return W * (xn - steps[0](x, u, h, p))
             pred = jax.lax.switch(j, [lambda x, u, h, F=F: F(x, u, h, p) for F in steps],
                                   x, u, h)
             return W * (xn - pred)
 
-        r = jax.vmap(one)(X, U, Xn, dt, phase)
+        r = jax.vmap(one)(X, U, Xn, dt, branch)
         return jnp.where(valid[:, None], r, 0.0).ravel()
 
     def objective(th, r):
@@ -156,8 +158,14 @@ class ParameterEstimator:
         self.window, self.min_samples = int(window), int(min_samples)
         self.prior, self.iterations, self.max_log = float(prior), int(iterations), float(max_log)
         self.derive = derive
-        self._steps = tuple(discrete_step(ph.dynamics, problem.integrator)
-                            for ph in problem.phases)
+        # one branch per distinct dynamics (phases that share theirs share one: under vmap
+        # every branch of the switch is evaluated for every sample)
+        dyn = []
+        for ph in problem.phases:
+            if ph.dynamics not in dyn:
+                dyn.append(ph.dynamics)
+        self._steps = tuple(discrete_step(f, problem.integrator) for f in dyn)
+        self._branch = np.array([dyn.index(ph.dynamics) for ph in problem.phases], np.int32)
         self.reset()
 
     def reset(self):
@@ -206,7 +214,8 @@ class ParameterEstimator:
         return _lm_update(self._steps, self.paths, self.derive, self.iterations, nominal,
                           jnp.asarray(theta), jnp.asarray(self._X), jnp.asarray(self._U),
                           jnp.asarray(self._Xn), jnp.asarray(self._dt),
-                          jnp.asarray(self._phase), jnp.asarray(valid), jnp.asarray(W),
+                          jnp.asarray(self._branch[self._phase]), jnp.asarray(valid),
+                          jnp.asarray(W),
                           jnp.asarray(self.prior), jnp.asarray(self._lam),
                           jnp.asarray(self.max_log))
 

@@ -250,3 +250,34 @@ def test_a_parameter_the_window_does_not_excite_does_not_stall_the_others_withou
     p = est.update(prob.params)
     assert float(p["body"]["m"]) == pytest.approx(1.07, rel=1e-3)
     assert float(p["b"]) == pytest.approx(0.1, rel=1e-9)
+
+
+def pend_dyn_doubled_damping(x, u, p):
+    """``pend_dyn`` with twice the damping: the dynamics of a second kind of phase."""
+    return pend_dyn(x, u, {**p, "b": 2.0 * p["b"]})
+
+
+def test_phases_that_share_dynamics_share_one_branch_and_each_sample_uses_its_own():
+    """Three phases, the first and last with one dynamics, the middle with another: the
+    fit compiles one branch per distinct dynamics (two) and recovers the true damping from
+    samples of all three phases, each residual taken with its own phase's dynamics (a
+    sample fitted with the other phase's would leave the damping off by a factor)."""
+    phases = [so.Phase(pend_dyn, pend_run, 40, 2.0),
+              so.Phase(pend_dyn_doubled_damping, pend_run, 40, 2.0),
+              so.Phase(pend_dyn, pend_run, 40, 2.0)]
+    prob = so.HybridProblem(phases, [so.Transition()] * 2, pend_final, 2, 1, x0=np.zeros(2),
+                            params={"body": {"m": 1.0, "l": 0.5}, "b": 0.1, "twice_m": 2.0})
+    est = ParameterEstimator(prob, ["b"], window=600, min_samples=50, prior=0.0, iterations=8)
+    assert len(est._steps) == 2
+    true = {"body": {"m": 1.0, "l": 0.5}, "b": 0.13, "twice_m": 2.0}
+    F = [discrete_step(f, prob.integrator) for f in (pend_dyn, pend_dyn_doubled_damping,
+                                                    pend_dyn)]
+    rng = np.random.default_rng(3)
+    x = np.array([1.0, 0.0])
+    for j in range(3):
+        for k in range(100):
+            u = rng.uniform(-2.0, 2.0, size=1)
+            est.record(j, 0.01 * k, x, u)
+            x = np.asarray(F[j](jnp.asarray(x), jnp.asarray(u), 0.01, true))
+    p = est.update(prob.params)
+    assert float(p["b"]) == pytest.approx(0.13, rel=1e-6)
