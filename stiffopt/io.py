@@ -214,11 +214,29 @@ def load(directory, name: str = "solution") -> Solution:
                              f"u {u[j].shape}, gains {gains[j].shape}, t {t[j].shape}")
     if durations.shape != (P,):
         raise InputError(f"{npz}: durations of shape {durations.shape}, expected ({P},)")
+    message = meta.get("message")
     return Solution(x=x, u=u, gains=gains, t=t, durations=durations, cost=cost,
-                    cost_terms=meta.get("cost_terms"), status=status, message=MESSAGES[status],
-                    iterations=iterations, history=meta.get("history", []),
+                    cost_terms=_nonfinite_back(meta.get("cost_terms")), status=status,
+                    message=message if isinstance(message, str) else MESSAGES[status],
+                    iterations=iterations, history=_nonfinite_back(meta.get("history", [])),
                     beta=beta, params=_params_from_json(meta.get("params")),
-                    info=meta.get("info", {}))
+                    info=_nonfinite_back(meta.get("info", {})))
+
+
+_NONFINITE = {"inf": float("inf"), "-inf": float("-inf"), "nan": float("nan")}
+
+
+def _nonfinite_back(v):
+    """The non-finite floats that :func:`_jsonable` wrote as the strings ``"inf"``,
+    ``"-inf"``, ``"nan"`` (JSON has no such numbers) made floats again, in nested dicts and
+    lists (a loaded failed solve's cost terms are numbers, as the saved ones were)."""
+    if isinstance(v, dict):
+        return {k: _nonfinite_back(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_nonfinite_back(x) for x in v]
+    if isinstance(v, str) and v in _NONFINITE:
+        return _NONFINITE[v]
+    return v
 
 
 def _reason(exc) -> str:

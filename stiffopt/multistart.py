@@ -55,11 +55,15 @@ class MultistartResult(NamedTuple):
 
     Attributes:
         best: the :class:`~stiffopt.Solution` of the best optimum (re-solved from it with
-            :func:`~stiffopt.solve_spatiotemporal`, so that it has its feedback law).
-        optima: distinct :class:`LocalOptimum` s, best first.
+            :func:`~stiffopt.solve_spatiotemporal`, so that it has its feedback law; its
+            ``iterations`` and ``history`` are that re-solve's, its ``beta`` relative to
+            the problem's nominal durations).
+        optima: distinct :class:`LocalOptimum` s, best first (each with the status of its
+            best start: a point whose solve did not converge is listed with that status).
         starts: ``(S, K+1)`` the start durations.
-        costs: ``(S,)`` the final J of each start.
+        costs: ``(S,)`` the final J of each start (``inf``/NaN where it failed).
         durations: ``(S, K+1)`` the final durations of each start.
+        statuses: ``(S,)`` the final :class:`~stiffopt.Status` of each start.
     """
 
     best: Solution
@@ -67,6 +71,7 @@ class MultistartResult(NamedTuple):
     starts: np.ndarray
     costs: np.ndarray
     durations: np.ndarray
+    statuses: list
 
 
 def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
@@ -75,8 +80,9 @@ def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
     ``[1/span, span]`` (the durations not ``free`` stay nominal)."""
     if not isinstance(num, (int, np.integer)) or isinstance(num, bool) or num < 1:
         raise ValueError(f"starts: expected a positive number of starts, received {num!r}")
-    if not np.isfinite(span) or span < 1:
-        raise ValueError(f"span: expected a finite number >= 1, received {span!r}")
+    if not np.isfinite(span) or span < 1 or (num > 1 and span == 1):
+        raise ValueError(f"span: expected a finite number >= 1 (> 1 for more than one "
+                         f"start: span 1 repeats the nominal durations), received {span!r}")
     nominal = problem.durations
     free = np.ones(problem.num_phases, bool) if free is None else np.asarray(free, bool)
     f = np.geomspace(1.0 / span, span, num) if num > 1 else np.ones(1)
@@ -91,7 +97,7 @@ def _status(outer: int, inner: int) -> Status:
 
 def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2) -> list:
     """Group final points into distinct optima (best first); non-finite costs are dropped
-    (they are failures, listed by their status in the per-start results)."""
+    (they are failures, listed by their status in ``MultistartResult.statuses``)."""
     order = np.argsort(np.where(np.isfinite(costs), costs, np.inf))
     groups = []
     for i in order:
@@ -152,6 +158,11 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
         raise ValueError(f"starts: expected durations within temporal.duration_bounds "
                          f"[{lo.tolist()}, {hi.tolist()}], received {starts.tolist()}")
     S = starts.shape[0]
+    for i in range(S):
+        same = [k for k in range(i + 1, S) if np.array_equal(starts[i], starts[k])]
+        if same:
+            raise ValueError(f"starts: expected distinct start durations, received row {i} "
+                             f"repeated in row(s) {same}: {starts[i].tolist()}")
     data = batch_data(problem.data(), S, durations=jnp.asarray(starts))
     us = tuple(jnp.broadcast_to(u, (S,) + u.shape) for u in initial_controls(problem, u_init))
     st, durs = solve_spatiotemporal_batch(problem, data, us, temporal=t, options=options,
@@ -166,4 +177,6 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
     b = optima[0].starts[0]
     best = solve_spatiotemporal(problem, tuple(np.asarray(u[b]) for u in st.inner.us),
                                 temporal=t, options=options, durations=durs[b], progress=False)
-    return MultistartResult(best, optima, starts, costs, np.asarray(durs))
+    # the re-solve starts at the optimum's durations; beta (eq. 29) is the problem's
+    best.beta = np.asarray(nominal, float) / np.asarray(best.durations, float)
+    return MultistartResult(best, optima, starts, costs, np.asarray(durs), statuses)

@@ -393,6 +393,35 @@ def _batched_loop(problem, data, us, opts):
         data, us)
 
 
+def batch_controls(problem: HybridProblem, data_batch: ProblemData, u_init_batch):
+    """``(B, us)``: the batch size of ``data_batch`` and its initial controls as per-phase
+    ``(B, N_j, m)`` float64 arrays, or a ValueError naming what does not fit: leaves
+    without one leading batch axis of size >= 1, a phase's controls of another shape (a
+    guess on another grid would be solved as another problem, and JAX's indexing would
+    repeat the last guess for missing elements), non-finite controls."""
+    leaves = jax.tree_util.tree_leaves(data_batch)
+    sizes = {int(np.shape(a)[0]) if np.ndim(a) else None for a in leaves}
+    if len(sizes) != 1 or None in sizes or min(sizes) < 1:
+        raise ValueError(f"data_batch: expected ProblemData whose leaves share one leading "
+                         f"batch axis of size >= 1, received leading sizes "
+                         f"{sorted(sizes, key=str)}")
+    B = sizes.pop()
+    us = tuple(u_init_batch)
+    if len(us) != problem.num_phases:
+        raise ValueError(f"u_init_batch: expected one array per phase ({problem.num_phases}), "
+                         f"received {len(us)}")
+    out = []
+    for j, (u, N) in enumerate(zip(us, problem.num_steps)):
+        want = (B, N, problem.control_dim)
+        if np.shape(u) != want:
+            raise ValueError(f"u_init_batch[{j}]: expected shape {want} (batch, steps of "
+                             f"phase {j}, controls), received {np.shape(u)}")
+        if not np.all(np.isfinite(np.asarray(u, dtype=float))):
+            raise ValueError(f"u_init_batch[{j}]: expected finite values, received non-finite")
+        out.append(jnp.asarray(u, dtype=jnp.float64))
+    return B, tuple(out)
+
+
 def solve_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch, *,
                 options: Optional[ILQROptions] = None) -> ILQRState:
     """Fixed-time iLQR ``vmap``-ed over a batch of problem data.
@@ -406,7 +435,8 @@ def solve_batch(problem: HybridProblem, data_batch: ProblemData, u_init_batch, *
         ``.status``, ...).
     """
     options = check_options(options)
-    return _jit_batched_loop(problem, data_batch, tuple(u_init_batch), traced_options(options))
+    _, us = batch_controls(problem, data_batch, u_init_batch)
+    return _jit_batched_loop(problem, data_batch, us, traced_options(options))
 
 
 _jit_batched_loop = jax.jit(_batched_loop, static_argnums=0)

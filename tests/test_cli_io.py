@@ -109,6 +109,24 @@ def test_save_load_roundtrip_and_replay_is_identical(tmp_path):
         load(tmp_path / "missing")
 
 
+def test_a_failed_solve_loads_with_its_message_and_non_finite_numbers(tmp_path):
+    """A saved solve's own message comes back (not the status's generic text), and the
+    non-finite numbers JSON stores as strings come back as floats: the loaded solution
+    prints as the saved one did."""
+    sol = so.solve(one_phase(N=20), options=so.ILQROptions(max_iter=3))
+    sol.message = "the rollout of iteration 2 is not finite (a test's own words)"
+    sol.cost_terms = {**sol.cost_terms, "terminal": float("inf"),
+                      "running": [float("nan")] * len(sol.cost_terms["running"])}
+    sol.info = {**sol.info, "gradient": [float("nan"), float("-inf")]}
+    save_solution(tmp_path, sol)
+    back = load(tmp_path)
+    assert back.message == sol.message
+    assert back.cost_terms["terminal"] == float("inf")
+    assert all(np.isnan(v) for v in back.cost_terms["running"])
+    assert np.isnan(back.info["gradient"][0]) and back.info["gradient"][1] == -np.inf
+    assert str(back) == str(sol)
+
+
 def test_export_resamples_zero_order_hold(tmp_path):
     prob = one_phase(N=20, T=2.0)
     sol = so.solve(prob, options=so.ILQROptions(max_iter=3))

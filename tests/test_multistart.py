@@ -11,6 +11,9 @@ import pytest
 
 import stiffopt as so
 from stiffopt import temporal
+from stiffopt.hybrid import batch_data
+from stiffopt.multistart import duration_grid
+from stiffopt.status import Status
 
 
 def _dyn(x, u, p):
@@ -75,3 +78,58 @@ def test_multistart_rejects_starts_outside_the_duration_box():
         so.solve_multistart(_problem(), starts=np.array([[5.0]]))
     with pytest.raises(ValueError, match=r"starts: expected an \(S, 1\) array"):
         so.solve_multistart(_problem(), starts=np.ones((2, 2)))
+
+
+def test_multistart_reports_every_starts_status_and_beta_against_the_nominal():
+    """Per-start statuses (a start whose outer loop is cut at max_outer = 2 says so), and
+    the best solution's beta relative to the problem's nominal duration (1 s), not to the
+    optimum it was re-solved from."""
+    T_opt, _ = _valleys()
+    res = so.solve_multistart(_problem(), starts=np.array([[0.4], [2.5]]))
+    assert [s.name for s in res.statuses] == ["CONVERGED", "CONVERGED"]
+    assert res.best.beta == pytest.approx(1.0 / res.best.durations)
+    assert res.best.durations[0] == pytest.approx(T_opt[0], rel=1e-3)
+    cut = so.solve_multistart(_problem(), starts=np.array([[0.3], [0.9]]),
+                              temporal=so.TemporalOptions(max_outer=2))
+    assert len(cut.statuses) == 2 and Status.MAX_ITERATIONS in cut.statuses
+    for o in cut.optima:
+        assert o.status == cut.statuses[o.starts[0]]
+
+
+def test_multistart_refuses_repeated_starts():
+    with pytest.raises(ValueError, match="starts: expected distinct start durations"):
+        so.solve_multistart(_problem(), starts=np.array([[2.0], [2.0]]))
+    with pytest.raises(ValueError, match="span: expected"):
+        duration_grid(_problem(), 4, span=1.0)
+
+
+def test_batch_elements_keep_their_own_nominal_and_duration_box():
+    """Two elements of one batch with nominal T 1 s and 3 s (boxes [0.25, 4] and [0.75,
+    12]): the second element's optimum, at about 8.4 s, lies in its own box only. Each
+    element ends where it ends solved alone, in both batch modes."""
+    prob = _problem()
+    data = batch_data(prob.data(), 2, durations=jnp.array([[1.0], [3.0]]))
+    data = data._replace(params={"tilt": jnp.array([0.3, -30.0])})
+    us = (jnp.zeros((2, 10, 1)),)
+    alone = [so.solve_spatiotemporal(prob, np.zeros(1), durations=np.array([T]),
+                                     params={"tilt": tilt}, progress=False)
+             for T, tilt in ((1.0, 0.3), (3.0, -30.0))]
+    assert alone[1].durations[0] > 4.0
+    for mode in ("loop", "vmap"):
+        st, durs = so.solve_spatiotemporal_batch(prob, data, us, mode=mode)
+        for b in range(2):
+            assert durs[b, 0] == pytest.approx(alone[b].durations[0], rel=1e-6), mode
+            assert float(st.cost[b]) == pytest.approx(alone[b].cost, rel=1e-9), mode
+
+
+def test_batch_refuses_controls_of_another_shape_or_count():
+    prob = _problem()
+    data = batch_data(prob.data(), 3)
+    with pytest.raises(ValueError, match=r"u_init_batch\[0\]: expected shape \(3, 10, 1\)"):
+        so.solve_spatiotemporal_batch(prob, data, (jnp.zeros((2, 10, 1)),))
+    with pytest.raises(ValueError, match=r"u_init_batch\[0\]: expected shape \(3, 10, 1\)"):
+        so.solve_batch(prob, data, (jnp.zeros((3, 7, 1)),))
+    with pytest.raises(ValueError, match="u_init_batch: expected one array per phase"):
+        so.solve_batch(prob, data, (jnp.zeros((3, 10, 1)),) * 2)
+    with pytest.raises(ValueError, match=r"u_init_batch\[0\]: expected finite"):
+        so.solve_batch(prob, data, (jnp.full((3, 10, 1), jnp.nan),))

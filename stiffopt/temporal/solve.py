@@ -18,7 +18,7 @@ from ..driver import EachStep, History, IterationTable, PackedSummary, ProgressB
     bars_enabled
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
-from ..solver import (HEADER, iteration_row, check_options, initial_controls, interrupted_stays,
+from ..solver import (HEADER, iteration_row, batch_controls, check_options, initial_controls, interrupted_stays,
                       make_solution, solve, traced_options)
 from ..status import RUNNING, Status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
@@ -233,8 +233,13 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
         raise ValueError(f"mode: expected one of {BATCH_MODES}, received {mode!r}")
     if mode == "auto":
         mode = "loop" if jax.default_backend() == "cpu" else "vmap"
-    first = jax.tree_util.tree_map(lambda a: a[0], data_batch)
-    t, variables, update, settings = resolve(problem, temporal, first)
+    B, u_init_batch = batch_controls(problem, data_batch, u_init_batch)
+    pick = lambda t, b: jax.tree_util.tree_map(lambda a: a[b], t)  # noqa: E731
+    # every element's own nominal durations, duration box and parameter bounds (validated
+    # one by one: element 0's would stop the others at its box)
+    each = [resolve(problem, temporal, pick(data_batch, b)) for b in range(B)]
+    t, variables, update = each[0][:3]
+    settings_b = [e[3] for e in each]
     if t.initial_hessian is not None:
         raise ValueError("temporal.initial_hessian: expected None in the batched solve (one "
                          "start matrix per element is not supported), received a matrix")
@@ -244,16 +249,15 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
                          "with solve_spatiotemporal instead)")
     opts = traced_options(options)
     if mode == "vmap":
+        settings = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *settings_b)
         st = _batched_outer(problem, variables, update, data_batch, tuple(u_init_batch), opts,
                             settings)
     else:
-        B = jax.tree_util.tree_leaves(data_batch)[0].shape[0]
         one = []
         for b in range(B):
-            pick = lambda t, b=b: jax.tree_util.tree_map(lambda a: a[b], t)  # noqa: E731
-            st_b, status = solve_from_python(problem, variables, update, pick(data_batch),
-                                             tuple(pick(u) for u in u_init_batch), opts,
-                                             settings)
+            st_b, status = solve_from_python(problem, variables, update, pick(data_batch, b),
+                                             tuple(pick(u, b) for u in u_init_batch), opts,
+                                             settings_b[b])
             if status == Status.INTERRUPTED:
                 raise KeyboardInterrupt
             one.append(st_b)
@@ -263,8 +267,8 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
 
 
 def _batched(problem, variables, update, data, us, opts, settings):
-    return jax.vmap(lambda d, u: outer_loop(problem, variables, update, d, u, opts, settings))(
-        data, us)
+    return jax.vmap(lambda d, u, s: outer_loop(problem, variables, update, d, u, opts, s))(
+        data, us, settings)
 
 
 _batched_outer = jax.jit(_batched, static_argnums=(0, 1, 2))
