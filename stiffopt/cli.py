@@ -296,11 +296,21 @@ def _simulate_event_based(a, prob, sol, dist, d):
     return 0
 
 
+SWEEP_FAILED = 3
+"""Exit status of ``stiffopt sweep`` where some of its tasks raised (rows ``ERROR``; the
+other rows are written)."""
+
+
 def _cmd_sweep(a):
     from .sweep import run
-    run(a.tasks, a.out, workers=a.workers, scheduler=a.scheduler, chunk=a.chunk,
-        replay=a.replay, retry_failed=a.retry_failed, progress=not a.quiet,
-        echo=(lambda *x: None) if a.quiet else print)
+    res = run(a.tasks, a.out, workers=a.workers, scheduler=a.scheduler, chunk=a.chunk,
+              replay=a.replay, retry_failed=a.retry_failed, progress=not a.quiet,
+              echo=(lambda *x: None) if a.quiet else print)
+    if res["failed"]:
+        print(f"sweep: {res['failed']} of {res['failed'] + res['solved']} tasks failed "
+              f"(status ERROR, the message in their rows of {res['out']}/results.csv); "
+              f"exit status {SWEEP_FAILED}", file=sys.stderr)
+        return SWEEP_FAILED
     return 0
 
 

@@ -307,7 +307,10 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
         echo: where the closing line goes.
 
     Returns:
-        ``{"tasks", "skipped", "solved", "failed", "seconds", "out"}`` of this run.
+        ``{"tasks", "skipped", "solved", "converged", "failed", "statuses", "seconds",
+        "out"}`` of this run: ``solved`` the tasks that returned a solution (whatever its
+        status), ``converged`` those of them that ended ``CONVERGED``, ``failed`` those
+        that raised (rows with status ``ERROR``), ``statuses`` the count of each status.
 
     Raises:
         ConfigError: bad tasks file or arguments (before anything runs).
@@ -327,11 +330,14 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "tasks.toml", Path(tasks_path).read_text())
     count = {"done": 0, "failed": 0}
+    statuses = {}
     pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
 
     def bar(rows):
         count["done"] += len(rows)
         count["failed"] += sum(r.get("status") == sweep_tasks.ERROR for r in rows)
+        for r in rows:
+            statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
         pbar.update(len(rows))
         pbar.set_postfix(failed=count["failed"], refresh=False)
 
@@ -350,9 +356,14 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
         store.flush()
     seconds = time.perf_counter() - t0
     n, failed = count["done"], count["failed"]
+    converged = statuses.get("CONVERGED", 0)
     res = {"tasks": len(tasks), "skipped": len(tasks) - len(todo), "solved": n - failed,
-           "failed": failed, "seconds": seconds, "out": str(out)}
-    echo(f"{res['solved']} solved, {failed} failed, {res['skipped']} already in {out}"
+           "converged": converged, "failed": failed, "statuses": dict(sorted(statuses.items())),
+           "seconds": seconds, "out": str(out)}
+    other = {k: v for k, v in res["statuses"].items() if k not in ("CONVERGED", sweep_tasks.ERROR)}
+    echo(f"{res['solved']} solved ({converged} CONVERGED"
+         + "".join(f", {v} {k}" for k, v in other.items())
+         + f"), {failed} failed (ERROR), {res['skipped']} already in {out}"
          + (f"; {n / seconds:.3g} tasks/s" if n else "")
          + f"; results in {out / 'results.parquet'} and results.csv")
     return res

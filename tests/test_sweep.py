@@ -168,14 +168,15 @@ def test_interrupted_sweep_keeps_finished_rows_and_resumes(tmp_path, monkeypatch
     assert (res["solved"], res["skipped"]) == (2, 1) and len(_by_key(out)) == 3
 
 
-def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path):
+def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path, capsys):
     # bars 5 cm apart with links of 0.46 and 0.40 m: no hanging posture exists, so the
     # task's build raises inside the worker (the configuration itself is valid)
     path = _write(tmp_path, BASE + "[sweep]\nmode = 'zip'\nl2 = [0.40, 0.46]\n"
                                    "d_start = [0.05, 0.42]\n")
     out = tmp_path / "out"
     res = _run(path, out, workers=0)
-    assert (res["solved"], res["failed"]) == (1, 1)
+    assert (res["solved"], res["failed"], res["converged"]) == (1, 1, 1)
+    assert res["statuses"] == {"CONVERGED": 1, sweep_tasks.ERROR: 1}
     bad, good = sorted(read_rows(out / "results.parquet"), key=lambda r: r["task"])
     assert bad["status"] == sweep_tasks.ERROR and "bar distance" in bad["error"]
     assert bad["J"] is None and bad["l2"] == 0.40 and bad["d_start"] == 0.05
@@ -189,3 +190,16 @@ def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path):
     rows = _by_key(out)
     assert len(rows) == 2 and rows[bad["key"]]["status"] == sweep_tasks.ERROR
     assert rows[bad["key"]]["task_time_s"] != bad["task_time_s"]     # the row was replaced
+    # the command line says so even with --quiet, and exits with its own status
+    assert cli.main(["sweep", str(path), "--out", str(out), "--workers", "0", "--quiet",
+                     "--retry-failed"]) == cli.SWEEP_FAILED
+    assert "1 of 1 tasks failed" in capsys.readouterr().err
+
+
+def test_a_task_that_does_not_converge_is_counted_apart(tmp_path, capsys):
+    """A solve that returns at its iteration cap is solved, not converged: the summary
+    counts it under its status."""
+    path = _write(tmp_path, BASE + "[solver]\nmax_iter = 2\n[sweep]\nkappa = [700]\n")
+    res = _run(path, tmp_path / "out", workers=0)
+    assert res["solved"] == 1 and res["converged"] == 0 and res["failed"] == 0
+    assert sum(res["statuses"].values()) == 1 and "CONVERGED" not in res["statuses"]
