@@ -72,7 +72,8 @@ def parser() -> argparse.ArgumentParser:
     mp.add_argument("--event-based", action="store_true",
                     help="state-triggered: the swing ends when the gripper comes within "
                          "--grasp-radius of the bar (not at the planned time)")
-    mp.add_argument("--grasp-radius", type=float, default=0.01, help="[m], with --event-based")
+    mp.add_argument("--grasp-radius", type=float, default=None,
+                    help="[m], with --event-based (default 0.01)")
     mp.add_argument("--mpc", action="store_true",
                     help="run under the receding-horizon controller (stiffopt.mpc): re-plans "
                          "every 0.1 s, the hand closes at the closest approach within 1 cm")
@@ -207,9 +208,14 @@ def _cmd_export(a):
 def _parse_push(s):
     try:
         t0, dur, idx, val = s.split(":")
-        return float(t0), float(dur), int(idx), float(val)
+        t0, dur, idx, val = float(t0), float(dur), int(idx), float(val)
     except ValueError:
         raise not_allowed("--push", s, "T0:DUR:INDEX:VALUE", InputError) from None
+    # a push that would never act (a negative or NaN time) is refused, not recorded
+    if not (np.isfinite(t0) and t0 >= 0 and np.isfinite(dur) and dur > 0 and np.isfinite(val)):
+        raise not_allowed("--push", s, "T0:DUR:INDEX:VALUE with T0 >= 0, DUR > 0 and a finite "
+                          "VALUE", InputError)
+    return t0, dur, idx, val
 
 
 def _cmd_simulate(a):
@@ -218,6 +224,14 @@ def _cmd_simulate(a):
     from .io import check_writable, write_json
     from .simulate import replay
     d = Path(a.dir)
+    # flags that the chosen simulation would ignore are refused, not dropped
+    if a.mpc and (a.event_based or a.feedback):
+        raise InputError("--mpc: runs its own controller and grasp; not allowed with "
+                         + " or ".join(f for f, on in (("--event-based", a.event_based),
+                                                       ("--feedback", a.feedback)) if on))
+    if a.grasp_radius is not None and not a.event_based:
+        raise InputError("--grasp-radius: only with --event-based (the planned-time replay "
+                         "and --mpc do not use it)")
     prob, sol = _load_task(d)
     check_writable(d, "DIR")
     pushes = [_parse_push(s) for s in a.push]
@@ -263,6 +277,8 @@ def _simulate_event_based(a, prob, sol, dist, d):
     from .hybrid import initial_state
     from .io import write_json
     from .simulate import EventPhase, simulate_events
+    if a.grasp_radius is None:
+        a.grasp_radius = 0.01
     if not (0 < a.grasp_radius < 0.2):
         raise not_allowed("--grasp-radius", a.grasp_radius, "0 < r < 0.2 m", InputError)
     p = prob.params

@@ -129,6 +129,14 @@ def test_bad_input_stays_exit_2_and_a_config_error_is_an_input_error(tmp_path, c
     _one_line_error(capsys)
 
 
+@pytest.mark.parametrize("push", ["1:2", "0.2:-0.1:0:5", "nan:0.1:0:5", "0.2:0.1:0:nan",
+                                  "-1:0.1:0:5", "0.2:0:0:5"])
+def test_a_push_that_would_never_act_is_refused(push):
+    with pytest.raises(InputError, match="--push"):
+        cli._parse_push(push)
+    assert cli._parse_push("0.2:0.1:3:-5") == (0.2, 0.1, 3, -5.0)
+
+
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     f = tmp_path / "r.json"
     io.write_json(f, {"a": 1})

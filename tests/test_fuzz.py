@@ -236,6 +236,8 @@ BAD_ARGV = [
     ["export", "{d}", "--rate", "inf"], ["export", "{d}", "--output", "{f}/x.csv"],
     ["simulate", "{d}", "--push", "a:b:c:d"], ["simulate", "{d}", "--push", "0:1:99:1"],
     ["simulate", "{d}", "--grasp-radius", "-1", "--event-based"],
+    ["simulate", "{d}", "--grasp-radius", "0.02"], ["simulate", "{d}", "--mpc", "--event-based"],
+    ["simulate", "{d}", "--mpc", "--feedback"], ["simulate", "{d}", "--push", "0:-1:0:1"],
     ["reproduce", "swing", "--out", "{f}/sub"], ["reproduce", "range", "--reanalyze",
                                                  "--out", "{d}"],
     ["reproduce", "multiswing", "--reanalyze", "--out", "{d}"],

@@ -142,6 +142,8 @@ def test_temporal_options_are_validated():
     for t, match in [(TemporalOptions(method="newton"), "method"),
                      (TemporalOptions(free=[True, False]), "free"),
                      (TemporalOptions(duration_bounds=(-1.0, 3.0)), "duration_bounds"),
+                     (TemporalOptions(duration_bounds=(0.1, float("nan"))), "duration_bounds"),
+                     (TemporalOptions(free=("no",)), "free"),
                      (TemporalOptions(duration_bounds=(3.0, 4.0)), "durations"),
                      (TemporalOptions(free_params=("nope",)), "free_params"),
                      (TemporalOptions(tol=-1.0), "tol"),

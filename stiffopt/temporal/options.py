@@ -169,6 +169,8 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if t.method not in METHODS + ("joint",):
         raise _bad("method", f"one of {METHODS + ('joint',)}", repr(t.method))
     K1 = problem.num_phases
+    if t.free is not None and not all(isinstance(b, (bool, np.bool_)) for b in t.free):
+        raise _bad("free", f"{K1} booleans (True: the duration is optimized)", list(t.free))
     free = (True,) * K1 if t.free is None else tuple(bool(b) for b in t.free)
     if len(free) != K1:
         raise _bad("free", f"{K1} booleans", len(free))
@@ -178,7 +180,7 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     else:
         lo = np.broadcast_to(np.asarray(t.duration_bounds[0], dtype=float), (K1,))
         hi = np.broadcast_to(np.asarray(t.duration_bounds[1], dtype=float), (K1,))
-        if np.any(~np.isfinite(lo)) or np.any(lo <= 0) or np.any(hi < lo):
+        if np.any(~np.isfinite(lo)) or np.any(lo <= 0) or np.any(~(hi >= lo)):   # NaN too
             raise _bad("duration_bounds", "0 < lo <= hi", f"lo={lo.tolist()}, hi={hi.tolist()}")
         if np.any(nominal < lo) or np.any(nominal > hi):
             raise ValueError(f"durations: expected within temporal.duration_bounds "
