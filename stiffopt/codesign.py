@@ -54,7 +54,7 @@ from .status import Status
 from .temporal import TemporalOptions, solve_spatiotemporal
 from .temporal.options import resolve
 from .temporal.sensitivities import outer_gradient
-from .temporal.variables import OuterVariables, get_param, pack, set_param, with_floats
+from .temporal.variables import OuterVariables, pack, set_param, with_floats
 
 REJECTED = {"robot.": "the initial state x0 (hanging posture) is computed from the link "
                       "lengths in NumPy, outside the traced code",
@@ -233,17 +233,16 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
     z = best["z"]
     dz = np.array([np.exp(z[i]) if nm in logs else 1.0 for i, nm in enumerate(names)])
     sols = best["sols"]
+    unconverged = [f"task {i} {s.status.name}" for i, s in enumerate(sols)
+                   if s.status != Status.CONVERGED]
     return CodesignResult(
         params=to_theta(z), cost=best["F"], costs=np.array([s.cost for s in sols]),
         gradient={nm: float(best["g"][i] / dz[i]) for i, nm in enumerate(names)},
         durations=np.array([np.asarray(s.durations) for s in sols]), solutions=sols,
-        success=bool(res.success) and all(s.status == Status.CONVERGED for s in sols),
-        message=str(res.message), evaluations=len(history), history=history)
+        success=bool(res.success) and not unconverged,
+        message=str(res.message) + ("" if not unconverged else "; the tasks' solves at the "
+                                    "result did not all converge: " + ", ".join(unconverged)),
+        evaluations=len(history), history=history)
 
 
-def design_value(params, path: str) -> float:
-    """The value at ``path`` of a (nested) ``params`` (e.g. ``Solution.params``)."""
-    return float(np.asarray(get_param(params, path)))
-
-
-__all__ = ["CodesignResult", "solve_codesign", "task_gradient", "REJECTED", "design_value"]
+__all__ = ["CodesignResult", "solve_codesign", "task_gradient", "REJECTED"]

@@ -199,6 +199,10 @@ class HybridProblem:
         x0 = self.x0 if x0 is None else x0
         x0 = jnp.asarray(x0, dtype=jnp.float64) if isinstance(x0, jax.Array) \
             else np.asarray(x0, dtype=np.float64)
+        if x0.shape != (self.state_dim,):
+            raise ValueError(f"x0: expected shape ({self.state_dim},), received {x0.shape}")
+        if isinstance(x0, np.ndarray) and not np.all(np.isfinite(x0)):  # a device array
+            raise ValueError(f"x0: expected finite values, received {x0.tolist()}")  # unread
         free = {"free_lo": np.full(len(self.free_initial), -np.inf),
                 "free_hi": np.full(len(self.free_initial), np.inf)} if self.free_initial else {}
         # one host-to-device transfer for all the numbers (one per array cost a re-plan of

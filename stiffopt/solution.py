@@ -14,7 +14,7 @@ import numpy as np
 
 from .hybrid import switching_times
 from .phases import feedback_law
-from .status import MESSAGES, Status
+from .status import Status
 
 
 @dataclass
@@ -74,8 +74,17 @@ class Solution:
         (:func:`stiffopt.phases.feedback_law`), clipped to ``bounds = (u_min, u_max)``
         where given.
 
-        Past the planned end of the phase the last gain and control are held.
+        Past the planned end of the phase the last gain and control are held, before its
+        start (``t_in_phase < 0``) the first. A phase index outside ``0 .. K`` or a time
+        that is not finite is refused (ValueError): an index of -1 would silently take the
+        last phase, a NaN time the first step.
         """
+        if isinstance(phase, bool) or not isinstance(phase, (int, np.integer)) or \
+                not 0 <= phase < len(self.u):
+            raise ValueError(f"phase: expected an integer in 0..{len(self.u) - 1}, received "
+                             f"{phase!r}")
+        if not np.isfinite(t_in_phase):
+            raise ValueError(f"t_in_phase: expected a finite time [s], received {t_in_phase!r}")
         tj = self.t[phase] - self.t[phase][0]
         N = self.u[phase].shape[0]
         # a time on a grid point up to round-off belongs to the step that starts there
@@ -106,6 +115,3 @@ class Solution:
 
     __repr__ = __str__
 
-
-def status_message(status: int) -> str:
-    return MESSAGES[Status(int(status))]
