@@ -141,6 +141,18 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
         raise ValueError("shifts: a phase cannot be cut by all of its steps")
     if substeps < 1:
         raise ValueError(f"substeps: expected an integer >= 1, received {substeps}")
+    if isinstance(max_extra, bool) or not isinstance(max_extra, (int, np.integer)) or \
+            max_extra < 0:
+        raise ValueError(f"max_extra: expected an integer >= 0, received {max_extra!r}")
+    # the plan must be on the problem's grid (an out-of-range step index is clamped by
+    # JAX: a plan of another step count would run without an error)
+    if len(sol.u) != K1 or any(
+            np.shape(u) != (N, problem.control_dim) or np.shape(x) != (N + 1, problem.state_dim)
+            or np.shape(L) != (N, problem.control_dim, problem.state_dim)
+            for u, x, L, N in zip(sol.u, sol.x, sol.gains, problem.num_steps)):
+        raise ValueError(f"sol: expected a plan of the problem's grid, {K1} phases of "
+                         f"{list(problem.num_steps)} steps, received "
+                         f"{[np.shape(u)[0] for u in sol.u]} steps")
     if guards is not None:
         guards = tuple(guards)
         if len(guards) != K1:
@@ -168,6 +180,11 @@ def sample_parameters(params, spread: dict, size: int, seed: int = 0):
     Returns:
         ``(batch, factors)``: the batched pytree and ``{path: (size,) factor}``.
     """
+    bad = {k: s for k, s in spread.items()
+           if isinstance(s, bool) or not np.isfinite(s) or not 0 <= s < 1}
+    if bad:
+        raise ValueError(f"spread: expected relative half-widths in [0, 1) (a parameter "
+                         f"scaled by U(1 - s, 1 + s) must stay positive), received {bad}")
     rng = np.random.default_rng(seed)
     factors = {k: rng.uniform(1 - s, 1 + s, size) for k, s in spread.items()}
 
@@ -193,9 +210,21 @@ def sample_parameters(params, spread: dict, size: int, seed: int = 0):
 
 
 def success_rate(errors: np.ndarray, tol: float) -> float:
-    """Fraction of samples whose every error is ``<= tol`` (NaN counts as failure)."""
-    e = np.nan_to_num(np.asarray(errors, dtype=float), nan=np.inf)
-    return float(np.mean(np.all(e <= tol, axis=-1)))
+    """Fraction of samples whose every error is ``<= tol`` (NaN counts as failure).
+
+    Args:
+        errors: ``(S,)`` one error per sample, or ``(S, E)`` several per sample (all must
+            be within ``tol``).
+        tol: a finite tolerance >= 0.
+    """
+    if not np.isfinite(tol) or tol < 0:
+        raise ValueError(f"tol: expected a finite number >= 0, received {tol!r}")
+    e = np.asarray(errors, dtype=float)
+    if e.ndim not in (1, 2) or e.shape[0] == 0:
+        raise ValueError(f"errors: expected (samples,) or (samples, errors) with at least "
+                         f"one sample, received shape {e.shape}")
+    ok = np.where(np.isnan(e), False, e <= tol)     # a NaN error is a failure
+    return float(np.mean(ok if e.ndim == 1 else np.all(ok, axis=1)))
 
 
 def success_interval(rate: float, n: int, confidence: float = 0.95) -> tuple[float, float]:

@@ -90,6 +90,18 @@ def _numpy_map(fn, params):
     return lambda x: jf(np.asarray(x, dtype=float), flat)
 
 
+class _NonFinite(Exception):
+    """Raised in a right-hand side whose derivative is not finite: SciPy's step-size
+    control never ends on a NaN error estimate (``h *= NaN``; the smallest-step test
+    compares NaN), so the integration is stopped from inside and reported instead."""
+
+
+def _finite(dx, t):
+    if not np.all(np.isfinite(dx)):
+        raise _NonFinite(f"non-finite state derivative at t = {t:.6g} s")
+    return dx
+
+
 @dataclass
 class Replay:
     """A replayed motion.
@@ -102,6 +114,10 @@ class Replay:
         terminal: its terminal cost.
         via: ``(K,)`` via-point costs.
         running: ``(K+1,)`` running costs (integrated by the ODE solver).
+        failed: the motion could not be integrated to its end (a non-finite control or
+            state derivative, or the ODE solver's own failure, e.g. a finite-time blow-up);
+            the states and controls after that point are NaN, and so are the costs.
+        reason: what failed, where and when (``""`` where nothing did).
     """
 
     t: tuple
@@ -111,6 +127,8 @@ class Replay:
     terminal: float
     via: np.ndarray
     running: np.ndarray
+    failed: bool = False
+    reason: str = ""
 
 
 def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
@@ -119,7 +137,8 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     """Run the solution's commands on the continuous dynamics with planned switching times.
 
     Args:
-        feedback: apply the sampled feedback law instead of the open-loop commands.
+        feedback: apply the sampled feedback law instead of the open-loop commands (either
+            clipped to the problem's control bounds, as the robot's actuators would).
         disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
         params: parameters for the callables; default ``sol.params`` (pass the problem's
             when the solution was loaded from disk, where structured parameters come back
@@ -130,6 +149,9 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     lo, hi = problem.bounds()
     models = phase_models(problem, problem.data(durations=sol.durations)._replace(params=p))
 
+    m = problem.control_dim
+    failure = []        # the reason of the first failure; nothing is integrated after it
+
     def run_phase(j, model, x):
         x = np.asarray(x, dtype=float)
         f = _numpy_fn(model.dynamics, p)
@@ -137,6 +159,11 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
         tg = sol.t[j]
         traj, uj, run = [x.copy()], [], 0.0
         for k in range(len(tg) - 1):
+            if failure:
+                x, run = np.full(n, np.nan), np.nan
+                traj.append(x.copy())
+                uj.append(np.full(m, np.nan))
+                continue
             u = feedback_law(sol.u[j][k], sol.x[j][k], sol.gains[j][k], x, lo, hi) \
                 if feedback else np.clip(sol.u[j][k], lo, hi)
 
@@ -144,10 +171,28 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
                 dx = f(z[:n], u)
                 if disturbance is not None:
                     dx = dx + disturbance(t, z[:n])
-                return np.concatenate([dx, np.atleast_1d(hfun(z[:n], u))])
+                return _finite(np.concatenate([dx, np.atleast_1d(hfun(z[:n], u))]), t)
 
-            r = solve_ivp(rhs, (tg[k], tg[k + 1]), np.concatenate([x, [0.0]]), method=method,
-                          rtol=rtol, atol=atol)
+            where = f"phase {j}, step {k} (t = {tg[k]:.6g} s)"
+            if not np.all(np.isfinite(u)) or not np.all(np.isfinite(x)):
+                failure.append(f"non-finite {'control' if np.all(np.isfinite(x)) else 'state'} "
+                               f"at {where}")
+                r = None
+            else:
+                try:
+                    r = solve_ivp(rhs, (tg[k], tg[k + 1]), np.concatenate([x, [0.0]]),
+                                  method=method, rtol=rtol, atol=atol)
+                except _NonFinite as exc:
+                    failure.append(f"{exc} in {where}")
+                    r = None
+                if r is not None and r.status < 0:
+                    failure.append(f"the ODE solver failed in {where} at t = {r.t[-1]:.6g} s: "
+                                   f"{r.message}")
+            if failure:
+                x, run = np.full(n, np.nan), np.nan
+                traj.append(x.copy())
+                uj.append(u)
+                continue
             x = r.y[:n, -1]
             run += r.y[n, -1]
             traj.append(x.copy())
@@ -162,7 +207,10 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     dur = 0.0 if problem.duration_cost is None else float(
         problem.duration_cost(jnp.asarray(sol.durations), p))
     total = terminal + float(np.sum(via)) + float(np.sum(running)) + dur
-    return Replay(ts, xs, us, total, terminal, np.asarray(via), np.asarray(running))
+    if failure:         # NaN costs, never the cost of the part that was integrated
+        total = terminal = float("nan")
+    return Replay(ts, xs, us, total, terminal, np.asarray(via), np.asarray(running),
+                  failed=bool(failure), reason=failure[0] if failure else "")
 
 
 @dataclass
@@ -199,16 +247,23 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         min_phase: shortest real phase [s], one or one per phase; a phase ended sooner is
             chattering and stops the run as a failure (``0`` turns the check off).
         failure: optional ``fail(x) -> bool`` checked at every sample; stops the run.
-        disturbance: optional ``d(t, x) -> (n,)`` added to the state derivative.
+        disturbance: optional ``d(t, x, phase) -> (n,)`` added to the state derivative
+            (``phase`` the index of the running phase).
 
     Returns:
         dict with ``t`` ``(S,)``, ``x`` ``(S, n)``, ``u`` ``(S, m)``, ``phase`` ``(S,)``,
         ``events`` (list of ``(t, phase_ended)``), ``event_states`` ``(E, n)`` (the states
         at the events, before their resets), ``phase_durations`` ``(E,)`` (the length of
         each phase an event ended), ``failed`` (bool) / ``reason`` (``"chattering: ..."``,
-        ``"non-finite state"``, ``"failure condition"`` or ``""``) and ``capped`` (the
-        run stopped at ``max_events`` before ``t_end``).
+        ``"non-finite state"``, ``"non-finite control ..."``, ``"non-finite state
+        derivative ..."``, ``"the ODE solver failed ..."``, ``"failure condition"`` or
+        ``""``) and ``capped`` (the run stopped at ``max_events`` before ``t_end``).
     """
+    if not np.isfinite(t_end) or t_end <= 0:
+        raise ValueError(f"t_end: expected a finite time > 0 [s], received {t_end!r}")
+    if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) or \
+            max_events < 1:
+        raise ValueError(f"max_events: expected an integer >= 1, received {max_events!r}")
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
     gs = [_numpy_map(ph.guard, params) for ph in phases]
     resets = [None if ph.reset is None else _numpy_map(ph.reset, params) for ph in phases]
@@ -224,6 +279,9 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
     failed, reason = False, ""
     while t < t_end and len(events) < max_events:
         u = np.asarray(policy(j, t - t_phase, x), dtype=float)
+        if not np.all(np.isfinite(u)):
+            failed, reason = True, f"non-finite control at t = {t:.6g} s (phase {j})"
+            break
         # samples on the phase's own grid t_phase + i * dt
         i = np.floor((t - t_phase) / cdt[j] + 1e-9) + 1
         t1 = min(t_phase + i * cdt[j], t_end)
@@ -236,10 +294,18 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
 
         def rhs(tt, z, u=u, j=j):
             dx = fs[j](z, u)
-            return dx if disturbance is None else dx + disturbance(tt, z, j)
+            return _finite(dx if disturbance is None else dx + disturbance(tt, z, j), tt)
 
-        r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol,
-                      events=ev if armed else None)
+        try:
+            r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol,
+                          events=ev if armed else None)
+        except _NonFinite as exc:
+            failed, reason = True, f"{exc} (phase {j})"
+            break
+        if r.status < 0:    # e.g. a finite-time blow-up: t would never advance again
+            failed, reason = True, (f"the ODE solver failed at t = {float(r.t[-1]):.6g} s "
+                                    f"(phase {j}): {r.message}")
+            break
         t, x = float(r.t[-1]), r.y[:, -1].copy()
         if armed and r.status == 1 and len(r.t_events[0]):
             t = float(r.t_events[0][0])

@@ -176,3 +176,32 @@ def test_the_success_interval_is_wilsons_score_interval():
         success_interval(0.5001, 8)
     with pytest.raises(ValueError, match="at least one sample"):
         success_interval(0.0, 0)
+
+
+def test_success_rate_of_one_error_per_sample_and_bad_tolerance():
+    """A 1-D array is one error per sample (reducing it over the samples gave 0 or 1)."""
+    assert success_rate(np.array([0.001, 0.5, 0.002, 0.003]), 0.01) == 0.75
+    assert success_rate(np.array([0.001, np.nan]), 0.01) == 0.5
+    for tol in (float("nan"), -1.0):
+        with pytest.raises(ValueError, match="tol"):
+            success_rate(np.array([0.001]), tol)
+    with pytest.raises(ValueError, match="errors"):
+        success_rate(np.zeros((0,)), 0.01)
+
+
+def test_a_plan_of_another_grid_or_a_negative_extra_is_refused(switched):
+    prob, sol = switched
+    import dataclasses
+    other = so.solve(prob.replace(phases=[dataclasses.replace(prob.phases[0], num_steps=9),
+                                          prob.phases[1]]), options=so.ILQROptions(max_iter=2))
+    with pytest.raises(ValueError, match="sol: expected a plan of the problem's grid"):
+        perturbed_rollouts(prob, other, _batch(prob.data().params, 2), feedback=True)
+    with pytest.raises(ValueError, match="max_extra"):
+        perturbed_rollouts(prob, sol, _batch(prob.data().params, 2), feedback=True,
+                           max_extra=-5)
+
+
+def test_a_spread_that_could_make_a_parameter_negative_is_refused():
+    for s in (1.5, float("nan"), -0.1):
+        with pytest.raises(ValueError, match="spread"):
+            sample_parameters({"m": 1.0}, {"m": s}, 5)

@@ -68,3 +68,51 @@ def test_another_robot_runs_the_code_compiled_for_the_first():
     assert [c for c, _ in runs[1:]] == [0, 0], runs
     np.testing.assert_allclose([t for _, t in runs], [np.pi / (2 * np.sqrt(k)) for k in
                                                      (4.0, 9.0, 16.0)], rtol=1e-7)
+
+
+def _blow_up():
+    """x' = 1 + 50 x^2 from x = 0: x = tan(sqrt(50) t) / sqrt(50) leaves to infinity at
+    t* = pi / (2 sqrt(50)) = 0.2221 s, a finite-time blow-up no integrator can pass."""
+    return EventPhase(lambda x, u, p: jnp.array([1.0 + 50.0 * x[0] ** 2]),
+                      lambda x, p: 1.0 + 0.0 * x[0], 1.0)
+
+
+@pytest.mark.parametrize("case", ["blow-up", "nan control", "nan derivative"])
+def test_a_motion_that_cannot_be_integrated_is_a_failure_with_its_reason(case):
+    """Each of these hung (the ODE solver's failure ignored, t never advancing; a NaN
+    derivative makes SciPy's step-size loop run forever) before it was reported."""
+    if case == "blow-up":
+        ph, policy = _blow_up(), (lambda j, t, x: np.zeros(1))
+        want = "the ODE solver failed"
+    elif case == "nan control":
+        ph = EventPhase(lambda x, u, p: jnp.array([u[0]]), lambda x, p: 1.0 + 0.0 * x[0], 1.0)
+        policy = lambda j, t, x: np.array([np.nan if t > 0.1 else 1.0])  # noqa: E731
+        want = "non-finite control at t = 0.1"
+    else:
+        ph = EventPhase(lambda x, u, p: jnp.array([jnp.where(x[0] > 0.05, jnp.nan, 1.0)]),
+                        lambda x, p: 1.0 + 0.0 * x[0], 1.0)
+        policy, want = (lambda j, t, x: np.zeros(1)), "non-finite state derivative"
+    sim = simulate_events([ph], np.zeros(1), policy, {}, t_end=1.0, control_dt=1e-2)
+    assert sim["failed"] and sim["reason"].startswith(want), sim["reason"]
+    assert sim["t"][-1] < 0.3 and np.all(np.isfinite(sim["x"]))
+
+
+def test_replay_of_a_motion_that_blows_up_is_failed_with_nan_costs():
+    import stiffopt as so
+    prob = so.HybridProblem([so.Phase(lambda x, u, p: jnp.array([1.0 + 50.0 * x[0] ** 2]),
+                                      lambda x, u, p: u @ u, 10, 0.4)], [],
+                            lambda x, p: x[0] ** 2, 1, 1, x0=np.zeros(1))
+    sol = so.solve(prob, options=so.ILQROptions(max_iter=1))
+    from stiffopt.simulate import replay
+    rep = replay(prob, sol)
+    assert rep.failed and rep.reason.startswith("the ODE solver failed in phase 0, step 5")
+    assert np.isnan(rep.cost) and np.isnan(rep.terminal)
+    assert np.all(np.isfinite(rep.x[0][:6])) and np.all(np.isnan(rep.x[0][6:]))
+
+
+def test_bad_run_length_is_rejected():
+    for kw, match in (({"t_end": float("nan")}, "t_end"), ({"t_end": -1.0}, "t_end"),
+                      ({"t_end": 1.0, "max_events": -3}, "max_events")):
+        with pytest.raises(ValueError, match=match):
+            simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
+                            **kw)
