@@ -187,8 +187,11 @@ class ParameterEstimator:
         where both lie in the same phase, the later one later (no event between)."""
         x, u = np.asarray(x, float), np.asarray(u, float)
         K1, n, m = self.problem.num_phases, self.problem.state_dim, self.problem.control_dim
-        if not isinstance(phase, (int, np.integer)) or not 0 <= phase < K1:
+        if isinstance(phase, bool) or not isinstance(phase, (int, np.integer)) or \
+                not 0 <= phase < K1:
             raise ValueError(f"phase: expected an integer in 0..{K1 - 1}, received {phase!r}")
+        if not np.isfinite(t_in_phase):
+            raise ValueError(f"t_in_phase: expected a finite time [s], received {t_in_phase!r}")
         if x.shape != (n,) or u.shape != (m,):
             raise ValueError(f"x, u: expected shapes ({n},) and ({m},), received {x.shape} "
                              f"and {u.shape}")

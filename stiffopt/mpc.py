@@ -326,6 +326,14 @@ class MPCController:
         phase ``j`` on ``steps`` steps where given, default the newest plan's; ``periodic``:
         with ``options.period_budget``; ``budget``: ``(max_iter, max_outer)`` instead)."""
         o = self.options
+        K1 = self.problem.num_phases
+        if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or not 0 <= j < K1:
+            raise ValueError(f"j: expected a phase index in 0..{K1 - 1}, received {j!r}")
+        if not (np.isfinite(t) and t >= 0):
+            raise ValueError(f"t: expected a finite time >= 0 s into phase {j}, received {t!r}")
+        if np.shape(x) != (self.problem.state_dim,):
+            raise ValueError(f"x: expected shape ({self.problem.state_dim},), received "
+                             f"{np.shape(x)}")
         max_iter, max_outer = budget if budget is not None else o.period_budget \
             if periodic and o.period_budget is not None else (o.max_iter, o.max_outer)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -334,8 +342,9 @@ class MPCController:
         clock = self._phase_start + t
         lead, k = self._lead(j, t, steps, periodic)
         x_hat = self._predict(j, t, x, lead, steps) if lead > 0 else None
-        if x_hat is None or not np.all(np.isfinite(x_hat)):
-            lead = 0.0      # from the measured state (a diverging prediction: recorded lead 0)
+        diverged = x_hat is not None and not np.all(np.isfinite(x_hat))
+        if x_hat is None or diverged:
+            lead = 0.0      # from the measured state (a diverging prediction says so)
         else:
             x, t = x_hat, t + lead
             if k > 0:       # the kept grid's steps after the lead
@@ -361,7 +370,8 @@ class MPCController:
             sol.info.get("inner_status") == Status.MAX_ITERATIONS.name
         rec = Replan(clock, j, self._cycle, t - lead, compute, sol.status, bool(exhausted),
                      sol.cost, warm_cost, lead=lead, cpu_s=cpu, periodic=periodic,
-                     timed_out=bool(timed_out), hessian_reused=bool(reuse))
+                     timed_out=bool(timed_out), hessian_reused=bool(reuse),
+                     prediction_failed=bool(diverged))
         if shares:
             H = sol.info.get("outer_hessian")
             if H is None:
@@ -611,13 +621,17 @@ class MPCController:
     # ------------------------------------------------------------------ reporting
     def timing(self) -> dict:
         """Compute times of the re-plans [ms]: ``{"count", "median", "p95", "max",
-        "budget_exhausted"}`` (the last: the fraction of re-plans cut by the budget)."""
+        "budget_exhausted", "cpu_median", "cpu_p95", "cpu_max"}`` (``budget_exhausted``:
+        the fraction of re-plans cut by the budget; ``cpu_*``: the process's CPU time;
+        :func:`~stiffopt.shortened.replan_summary`)."""
         return replan_summary(self.replans)
 
     @property
     def status(self) -> str:
         """A readable state of the controller: re-plans so far and how many the budget cut."""
         s = self.timing()
+        if not s["count"]:
+            return "0 re-plans"
         failed = sum(r.status == Status.NON_FINITE for r in self.replans)
         return (f"{s['count']} re-plans, {100 * s['budget_exhausted']:.0f} % ended by the "
                 f"compute budget (best iterate used), median {s['median']:.1f} ms"

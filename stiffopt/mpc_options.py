@@ -155,15 +155,21 @@ class Replan:
     Attributes:
         clock: simulated time of the request [s]; phase: global phase index; cycle: cycle
         count (repeating movements); t_in_phase: time into the phase [s]; compute_s: wall
-        time of the solve [s]; status: the solve's :class:`~stiffopt.Status`;
+        time of the whole re-plan [s] (the estimator's update, the prediction, the warm
+        start and the solve); status: the solve's :class:`~stiffopt.Status`;
         budget_exhausted: the budget ended before convergence (best iterate used);
         cost: the plan's cost; warm_cost: the cost of the shifted previous plan's closed-loop
         rollout (what keeping the old law would give on the model); applied_at: clock
         when the plan took over (``None`` if superseded first); lead: how far ahead of
-        the request the plan starts [s] (``options.lead``; 0 where the phase ends first);
+        the request the plan starts [s] (``options.lead``; 0 where the phase ends first
+        or the prediction diverged, told apart by ``prediction_failed``);
         cpu_s: the process's CPU time over the re-plan [s]; periodic: a re-plan of
-        ``options.replan_period`` (with ``options.period_budget``); timed_out: its time
-        limit (``time_budget_s``, ``lead_budget``) ended it (then also ``budget_exhausted``).
+        ``options.replan_period`` or ``options.period_steps`` (with
+        ``options.period_budget``); timed_out: its time limit (``time_budget_s``,
+        ``lead_budget``) ended it (then also ``budget_exhausted``); hessian_reused: it
+        started its quasi-Newton matrix from an earlier re-plan's (``hessian_reuse``);
+        prediction_failed: the state predicted ``lead`` ahead was not finite, so the
+        re-plan planned from the measured state instead.
     """
 
     clock: float
@@ -181,6 +187,7 @@ class Replan:
     periodic: bool = False
     timed_out: bool = False
     hessian_reused: bool = False
+    prediction_failed: bool = False
 
 
 def _per_phase(name: str, what: str, received, problem: HybridProblem) -> ValueError:
@@ -202,9 +209,24 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
         raise ValueError(f"options: expected stiffopt.MPCOptions, received "
                          f"{type(options).__name__}")
     o = options
-    if int(o.max_iter) < 1 or int(o.max_outer) < 1:
+    if not (_integer(o.max_iter, 1) and _integer(o.max_outer, 1)):
         raise ValueError(f"options.max_iter / max_outer: expected integers >= 1, received "
-                         f"{o.max_iter} / {o.max_outer}")
+                         f"{o.max_iter!r} / {o.max_outer!r}")
+    if not isinstance(o.apply_delay, (bool, np.bool_)):
+        raise ValueError(f"options.apply_delay: expected True or False, received "
+                         f"{o.apply_delay!r}")
+    if not isinstance(o.solver, ILQROptions):
+        raise ValueError(f"options.solver: expected stiffopt.ILQROptions, received "
+                         f"{type(o.solver).__name__}")
+    from .solver import check_options
+    check_options(o.solver)
+    try:
+        radius = float(o.trust_radius)
+    except (TypeError, ValueError):
+        radius = float("nan")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"options.trust_radius: expected a finite number > 0 (log-duration "
+                         f"units), received {o.trust_radius!r}")
     periods = _periods(options, problem)
     if periods is None:
         raise _per_phase("replan_period", "times > 0 s or None", o.replan_period, problem)
@@ -217,7 +239,7 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          "S > 0 s) or None", o.period_steps, problem)
     if o.period_budget is not None and (
             np.ndim(o.period_budget) != 1 or len(o.period_budget) != 2
-            or int(o.period_budget[0]) < 1 or int(o.period_budget[1]) < 0):
+            or not _integer(o.period_budget[0], 1) or not _integer(o.period_budget[1], 0)):
         raise ValueError(f"options.period_budget: expected None or (max_iter >= 1, "
                          f"max_outer >= 0), received {o.period_budget}")
     if not 0 < float(o.min_remaining) <= 1:
@@ -239,10 +261,10 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"period_pipelined (a re-plan is due before the plan before it "
                          f"starts otherwise), received {o.period_lead_steps!r} for P "
                          f"{[steps_of[j][0] for j in ahead]} in phases {ahead}")
-    bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5) or not 0 <= int(e[0]) <
-           problem.num_phases or not float(e[1]) > 0
-           or (len(e) > 2 and e[2] is not None and int(e[2]) < 1)
-           or (len(e) > 3 and int(e[3]) < 1) or (len(e) > 4 and int(e[4]) < 1)]
+    bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5)
+           or not _integer(e[0], 0, problem.num_phases - 1) or not float(e[1]) > 0
+           or (len(e) > 2 and e[2] is not None and not _integer(e[2], 1))
+           or (len(e) > 3 and not _integer(e[3], 1)) or (len(e) > 4 and not _integer(e[4], 1))]
     if bad:
         raise ValueError(f"options.replan_before: expected (phase in 0.."
                          f"{problem.num_phases - 1}, seconds > 0[, steps >= 1 or None"
@@ -286,7 +308,27 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     if o.reference not in REFERENCES:
         raise ValueError(f"options.reference: expected one of {REFERENCES}, received "
                          f"{o.reference!r}")
+    never = [j for j, e in enumerate(steps_of) if e is not None and (
+        e[1] < 1 or e[1] * float(plan.durations[j]) / int(plan.u[j].shape[0])
+        <= o.min_remaining * float(plan.durations[j]))]
+    if never:
+        raise ValueError(f"options.period_steps: expected S above the min_remaining floor "
+                         f"({o.min_remaining} of the phase's planned duration) and at least "
+                         f"one step of the plan, received {o.period_steps!r}: no periodic "
+                         f"re-plan would run in phases {never}")
     return periods, steps_of, lead_steps
+
+
+def _integer(v, lo, hi=None) -> bool:
+    """Whether ``v`` is an integer (not a bool; an integral float such as 5.0 allowed) in
+    ``[lo, hi]``: a float like 1.9 or 0.5 is refused, never truncated by ``int()``."""
+    if isinstance(v, (bool, np.bool_)):
+        return False
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return False
+    return f.is_integer() and f >= lo and (hi is None or f <= hi)
 
 
 def _periods(options, problem):
@@ -317,8 +359,7 @@ def _period_steps(options, problem, plan):
         P, S = tuple(e) if isinstance(e, (tuple, list)) and len(e) == 2 else \
             (None, None) if isinstance(e, (tuple, list)) else (e, None)
         try:
-            if P is None or int(P) != float(P) or int(P) < 1 or \
-                    (S is not None and not float(S) > 0):
+            if P is None or not _integer(P, 1) or (S is not None and not float(S) > 0):
                 return None
         except (TypeError, ValueError):
             return None
@@ -335,7 +376,7 @@ def _period_leads(options, problem):
         return [0] * K1
     per = list(k) if isinstance(k, (tuple, list)) else [k] * K1
     try:
-        if len(per) != K1 or any(int(v) != float(v) or int(v) < 0 for v in per):
+        if len(per) != K1 or any(not _integer(v, 0) for v in per):
             return None
     except (TypeError, ValueError):
         return None

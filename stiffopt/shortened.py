@@ -15,6 +15,7 @@ compute-time summary of re-plans.
 from __future__ import annotations
 
 import copy
+from collections import OrderedDict
 from functools import partial
 
 import jax
@@ -26,7 +27,22 @@ from .phases import Law, phase_models, rollout_phases
 from .solution import Solution
 
 # ---------------------------------------------------------------------- suffix problems
-_WRAPPED: dict = {}
+_WRAPPED: "OrderedDict" = OrderedDict()
+"""The wrappers of :func:`_lift` and :func:`_suffix_duration_cost`, one per user callable
+(so that suffix problems compare equal and share compiled code), the least recently used
+dropped beyond :data:`WRAPPED_KEPT` (each holds its callable: problems built with fresh
+lambdas would otherwise keep every one alive)."""
+
+WRAPPED_KEPT = 1024
+
+
+def _wrapped(key, make):
+    if key not in _WRAPPED:
+        _WRAPPED[key] = make()
+        while len(_WRAPPED) > WRAPPED_KEPT:
+            _WRAPPED.popitem(last=False)
+    _WRAPPED.move_to_end(key)
+    return _WRAPPED[key]
 
 
 def _lift(fn, arity):
@@ -34,26 +50,25 @@ def _lift(fn, arity):
     ``fn``, so that suffix problems compare equal and share compiled code)."""
     if fn is None:
         return None
-    key = (fn, arity)
-    if key not in _WRAPPED:
+
+    def make():
         if arity == 3:
             def w(x, u, p):
                 return fn(x, u, p[0])
         else:
             def w(x, p):
                 return fn(x, p[0])
-        _WRAPPED[key] = w
-    return _WRAPPED[key]
+        return w
+    return _wrapped((fn, arity), make)
 
 
 def _suffix_duration_cost(fn, j):
-    key = (fn, "duration", j)
-    if key not in _WRAPPED:
+    def make():
         def c(d, p):
             full = p[1].at[j:].add(d)
             return fn(full, p[0])
-        _WRAPPED[key] = c
-    return _WRAPPED[key]
+        return c
+    return _wrapped((fn, "duration", j), make)
 
 
 def step_counts(name: str, counts, num_phases: int, allow_none: bool = False) -> tuple:

@@ -324,6 +324,13 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out: {str(out)!r} is not a directory")
+    kept = out / "tasks.toml"
+    if kept.is_file() and kept.read_text() != Path(tasks_path).read_text() and \
+            (out / "results.parquet").exists():
+        raise ConfigError(f"--out: {str(out)!r} holds the results of another tasks file "
+                          f"({kept}); its rows would mix with this one's under the same "
+                          f"task numbers: use another --out (or the same tasks file to "
+                          f"resume)")
     store = ResultStore(out, FLUSH_SECONDS)
     done = store.finished(retry_failed)
     todo = [t for t in tasks if t["key"] not in done]

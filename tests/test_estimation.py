@@ -113,6 +113,11 @@ def test_bad_input_is_refused_with_the_name_of_the_argument():
         ParameterEstimator(prob, ["b"], window=1)
     with pytest.raises(ValueError, match="prior"):
         ParameterEstimator(prob, ["b"], prior=float("nan"))
+    est = ParameterEstimator(prob, ["b"])
+    with pytest.raises(ValueError, match="phase"):
+        est.record(True, 0.0, np.zeros(2), np.zeros(1))
+    with pytest.raises(ValueError, match="t_in_phase"):
+        est.record(0, float("nan"), np.zeros(2), np.zeros(1))
 
 
 def test_a_nan_sample_is_not_stored_and_a_nan_model_is_an_error():

@@ -1014,10 +1014,28 @@ def test_options_that_would_silently_turn_the_controller_off_are_rejected(di_pla
                        ({"replan_at_events": (3,)}, "replan_at_events"),
                        ({"time_budget_s": float("nan")}, "time_budget_s"),
                        ({"time_budget_s": -1.0}, "time_budget_s"),
-                       ({"lead": float("inf")}, "lead")):
+                       ({"lead": float("inf")}, "lead"),
+                       # numbers that int() would have truncated, or bool() taken as True
+                       ({"max_iter": 1.9}, "max_iter"), ({"max_outer": 0.5}, "max_outer"),
+                       ({"period_budget": (3, 0.5)}, "period_budget"),
+                       ({"replan_before": ((0.7, 0.5),)}, "replan_before"),
+                       ({"period_steps": True}, "period_steps"),
+                       ({"apply_delay": "no"}, "apply_delay"),
+                       ({"trust_radius": -0.05}, "trust_radius"),
+                       ({"trust_radius": float("nan")}, "trust_radius"),
+                       ({"solver": None}, "solver"),
+                       # a periodic schedule that would never fire: S below one step
+                       ({"period_steps": ((1, 0.5 * sol.durations[0] / 25),)}, "period_steps")):
         with pytest.raises(ValueError, match=match):
             MPCController(prob, sol, MPCOptions(**bad))
-    MPCController(prob, sol, MPCOptions(replan_at_events=(0,), time_budget_s=0.5))
+    c = MPCController(prob, sol, MPCOptions(replan_at_events=(0,), time_budget_s=0.5))
+    assert c.status == "0 re-plans"          # before the first re-plan (it raised)
+    for args, match in (((1, 0.0, np.zeros(2)), "j: expected"),
+                        ((0, -0.5, np.zeros(2)), "t: expected"),
+                        ((0, float("nan"), np.zeros(2)), "t: expected"),
+                        ((0, 0.1, np.zeros(3)), "x: expected")):
+        with pytest.raises(ValueError, match=match):
+            c.replan(*args)
 
 
 def test_hessian_reuse_passes_each_replans_matrix_to_the_next_ones_without_compiling(di_plan):

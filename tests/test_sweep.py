@@ -203,3 +203,15 @@ def test_a_task_that_does_not_converge_is_counted_apart(tmp_path, capsys):
     res = _run(path, tmp_path / "out", workers=0)
     assert res["solved"] == 1 and res["converged"] == 0 and res["failed"] == 0
     assert sum(res["statuses"].values()) == 1 and "CONVERGED" not in res["statuses"]
+
+
+def test_another_tasks_file_into_the_same_folder_is_refused(six_in_process, tmp_path):
+    """Resuming takes the same tasks file; another one's rows would mix with the first's
+    under the same task numbers."""
+    import shutil
+    _, w0 = six_in_process
+    out = tmp_path / "copy"
+    shutil.copytree(w0, out)
+    other = _write(tmp_path, BASE + "[sweep]\nd_target = [0.50]\n", "other.toml")
+    with pytest.raises(ConfigError, match="holds the results of another tasks file"):
+        _run(other, out, workers=0)
