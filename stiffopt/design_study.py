@@ -116,7 +116,9 @@ def grid_weighted_cost(rows, kappas, levers, targets, fixed) -> np.ndarray:
     for i, k in enumerate(kappas):
         for j, b in enumerate(levers):
             J = [r["J"] for r in rows if r["fixed_stiffness"] == fixed and np.isclose(r["kappa"], k)
-                 and np.isclose(r["B"], b) and any(np.isclose(r["d_target"], t) for t in targets)]
+                 and np.isclose(r["B"], b) and any(np.isclose(r["d_target"], t) for t in targets)
+                 and r.get("status") not in FAILED and r["J"] is not None
+                 and np.isfinite(r["J"])]      # a failed task's target is missing: NaN
             if len(J) == len(targets):
                 F[i, j] = float(np.sum(J))
     return F
@@ -248,16 +250,22 @@ def cost_figure(res: dict):
     for ax, kind in zip(axes, KINDS):
         for c, (k, pts) in zip(("C0", "C1", "C2"), res["cost_curves"][kind].items()):
             d = np.array([p[0] for p in pts])
-            J = np.array([p[1] for p in pts])
-            ok = np.array([p[3] not in FAILED and p[2] <= TOLERANCE for p in pts])
+            J = np.array([np.nan if p[1] is None else p[1] for p in pts], dtype=float)
+            err = np.array([np.inf if p[2] is None else p[2] for p in pts], dtype=float)
+            failed = np.array([p[3] in FAILED for p in pts]) | ~np.isfinite(J)
+            ok = ~failed & (err <= TOLERANCE)
             ax.semilogy(d, J, "-", color=c, label=f"kappa = {float(k):.0f} N/m")
             ax.semilogy(d[ok], J[ok], "o", color=c, ms=4)
-            ax.semilogy(d[~ok], J[~ok], "x", color=c, ms=6)
+            ax.semilogy(d[~ok & ~failed], J[~ok & ~failed], "x", color=c, ms=6)
+            if np.any(failed):      # no J to draw: marked on the axis, not left out
+                ax.plot(d[failed], np.zeros(int(failed.sum())), "v", color=c, ms=7,
+                        clip_on=False, transform=ax.get_xaxis_transform())
         ax.set_xlabel("bar distance d_target [m]")
         ax.set_title(f"{kind} stiffness (B = 0.03 m)", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("optimal cost J* (eq. 38)")
-    axes[0].legend(fontsize=8, title="o reached, x missed (1 cm)", title_fontsize=8)
+    axes[0].legend(fontsize=8, title="o reached, x missed (1 cm), v on the axis: solve failed",
+                   title_fontsize=8)
     return fig
 
 
@@ -270,15 +278,19 @@ def rows_design(res: dict) -> list:
         m = res["reach"][kind]
         i, j = g["kappa"].index(PAPER["kappa"]) if PAPER["kappa"] in g["kappa"] else None, \
             g["B"].index(PAPER["B"]) if PAPER["B"] in g["B"] else None
-        if i is not None and j is not None and m["max"][i][j] is not None:
+        if i is not None and j is not None:     # "none" where nothing was reached there
+            reached = m["max"][i][j] is not None
             rows.append((f"reachable range at the paper's design, {kind} [m]",
                          "[0.39, 0.59]" if kind == "variable" else "[0.42, 0.52]",
-                         f"[{m['min'][i][j]:.3f}, {m['max'][i][j]:.3f}]", "grid 0.025 m"))
+                         f"[{m['min'][i][j]:.3f}, {m['max'][i][j]:.3f}]" if reached else
+                         "none", "grid 0.025 m"))
         mx = np.array([[np.nan if v is None else v for v in r] for r in m["max"]])
         if np.any(np.isfinite(mx)):
             a, b = np.unravel_index(np.nanargmax(mx), mx.shape)
             rows.append((f"farthest reachable bar, {kind} [m]", "-", f"{mx[a, b]:.3f}",
                          f"kappa {g['kappa'][a]:.0f}, B {g['B'][b]:.3f}"))
+        else:
+            rows.append((f"farthest reachable bar, {kind} [m]", "-", "none", "no cell"))
     for kind in KINDS:
         cd = res["codesign"][kind]
         tg = res["codesign_targets"]
@@ -286,9 +298,11 @@ def rows_design(res: dict) -> list:
                   f"{PAPER['kappa']:.0f}, {PAPER['B']:.3f}", f"{cd['kappa']:.1f}, {cd['B']:.4f}",
                   f"{cd['evaluations']} evaluations, {cd['message'][:40]}"),
                  (f"co-design {kind}: sum J*", f"{cd['F_paper_design']:.3f} (paper's design)",
-                  f"{cd['F']:.3f}", _pct(cd["F"], cd["F_paper_design"])),
+                  f"{cd['F']:.3f}", "co-design saving " + _pct(cd["F"], cd["F_paper_design"])),
+                 # np.max: a NaN error is shown (Python's max skips one not in first place)
                  (f"co-design {kind}: max final error [m]", "-",
-                  f"{max(cd['final_errors_m']):.4f}", "")]
+                  f"{float(np.max(np.asarray(cd['final_errors_m'], float))):.4f}",
+                  _statuses(cd.get("statuses", [])))]
         if "grid_best" in cd:
             gb = cd["grid_best"]
             rows.append((f"co-design {kind} vs grid best cell (kappa, B, sum J*)",
@@ -300,6 +314,15 @@ def rows_design(res: dict) -> list:
 
 def _pct(a, b):
     return f"{100 * (a - b) / b:+.1f} %"
+
+
+def _statuses(names) -> str:
+    """``"4 of 5 CONVERGED, 1 MAX_ITERATIONS"``: the co-design's task solves at its result."""
+    if not names:
+        return ""
+    counts = {n: names.count(n) for n in dict.fromkeys(names)}
+    conv = counts.pop("CONVERGED", 0)
+    return f"{conv} of {len(names)} CONVERGED" + "".join(f", {v} {k}" for k, v in counts.items())
 
 
 def reproduce_design(out: Path, quick=False, verbose=False, workers=None):

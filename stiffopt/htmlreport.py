@@ -25,6 +25,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import markdown
+import numpy as np
 from markdown.extensions import Extension
 from markdown.treeprocessors import Treeprocessor
 
@@ -59,7 +60,7 @@ CAPTIONS = {
     "hopping": "Animation of the hopper.",
 }
 
-_PERCENT = re.compile(r"^\s*([+-]?\d+(?:\.\d+)?)\s*%")
+_PERCENT = re.compile(r"^\s*([+-]?(?:\d+(?:\.\d+)?|nan|inf))\s*%")
 _VERSIONS = re.compile(r"^(?P<pre>.*?)versions (?P<dict>\{.*?\})\.?\s*$", re.M)
 
 CSS = """
@@ -146,7 +147,10 @@ class _Figures(Treeprocessor):
             if col >= len(cells):
                 continue
             m = _PERCENT.match("".join(cells[col].itertext()))
-            if m and abs(float(m.group(1))) > 100 * self.tolerance:
+            if m and not np.isfinite(float(m.group(1))):       # a missing or failed result
+                cells[col].set("class", "over-tolerance")
+                cells[col].set("title", "not a number: a result is missing or failed")
+            elif m and abs(float(m.group(1))) > 100 * self.tolerance:
                 cells[col].set("class", "over-tolerance")
                 cells[col].set("title", f"beyond the {100 * self.tolerance:g} % tolerance")
 

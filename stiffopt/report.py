@@ -74,7 +74,17 @@ def rows_swing(res):
             ("replayed feedback error [m]", "-", f"{res['replay_feedback_error_m']:.4f}", ""),
             ("replayed cost", "-", f"{res['replay_cost']:.4f}",
              _rel(res["replay_cost"], res["J_opt"]) + " vs discrete"),
-            ("argmin of fixed-T sweep [s]", "-", f"{res['dense_T_argmin']:.2f}", "")]
+            ("argmin of fixed-T sweep [s]", "-", f"{res['dense_T_argmin']:.2f}", ""),
+            ] + _status_row("solve status", res.get("status"))
+
+
+def _status_row(label, *statuses) -> list:
+    """A row naming the solves' statuses beside the figures they gave (none where the
+    results predate the status being saved): a figure of a failed solve is read as one."""
+    if not statuses or any(v is None for v in statuses):
+        return []
+    return [(label, "-", " / ".join(statuses),
+             "" if all(v == "CONVERGED" for v in statuses) else "not all CONVERGED")]
 
 
 def reproduce_stiffness(out: Path, quick=False, verbose=False):
@@ -92,7 +102,9 @@ def rows_stiffness(res):
             ("J fixed", res["paper"]["J_fixed"], f"{res['J_fixed']:.4f}",
              _rel(res["J_fixed"], res["paper"]["J_fixed"])),
             ("u2 fixed [rad]", "-", f"{res['u2_fixed']:.4f}", ""),
-            ("T variable / fixed [s]", "-", f"{res['T_variable']:.4f} / {res['T_fixed']:.4f}", "")]
+            ("T variable / fixed [s]", "-", f"{res['T_variable']:.4f} / {res['T_fixed']:.4f}", ""),
+            ] + _status_row("solve status variable / fixed", res.get("status_variable"),
+                            res.get("status_fixed"))
 
 
 def reproduce_range(out: Path, quick=False, verbose=False):
@@ -152,7 +164,9 @@ def rows_hopping(res):
              "no fall" if res["push_recovered"] else "fell", ""),
             ("same: periodic gait resumed (last 3 lift-offs within "
              f"{res.get('push_gait_tolerance', 0.02)} of the periodic one)", "-",
-             {True: "yes", False: "no", None: "not measured"}[res.get("push_gait_resumed")], "")]
+             {True: "yes", False: "no", None: "not measured"}[res.get("push_gait_resumed")], ""),
+            ] + _status_row("solve status complete / individual",
+                            *(res.get(k, {}).get("status") for k in ("complete", "individual")))
 
 
 def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanalyze=False,
@@ -236,7 +250,7 @@ def rows_multiswing(res):
     rows = [("T1, T2 [s]", f"{pp['T_switch'][0]}, {pp['T_switch'][1]}",
              f"{res['T_switch'][0]:.3f}, {res['T_switch'][1]:.3f}", ""),
             ("Tf [s]", pp["T_f"], f"{res['T_f']:.3f}", _rel(res["T_f"], pp["T_f"])),
-            ("J (temporal)", pp["J"], f"{res['J']:.3f}", _rel(res["J"], pp["J"])),
+            ("J (temporal)", pp["J"], _j(res), _rel(res["J"], pp["J"])),
             ("grasp errors, temporal [m]", "-", ", ".join(f"{v:.4f}" for v in e), ""),
             ("fixed times: J sequential", pp["sequential"]["J"], _j(ft["sequential"]),
              _rel(ft["sequential"]["J"], pp["sequential"]["J"])),

@@ -41,6 +41,39 @@ def test_reachable_means_final_error_within_tolerance_of_a_solve_that_did_not_fa
     assert F[0, 0] == 2.0
 
 
+def test_a_failed_task_leaves_its_cell_out_of_the_cost_and_is_drawn():
+    """An ERROR row (J None) or a NON_FINITE one makes its cell's sum NaN (it raised a
+    TypeError, after the sweeps had run), and the cost figure marks it on the axis."""
+    rows = [_row(0.40, 0.001), {**_row(0.45, None, status="ERROR"), "J": None},
+            _row(0.40, 0.001, kappa=500.0), {**_row(0.45, 0.0, status="NON_FINITE", kappa=500.0),
+                                             "J": float("nan")}]
+    F = ds.grid_weighted_cost(rows, [771.0, 500.0], [0.03], [0.40, 0.45], fixed=False)
+    assert np.all(np.isnan(F))
+    res = {"cost_curves": {k: {"771": [(0.40, 1.0, 0.001, "CONVERGED"),
+                                       (0.45, None, None, "ERROR")]} for k in ds.KINDS}}
+    fig = ds.cost_figure(res)
+    marks = [ln for ln in fig.axes[0].lines if ln.get_marker() == "v"]
+    assert len(marks) == 1 and list(marks[0].get_xdata()) == [0.45]
+
+
+def test_design_rows_say_none_and_show_a_nan_error():
+    g = {"kappa": [ds.PAPER["kappa"]], "B": [ds.PAPER["B"]]}
+    empty = {"max": [[None]], "min": [[None]]}
+    cd = {"kappa": 771.0, "B": 0.03, "evaluations": 3, "message": "ok", "F": 1.0,
+          "F_paper_design": 1.2, "final_errors_m": [0.004, float("nan"), 0.006],
+          "statuses": ["CONVERGED", "MAX_ITERATIONS", "CONVERGED"]}
+    res = {"tasks": 1, "sweep_seconds": [1.0, 1.0], "grid": g,
+           "reach": {k: empty for k in ds.KINDS}, "codesign": {k: cd for k in ds.KINDS},
+           "codesign_targets": [0.4, 0.5]}
+    rows = ds.rows_design(res)
+    text = {r[0]: r for r in rows}
+    assert text["reachable range at the paper's design, variable [m]"][2] == "none"
+    assert text["farthest reachable bar, fixed [m]"][2] == "none"
+    err = text["co-design variable: max final error [m]"]
+    assert err[2] == "nan" and err[3] == "2 of 3 CONVERGED, 1 MAX_ITERATIONS"
+    assert text["co-design variable: sum J*"][3].startswith("co-design saving")
+
+
 def test_cli_design_rejects_bad_workers_before_running(tmp_path, capsys):
     assert cli.main(["reproduce", "design", "--quick", "--out", str(tmp_path / "d"),
                      "--workers", "-1"]) == 2

@@ -68,3 +68,24 @@ def test_tolerance_is_a_parameter():
     assert 'class="over-tolerance"' in htmlreport.render(md, tolerance=0.01)
     with pytest.raises(ValueError, match="tolerance"):
         htmlreport.render(md, tolerance=-1)
+
+
+def test_a_nan_difference_is_highlighted_as_missing():
+    """A failed solve's NaN figure gives "+nan %": highlighted as missing (the pattern of
+    numbers did not match it, so a NaN was the one result never marked)."""
+    md = ("| quantity | paper | stiffopt | difference |\n|---|---|---|---|\n"
+          "| T | 1 | nan | +nan % |\n| J | 1 | 1.0 | +0.0 % |\n")
+    page = htmlreport.render(md).split("</style>")[1]
+    hot = re.findall(r'<td class="over-tolerance" title="([^"]*)">([^<]*)</td>', page)
+    assert hot == [("not a number: a result is missing or failed", "+nan %")]
+
+
+def test_headline_rows_name_the_solve_status():
+    from stiffopt import report
+    res = {"paper": {"T_opt": 0.777, "J_opt": 2.98}, "T_opt": 0.8, "J_opt": 3.0,
+           "final_error_m": 0.001, "replay_error_m": 0.001, "replay_feedback_error_m": 0.001,
+           "replay_cost": 3.0, "dense_T_argmin": 0.8, "status": "MAX_ITERATIONS"}
+    rows = report.rows_swing(res)
+    assert rows[-1] == ("solve status", "-", "MAX_ITERATIONS", "not all CONVERGED")
+    del res["status"]                     # results saved before the status was kept
+    assert report.rows_swing(res)[-1][0] != "solve status"
