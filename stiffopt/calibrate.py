@@ -142,9 +142,11 @@ class _Cache:
         self.names, self.path, self.digits = list(names), path, digits
         self.store, self.computed = {}, 0
         if path is not None and Path(path).exists():
+            from .io import _nonfinite_back     # the NaN figures saved as "nan"
             for row in json.loads(Path(path).read_text()):
                 self.store[self.key(np.log([row["weights"][n] for n in self.names]))] = \
-                    Evaluation(row["figures"], row.get("gradients", {}), row.get("statuses", {}))
+                    Evaluation(_nonfinite_back(row["figures"]), row.get("gradients", {}),
+                               row.get("statuses", {}))
 
     def key(self, s):
         return tuple(round(float(v), self.digits) for v in s)
@@ -198,6 +200,9 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
         :class:`CalibrationResult`.
     """
     _check(free, targets)
+    if not (np.isfinite(diff_step) and diff_step > 0):
+        raise ValueError(f"diff_step: expected a finite step > 0 in log w, received "
+                         f"{diff_step!r}")
     names, figs = list(free), list(targets)
     lo = np.log([float(free[n][0]) for n in names])
     hi = np.log([float(free[n][1]) for n in names])
@@ -208,8 +213,9 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
     history, methods = [], {}
 
     def evaluate(s):
+        s = np.clip(s, lo, hi)      # the point evaluated, and recorded, is within the box
         before = store.computed
-        ev = store.get(np.clip(s, lo, hi), family)
+        ev = store.get(s, family)
         missing = [f for f in figs if f not in ev.figures]
         if missing:
             raise ValueError(f"family: expected figures {figs}, missing {missing}")
@@ -239,7 +245,13 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
                 Jm[i] = [np.exp(s[k]) * ev.gradients[f][n] / ts[i] for k, n in enumerate(names)]
         if fd:
             for k in range(len(names)):
-                h = diff_step if s[k] + diff_step <= hi[k] else -diff_step
+                # a step that stays in the box (a clipped one would be divided by the
+                # full step); where the box is narrower than diff_step, its wider side
+                h = diff_step if s[k] + diff_step <= hi[k] else -diff_step \
+                    if s[k] - diff_step >= lo[k] else \
+                    (hi[k] - s[k] if hi[k] - s[k] >= s[k] - lo[k] else lo[k] - s[k])
+                if h == 0:      # lo == hi: the weight is fixed, its column stays 0
+                    continue
                 sk = s.copy()
                 sk[k] += h
                 rk = evaluate(sk)[1]

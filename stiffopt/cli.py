@@ -156,10 +156,11 @@ def _cmd_solve(a):
     cfg = _solve_config(a)
     out = check_writable(a.out)
     prob, temporal, u0 = build(cfg)
+    options = bx.SOLVER_OPTIONS._replace(**cfg.get("solver", {}))   # as a sweep's task
     if temporal is None:
-        sol = solve(prob, u0, options=bx.SOLVER_OPTIONS, verbose=a.verbose)
+        sol = solve(prob, u0, options=options, verbose=a.verbose)
     else:
-        sol = solve_spatiotemporal(prob, u0, temporal=temporal, options=bx.SOLVER_OPTIONS,
+        sol = solve_spatiotemporal(prob, u0, temporal=temporal, options=options,
                                    verbose=a.verbose)
     save_solution(out, sol)
     write_task(out / "task.toml", cfg)

@@ -108,7 +108,22 @@ def validate(cfg: dict) -> dict:
             else:
                 out[sec][k] = _check_number(key, v, *rule)
     _check_physical(out)
+    _check_used(out)
     return out
+
+
+def _check_used(cfg):
+    """Keys the built problem would ignore are refused, not dropped: ``task.u2`` (the fixed
+    stiffness's start) without ``task.fixed_stiffness = true``, and ``temporal`` options
+    with ``temporal.optimize = false``."""
+    t, tc = cfg.get("task", {}), cfg.get("temporal", {})
+    if "u2" in t and not t.get("fixed_stiffness", False):
+        raise refuse("task.u2", t["u2"], "only with task.fixed_stiffness = true (the variable-"
+                     "stiffness problem optimizes u2 as a control)")
+    unused = sorted(k for k in tc if k != "optimize")
+    if unused and not tc.get("optimize", True):
+        raise refuse(f"temporal.{unused[0]}", tc[unused[0]], "only with temporal.optimize = "
+                     "true (the durations are fixed)")
 
 
 def _check_physical(cfg):
@@ -128,6 +143,9 @@ def _check_physical(cfg):
         if k in t and t[k] >= rp.l1 + rp.l2:
             raise refuse(f"task.{k}", t[k], f"< l1 + l2 = {rp.l1 + rp.l2} (the bars must be "
                          "within reach)")
+        if k in t and t[k] <= abs(rp.l1 - rp.l2):
+            raise refuse(f"task.{k}", t[k], f"> |l1 - l2| = {abs(rp.l1 - rp.l2):g} (no hanging "
+                         "posture reaches a bar this close)")
 
 
 def read_toml(path, what: str = "config") -> dict:

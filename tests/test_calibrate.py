@@ -117,6 +117,35 @@ def test_bad_input_raises_before_any_solve(free, targets, match):
         raise AssertionError("solved")
     with pytest.raises(ValueError, match=match):
         calibrate(never, free, targets)
+    for step in (0.0, float("nan")):
+        with pytest.raises(ValueError, match="diff_step"):
+            calibrate(never, {"w_u": (0.1, 10.0, 1.0)}, {"J": (1.0, 1.0)}, diff_step=step)
+
+
+def test_a_box_narrower_than_the_step_gives_the_true_slope_and_a_nan_figure_resumes(tmp_path):
+    """Figure F(w) = w^2 with w in [1, 1.01], narrower than the 0.05 step in log w: the
+    difference stays in the box (a clipped step divided by the full one gave 0.40 for
+    the slope 2 w^2 = 2.0 in log w), and no recorded weight leaves the box. A family that
+    returns NaN once is cached as NaN and the cache reads back (it raised on resume)."""
+    seen = []
+
+    def square(w):
+        seen.append(w["w"])
+        return {"F": w["w"] ** 2}
+    free, targets = {"w": (1.0, 1.01, 1.0)}, {"F": (1.2, 1.0)}
+    res = calibrate(square, free, targets, max_nfev=2, cache=tmp_path / "c.json")
+    w = res.weights["w"]
+    assert res.singular_values[0] == pytest.approx(2.0 * w * w, rel=0.02)
+    assert all(1.0 <= h["weights"]["w"] <= 1.01 + 1e-12 for h in res.history)
+    assert min(seen) >= 1.0 and max(seen) <= 1.01 + 1e-12
+    again = calibrate(square, free, targets, max_nfev=2, cache=tmp_path / "c.json")
+    assert again.solves == 0
+
+    def nan_once(w, box={"n": 0}):
+        box["n"] += 1
+        return {"F": float("nan") if box["n"] == 2 else w["w"] ** 2}
+    calibrate(nan_once, {"w": (0.5, 2.0, 1.0)}, targets, max_nfev=2, cache=tmp_path / "n.json")
+    calibrate(nan_once, {"w": (0.5, 2.0, 1.0)}, targets, max_nfev=2, cache=tmp_path / "n.json")
 
 
 @pytest.mark.slow

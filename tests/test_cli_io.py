@@ -84,6 +84,12 @@ def test_bad_toml_exit_2_naming_the_key(text, key, capsys, tmp_path):
     assert len(err) == 1 and key in err[0], err
 
 
+def test_a_bar_too_close_for_the_links_is_refused_by_the_validation():
+    """It passed the validation and the build then raised an unnamed error (exit 1)."""
+    with pytest.raises(ConfigError, match=r"task.d_start.*\|l1 - l2\|"):
+        validate({"robot": {"l2": 0.2, "lc2": 0.1}, "task": {"d_start": 0.2}})
+
+
 def test_valid_config_normalizes():
     cfg = validate({"task": {"d_start": 0.42, "N": 100}, "cost": {"R2": 0}})
     assert cfg["task"]["N"] == 100 and cfg["cost"]["R2"] == 0.0

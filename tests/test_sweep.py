@@ -168,18 +168,25 @@ def test_interrupted_sweep_keeps_finished_rows_and_resumes(tmp_path, monkeypatch
     assert (res["solved"], res["skipped"]) == (2, 1) and len(_by_key(out)) == 3
 
 
-def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path, capsys):
-    # bars 5 cm apart with links of 0.46 and 0.40 m: no hanging posture exists, so the
-    # task's build raises inside the worker (the configuration itself is valid)
+def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path, capsys, monkeypatch):
+    # the build of one task raises inside the worker (the configuration itself is valid:
+    # a bar too close for the links is refused by the validation before anything runs)
+    real_build = sweep_tasks.build
+
+    def build(cfg):
+        if cfg["robot"]["l2"] == 0.40:
+            raise ValueError("d: expected a bar distance in (0.06, 0.86) m (the test's)")
+        return real_build(cfg)
+    monkeypatch.setattr(sweep_tasks, "build", build)
     path = _write(tmp_path, BASE + "[sweep]\nmode = 'zip'\nl2 = [0.40, 0.46]\n"
-                                   "d_start = [0.05, 0.42]\n")
+                                   "d_start = [0.30, 0.42]\n")
     out = tmp_path / "out"
     res = _run(path, out, workers=0)
     assert (res["solved"], res["failed"], res["converged"]) == (1, 1, 1)
     assert res["statuses"] == {"CONVERGED": 1, sweep_tasks.ERROR: 1}
     bad, good = sorted(read_rows(out / "results.parquet"), key=lambda r: r["task"])
     assert bad["status"] == sweep_tasks.ERROR and "bar distance" in bad["error"]
-    assert bad["J"] is None and bad["l2"] == 0.40 and bad["d_start"] == 0.05
+    assert bad["J"] is None and bad["l2"] == 0.40 and bad["d_start"] == 0.30
     assert good["status"] == "CONVERGED" and np.isfinite(good["J"])
     csv = (out / "results.csv").read_text()
     assert "ERROR" in csv and "bar distance" in csv
