@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from .linalg import cholesky, cholesky_solve, mm
 
-_STEPS = 0.5 ** jnp.arange(12)  # line-search ladder along the projection arc
+_STEPS = 0.5 ** jnp.arange(40)  # line-search ladder along the projection arc
 
 
 class BoxQPSolution(NamedTuple):
@@ -49,8 +49,12 @@ def box_qp(H, g, lo, hi, x0, iterations: int = 20) -> BoxQPSolution:
     """Projected-Newton solution of the box QP (``H`` must be positive definite).
 
     The unconstrained minimizer is returned at once when it lies in the box; otherwise
-    projected-Newton iterations run from ``x0`` until the free set and the iterate stop
-    changing (at most ``iterations``).
+    projected-Newton iterations run from ``x0`` until the iterate stops changing (at most
+    ``iterations``). The line search along the projection arc halves the step down to
+    2^-39: with 12 halvings a Newton step some 2000 times the box (``H`` ill-conditioned,
+    as at ``mu = 0``) found no decrease from a warm start, and the warm start was returned
+    as the minimizer (measured against every active set; ``tests/test_no_silent_failures``).
+    ``H`` must be positive definite (the backward pass replaces an indefinite one).
 
     Args:
         H: ``(m, m)``; g: ``(m,)``; lo, hi: ``(m,)`` bounds (may be infinite);

@@ -86,9 +86,10 @@ def validate_problem(problem):
     if not np.all(np.isfinite(x0)):
         bad("x0", "finite values", x0.tolist())
     lo, hi = problem.bounds()
-    if np.any(lo > hi):
-        bad("u_min/u_max", "u_min <= u_max elementwise",
-            f"u_min={lo.tolist()}, u_max={hi.tolist()}")
+    if np.any(lo > hi) or np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or \
+            np.any(lo == np.inf) or np.any(hi == -np.inf):
+        bad("u_min/u_max", "u_min <= u_max elementwise, u_min < inf and u_max > -inf (no "
+            "control is left otherwise)", f"u_min={lo.tolist()}, u_max={hi.tolist()}")
     _check_shapes(problem)
 
 def _check_shapes(problem):
@@ -129,6 +130,18 @@ def _check_shapes(problem):
     if getattr(s, "shape", None) != ():
         raise ValueError(f"terminal_cost: expected a scalar, received shape "
                          f"{getattr(s, 'shape', s)}")
+    if problem.duration_cost is not None:
+        d = jax.ShapeDtypeStruct((len(problem.phases),), jnp.float64)
+        s = shape_of(problem.duration_cost, d, p, what="duration_cost")
+        if getattr(s, "shape", None) != ():
+            raise ValueError(f"duration_cost: expected a scalar c(durations, params) for "
+                             f"durations of shape ({len(problem.phases)},), received shape "
+                             f"{getattr(s, 'shape', s)}")
+    if problem.initial_state is not None:
+        s = shape_of(problem.initial_state, x, p, what="initial_state")
+        if getattr(s, "shape", None) != (n,):
+            raise ValueError(f"initial_state: expected output of shape ({n},), received "
+                             f"{getattr(s, 'shape', s)}")
 
 
 # ------------------------------------------------------------- memory mappings

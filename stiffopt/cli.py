@@ -19,6 +19,7 @@ import numpy as np
 
 from .checks import not_allowed
 from .errors import InputError
+from .status import Status
 
 
 def _add_verbosity(p):
@@ -199,9 +200,16 @@ def _cmd_export(a):
     if a.rate <= 0 or not np.isfinite(a.rate):
         raise not_allowed("--rate", a.rate, "a rate > 0 Hz", InputError)
     sol = load(a.dir)
+    if sol.status == Status.NON_FINITE:
+        raise InputError(f"{a.dir}: a NON_FINITE solution has no commands to export "
+                         f"({sol.message})")
     path = Path(a.output) if a.output else Path(a.dir) / f"commands_{a.rate:g}Hz.csv"
     check_writable(path.parent, "--output" if a.output else "DIR")
-    export_csv(sol, path, a.rate, gains=a.gains)
+    # a folder of 'stiffopt solve' / 'reproduce swing' holds a brachiation task: its
+    # controls are the servos' angles; otherwise the units are not known here
+    task = Path(a.dir) / "task.toml"
+    units = ["rad"] * len(sol.u[0][0]) if task.is_file() else None
+    export_csv(sol, path, a.rate, gains=a.gains, units=units)
     print(f"wrote {path}")
     return 0
 

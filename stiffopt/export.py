@@ -15,7 +15,10 @@ from .solution import Solution
 
 
 def resample(sol: Solution, rate: float):
-    """``(t (S,), phase (S,), u (S, m), gains (S, m, n))`` sampled at ``rate`` Hz."""
+    """``(t (S,), phase (S,), u (S, m), gains (S, m, n))`` sampled at ``rate`` Hz (a finite
+    rate > 0)."""
+    if isinstance(rate, bool) or not (np.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate: expected a finite rate > 0 Hz, received {rate!r}")
     T = sol.final_time
     t = np.arange(0.0, T + 0.5 / rate, 1.0 / rate)
     t = t[t <= T + 1e-12]
@@ -33,10 +36,21 @@ def resample(sol: Solution, rate: float):
 
 
 def export_csv(sol: Solution, path, rate: float, gains: bool = False, units=None):
-    """Write ``t, phase, u_0..u_{m-1}`` (and ``L_i_j`` gains) at ``rate`` Hz to ``path``."""
+    """Write ``t, phase, u1..um`` (and ``L{i}_{j}`` gains) at ``rate`` Hz to ``path``.
+
+    ``units``: one unit per control for the header (default ``"-"``: not stated; the
+    command line gives the brachiator's servo angles ``rad``). The header names the
+    solve's status. A ``NON_FINITE`` solution is refused (ValueError): its commands are not
+    a movement to send to a robot."""
+    from .status import Status
+    if sol.status == Status.NON_FINITE:
+        raise ValueError(f"sol: a NON_FINITE solution has no commands to export "
+                         f"({sol.message})")
     t, phase, u, L = resample(sol, rate)
     m = u.shape[1]
-    units = units or ["rad"] * m
+    units = list(units) if units is not None else ["-"] * m
+    if len(units) != m:
+        raise ValueError(f"units: expected one per control ({m}), received {len(units)}")
     cols = ["t [s]", "phase [-]"] + [f"u{i + 1} [{units[i]}]" for i in range(m)]
     data = [t, phase, *u.T]
     if gains:
@@ -47,7 +61,7 @@ def export_csv(sol: Solution, path, rate: float, gains: bool = False, units=None
                 data.append(L[:, i, j])
     header = (f"stiffopt open-loop commands at {rate:g} Hz (zero-order hold), T_f = "
               f"{sol.final_time:.6f} s, switching times {np.round(sol.switching_times, 6).tolist()}"
-              f" s\n" + ",".join(cols))
+              f" s, solve status {sol.status.name}\n" + ",".join(cols))
     arr = np.column_stack(data)
 
     def write(fh):

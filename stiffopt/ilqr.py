@@ -93,15 +93,18 @@ class ILQROptions(NamedTuple):
 
     Attributes:
         max_iter: maximum number of iterations.
-        tol: relative tolerance on the cost change and on the expected reduction.
+        tol: relative tolerance of the stationarity test (the reduction the local model
+            predicts along the step, :func:`stationarity`, below ``tol * |J|``).
         mu_init: initial regularization of :math:`Q_{uu}` (with ``mu_relative``, like
             ``mu_min`` and ``mu_max``, in units of the :func:`curvature` of :math:`Q_{uu}`
             along the step, measured by the first backward pass of a solve).
         mu_min: below this the regularization is set to 0; the value it jumps to from 0.
-        mu_max: above this the solve stops with ``LINE_SEARCH_FAILED``.
+        mu_max: above this the solve stops with ``LINE_SEARCH_FAILED`` (``COST_JUMP`` where
+            the last line search saw a jump of the cost).
         mu_factor: Tassa's :math:`\\Delta_0` (growth factor of the regularization).
         c1: sufficient-decrease ratio of actual to expected reduction.
-        min_alpha: smallest line-search step (steps are 1, 1/2, 1/4, ... down to it).
+        min_alpha: smallest line-search step (steps are 1, 1/2, 1/4, ... down to it, and
+            at most 16 of them: below 2^-15 = 3.05e-5 it acts as 2^-15).
         reg_control: weight of the control-space regularization :math:`\mu I`.
         reg_state: weight of the state-space regularization :math:`\mu B^T B`,
             :math:`\mu B^T A` (Tassa et al. 2012), which also damps the feedback gains.
@@ -168,12 +171,12 @@ class ILQROptions(NamedTuple):
 
 _ALPHAS = 0.5 ** jnp.arange(16)
 LINE_SEARCH_WIDTH = 4
+"""Step sizes tried together per line-search round (must divide 16). On CPU the rollout of a
+small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
 HOPELESS = 0.1
 """With ``early_tol`` set, an inner solve whose cost is above ``early_below`` stops
 (``ABOVE_REFERENCE``) once its stationarity measure is below ``HOPELESS`` times the gap to
 ``early_below``: its own model says it will not close the gap (issue 15 item 3)."""
-"""Step sizes tried together per line-search round (must divide 16). On CPU the rollout of a
-small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
 
 
 class ILQRState(NamedTuple):
@@ -365,13 +368,17 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     hopeless = (options.early_tol > 0) & jnp.isfinite(options.early_below) & (~failed) & (
         new_cost > options.early_below) & (
         decrement <= HOPELESS * (new_cost - options.early_below)) & feasible
-    status = jnp.where(converged, int(Status.CONVERGED),
+    # a local model that is not finite (a NaN gradient: dV1, dV2 NaN) ends the solve: no
+    # test may read it as small, and no step along it means anything
+    model_nan = ~(jnp.isfinite(dV1) & jnp.isfinite(dV2))
+    status = jnp.where(model_nan, int(Status.NON_FINITE),
+             jnp.where(converged, int(Status.CONVERGED),
              jnp.where((~accepted) & (new_mu > options.mu_max * unit),
                        # a round of the line search saw a jump of the cost (cost_jump)
                        jnp.where(jump_seen, int(Status.COST_JUMP), int(Status.LINE_SEARCH_FAILED)),
              jnp.where(hopeless, int(Status.ABOVE_REFERENCE),
              jnp.where(stalled >= options.stall_iter, int(Status.STALLED),
-             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING)))))
+             jnp.where(it >= options.max_iter, int(Status.MAX_ITERATIONS), RUNNING))))))
     keep = lambda new, old: jax.tree_util.tree_map(  # noqa: E731
         lambda a, b: jnp.where(accepted, a, b), new, old)
     return _typed(ILQRState(keep(xs, state.xs), keep(us, state.us), l, L,

@@ -282,11 +282,11 @@ can cost) is accepted while the actual increase is below this many times the pre
 def expected_reduction(alpha, dV1, dV2, gap_terms, gaps, xs_try, xs) -> Array:
     r"""FDDP's expected cost reduction of a step ``alpha`` from a trajectory with gaps
     (Mastalli et al. 2020; Crocoddyl's ``SolverFDDP::expectedImprovement``):
-    :math:`lpha (d_1 + d_v) + 	frac12 lpha^2 (d_2 - 2 d_v)` with
+    :math:`\alpha (d_1 + d_v) + \tfrac12 \alpha^2 (d_2 - 2 d_v)` with
     :math:`d_1 = -dV_1 + G_1`, :math:`d_2 = -2 dV_2 + G_2` from the backward pass
-    (:func:`stiffopt.riccati.backward_pass`) and :math:`d_v = \sum ar f^T V_{xx}
+    (:func:`stiffopt.riccati.backward_pass`) and :math:`d_v = \sum \bar f^T V_{xx}
     (\hat x - x)` over the nodes of the trial trajectory ``xs_try``. Without gaps it is
-    iLQR's :math:`-(lpha\, dV_1 + lpha^2 dV_2)`; at :math:`lpha = 1` it is the local
+    iLQR's :math:`-(\alpha\, dV_1 + \alpha^2 dV_2)`; at :math:`\alpha = 1` it is the local
     model's exact reduction (its cost change along a full step)."""
     G1, G2, w = gap_terms
     dv = sum(jnp.sum(wj * (a - b)) for wj, a, b in zip(w, xs_try, xs))

@@ -222,9 +222,11 @@ def stationarity(dV1, dV2):
     reduction it does not shrink as the regularization :math:`\mu` grows (a large
     :math:`\mu` shortens the step, :math:`k \approx -Q_u/\mu`, but the model's decrease
     along it stays :math:`|Q_u|^2 / (2 h)` for a curvature :math:`h`), so a solve whose line
-    search keeps failing is not taken for stationary."""
-    return jnp.where(dV2 > 0, dV1 * dV1 / (4.0 * jnp.where(dV2 > 0, dV2, 1.0)),
-                     jnp.where(dV1 < 0, jnp.inf, 0.0))
+    search keeps failing is not taken for stationary. NaN where the pass's terms are (a
+    non-finite local model), so that no test takes it for small."""
+    out = jnp.where(dV2 > 0, dV1 * dV1 / (4.0 * jnp.where(dV2 > 0, dV2, 1.0)),
+                    jnp.where(dV1 < 0, jnp.inf, 0.0))
+    return jnp.where(jnp.isnan(dV1) | jnp.isnan(dV2), jnp.nan, out)   # never a NaN as 0
 
 
 def regularized_backward(problem, data, d, state, options, gains_only=False):

@@ -53,7 +53,19 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
                      temporal: Optional[TemporalOptions] = None,
                      options: Optional[ILQROptions] = None, verbose: bool = False):
     """Optimize each phase in turn (eqs. 10-11); returns a :class:`~stiffopt.Solution` of the
-    whole movement and the list of per-phase solutions."""
+    whole movement and the list of per-phase solutions.
+
+    The status is ``CONVERGED`` where every phase's own solve converged (the concatenation
+    is then the sequential method's answer, not a stationary point of the whole movement's
+    cost), else the status of the first phase that did not. Ctrl-C, or a phase ending
+    ``NON_FINITE``, stops the loop: the phases after it keep their initial controls, and
+    ``info["solved_phases"]`` says how many were solved."""
+    if problem.free_initial:
+        raise ValueError("problem.free_initial: not supported by solve_sequential (each "
+                         "phase's sub-problem starts from a fixed state; use solve)")
+    if temporal is not None and not optimize_durations:
+        raise ValueError("temporal: only with optimize_durations=True (the phases are "
+                         "solved at fixed durations otherwise)")
     us0 = initial_controls(problem, u_init)
     durations = problem.durations.copy()
     x = np.asarray(initial_state(problem, problem.data()), dtype=float)
@@ -79,16 +91,23 @@ def solve_sequential(problem: HybridProblem, u_init=None, *, optimize_durations:
         durations[j] = s.durations[0]
         parts.append(s)
         x = s.x[0][-1]
+        if s.status in (Status.INTERRUPTED, Status.NON_FINITE):
+            break           # Ctrl-C, or a state the next phases cannot start from
     # composite cost (eq. 9) of the concatenated controls, evaluated on the full problem
+    # (the phases not solved, after a stop, keep their initial controls)
     opts = options or ILQROptions()
     data = problem.data(durations=durations)
-    st = jit_init(problem, data, tuple(jnp.asarray(s.u[0]) for s in parts), traced_options(opts))
-    status = Status.CONVERGED if all(s.status == Status.CONVERGED for s in parts) else \
-        max((s.status for s in parts), key=int)
+    us = tuple(jnp.asarray(s.u[0]) for s in parts) + tuple(us0[len(parts):])
+    st = jit_init(problem, data, us, traced_options(opts))
+    # CONVERGED: every phase's own solve converged (eqs. 10-11; the concatenation is not a
+    # stationary point of the whole movement's cost, which the multi-phase solve optimizes);
+    # else the status of the first phase that did not
+    status = next((s.status for s in parts if s.status != Status.CONVERGED), Status.CONVERGED)
     st = finish(problem, data, st, traced_options(opts), status)
     status = Status(int(st.status))
     sol = make_solution(problem, data, st, opts, status,
                         history=[{"phase": j, "cost": s.cost} for j, s in enumerate(parts)],
-                        info={"mode": "sequential", "phase_costs": [s.cost for s in parts]},
+                        info={"mode": "sequential", "phase_costs": [s.cost for s in parts],
+                              "solved_phases": len(parts)},
                         iterations=sum(s.iterations for s in parts))
     return sol, parts

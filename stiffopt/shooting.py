@@ -63,6 +63,11 @@ def initial_states(problem, x_init):
     """
     if x_init is None:
         return None
+    if problem.free_initial:
+        # the rollout of a free first state starts from its node, not from x0: the gap at
+        # the first node would be read as closed where it is not
+        raise invalid("x_init", "None with problem.free_initial (a state guess and free "
+                      "first-state components together are not supported)", "a state guess")
     n, Ns = problem.state_dim, problem.num_steps
     if len(Ns) == 1 and np.ndim(x_init) == 2:
         x_init = [x_init]

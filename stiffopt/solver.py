@@ -155,7 +155,8 @@ def _checked(status: Status, xs, us, gains):
     states of a ``NON_FINITE`` solution are returned held at their last finite value from
     that node on (the message says so); its gains are left as they are."""
     message = MESSAGES[status]
-    if status != Status.NON_FINITE:
+    rollout_finite = first_nonfinite(xs) is None and first_nonfinite(us) is None
+    if status != Status.NON_FINITE or rollout_finite:
         for what, arrays in (("feedback gain", gains), ("control", us), ("state", xs)):
             where = first_nonfinite(arrays)
             if where is not None:
@@ -164,6 +165,12 @@ def _checked(status: Status, xs, us, gains):
                            f"(NaN or inf in the local model or the dynamics): the result is "
                            f"not a solution")
                 break
+        else:
+            if status == Status.NON_FINITE:     # the step found its local model NaN
+                message = ("the local model at the last iterate is not finite (NaN in a "
+                           "gradient or Hessian of the cost, or in a Jacobian of the "
+                           "dynamics or a reset) while its rollout is: the result is that "
+                           "iterate, not a solution")
     where = first_nonfinite(xs)
     if status == Status.NON_FINITE and where is not None:
         message += (f"; the states from phase {where[0]}, node {where[1]} on are not finite "
@@ -179,10 +186,12 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     """Build a :class:`Solution` from a finished state, whose ``L`` are the gains at its own
     trajectory (the end of :func:`~stiffopt.ilqr.ilqr_loop` with ``final_gains``, or
     :func:`finish`). Non-finite values are reported, not repaired (:func:`_checked`)."""
-    breakdown = None if status == Status.NON_FINITE else \
-        jit_cost_breakdown(problem, data, state.xs, state.us)
-    L, breakdown, xs, us, iteration = jax.device_get(
-        (state.L, breakdown, state.xs, state.us, state.iteration))
+    L, xs, us, iteration = jax.device_get((state.L, state.xs, state.us, state.iteration))
+    # the cost of a finite rollout is kept (a NaN local model ends a solve NON_FINITE at a
+    # finite iterate); a non-finite rollout has none
+    finite = first_nonfinite(xs) is None and first_nonfinite(us) is None
+    breakdown = None if status == Status.NON_FINITE and not finite else \
+        jax.device_get(jit_cost_breakdown(problem, data, state.xs, state.us))
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains)
     info = dict(info or {})

@@ -140,13 +140,28 @@ def test_export_resamples_zero_order_hold(tmp_path):
     assert cli.main(["export", str(tmp_path), "--rate", "100", "--gains"]) == 0
     csv = tmp_path / "commands_100Hz.csv"
     lines = csv.read_text().splitlines()
-    assert lines[1].startswith("# t [s],phase [-],u1 [rad]")
+    assert "solve status MAX_ITERATIONS" in lines[0] or "solve status CONVERGED" in lines[0]
+    assert lines[1].startswith("# t [s],phase [-],u1 [-]")    # no task.toml: units not known
     arr = np.loadtxt(csv, delimiter=",")
     assert arr.shape[0] == 201 and arr.shape[1] == 2 + 1 + 2
     t, _, u, _ = resample(sol, 100.0)
     k = np.minimum((t / 0.1 + 1e-9).astype(int), 19)
     np.testing.assert_allclose(u[:, 0], sol.u[0][k, 0])
     np.testing.assert_allclose(arr[:, 2], u[:, 0], rtol=1e-8)
+
+
+def test_export_refuses_a_non_finite_solution_and_a_bad_rate(tmp_path):
+    from stiffopt.export import export_csv, resample
+    sol = so.solve(one_phase(N=20), options=so.ILQROptions(max_iter=3))
+    for rate in (0.0, -10.0, float("nan")):
+        with pytest.raises(ValueError, match="rate"):
+            resample(sol, rate)
+    sol.status = so.Status.NON_FINITE
+    with pytest.raises(ValueError, match="NON_FINITE"):
+        export_csv(sol, tmp_path / "c.csv", 100.0)
+    save_solution(tmp_path, sol)
+    assert cli.main(["export", str(tmp_path), "--rate", "100"]) == 2
+    assert not (tmp_path / "commands_100Hz.csv").exists()
 
 
 def test_help_of_every_subcommand(capsys):

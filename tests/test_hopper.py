@@ -172,3 +172,13 @@ def test_gait_resumed_compares_the_last_liftoffs_with_the_periodic_one():
     assert H.gait_resumed(sim, x_ref) and not H.gait_resumed({**sim, "failed": True}, x_ref)
     sim["phase_durations"][3] = 1e-5           # a chattering stance is not a hop
     assert H.count_hops(sim) == 3
+
+
+def test_no_periodic_gait_is_an_error_not_a_degenerate_orbit():
+    """Through theta0 = 0.6 rad the solve lands on an orbit whose stance lasts 1e-9 s
+    (residuals 5e-16): it was returned as the gait."""
+    from stiffopt.problems import hopping as hop
+    with pytest.raises(ValueError, match="no periodic gait"):
+        hop.passive_gait(theta0=0.6)
+    with pytest.raises(ValueError, match="k_l"):
+        hop.passive_gait(k_l=-5.0)

@@ -108,7 +108,15 @@ def passive_gait(xd0=XD0, theta0=THETA0, k_l=K_LEG, p=hp.HopperParams(), T1_gues
     Returns:
         dict with ``x0`` (10,) lift-off state, ``k_h``, ``k_l``, ``T1`` flight time,
         ``T_stance``, ``residual`` (max abs of the four symmetry residuals).
+
+    Raises:
+        ValueError: for a leg stiffness that is not a positive number, and where the solve
+            found no gait: symmetry residuals above :data:`GAIT_RESIDUAL`, or a stance
+            shorter than a tenth of the spring's half period (a degenerate orbit that
+            touches down and lifts off at once, with residuals of 1e-16).
     """
+    if not (np.isfinite(k_l) and k_l > 0):
+        raise ValueError(f"k_l: expected a leg stiffness > 0 N/m, received {k_l!r}")
     J = p.Jl * p.Jb / (p.Jl + p.Jb)
     Ts = np.pi * np.sqrt(p.M / k_l)                       # rule 1
     k_h = J * (2 * np.pi / (T1_guess + Ts)) ** 2          # rule 2
@@ -118,9 +126,19 @@ def passive_gait(xd0=XD0, theta0=THETA0, k_l=K_LEG, p=hp.HopperParams(), T1_gues
     yd0, phi0, phid0, k_h = sol.x
     x0 = hp.liftoff_state(xd0, theta0, yd0, phi0, phid0, p)
     cyc = passive_cycle(x0, k_h, k_l, p)
+    residual = float(np.max(np.abs(sol.fun)))
+    if not residual <= GAIT_RESIDUAL or not cyc["T_stance"] >= 0.1 * Ts:
+        raise ValueError(f"passive_gait: no periodic gait through xd0 = {xd0}, theta0 = "
+                         f"{theta0} for k_l = {k_l}: symmetry residual {residual:.3g} (at "
+                         f"most {GAIT_RESIDUAL:g}), stance {cyc['T_stance']:.3g} s (the "
+                         f"spring's half period {Ts:.3g} s)")
     return {"x0": x0, "k_h": float(k_h), "k_l": float(k_l), "T1": cyc["T1"],
-            "T_stance": cyc["T_stance"], "residual": float(np.max(np.abs(sol.fun))),
+            "T_stance": cyc["T_stance"], "residual": residual,
             "x_after_cycle": cyc["x_end"], "mu_touchdown": cyc["mu_td"]}
+
+
+GAIT_RESIDUAL = 1e-8
+"""The largest symmetry residual of a gait :func:`passive_gait` returns."""
 
 
 def passive_cycle(x0, k_h, k_l, p=hp.HopperParams()):

@@ -1,0 +1,133 @@
+"""Wrong answers that were reported as success (found by a review; each test fails on the
+code before its fix): a box QP stopped short, a NaN gradient taken for stationarity,
+options silently dropped by the sequential solve, a state guess read against the wrong
+first state, callables whose output shapes were not checked."""
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import stiffopt as so
+from stiffopt.boxqp import box_qp
+from stiffopt.driver import EachStep
+from stiffopt.riccati import stationarity
+from stiffopt import sequential
+
+
+def _brute_box_qp(H, g, lo, hi):
+    """The minimum of 0.5 x'Hx + g'x on the box by enumerating every active set."""
+    m, best = len(g), None
+    for combo in itertools.product(range(3), repeat=m):
+        x = np.zeros(m)
+        free = [i for i in range(m) if combo[i] == 2]
+        for i in range(m):
+            if combo[i] < 2:
+                x[i] = (lo, hi)[combo[i]][i]
+        fixed = [i for i in range(m) if combo[i] < 2]
+        if free:
+            rhs = -(g[free] + (H[np.ix_(free, fixed)] @ x[fixed] if fixed else 0.0))
+            x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        if np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12):
+            f = 0.5 * x @ H @ x + g @ x
+            best = f if best is None else min(best, f)
+    return best
+
+
+def test_box_qp_reaches_the_minimum_of_ill_conditioned_problems_from_a_warm_start():
+    """Eigenvalues of H down to 1e-4 of the largest, a warm start inside the box: the
+    projected-Newton line search of 12 halvings (down to 5e-4) found no decrease where the
+    Newton step is some 2000x the box, and returned the warm start as the minimizer."""
+    rng = np.random.default_rng(7)
+    jb = jax.jit(box_qp)
+    wrong = 0
+    for _ in range(200):
+        m = int(rng.integers(2, 5))
+        Q = np.linalg.qr(rng.normal(size=(m, m)))[0]
+        H = Q @ np.diag(np.exp(rng.uniform(np.log(1e-4), np.log(100.0), m))) @ Q.T
+        g, lo, hi = 10.0 * rng.normal(size=m), -rng.uniform(0.1, 2, m), rng.uniform(0.1, 2, m)
+        x = np.asarray(jb(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi),
+                          jnp.asarray(rng.uniform(lo, hi))).x)
+        assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+        fb = _brute_box_qp(H, g, lo, hi)
+        wrong += (0.5 * x @ H @ x + g @ x - fb) > 1e-6 * max(1.0, abs(fb))
+    assert wrong == 0
+
+
+@jax.custom_jvp
+def _broken(x):
+    """(x - 1)^2 with a NaN derivative (a finite value, a NaN gradient)."""
+    return jnp.sum((x - 1.0) ** 2)
+
+
+@_broken.defjvp
+def _broken_jvp(primals, tangents):
+    (x,), (t,) = primals, tangents
+    return _broken(x), jnp.sum(jnp.full_like(x, jnp.nan) * t)
+
+
+def test_a_nan_gradient_is_non_finite_not_converged():
+    assert np.isnan(float(stationarity(jnp.nan, jnp.nan)))
+    prob = so.HybridProblem([so.Phase(lambda x, u, p: u, lambda x, u, p: jnp.sum(u ** 2), 5,
+                                      1.0)], [], lambda x, p: _broken(x), 1, 1, x0=np.zeros(1))
+    sol = so.solve(prob, np.zeros((5, 1)))
+    assert sol.status == so.Status.NON_FINITE, sol.status
+    assert "local model" in sol.message and sol.cost == pytest.approx(1.0)
+
+
+def _one_free_component():
+    f = lambda x, u, p: jnp.array([x[1] * u[0], 0.0])  # noqa: E731
+    return so.HybridProblem([so.Phase(f, lambda x, u, p: 0.1 * u @ u, 10, 1.0)], [],
+                            lambda x, p: 10.0 * (x[0] - 1.0) ** 2, 2, 1,
+                            x0=np.array([0.0, 0.5]), free_initial=(1,))
+
+
+def test_a_state_guess_with_free_first_state_components_is_refused():
+    """The rollout started from the guess's first node: the given x0 was ignored and the
+    first gap reported closed."""
+    xg = np.zeros((11, 2))
+    xg[:, 0], xg[:, 1] = np.linspace(0.3, 1.0, 11), 0.5
+    with pytest.raises(ValueError, match="x_init: expected None with problem.free_initial"):
+        so.solve(_one_free_component(), np.full(1, 0.1), x_init=xg)
+
+
+def _two_phases():
+    f = lambda x, u, p: jnp.array([x[1], u[0] - jnp.sin(x[0])])  # noqa: E731
+    h = lambda x, u, p: 0.01 * u[0] ** 2 + (x[0] - 1.0) ** 2  # noqa: E731
+    return so.HybridProblem([so.Phase(f, h, 20, 1.0), so.Phase(f, h, 20, 1.0)],
+                            [so.Transition()],
+                            lambda x, p: 10.0 * jnp.sum((x - jnp.array([2.0, 0.0])) ** 2),
+                            2, 1, x0=np.zeros(2))
+
+
+def test_the_sequential_solve_refuses_what_it_would_drop_and_stops_on_ctrl_c(monkeypatch):
+    with pytest.raises(ValueError, match="free_initial"):
+        so.solve_sequential(_one_free_component())
+    with pytest.raises(ValueError, match="temporal: only with optimize_durations"):
+        so.solve_sequential(_two_phases(), temporal=so.TemporalOptions())
+    real, calls = sequential.solve, []
+
+    def interrupted_first(sub, u, **kw):       # Ctrl-C during the first phase's solve
+        calls.append(1)
+
+        def ctrl_c(state):
+            if int(state.iteration) >= 1:
+                raise KeyboardInterrupt
+        return real(sub, u, callbacks=[EachStep(ctrl_c)] if len(calls) == 1 else [], **kw)
+    monkeypatch.setattr(sequential, "solve", interrupted_first)
+    sol, parts = so.solve_sequential(_two_phases())
+    assert len(calls) == 1 and [p.status for p in parts] == [so.Status.INTERRUPTED]
+    assert sol.status == so.Status.INTERRUPTED and sol.info["solved_phases"] == 1
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(duration_cost=lambda d, p: 0.5 * d), "duration_cost: expected a scalar"),
+    (dict(initial_state=lambda x0, p: jnp.zeros(3)), r"initial_state: expected output of shape \(2,\)"),
+    (dict(u_min=np.inf, u_max=np.inf), "u_min/u_max"),
+])
+def test_callables_and_bounds_that_would_fail_deep_inside_a_solve_are_refused(kw, match):
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    with pytest.raises(ValueError, match=match):
+        so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 5, 1.0)], [],
+                         lambda x, p: x @ x, 2, 1, x0=np.zeros(2), **kw)
