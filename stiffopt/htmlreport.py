@@ -45,9 +45,10 @@ CAPTIONS = {
                        "stiffness; the reachable range is where the error is below 1 cm.",
     "fig5_multiswing": "Multi-swing brachiation with optimized switching times (as the "
                        "paper's Fig. 5).",
-    "multiswing_mismatch": "Multi-swing under parameter and grasp-timing mismatch (200 "
-                           "samples each): the share of movements with all three grasps "
-                           "within 1 cm, open loop, feedback and state-triggered feedback.",
+    "multiswing_mismatch": "Multi-swing under parameter and grasp-timing mismatch (the "
+                           "sample count is in the table: 200 per level in a full run): the "
+                           "share of movements with all three grasps within 1 cm, open "
+                           "loop, feedback and state-triggered feedback.",
     "multiswing": "Animation of the multi-swing movement.",
     "cycles": "Hopping: forward velocity in event-based running with the complete-cycle "
               "feedback law, the individual (phase-by-phase) one, and the individual one at "

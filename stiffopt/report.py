@@ -328,7 +328,8 @@ HEADERS = {"calibrate": (CALIBRATE_HEADERS,), "robustness": (ROBUSTNESS_HEADERS,
 
 def collect(root, dest, names=EXPERIMENTS, note=""):
     """Build ``dest/report.md`` (and .html) from results already written under ``root/NAME``,
-    copying their figures to ``dest/figures/NAME``; experiments not run are listed."""
+    copying their figures to ``dest/figures/NAME`` (replacing what an earlier call copied
+    there); experiments not run are listed."""
     import json
     import shutil
     root, dest = Path(root), Path(dest)
@@ -340,6 +341,8 @@ def collect(root, dest, names=EXPERIMENTS, note=""):
             continue
         res = json.loads(f.read_text())
         fig_dir = dest / "figures" / nm
+        if fig_dir.is_dir():        # an earlier collect's figures are not this run's
+            shutil.rmtree(fig_dir)
         fig_dir.mkdir(parents=True, exist_ok=True)
         for img in list((root / nm).glob("*.png")) + list((root / nm).glob("*.gif")):
             shutil.copy(img, fig_dir / img.name)

@@ -116,3 +116,23 @@ def test_handhold_reset_moves_pivot_to_gripper_and_flipped_model_is_the_same_rob
                                np.asarray(br.elbow(x, P)), atol=1e-12)
     # same potential energy for the same physical configuration (bars at equal height)
     assert float(br.energy(xp, Pf)) == pytest.approx(float(br.energy(x, P)), rel=1e-12)
+
+
+def test_non_physical_parameters_are_refused_by_name():
+    """Negative masses and spring constants, a NaN inertia, a fixed stiffness command
+    outside the servo's range and a bar out of reach were all accepted by the Python API
+    (the TOML path checked some of them)."""
+    from stiffopt.models import brachiator as br, hopper as hp, maccepa as mc
+    from stiffopt.problems import brachiation as bx, hopping as hop
+    for kw, match in ((dict(robot=br.BrachiatorParams(m1=-1.0)), "robot.m1"),
+                      (dict(robot=br.BrachiatorParams(I1=float("nan"))), "robot.I1"),
+                      (dict(act=mc.MaccepaParams(kappa=-771.0)), "act.kappa"),
+                      (dict(act=mc.MaccepaParams(C=0.02)), "act.C"),
+                      (dict(act=mc.MaccepaParams(u2_min=1.0, u2_max=0.5)), "act.u2_min"),
+                      (dict(d_target=float("nan")), "d_target"),
+                      (dict(d_target=-5.0), "d_target"),
+                      (dict(fixed_stiffness=True, u2=5.0), "u2")):
+        with pytest.raises(ValueError, match=match):
+            bx.swing_problem(N=10, **kw)
+    with pytest.raises(ValueError, match="hop.M"):
+        hop.cycle_problem(p=hp.HopperParams(M=-11.0))

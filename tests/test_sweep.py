@@ -206,7 +206,8 @@ def test_failed_task_writes_an_error_row_and_the_sweep_goes_on(tmp_path, capsys,
 def test_a_task_that_does_not_converge_is_counted_apart(tmp_path, capsys):
     """A solve that returns at its iteration cap is solved, not converged: the summary
     counts it under its status."""
-    path = _write(tmp_path, BASE + "[solver]\nmax_iter = 2\n[sweep]\nkappa = [700]\n")
+    path = _write(tmp_path, BASE + "[temporal]\noptimize = false\n[solver]\nmax_iter = 2\n"
+                                   "[sweep]\nkappa = [700]\n")
     res = _run(path, tmp_path / "out", workers=0)
     assert res["solved"] == 1 and res["converged"] == 0 and res["failed"] == 0
     assert sum(res["statuses"].values()) == 1 and "CONVERGED" not in res["statuses"]

@@ -67,7 +67,8 @@ def run_swing(quick: bool = False, verbose: bool = False) -> dict:
            "status": sol.status.name, "outer_iterations": sol.info["outer_iterations"],
            "inner_iterations": sol.iterations, "cost_terms": sol.cost_terms,
            "fixed_T": fixed, "dense_T": dense,
-           "dense_T_argmin": float(dense[int(np.argmin([d["J"] for d in dense]))]["T"]),
+           # nanargmin: a failed point's NaN J is never the minimum (argmin would pick it)
+           "dense_T_argmin": float(dense[int(np.nanargmin([d["J"] for d in dense]))]["T"]),
            "time_temporal_s": t_opt, "time_sweep_s": t_sweep,
            "settings": {"N": s["N"], "integrator": s["integrator"], "d_start": bx.D_START,
                         "d_target": bx.D_TARGET, "T_nominal": bx.T_NOMINAL,

@@ -38,6 +38,15 @@ class HopperParams(NamedTuple):
     g: float = 9.81
 
 
+def check_params(p: HopperParams, name: str = "hop") -> HopperParams:
+    """``p`` if physical (every field a finite number > 0), else a ValueError naming it."""
+    for f in p._fields:
+        v = float(getattr(p, f))
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}.{f}: expected a finite number > 0, received {v!r}")
+    return p
+
+
 def hip_torque(x, u):
     return u[0] - u[2] * (x[3] - x[2])
 

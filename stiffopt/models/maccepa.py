@@ -43,6 +43,25 @@ class MaccepaParams(NamedTuple):
     u2_max: float = np.pi / 2
 
 
+def check_params(p: MaccepaParams, name: str = "act") -> MaccepaParams:
+    """``p`` if physical, else a ValueError naming the field: a finite spring constant,
+    lever, pin displacement, drum radius and servo bandwidths > 0, ``C > B`` (a positive
+    spring rest length), command ranges with min < max."""
+    for f in ("kappa", "B", "C", "rd", "alpha1", "alpha2"):
+        v = float(getattr(p, f))
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}.{f}: expected a finite number > 0, received {v!r}")
+    if not float(p.C) > float(p.B):
+        raise ValueError(f"{name}.C: expected > {name}.B = {p.B} (spring rest length C - B "
+                         f"must be positive), received {p.C}")
+    for i in (1, 2):
+        lo, hi = float(getattr(p, f"u{i}_min")), float(getattr(p, f"u{i}_max"))
+        if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
+            raise ValueError(f"{name}.u{i}_min / u{i}_max: expected finite with min < max, "
+                             f"received {lo} / {hi}")
+    return p
+
+
 def spring_length_gamma(q, qm1, p: MaccepaParams):
     """:math:`\\gamma`, the distance between lever tip and pin [m]."""
     return jnp.sqrt(p.B ** 2 + p.C ** 2 - 2.0 * p.B * p.C * jnp.cos(qm1 - q))

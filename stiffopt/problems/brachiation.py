@@ -88,9 +88,25 @@ def make_params(d_target=D_TARGET, robot=None, act=None, QT_=QT, R1_=R1, R2_=R2,
 def swing_problem(d_start=D_START, d_target=D_TARGET, T=T_NOMINAL, N=N_STEPS,
                   integrator=INTEGRATOR, fixed_stiffness=False, u2=0.3, robot=None,
                   act=None) -> HybridProblem:
-    """Single-swing problem of Sect. 4.3 (variable stiffness) or 4.4 (fixed stiffness)."""
-    robot = robot or br.BrachiatorParams()
-    act = act or mc.MaccepaParams()
+    """Single-swing problem of Sect. 4.3 (variable stiffness) or 4.4 (fixed stiffness).
+
+    Raises:
+        ValueError: naming the parameter, for a robot or actuator that is not physical
+            (:func:`~stiffopt.models.brachiator.check_params`,
+            :func:`~stiffopt.models.maccepa.check_params`), a bar distance out of reach or
+            a fixed stiffness command outside the servo's range.
+    """
+    robot = br.check_params(robot or br.BrachiatorParams())
+    act = mc.check_params(act or mc.MaccepaParams())
+    lo_d, hi_d = abs(float(robot.l1) - float(robot.l2)), float(robot.l1) + float(robot.l2)
+    for nm, d in (("d_start", d_start), ("d_target", d_target)):
+        if not (np.isfinite(float(d)) and lo_d < float(d) < hi_d):
+            raise ValueError(f"{nm}: expected a bar distance in ({lo_d:g}, {hi_d:g}) m, "
+                             f"received {d!r}")
+    if fixed_stiffness and not (np.isfinite(float(u2)) and
+                                float(act.u2_min) <= float(u2) <= float(act.u2_max)):
+        raise ValueError(f"u2: expected a fixed stiffness command in [{act.u2_min}, "
+                         f"{act.u2_max}] rad, received {u2!r}")
     x0 = br.initial_state(d_start, robot, act)
     lo, hi = mc.bounds(act)
     if fixed_stiffness:

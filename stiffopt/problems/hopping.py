@@ -117,6 +117,7 @@ def passive_gait(xd0=XD0, theta0=THETA0, k_l=K_LEG, p=hp.HopperParams(), T1_gues
     """
     if not (np.isfinite(k_l) and k_l > 0):
         raise ValueError(f"k_l: expected a leg stiffness > 0 N/m, received {k_l!r}")
+    hp.check_params(p)
     J = p.Jl * p.Jb / (p.Jl + p.Jb)
     Ts = np.pi * np.sqrt(p.M / k_l)                       # rule 1
     k_h = J * (2 * np.pi / (T1_guess + Ts)) ** 2          # rule 2
@@ -288,7 +289,9 @@ def periodicity_cost(x, p):
 
 
 def cycle_problem(gait=None, N=(N_FLIGHT, N_STANCE), p=hp.HopperParams()) -> HybridProblem:
-    """One hopping cycle (flight, touch-down, stance) with the cost of eqs. 51-52."""
+    """One hopping cycle (flight, touch-down, stance) with the cost of eqs. 51-52 (the
+    hopper's parameters checked: :func:`~stiffopt.models.hopper.check_params`)."""
+    hp.check_params(p)
     gait = gait or passive_gait(p=p)
     params = {"hop": p, "R": jnp.asarray(R), "Q_foot": jnp.asarray(Q_FOOT),
               "Q_mu": jnp.asarray(Q_MU), "Q_Tf": jnp.asarray(Q_TF),

@@ -97,12 +97,16 @@ def params(w_q=W_Q, d=D_BARS):
             "w_T": jnp.asarray(1.0), "w_q": jnp.asarray(w_q), "q2_max": jnp.asarray(Q2_MAX)}
 
 
-def steps(dt):
-    return tuple(int(round(T / dt)) for T in T_NOMINAL)
+def steps(dt, durations=T_NOMINAL):
+    """Steps per phase for a step of about ``dt`` over ``durations`` (the nominal ones)."""
+    return tuple(max(1, int(round(T / dt))) for T in durations)
 
 
 def multiswing_problem(dt=0.005, w_q=W_Q, durations=T_NOMINAL) -> HybridProblem:
-    N = steps(dt)
+    """The three-phase movement with steps of about ``dt`` over ``durations`` (the step
+    counts follow the durations: with the nominal ones' counts other durations changed
+    the step silently)."""
+    N = steps(dt, durations)
     lo, hi = mc.bounds(mc.MaccepaParams())
     return HybridProblem(
         [Phase(dyn_hand1, running_swingup, N[0], durations[0], "swing-up"),
