@@ -72,7 +72,9 @@ def swing_figure(data: dict):
     fig = plt.figure(figsize=(13, 8.5))
     gs = fig.add_gridspec(3, 3, width_ratios=[1.35, 1, 1])
     ax = fig.add_subplot(gs[:, 0])
-    stick_figure(ax, sol.x[0], robot, [-bx.D_START, 0.0, float(p["target"][0])])
+    d_start = float(data.get("results", {}).get("settings", {}).get("d_start", bx.D_START))
+    d_target = float(p["target"][0])
+    stick_figure(ax, sol.x[0], robot, [-d_start, 0.0, d_target])
     ax.set_title(f"(a) optimal swing, T = {sol.final_time:.3f} s")
     ax.legend(loc="upper center", fontsize=8)
     series = []
@@ -105,8 +107,10 @@ def swing_figure(data: dict):
     axes_c[0].set_title("(c) torque, tension, stiffness")
     axes_b[-1].set_xlabel("time [s]")
     axes_c[-1].set_xlabel("time [s]")
-    fig.suptitle("Single swing, d_start = 0.42 m to d_target = 0.46 m: optimal T (blue) and "
-                 "fixed T = 0.70 ... 0.90 s (grey)", fontsize=11)
+    Ts = [f["T"] for f in data["fixed"]]
+    fixed = f"fixed T = {min(Ts):.2f} ... {max(Ts):.2f} s (grey)" if Ts else "no fixed T"
+    fig.suptitle(f"Single swing, d_start = {d_start:.2f} m to d_target = {d_target:.2f} m: "
+                 f"optimal T (blue) and {fixed}", fontsize=11)
     fig.tight_layout()
     return fig
 
