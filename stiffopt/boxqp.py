@@ -60,7 +60,9 @@ def box_qp(H, g, lo, hi, x0, iterations: int = 20) -> BoxQPSolution:
     29 of 400 random QPs (m = 2-4) for smallest eigenvalues 1e-1 / 1e-2 / 1e-3 / 1e-4 of
     the largest 100. A ladder down to 2^-39 solves all of them, but it moved the paper's
     multi-swing fixed-time multi-phase solve from J 47.867 ``CONVERGED`` to 68.13 at its
-    1500-iteration cap (another path of that non-convex solve), so it is not the default.
+    1500-iteration cap (another path of that non-convex solve), so it is not the default;
+    an exact QP (every active set, m <= 4) sends the multi-swing's chain to the same worse
+    valley (``docs/solver_s33/boxqp_exact.patch``).
 
     Args:
         H: ``(m, m)``; g: ``(m,)``; lo, hi: ``(m,)`` bounds (may be infinite);
