@@ -24,6 +24,15 @@ def not_allowed(key: str, value, expected: str, error: type = ValueError) -> Val
     return error(f"{key}: value {value!r} is not allowed: expected {expected}")
 
 
+def positive_fields(p, fields, name: str, zero_ok: bool = False):
+    """Each of ``fields`` of the NamedTuple ``p`` a finite number > 0 (``zero_ok``: >= 0),
+    else the :func:`invalid` error naming ``name.field`` (raised)."""
+    for f in fields:
+        v = float(getattr(p, f))
+        if not (np.isfinite(v) and (v >= 0 if zero_ok else v > 0)):
+            raise invalid(f"{name}.{f}", f"a finite number {'>=' if zero_ok else '>'} 0", v)
+
+
 def validate_problem(problem):
     """Check a :class:`~stiffopt.HybridProblem` before anything is traced: types, sizes,
     finite numbers and the output shapes of its callables (by ``jax.eval_shape``).

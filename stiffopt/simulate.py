@@ -152,6 +152,31 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
     m = problem.control_dim
     failure = []        # the reason of the first failure; nothing is integrated after it
 
+    def _interval(f, hfun, u, x, t0, t1, where, failure):
+        """The ODE solution over one control interval with its running cost, or ``None``
+        with the reason appended to ``failure``."""
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x))):
+            failure.append(f"non-finite {'control' if np.all(np.isfinite(x)) else 'state'} "
+                           f"at {where}")
+            return None
+
+        def rhs(t, z):
+            dx = f(z[:n], u)
+            if disturbance is not None:
+                dx = dx + disturbance(t, z[:n])
+            return _finite(np.concatenate([dx, np.atleast_1d(hfun(z[:n], u))]), t)
+        try:
+            r = solve_ivp(rhs, (t0, t1), np.concatenate([x, [0.0]]), method=method, rtol=rtol,
+                          atol=atol)
+        except _NonFinite as exc:
+            failure.append(f"{exc} in {where}")
+            return None
+        if r.status < 0:
+            failure.append(f"the ODE solver failed in {where} at t = {r.t[-1]:.6g} s: "
+                           f"{r.message}")
+            return None
+        return r
+
     def run_phase(j, model, x):
         x = np.asarray(x, dtype=float)
         f = _numpy_fn(model.dynamics, p)
@@ -159,36 +184,13 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
         tg = sol.t[j]
         traj, uj, run = [x.copy()], [], 0.0
         for k in range(len(tg) - 1):
-            if failure:
-                x, run = np.full(n, np.nan), np.nan
-                traj.append(x.copy())
-                uj.append(np.full(m, np.nan))
-                continue
-            u = feedback_law(sol.u[j][k], sol.x[j][k], sol.gains[j][k], x, lo, hi) \
-                if feedback else np.clip(sol.u[j][k], lo, hi)
-
-            def rhs(t, z, u=u):
-                dx = f(z[:n], u)
-                if disturbance is not None:
-                    dx = dx + disturbance(t, z[:n])
-                return _finite(np.concatenate([dx, np.atleast_1d(hfun(z[:n], u))]), t)
-
-            where = f"phase {j}, step {k} (t = {tg[k]:.6g} s)"
-            if not np.all(np.isfinite(u)) or not np.all(np.isfinite(x)):
-                failure.append(f"non-finite {'control' if np.all(np.isfinite(x)) else 'state'} "
-                               f"at {where}")
-                r = None
-            else:
-                try:
-                    r = solve_ivp(rhs, (tg[k], tg[k + 1]), np.concatenate([x, [0.0]]),
-                                  method=method, rtol=rtol, atol=atol)
-                except _NonFinite as exc:
-                    failure.append(f"{exc} in {where}")
-                    r = None
-                if r is not None and r.status < 0:
-                    failure.append(f"the ODE solver failed in {where} at t = {r.t[-1]:.6g} s: "
-                                   f"{r.message}")
-            if failure:
+            u = np.full(m, np.nan)
+            if not failure:
+                u = feedback_law(sol.u[j][k], sol.x[j][k], sol.gains[j][k], x, lo, hi) \
+                    if feedback else np.clip(sol.u[j][k], lo, hi)
+                r = _interval(f, hfun, u, x, tg[k], tg[k + 1],
+                              f"phase {j}, step {k} (t = {tg[k]:.6g} s)", failure)
+            if failure:         # this interval or an earlier one: NaN from here on
                 x, run = np.full(n, np.nan), np.nan
                 traj.append(x.copy())
                 uj.append(u)

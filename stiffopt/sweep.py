@@ -336,17 +336,14 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     todo = [t for t in tasks if t["key"] not in done]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "tasks.toml", Path(tasks_path).read_text())
-    count = {"done": 0, "failed": 0}
-    statuses = {}
+    statuses = {}       # rows of this run per status (ERROR: the task raised)
     pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
 
     def bar(rows):
-        count["done"] += len(rows)
-        count["failed"] += sum(r.get("status") == sweep_tasks.ERROR for r in rows)
         for r in rows:
             statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
         pbar.update(len(rows))
-        pbar.set_postfix(failed=count["failed"], refresh=False)
+        pbar.set_postfix(failed=statuses.get(sweep_tasks.ERROR, 0), refresh=False)
 
     t0 = time.perf_counter()
     try:
@@ -362,7 +359,7 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
         pbar.close()
         store.flush()
     seconds = time.perf_counter() - t0
-    n, failed = count["done"], count["failed"]
+    n, failed = sum(statuses.values()), statuses.get(sweep_tasks.ERROR, 0)
     converged = statuses.get("CONVERGED", 0)
     res = {"tasks": len(tasks), "skipped": len(tasks) - len(todo), "solved": n - failed,
            "converged": converged, "failed": failed, "statuses": dict(sorted(statuses.items())),

@@ -51,14 +51,9 @@ class BrachiatorParams(NamedTuple):
 def check_params(p: BrachiatorParams, name: str = "robot") -> BrachiatorParams:
     """``p`` if physical, else a ValueError naming the field: finite masses, inertias,
     lengths and gravity > 0, centres of mass within their links, damping >= 0."""
-    for f in ("m1", "m2", "I1", "I2", "l1", "l2", "lc1", "lc2", "g"):
-        v = float(getattr(p, f))
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}.{f}: expected a finite number > 0, received {v!r}")
-    for f in ("d1", "d2"):
-        v = float(getattr(p, f))
-        if not (np.isfinite(v) and v >= 0):
-            raise ValueError(f"{name}.{f}: expected a finite damping >= 0, received {v!r}")
+    from ..checks import positive_fields
+    positive_fields(p, ("m1", "m2", "I1", "I2", "l1", "l2", "lc1", "lc2", "g"), name)
+    positive_fields(p, ("d1", "d2"), name, zero_ok=True)
     for i in (1, 2):
         if float(getattr(p, f"lc{i}")) > float(getattr(p, f"l{i}")):
             raise ValueError(f"{name}.lc{i}: expected <= {name}.l{i} = {getattr(p, f'l{i}')}, "

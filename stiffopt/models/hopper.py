@@ -40,10 +40,8 @@ class HopperParams(NamedTuple):
 
 def check_params(p: HopperParams, name: str = "hop") -> HopperParams:
     """``p`` if physical (every field a finite number > 0), else a ValueError naming it."""
-    for f in p._fields:
-        v = float(getattr(p, f))
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}.{f}: expected a finite number > 0, received {v!r}")
+    from ..checks import positive_fields
+    positive_fields(p, p._fields, name)
     return p
 
 

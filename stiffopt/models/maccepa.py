@@ -47,10 +47,8 @@ def check_params(p: MaccepaParams, name: str = "act") -> MaccepaParams:
     """``p`` if physical, else a ValueError naming the field: a finite spring constant,
     lever, pin displacement, drum radius and servo bandwidths > 0, ``C > B`` (a positive
     spring rest length), command ranges with min < max."""
-    for f in ("kappa", "B", "C", "rd", "alpha1", "alpha2"):
-        v = float(getattr(p, f))
-        if not (np.isfinite(v) and v > 0):
-            raise ValueError(f"{name}.{f}: expected a finite number > 0, received {v!r}")
+    from ..checks import positive_fields
+    positive_fields(p, ("kappa", "B", "C", "rd", "alpha1", "alpha2"), name)
     if not float(p.C) > float(p.B):
         raise ValueError(f"{name}.C: expected > {name}.B = {p.B} (spring rest length C - B "
                          f"must be positive), received {p.C}")
