@@ -56,6 +56,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Concepts: concepts.md
+  - Architecture: design.md
   - Tutorials:
       - "Your own robot: a pendulum swing-up": tutorials/pendulum.md
       - A hop with an impact: tutorials/hopping.md
