@@ -101,19 +101,41 @@ def validate_problem(problem):
             "control is left otherwise)", f"u_min={lo.tolist()}, u_max={hi.tolist()}")
     _check_shapes(problem)
 
+def require_float64():
+    """Refuse to work with JAX's 64-bit mode off (ValueError): stiffopt turns it on at import,
+    and a ``jax.config.update("jax_enable_x64", False)`` after that made every float64 of the
+    solver a float32 and failed inside XLA's lowering without a word about why."""
+    if not jax.config.jax_enable_x64:
+        raise ValueError("jax_enable_x64: expected True (stiffopt computes in float64 and "
+                         "turns it on at import), received False: something turned it off "
+                         "after `import stiffopt`")
+
+
 def _check_shapes(problem):
-    """Output shapes of the callables, from abstract evaluation (no compile)."""
+    """Output shapes and dtypes of the callables, from abstract evaluation (no compile)."""
+    require_float64()
     n, m = problem.state_dim, problem.control_dim
     x = jax.ShapeDtypeStruct((n,), jnp.float64)
     u = jax.ShapeDtypeStruct((m,), jnp.float64)
     p = problem.params
 
     def shape_of(fn, *args, what):
+        called = {3: f"x of shape ({n},), u of shape ({m},) and params"}.get(
+            len(args), f"{'durations' if what == 'duration_cost' else 'x'} of shape "
+                       f"{args[0].shape} and params")
         try:
-            return jax.eval_shape(fn, *args)
+            s = jax.eval_shape(fn, *args)
         except Exception as exc:  # noqa: BLE001 - re-raised with context
-            raise ValueError(f"{what}: calling it with x of shape ({n},), u of shape "
-                             f"({m},) and params failed: {type(exc).__name__}: {exc}") from exc
+            raise ValueError(f"{what}: calling it with {called} failed: "
+                             f"{type(exc).__name__}: {exc}") from exc
+        dtype = getattr(s, "dtype", None)
+        if dtype is not None and (jnp.issubdtype(dtype, jnp.complexfloating) or (
+                jnp.issubdtype(dtype, jnp.floating) and dtype != jnp.float64)):
+            # a float32 output fails in the solver's loops with a type error naming no callable
+            raise ValueError(f"{what}: expected float64 output (stiffopt computes in float64), "
+                             f"received {dtype} (e.g. from jnp.float32 or an array created "
+                             f"with dtype=float32)")
+        return s
 
     for j, ph in enumerate(problem.phases):
         s = shape_of(ph.dynamics, x, u, p, what=f"phases[{j}].dynamics")

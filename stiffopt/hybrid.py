@@ -210,12 +210,31 @@ class HybridProblem:
         arrays = jax.device_put({"x0": x0, "durations": np.asarray(d, dtype=np.float64),
                                  "u_min": np.asarray(lo, dtype=np.float64),
                                  "u_max": np.asarray(hi, dtype=np.float64), **free})
+        if params is not None and params is not self.params:
+            check_params_like(params, self.params)
         return ProblemData(params=normalize_params(self.params if params is None else params),
                            **arrays)
 
     def replace(self, **changes) -> "HybridProblem":
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+
+def check_params_like(params, reference):
+    """Refuse (ValueError, naming the entry) parameters that do not have the structure and
+    the leaf shapes of the problem's own ``reference``: the callables were checked with
+    those (:func:`stiffopt.checks.validate`), and another shape fails inside the compiled
+    code without a name."""
+    got, tree = jax.tree_util.tree_flatten_with_path(params)
+    want, ref_tree = jax.tree_util.tree_flatten_with_path(reference)
+    if tree != ref_tree:
+        raise ValueError(f"params: expected the structure of the problem's params "
+                         f"({sorted(map(jax.tree_util.keystr, (k for k, _ in want)))}), "
+                         f"received {sorted(map(jax.tree_util.keystr, (k for k, _ in got)))}")
+    for (path, a), (_, b) in zip(got, want):
+        if np.shape(a) != np.shape(b):
+            raise ValueError(f"params{jax.tree_util.keystr(path)}: expected shape "
+                             f"{np.shape(b)} (the problem's), received {np.shape(a)}")
 
 
 def normalize_params(params):

@@ -104,7 +104,7 @@ from .shortened import (closed_loop_controls, interp_states, regrid, repeated_pr
                         replan_summary, sampled_law, shift_plan, step_counts,
                         suffix_problem, warm_start, with_x0)
 from .driver import EachStep
-from .solution import Solution
+from .solution import Solution, check_policy_arguments
 
 
 @dataclass
@@ -175,6 +175,14 @@ class MPCController:
     replans: List[Replan] = field(default_factory=list)
 
     def __post_init__(self):
+        steps = tuple(int(ph.num_steps) for ph in self.problem.phases)
+        got = tuple(np.shape(u)[0] for u in self.plan.u)
+        if got != steps or any(np.shape(u)[1:] != (self.problem.control_dim,)
+                               for u in self.plan.u):
+            raise ValueError(f"plan: expected a solution of this problem's grid ({steps} "
+                             f"steps per phase, {self.problem.control_dim} controls), received "
+                             f"{got} steps of controls of shapes "
+                             f"{[np.shape(u)[1:] for u in self.plan.u]}")
         self._deadline_costs = {}
         self._period_of, self._steps_of, self._lead_steps = resolve(self.options,
                                                                      self.problem, self.plan)
@@ -334,6 +342,9 @@ class MPCController:
         if np.shape(x) != (self.problem.state_dim,):
             raise ValueError(f"x: expected shape ({self.problem.state_dim},), received "
                              f"{np.shape(x)}")
+        if not np.all(np.isfinite(np.asarray(x, dtype=float))):
+            raise ValueError(f"x: expected a finite state to re-plan from, received "
+                             f"{np.asarray(x).tolist()}")
         max_iter, max_outer = budget if budget is not None else o.period_budget \
             if periodic and o.period_budget is not None else (o.max_iter, o.max_outer)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -473,6 +484,9 @@ class MPCController:
         re-planning when a phase starts, at the fixed rate and at ``replan_before``;
         clipped to the bounds."""
         o = self.options
+        # refused before anything is changed: a rejected call leaves the controller as it was
+        x = check_policy_arguments(phase, t_in_phase, x, self.problem.num_phases,
+                                   self.problem.state_dim)
         if self._phase is None:
             self._phase = phase
         elif phase != self._phase or t_in_phase < self._t_last - 1e-12:   # an event
@@ -481,7 +495,8 @@ class MPCController:
             if phase <= self._phase:                    # wrapped around: the next cycle
                 if not self.cyclic:
                     raise ValueError(f"phase: expected phases in order, received {phase} after "
-                                     f"{self._phase} (a repeating movement needs cyclic=True)")
+                                     f"{self._phase} (a repeating movement needs cyclic=True; "
+                                     f"a new run of the movement starts with reset())")
                 self._cycle += 1
                 self._durations_seen = []
             self._phase, self._last_replan, self._fired = phase, 0.0, set()

@@ -153,7 +153,10 @@ class Replan:
     """One re-plan: when, from where, what it cost.
 
     Attributes:
-        clock: simulated time of the request [s]; phase: global phase index; cycle: cycle
+        clock: simulated time of the request [s] (for an event's re-plan: the clock the
+            controller computes from the phases it has seen, which may lag the simulator's
+            event time by up to one control step, see :mod:`stiffopt.mpc`); phase: global
+            phase index; cycle: cycle
         count (repeating movements); t_in_phase: time into the phase [s]; compute_s: wall
         time of the whole re-plan [s] (the estimator's update, the prediction, the warm
         start and the solve); status: the solve's :class:`~stiffopt.Status`;

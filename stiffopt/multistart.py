@@ -56,8 +56,10 @@ class MultistartResult(NamedTuple):
     Attributes:
         best: the :class:`~stiffopt.Solution` of the best optimum (re-solved from it with
             :func:`~stiffopt.solve_spatiotemporal`, so that it has its feedback law; its
-            ``iterations`` and ``history`` are that re-solve's, its ``beta`` relative to
-            the problem's nominal durations).
+            ``iterations``, ``history``, ``status`` and ``cost`` are that re-solve's, which
+            goes on from where the batch's solve stopped: where that solve had not
+            converged, ``best.status`` and ``best.cost`` can differ from ``optima[0]``'s;
+            its ``beta`` is relative to the problem's nominal durations).
         optima: distinct :class:`LocalOptimum` s, best first (each with the status of its
             best start: a point whose solve did not converge is listed with that status).
         starts: ``(S, K+1)`` the start durations.

@@ -231,6 +231,13 @@ class EventPhase:
     direction: float
     reset: Optional[Callable] = None
 
+    def __post_init__(self):
+        # SciPy reads any positive number as upwards and any negative one as downwards: a
+        # 2.0 meant as something else would be taken silently
+        if isinstance(self.direction, bool) or self.direction not in (-1, 0, 1):
+            raise ValueError(f"direction: expected -1 (downwards), +1 (upwards) or 0 (either "
+                             f"way), received {self.direction!r}")
+
 
 def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
                     t_end: float, max_events: int = 10000, control_dt=1e-3, arm_after=0.0,
@@ -259,7 +266,10 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         each phase an event ended), ``failed`` (bool) / ``reason`` (``"chattering: ..."``,
         ``"non-finite state"``, ``"non-finite control ..."``, ``"non-finite state
         derivative ..."``, ``"the ODE solver failed ..."``, ``"failure condition"`` or
-        ``""``) and ``capped`` (the run stopped at ``max_events`` before ``t_end``).
+        ``""``) and ``capped`` (the run stopped at ``max_events`` events before ``t_end``).
+        A run that reaches ``t_end`` is neither failed nor capped, whatever phase it is in
+        then (``phase[-1]``; a guard that never fired leaves its phase running to
+        ``t_end``: compare ``len(events)`` with the events you expect).
     """
     if not np.isfinite(t_end) or t_end <= 0:
         raise ValueError(f"t_end: expected a finite time > 0 [s], received {t_end!r}")

@@ -17,6 +17,25 @@ from .phases import feedback_law
 from .status import Status
 
 
+
+def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.ndarray:
+    """``x`` as an ``(n,)`` float array, after refusing (ValueError, naming the argument) a
+    phase index outside ``0 .. num_phases - 1``, a time that is not finite and a state of
+    another shape (a NaN state is passed on: the law's NaN is the caller's status to
+    report): the arguments of a feedback law's
+    ``policy(phase, t_in_phase, x)`` (:meth:`Solution.policy`,
+    :meth:`stiffopt.MPCController.policy`)."""
+    if isinstance(phase, bool) or not isinstance(phase, (int, np.integer)) or \
+            not 0 <= phase < num_phases:
+        raise ValueError(f"phase: expected an integer in 0..{num_phases - 1}, received "
+                         f"{phase!r}")
+    if not np.isfinite(t_in_phase):
+        raise ValueError(f"t_in_phase: expected a finite time [s], received {t_in_phase!r}")
+    x = np.asarray(x, dtype=float)
+    if x.shape != (n,):
+        raise ValueError(f"x: expected a state of shape ({n},), received shape {x.shape}")
+    return x
+
 @dataclass
 class Solution:
     """Optimal trajectory and feedback law of a hybrid problem.
@@ -79,20 +98,14 @@ class Solution:
         that is not finite is refused (ValueError): an index of -1 would silently take the
         last phase, a NaN time the first step.
         """
-        if isinstance(phase, bool) or not isinstance(phase, (int, np.integer)) or \
-                not 0 <= phase < len(self.u):
-            raise ValueError(f"phase: expected an integer in 0..{len(self.u) - 1}, received "
-                             f"{phase!r}")
-        if not np.isfinite(t_in_phase):
-            raise ValueError(f"t_in_phase: expected a finite time [s], received {t_in_phase!r}")
+        x = check_policy_arguments(phase, t_in_phase, x, len(self.u), self.x[0].shape[1])
         tj = self.t[phase] - self.t[phase][0]
         N = self.u[phase].shape[0]
         # a time on a grid point up to round-off belongs to the step that starts there
         eps = 1e-6 * (tj[1] - tj[0])
         k = int(np.clip(np.searchsorted(tj, t_in_phase + eps, side="right") - 1, 0, N - 1))
         lo, hi = (None, None) if bounds is None else bounds
-        return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k],
-                            np.asarray(x), lo, hi)
+        return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k], x, lo, hi)
 
     def concatenated(self):
         """``(t, x, u)`` stacked over phases: t ``(sum N_j + K + 1,)``, x likewise,

@@ -18,7 +18,7 @@ import numpy as np
 
 from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
 from .hybrid import HybridProblem, ProblemData, time_grids
-from .checks import invalid
+from .checks import invalid, require_float64
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop, ilqr_step,
                    jit_cost_breakdown, jit_init)
 from .phases import max_gap
@@ -68,6 +68,7 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
         ValueError: naming the option, the expected and the received value
             (:func:`stiffopt.checks.invalid`).
     """
+    require_float64()
     options = ILQROptions() if options is None else options
     if not isinstance(options, ILQROptions):
         raise invalid("options", "stiffopt.ILQROptions", type(options).__name__)

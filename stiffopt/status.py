@@ -72,12 +72,16 @@ MESSAGES = {
                              "to beat once the reduction its model still predicts was small "
                              "against the gap: the outer step is rejected (internal to "
                              "Algorithm 1's loop, never a final status)"),
-    Status.COST_JUMP: ("the line search failed at a jump of the cost: even the shortest "
-                        "steps raised J by as much as steps 8 times longer (an increase "
-                        "that does not vanish with the step, e.g. a node on the jump of a "
-                        "wrapped angle); the result is the best iterate, stationary at most "
-                        "from one side of the jump: make the cost continuous (e.g. "
-                        "1 - cos instead of a wrapped angle's square)"),
+    Status.COST_JUMP: ("the line search failed where even the shortest steps raised J by "
+                        "as much as steps 8 times longer (an increase that does not vanish "
+                        "with the step): a jump of the cost (e.g. a node on the jump of a "
+                        "wrapped angle: make the cost continuous, 1 - cos instead of a "
+                        "wrapped angle's square), or a smooth cost whose closed-loop "
+                        "rollouts leave the local model at any step length (feedback gains "
+                        "that drive the controls to their bounds, a very stiff cost: try "
+                        "the default control-space regularization, a smaller cost scale "
+                        "or a better initial guess); the result is the best iterate, not "
+                        "shown stationary"),
     Status.INFEASIBLE: ("a multiple-shooting solve (x_init) stopped with gaps between its "
                         "shooting nodes still open: the states are not a rollout of the "
                         "controls, so the result is no feasible trajectory (more iterations, "

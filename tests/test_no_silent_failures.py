@@ -132,3 +132,64 @@ def test_callables_and_bounds_that_would_fail_deep_inside_a_solve_are_refused(kw
     with pytest.raises(ValueError, match=match):
         so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 5, 1.0)], [],
                          lambda x, p: x @ x, 2, 1, x0=np.zeros(2), **kw)
+
+
+# ------------------------------------------- a new user's review (session 34)
+def _di(N=12, **kw):
+    """A double integrator to rest at 1 (a size of its own in this file)."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    return so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, N, 1.0)], [],
+                            lambda x, p: p["q"] * ((x[0] - 1.0) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), params={"q": 100.0, "t": np.zeros(2)}, **kw)
+
+
+def test_a_refused_policy_call_leaves_the_controller_as_it_was():
+    """A phase index out of range or a state of another shape is refused by name before the
+    controller changes (it stored the phase first, so every later valid call was refused as
+    'phases out of order'); a plan of another grid is refused when the controller is
+    built (it ran, compiling every re-plan anew)."""
+    prob = _di()
+    sol = so.solve(prob)
+    ctrl = so.MPCController(prob, sol, so.MPCOptions(max_iter=2))
+    x0 = np.zeros(2)
+    with pytest.raises(ValueError, match=r"phase: expected an integer in 0..0, received 7"):
+        ctrl.policy(7, 0.0, x0)
+    with pytest.raises(ValueError, match=r"x: expected a state of shape \(2,\), received shape \(3,\)"):
+        ctrl.policy(0, 0.0, np.zeros(3))
+    np.testing.assert_array_equal(ctrl.policy(0, 0.0, x0), sol.policy(0, 0.0, x0))
+    np.testing.assert_array_equal(ctrl.policy(0, 0.5, x0 + 0.1), sol.policy(0, 0.5, x0 + 0.1))
+    with pytest.raises(ValueError, match=r"x: expected a state of shape \(2,\)"):
+        sol.policy(0, 0.1, np.zeros(3))
+    with pytest.raises(ValueError, match=r"plan: expected a solution of this problem's grid"):
+        so.MPCController(_di(N=13), sol, so.MPCOptions(max_iter=2))
+    with pytest.raises(ValueError, match=r"reset\(\)"):
+        ctrl.policy(0, 0.0, x0)            # the same controller run again from the start
+
+
+def test_an_event_direction_other_than_minus_one_zero_or_one_is_refused():
+    """SciPy takes any positive direction for upwards: 2.0 meant otherwise fell through."""
+    from stiffopt.simulate import EventPhase
+    with pytest.raises(ValueError, match=r"direction: expected -1 .* received 2.0"):
+        EventPhase(lambda x, u, p: x, lambda x, p: x[0], 2.0)
+    assert EventPhase(lambda x, u, p: x, lambda x, p: x[0], -1.0).direction == -1
+
+
+def test_float32_outputs_other_params_and_a_float32_jax_are_refused_by_name():
+    """Each failed inside the compiled solve with an error naming no argument: a float32
+    dynamics (a scan type error), a params override of another shape (a broadcasting error),
+    JAX's 64-bit mode turned off after import (an XLA lowering error)."""
+    f32 = lambda x, u, p: jnp.array([x[1], u[0]], dtype=jnp.float32)  # noqa: E731
+    with pytest.raises(ValueError, match=r"phases\[0\].dynamics: expected float64 output"):
+        so.HybridProblem([so.Phase(f32, lambda x, u, p: u @ u, 5, 1.0)], [],
+                         lambda x, p: x @ x, 2, 1, x0=np.zeros(2))
+    prob = _di()
+    with pytest.raises(ValueError, match=r"params\['t'\]: expected shape \(2,\) .* received \(3,\)"):
+        so.solve(prob, params={"q": 100.0, "t": np.zeros(3)})
+    with pytest.raises(ValueError, match=r"params: expected the structure"):
+        so.solve(prob, params={"q": 100.0})
+    jax.config.update("jax_enable_x64", False)
+    try:
+        with pytest.raises(ValueError, match="jax_enable_x64: expected True"):
+            so.solve(prob)
+    finally:
+        jax.config.update("jax_enable_x64", True)

@@ -132,17 +132,20 @@ def test_finite_difference_model_of_the_outer_cost():
     prob = _integrator()
     _, _, _, settings, v = _setup(prob)
     d = loop.FD_STEPS * float(settings.tol)
+    step = jnp.full(v.shape, d)
     J = lambda s: 3.0 + 2.0 * s + 0.5 * 40.0 * s * s  # noqa: E731  (s = v - v0)
     fd = jnp.asarray([J(d), J(-d)])
-    g, H, g_ok, h_ok = loop._fd_model(v, J(0.0), fd, settings)
+    g, H, g_ok, h_ok, curv = loop._fd_model(v, J(0.0), fd, step, settings)
     assert bool(g_ok) and bool(h_ok)
     assert float(g[0]) == pytest.approx(2.0, rel=1e-9)
     assert float(H[0, 0]) == pytest.approx(40.0, rel=1e-6)
-    g, H, g_ok, h_ok = loop._fd_model(v, J(0.0) + 1.0, fd, settings)
+    g, H, g_ok, h_ok, curv = loop._fd_model(v, J(0.0) + 1.0, fd, step, settings)
     assert bool(g_ok) and not bool(h_ok) and float(g[0]) == pytest.approx(2.0, rel=1e-9)
+    assert float(curv[0]) < 0
     at_bound = jnp.asarray(settings.hi)
-    assert not bool(loop._fd_model(at_bound, J(0.0), fd, settings)[2])
-    assert not bool(loop._fd_model(v, J(0.0), jnp.asarray([J(d), jnp.inf]), settings)[2])
+    assert not bool(loop._fd_model(at_bound, J(0.0), fd, step, settings)[2])
+    assert not bool(loop._fd_model(v, J(0.0), jnp.asarray([J(d), jnp.inf]), step,
+                                   settings)[2])
 
 
 def test_the_last_restart_switches_to_finite_difference_gradients():
@@ -171,6 +174,50 @@ def test_the_last_restart_switches_to_finite_difference_gradients():
     collapsed = loop.accept(update, st, st.v, st.inner, wrong, jnp.eye(1), jnp.asarray(False),
                             settings)
     assert int(collapsed.status) == int(so.Status.NO_PROGRESS) and not bool(collapsed.refine)
+
+
+def _last_probe(state, cost, offset, parabola):
+    """``(state, inner)`` of the finite-difference mode's last probe (one outer variable) of
+    a stencil at ``offset`` around a timing of cost ``cost``, the costs on ``parabola``."""
+    st = state._replace(fd_mode=jnp.asarray(True), probe=jnp.asarray(2, jnp.int32),
+                        cost=jnp.asarray(cost), fd=jnp.asarray([parabola(offset), jnp.inf]),
+                        fd_step=jnp.asarray([offset]))
+    return st, state.inner._replace(cost=jnp.asarray(parabola(-offset)))
+
+
+def test_a_finite_difference_stencil_outside_the_parabola_is_solved_again_closer():
+    """Where the stencil's parabola rises by more than FD_QUADRATIC |J| over one offset (a
+    stiff J*: curvature 7.2e4 at J 0.0136, the session-34 hopper), its central difference
+    is not used: the offset shrinks to the one whose rise is FD_QUADRATIC |J| (not below
+    tol) and the stencil starts again; at that offset the model is taken and the kept
+    gradient is the central difference there. A stencil inside its parabola is used as it
+    is."""
+    prob, data, layout, update, settings, opts, state = _started_loop()
+    J0, g, h = 0.0136, 2e-3, 7.2e4
+    parabola = lambda d: J0 + g * d + 0.5 * h * d * d + 4e5 * d ** 3 / 6  # noqa: E731
+    tol = float(settings.tol)
+    st, inner = _last_probe(state, J0, loop.FD_STEPS * tol, parabola)
+    out = loop.accept(update, st, st.v, inner, state.grad, jnp.eye(1), jnp.asarray(False),
+                      settings)
+    fits = max(tol, np.sqrt(2 * loop.FD_QUADRATIC * J0 / h))
+    assert int(out.status) == RUNNING and int(out.probe) == 1
+    assert float(out.fd_step[0]) == pytest.approx(fits, rel=1e-3)
+    assert float(out.grad[0]) == float(state.grad[0])       # the model was not used
+    st, inner = _last_probe(out._replace(grad=state.grad), J0, float(out.fd_step[0]), parabola)
+    used = loop.accept(update, st, st.v, inner, state.grad, jnp.eye(1), jnp.asarray(False),
+                       settings)
+    assert int(used.probe) == 0 and float(used.fd_step[0]) == float(out.fd_step[0])
+    d = float(out.fd_step[0])
+    assert float(used.grad[0]) == pytest.approx(g + 4e5 * d * d / 6, rel=1e-6)
+    # the first stencil's central difference was 0.072 off: the error the shrink removes
+    assert (parabola(loop.FD_STEPS * tol) - parabola(-loop.FD_STEPS * tol)) / (
+        2 * loop.FD_STEPS * tol) - g == pytest.approx(4e5 * (loop.FD_STEPS * tol) ** 2 / 6)
+    # a gentle J* (curvature 135 at J 5.8: the acrobot) keeps its offsets
+    st, inner = _last_probe(state, 5.8, loop.FD_STEPS * tol,
+                            lambda d: 5.8 - 2.0 * d + 67.5 * d * d)
+    kept = loop.accept(update, st, st.v, inner, state.grad, jnp.eye(1), jnp.asarray(False),
+                       settings)
+    assert int(kept.probe) == 0 and float(kept.grad[0]) == pytest.approx(-2.0, rel=1e-9)
 
 
 def test_finite_difference_mode_solves_its_inner_problems_with_the_state_space_regularization():

@@ -94,6 +94,8 @@ class OuterState(NamedTuple):
             (:data:`FD_STEPS`); fd: ``(2 nv,)`` the costs found at the stencil points.
         fd_mode: ``()`` bool, the gradient and Hessian of the kept timing come from
             finite differences of :math:`J^*` (after the last restart, :data:`FD_STEPS`).
+        fd_step: ``(nv,)`` the stencil's offset per variable (0: not yet adapted,
+            ``FD_STEPS * tol``; :data:`FD_QUADRATIC`).
     """
 
     v: jnp.ndarray
@@ -110,6 +112,7 @@ class OuterState(NamedTuple):
     probe: jnp.ndarray = 0
     fd: jnp.ndarray = None
     fd_mode: jnp.ndarray = False
+    fd_step: jnp.ndarray = None
 
 
 def _typed(state: OuterState) -> OuterState:
@@ -124,7 +127,9 @@ def _typed(state: OuterState) -> OuterState:
                           probe=jnp.asarray(state.probe, i),
                           fd=jnp.asarray(state.fd, f) if state.fd is not None
                           else jnp.full((2 * state.v.shape[0],), jnp.inf, f),
-                          fd_mode=jnp.asarray(state.fd_mode, bool))
+                          fd_mode=jnp.asarray(state.fd_mode, bool),
+                          fd_step=jnp.asarray(state.fd_step, f) if state.fd_step is not None
+                          else jnp.zeros((state.v.shape[0],), f))
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -211,14 +216,34 @@ with it, switched at the first collapse, 71 / 3096 instead of 70 / 2624, and the
 point mass 64 / 113 as before: session 23)."""
 
 
-def _fd_model(v, cost, fd, settings):
-    """``(g, H, g_ok, h_ok)``: the gradient and diagonal Hessian of :math:`J^*` at ``v``
-    (cost ``cost``) from the costs ``fd`` at the stencil ``v + d_i e_i, v - d_i e_i`` (the
-    parabola through the three values per variable, offsets clipped to the box); ``g_ok``
-    where every offset is positive and every value finite, ``h_ok`` where also every
-    curvature is positive (a negative one: a lower cost next to the kept one, whose solve
-    found a higher valley; the quasi-Newton matrix is then kept)."""
-    step = FD_STEPS * settings.tol
+FD_QUADRATIC = 1e-4
+r"""The finite-difference stencil (:data:`FD_STEPS`) must stay where :math:`J^*` is close to
+its parabola: where the parabola through a variable's three costs rises by more than
+``FD_QUADRATIC * |J|`` over one offset (:math:`	frac12 |h_i| d_i^2`, ``h_i`` its
+curvature), that offset shrinks to the one whose rise is ``FD_QUADRATIC * |J|`` (not below
+``tol``, :func:`_fd_offsets`) and the stencil is solved again before its model is used. Why
+(session 34, a new user's hopper with via costs of weight 1e5): at offsets of 1e-3 the
+curvature of 7.2e4 (in log-duration units, against J 0.0136) made the stencil's costs rise
+by 2.6 |J|, and the central difference's error (the third derivative's, about 4e5 * d^2 / 6)
+read 0.072 at a stationary timing (0.0009 at offsets of 1e-4): the loop stopped
+``NO_PROGRESS`` and reported that as the gradient. On the acrobot, the mode's first use
+(curvature 135 at J 5.8), the rise at 1e-3 is 1e-5 |J| and nothing changes."""
+
+
+def _fd_offsets(state, settings):
+    """``(nv,)`` the stencil's offset per variable: ``state.fd_step`` where adapted, else
+    ``FD_STEPS * tol``."""
+    return jnp.where(state.fd_step > 0, state.fd_step, FD_STEPS * settings.tol)
+
+
+def _fd_model(v, cost, fd, step, settings):
+    """``(g, H, g_ok, h_ok, curvature)``: the gradient and diagonal Hessian of :math:`J^*` at
+    ``v`` (cost ``cost``) from the costs ``fd`` at the stencil ``v + d_i e_i, v - d_i e_i``
+    (``step``: ``(nv,)`` the offsets ``d_i``; the parabola through the three values per
+    variable, offsets clipped to the box); ``g_ok`` where every offset is positive and every
+    value finite, ``h_ok`` where also every curvature is positive (a negative one: a lower
+    cost next to the kept one, whose solve found a higher valley; the quasi-Newton matrix is
+    then kept); ``curvature``: ``(nv,)`` the parabolas' curvatures, whatever their sign."""
     dp = jnp.clip(v + step, settings.lo, settings.hi) - v
     dm = v - jnp.clip(v - step, settings.lo, settings.hi)
     Jp, Jm = fd[0::2], fd[1::2]
@@ -230,7 +255,7 @@ def _fd_model(v, cost, fd, settings):
     g_ok = jnp.all((dp > 0) & (dm > 0) & jnp.isfinite(Jp) & jnp.isfinite(Jm)) \
         & jnp.isfinite(cost) & (v.shape[0] > 0)
     h_ok = g_ok & jnp.all(h > 0)
-    return jnp.where(g_ok, g, 0.0), jnp.diag(jnp.where(h > 0, h, 1.0)), g_ok, h_ok
+    return jnp.where(g_ok, g, 0.0), jnp.diag(jnp.where(h > 0, h, 1.0)), g_ok, h_ok, h
 
 
 def _probe_point(state: OuterState, settings):
@@ -239,7 +264,7 @@ def _probe_point(state: OuterState, settings):
     nv = state.v.shape[0]
     k = jnp.maximum(state.probe - 1, 0)
     sign = jnp.where(k % 2 == 0, 1.0, -1.0)
-    e = jnp.where(jnp.arange(nv) == k // 2, sign * FD_STEPS * settings.tol, 0.0)
+    e = jnp.where(jnp.arange(nv) == k // 2, sign * _fd_offsets(state, settings), 0.0)
     return jnp.clip(state.v + e, settings.lo, settings.hi)
 
 
@@ -282,14 +307,23 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     fd = jnp.where(probing, state.fd.at[k].set(jnp.where(jnp.isfinite(inner.cost), inner.cost,
                                                          jnp.inf)), state.fd)
     last = probing & (state.probe >= 2 * nv)
-    g_fd, H_fd, g_ok, h_ok = _fd_model(state.v, state.cost, fd, settings)
-    use_fd = last & g_ok
+    offsets = _fd_offsets(state, settings)
+    g_fd, H_fd, g_ok, h_ok, curv = _fd_model(state.v, state.cost, fd, offsets, settings)
+    # a stencil that left the parabola's region is solved again at smaller offsets
+    allowed = FD_QUADRATIC * jnp.maximum(jnp.abs(state.cost), 1e-300)
+    fits = jnp.maximum(settings.tol, jnp.sqrt(2.0 * allowed / jnp.maximum(jnp.abs(curv),
+                                                                           1e-300)))
+    shrink = last & g_ok & (0.5 * jnp.abs(curv) * offsets ** 2 > allowed) & (
+        fits < 0.5 * offsets)
+    redo = jnp.any(shrink)
+    new_offsets = jnp.where(shrink, fits, offsets)
+    use_fd = last & g_ok & ~redo
     rule_state = _pick(use_fd, update.refresh(rule_state, g_fd, H_fd, h_ok, settings),
                        rule_state)
     Hinv_fd = jnp.diag(1.0 / jnp.diag(H_fd))
     stop = jnp.where(use_fd & h_ok & stationary(state.v, g_fd, Hinv_fd, state.cost, settings),
                      int(Status.CONVERGED), stop)
-    probe = jnp.where(start_probes, 1, jnp.where(probing & ~last, state.probe + 1, 0))
+    probe = jnp.where(start_probes | redo, 1, jnp.where(probing & ~last, state.probe + 1, 0))
     s = v_new - state.v
     step = jnp.max(jnp.abs(s)) if s.shape[0] else jnp.asarray(0.0)
     keep = lambda a, b: _pick(ok, a, b)  # noqa: E731
@@ -303,8 +337,9 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost), grad,
                              rule_state, keep(inner, state.inner), it,
                              state.inner_iterations + inner.iteration, status, step, again,
-                             state.restarts + again, probe, jnp.where(start_probes, jnp.inf, fd),
-                             state.fd_mode | fd_now))
+                             state.restarts + again, probe,
+                             jnp.where(start_probes | redo, jnp.inf, fd),
+                             state.fd_mode | fd_now, jnp.where(redo, new_offsets, offsets)))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
