@@ -64,6 +64,7 @@ nav:
       - "Re-planning with MPC": tutorials/mpc.md
       - "A sweep on Dask, then co-design": tutorials/sweep.md
   - How-to:
+      - "Task files: every key": howto/task-files.md
       - Choose N and the integrator: howto/discretization.md
       - Initial guesses and multi-start: howto/initial-guesses.md
       - "Infeasible starts: a state guess (multiple shooting)": howto/infeasible-starts.md

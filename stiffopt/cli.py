@@ -49,7 +49,7 @@ def parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
     sp.add_argument("kind", nargs="?", choices=["brachiation"], default=None)
-    sp.add_argument("--config", help="TOML task file (see stiffopt.config)")
+    sp.add_argument("--config", help="TOML task file (every key: docs/howto/task-files.md, or python -c \"import stiffopt.config as c; print(c.reference())\")")
     sp.add_argument("--d-start", type=float)
     sp.add_argument("--d-target", type=float)
     sp.add_argument("--T", type=float, help="nominal (or fixed) duration [s]")
@@ -115,6 +115,11 @@ def parser() -> argparse.ArgumentParser:
     dp = sub.add_parser("docs", help="build the documentation site to static HTML (mkdocs)")
     dp.add_argument("--out", default="site", help="output directory (default: site)")
     return ap
+
+
+INTERRUPTED = 130
+"""Exit status after Ctrl-C (128 + SIGINT, the shells' convention; it was 2, the status of a
+bad input)."""
 
 
 def _fail(msg):
@@ -190,7 +195,43 @@ def _load_task(d: Path):
     params = dict(prob.params)
     if "u2" in params and isinstance(sol.params, dict) and "u2" in sol.params:
         params["u2"] = float(np.asarray(sol.params["u2"]))
-    return prob.replace(params=params), sol
+    prob = prob.replace(params=params)
+    _check_task_matches(task, prob, sol)
+    return prob, sol
+
+
+def _check_task_matches(task, prob, sol):
+    """Refuse (exit 2) a ``task.toml`` that does not describe the saved solution beside it:
+    another grid, state or control size, or other numbers (a task file copied from another
+    folder re-simulated the solution on another robot without a word)."""
+    import jax
+
+    steps = [int(ph.num_steps) for ph in prob.phases]
+    got = [len(u) for u in sol.u]
+    if got != steps or sol.x[0].shape[1] != prob.state_dim or \
+            np.shape(sol.u[0])[1:] != (prob.control_dim,):
+        raise InputError(f"{task}: does not describe the solution beside it: the task has "
+                         f"{steps} steps per phase, {prob.state_dim} states and "
+                         f"{prob.control_dim} controls, the solution {got} steps, "
+                         f"{sol.x[0].shape[1]} states and {np.shape(sol.u[0])[1]} controls")
+    if isinstance(sol.params, dict) and sol.params and isinstance(prob.params, dict):
+        def flat(v):        # a saved NamedTuple is the array of its fields, in order
+            leaves = jax.tree_util.tree_leaves(v)
+            return np.concatenate([np.ravel(np.asarray(x, dtype=float)) for x in leaves]) \
+                if leaves else np.zeros(0)
+        keys = sorted(set(prob.params) | set(sol.params))
+        differ = [k for k in keys if k not in prob.params or k not in sol.params or
+                  flat(prob.params[k]).shape != flat(sol.params[k]).shape or
+                  not np.allclose(flat(prob.params[k]), flat(sol.params[k]), rtol=1e-12,
+                                  atol=0.0)]
+        if differ:
+            raise InputError(f"{task}: does not describe the solution beside it: its "
+                             f"parameters differ in {', '.join(map(str, differ))}")
+
+
+MAX_EXPORT_ROWS = 1e7
+"""The most rows ``stiffopt export`` writes (at 20 columns some 2 GB of CSV): a rate of 1e9 Hz
+on a 0.8 s swing asked for 8e8 rows and ran out of time and memory before writing any."""
 
 
 def _cmd_export(a):
@@ -204,7 +245,15 @@ def _cmd_export(a):
         raise InputError(f"{a.dir}: a NON_FINITE solution has no commands to export "
                          f"({sol.message})")
     path = Path(a.output) if a.output else Path(a.dir) / f"commands_{a.rate:g}Hz.csv"
+    if path.is_dir():
+        raise InputError(f"--output: {str(path)!r} is not allowed: it is a folder; expected "
+                         f"the path of the CSV file to write")
     check_writable(path.parent, "--output" if a.output else "DIR")
+    rows = a.rate * sol.final_time
+    if rows > MAX_EXPORT_ROWS:
+        raise not_allowed("--rate", a.rate, f"a rate giving at most {MAX_EXPORT_ROWS:.0e} rows "
+                          f"(this {sol.final_time:.4g} s movement at {a.rate:g} Hz would be "
+                          f"{rows:.3g} rows)", InputError)
     # a folder of 'stiffopt solve' / 'reproduce swing' holds a brachiation task: its
     # controls are the servos' angles; otherwise the units are not known here
     task = Path(a.dir) / "task.toml"
@@ -254,10 +303,15 @@ def _cmd_simulate(a):
             if t0 <= t <= t0 + dur:
                 dx[idx] += val
         return dx
+    horizon = (1.5 if a.event_based else 1.0) * sol.final_time   # what each mode simulates
+    for s in a.push:
+        if _parse_push(s)[0] >= horizon:
+            raise InputError(f"--push: {s!r} is not allowed: it starts at or after the end of "
+                             f"the simulated movement ({horizon:.4g} s), so it would never act")
     if a.mpc:
-        return _simulate_mpc(a, prob, sol, dist if pushes else None, d)
+        return _simulate_mpc(a, prob, sol, dist if pushes else None, d, pushes)
     if a.event_based:
-        return _simulate_event_based(a, prob, sol, dist if pushes else None, d)
+        return _simulate_event_based(a, prob, sol, dist if pushes else None, d, pushes)
     rep = replay(prob, sol, feedback=a.feedback, disturbance=dist if pushes else None,
                  params=prob.params)
     err = bx.gripper_error(rep.x[-1][-1], prob)
@@ -278,7 +332,7 @@ def _cmd_simulate(a):
     return 0
 
 
-def _simulate_event_based(a, prob, sol, dist, d):
+def _simulate_event_based(a, prob, sol, dist, d, pushes=()):
     """Grasp when the gripper enters the radius around the bar (state-triggered)."""
     import jax.numpy as jnp
 
@@ -313,7 +367,8 @@ def _simulate_event_based(a, prob, sol, dist, d):
     err = bx.gripper_error(sim["x"][-1], prob)
     write_json(d / "simulate_event_based.json", {"grasped": grasped, "t_grasp": t_grasp,
                                                  "planned_T": sol.final_time, "error_m": err,
-                                                 "feedback": a.feedback})
+                                                 "feedback": a.feedback,
+                                                 "pushes": [list(p) for p in pushes]})
     if not a.quiet:
         print(f"{'grasped' if grasped else 'no grasp'}"
               + (f" at t = {t_grasp:.4f} s (planned {sol.final_time:.4f} s)" if grasped else
@@ -357,7 +412,7 @@ def find_repo(start=None) -> Path:
                      f"of the repository or pass --repo DIR")
 
 
-def _simulate_mpc(a, prob, sol, dist, d):
+def _simulate_mpc(a, prob, sol, dist, d, pushes=()):
     from .problems import brachiation as bx
     from .experiments.robustness_brachiation import swing_run
     from .io import write_json
@@ -368,7 +423,7 @@ def _simulate_mpc(a, prob, sol, dist, d):
     ctrl = MPCController(prob, sol, MPCOptions(replan_period=0.1, solver=bx.SOLVER_OPTIONS))
     run = swing_run(prob, sol, ctrl, prob.params,
                     disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
-    res = {**run, "pushes": [list(p) for p in a.push], "replan_ms": ctrl.timing(),
+    res = {**run, "pushes": [list(p) for p in pushes], "replan_ms": ctrl.timing(),
            "status": ctrl.status}
     write_json(d / "simulate_mpc.json", res)
     if not a.quiet:
@@ -471,7 +526,8 @@ def main(argv=None) -> int:
     except InputError as exc:
         return _fail(" ".join(str(exc).split()))
     except KeyboardInterrupt:
-        return _fail("interrupted")
+        print("stiffopt: interrupted", file=sys.stderr)
+        return INTERRUPTED
     except Exception as exc:  # noqa: BLE001  (a fault: exit 1 with the traceback logged)
         return _internal_error(a, exc)
 

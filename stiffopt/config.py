@@ -60,6 +60,98 @@ SCHEMA = {
 }
 
 
+DESCRIPTIONS = {
+    "task.kind": "the task's robot and movement (one kind so far)",
+    "task.d_start": "distance of the bar the swing starts from [m]",
+    "task.d_target": "distance of the bar to reach [m]",
+    "task.T": "nominal (or, with temporal.optimize = false, fixed) duration [s]",
+    "task.N": "time steps of the swing",
+    "task.integrator": "discretization of the dynamics",
+    "task.fixed_stiffness": "one constant stiffness command u2, optimized with the duration, "
+                            "instead of a u2(t) control (the paper's Sect. 4.4)",
+    "task.u2": "start value of that constant u2 [rad] (only with fixed_stiffness)",
+    "robot.m1": "mass of link 1 [kg]", "robot.m2": "mass of link 2 [kg]",
+    "robot.I1": "inertia of link 1 about its centre of mass [kg m^2]",
+    "robot.I2": "inertia of link 2 about its centre of mass [kg m^2]",
+    "robot.l1": "length of link 1 [m]", "robot.l2": "length of link 2 [m]",
+    "robot.lc1": "joint to centre of mass of link 1 [m] (<= l1)",
+    "robot.lc2": "joint to centre of mass of link 2 [m] (<= l2)",
+    "robot.d1": "viscous friction of joint 1 [N m s/rad]",
+    "robot.d2": "viscous friction of joint 2 [N m s/rad]",
+    "robot.g": "gravity [m/s^2]",
+    "actuator.kappa": "MACCEPA spring constant [N/m]", "actuator.B": "lever length [m]",
+    "actuator.C": "pin displacement [m] (> B)", "actuator.rd": "drum radius [m]",
+    "actuator.alpha1": "bandwidth of the position servo [1/s]",
+    "actuator.alpha2": "bandwidth of the stiffness servo [1/s]",
+    "cost.QT": "terminal weights of the gripper's position error (x, y) and velocity (x, y)",
+    "cost.R1": "running weights of the two servo commands",
+    "cost.R2": "running weight of the squared spring tension F^2 of the MACCEPA",
+    "temporal.optimize": "optimize the duration (Algorithm 1); false keeps task.T",
+    "temporal.method": "outer update rule",
+    "temporal.max_outer": "outer iterations at most",
+    "temporal.trust_radius": "largest outer step in log duration",
+    "temporal.learning_rate": "step of the gradient rule (method = \"gradient\")",
+    "temporal.tol": "outer tolerance (log duration)",
+    "solver.max_iter": "iLQR iterations per inner solve at most",
+    "solver.tol": "iLQR stationarity tolerance, relative to J",
+}
+"""What each :data:`SCHEMA` key means (the reference page docs/howto/task-files.md is
+:func:`reference`'s output; a test keeps the two equal)."""
+
+
+def _rule_text(rule) -> str:
+    if rule[0] == "choice":
+        return " or ".join(f'`"{c}"`' for c in rule[1])
+    if rule[0] == "bool":
+        return "`true` or `false`"
+    if rule[0] == "list":
+        return f"{rule[1]} numbers {'>' if len(rule) > 3 and rule[3] else '>='} {rule[2]:g}"
+    kind, lo, hi, lo_open = rule
+    parts = [] if lo is None else [f"{'>' if lo_open else '>='} {lo:g}"]
+    parts += [] if hi is None else [f"<= {hi:g}"]
+    return ("an integer" if kind == "int" else "a number") + (
+        " " + ", ".join(parts) if parts else "")
+
+
+def defaults() -> dict:
+    """``{"section.key": value}``: what a task without that key uses (the paper's swing,
+    Table 1's robot, the MACCEPA of Sect. 4.1, :data:`~stiffopt.problems.brachiation.
+    SOLVER_OPTIONS`)."""
+    from .problems import brachiation as bx
+    from .models.brachiator import BrachiatorParams
+    from .models.maccepa import MaccepaParams
+    from .temporal import TemporalOptions
+    prob = build({})[0]
+    t = TemporalOptions()
+    out = {"task.kind": "brachiation", "task.d_start": bx.D_START, "task.d_target": bx.D_TARGET,
+           "task.T": bx.T_NOMINAL, "task.N": bx.N_STEPS, "task.integrator": bx.INTEGRATOR,
+           "task.fixed_stiffness": False, "task.u2": 0.3,
+           "temporal.optimize": True, "temporal.method": t.method,
+           "temporal.max_outer": t.max_outer, "temporal.trust_radius": 0.05,
+           "temporal.learning_rate": t.learning_rate, "temporal.tol": t.tol,
+           "solver.max_iter": bx.SOLVER_OPTIONS.max_iter, "solver.tol": bx.SOLVER_OPTIONS.tol}
+    out.update({f"robot.{k}": v for k, v in BrachiatorParams()._asdict().items()})
+    out.update({f"actuator.{k}": v for k, v in MaccepaParams()._asdict().items()})
+    out.update({f"cost.{k}": np.asarray(prob.params[k]).tolist() for k in ("QT", "R1", "R2")})
+    return out
+
+
+def reference() -> str:
+    """The Markdown table of every task-file key: its section, name, allowed values,
+    default and meaning (from :data:`SCHEMA`, :func:`defaults` and :data:`DESCRIPTIONS`)."""
+    d = defaults()
+    fmt = lambda v: (f"`{str(v).lower()}`" if isinstance(v, bool) else  # noqa: E731
+                     f'`"{v}"`' if isinstance(v, str) else f"`{v:g}`" if isinstance(v, float)
+                     else f"`{v}`")
+    rows = ["| key | allowed | default | meaning |", "|---|---|---|---|"]
+    for sec, table in SCHEMA.items():
+        for k, rule in table.items():
+            key = f"{sec}.{k}"
+            rows.append(f"| `[{sec}] {k}` | {_rule_text(rule)} | {fmt(d[key])} | "
+                        f"{DESCRIPTIONS[key]} |")
+    return "\n".join(rows) + "\n"
+
+
 def _check_number(key, v, kind, lo, hi, lo_open):
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise refuse(key, v, "an integer" if kind == "int" else "a number")

@@ -53,7 +53,8 @@ class Solution:
         iterations: total iLQR iterations.
         history: one dict per (outer or inner) iteration.
         beta: ``(K+1,)`` temporal scaling factors (eq. 29) relative to the nominal
-            durations, or ``None`` for a fixed-time solve.
+            durations: a phase's duration is its nominal one divided by its ``beta``
+            (:math:`\beta > 1` is faster), or ``None`` for a fixed-time solve.
         params: the parameters used (optimized static parameters included).
         info: free-form extras (solver settings, timing).
     """

@@ -199,6 +199,12 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     if info.get("indefinite_gains"):
         message += ("; its feedback gains were computed with some Q_uu replaced by the "
                     "identity (indefinite up to mu_max, INDEFINITE_GAINS)")
+    inner = info.get("inner_status")
+    if inner not in (None, Status.CONVERGED.name) and status in (Status.NO_PROGRESS,
+                                                                 Status.MAX_ITERATIONS):
+        # the outer message says the timing was re-solved; say how that solve ended
+        message += (f"; the inner solve at that timing ended {inner}, not at the full "
+                    f"inner tolerance (info['inner_status'])")
     if state.gaps is not None and status != Status.NON_FINITE:
         status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)

@@ -48,7 +48,7 @@ import numpy as np
 
 from . import sweep_tasks
 from .config import SCHEMA, ConfigError, read_toml, refuse, validate
-from .io import atomic_write
+from .io import atomic_write, check_writable
 
 MODES = ("grid", "zip")
 RANGE_KEYS = ("start", "stop", "num")
@@ -247,12 +247,51 @@ def _client(workers, scheduler):
         raise ConfigError("--workers/--scheduler: Dask is not installed: pip install "
                           "'stiffopt[dask]' (or --workers 0 to solve in this process)") from None
     if scheduler is not None:
-        try:
-            return Client(scheduler, timeout="20s"), None
-        except (OSError, TimeoutError) as exc:
-            raise ConfigError(f"--scheduler: cannot connect to {scheduler!r}: {exc}") from None
+        return _remote_client(Client, scheduler), None
     cluster = local_cluster(workers)
     return Client(cluster), cluster
+
+
+CONNECT_SECONDS = 30.0
+"""How long ``--scheduler`` waits to connect and for a first worker before it gives up
+(exit 2). Dask's own ``timeout`` does not bound every case: at a port that accepts the
+connection but is no Dask scheduler (an HTTP server, e.g. the dashboard's 8787 for the
+scheduler's 8786) ``Client`` waited forever, and a scheduler without workers leaves the
+sweep at 0 tasks forever."""
+
+
+def _remote_client(Client, scheduler):
+    """A ``Client`` of the scheduler at ``scheduler`` with at least one worker, or a
+    ConfigError within :data:`CONNECT_SECONDS` (connected in a daemon thread, so that a
+    connection that never answers cannot hold the process)."""
+    import threading
+
+    box = {}
+
+    def connect():
+        try:
+            box["client"] = Client(scheduler, timeout=f"{CONNECT_SECONDS:g}s")
+        except BaseException as exc:  # noqa: BLE001  (reported below, as a bad address)
+            box["error"] = exc
+    th = threading.Thread(target=connect, daemon=True)
+    th.start()
+    th.join(CONNECT_SECONDS + 5.0)
+    if "client" not in box:
+        why = (f"{type(box['error']).__name__}: {box['error']}" if "error" in box else
+               f"no answer in {CONNECT_SECONDS:g} s")
+        raise ConfigError(f"--scheduler: cannot connect to a Dask scheduler at "
+                          f"{scheduler!r} ({' '.join(why.split())[:200]}); expected the "
+                          f"scheduler's address (tcp://HOST:8786 by default, not the "
+                          f"dashboard's port)")
+    client = box["client"]
+    try:
+        client.wait_for_workers(1, timeout=CONNECT_SECONDS)
+    except Exception:  # noqa: BLE001  (dask raises TimeoutError or its own)
+        client.close()
+        raise ConfigError(f"--scheduler: the Dask scheduler at {scheduler!r} has no workers "
+                          f"after {CONNECT_SECONDS:g} s (start some: dask worker "
+                          f"{scheduler})") from None
+    return client
 
 
 def local_cluster(workers: int):
@@ -331,6 +370,7 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
                           f"({kept}); its rows would mix with this one's under the same "
                           f"task numbers: use another --out (or the same tasks file to "
                           f"resume)")
+    check_writable(out, "--out")   # before any solve: a folder that cannot be made is input
     store = ResultStore(out, FLUSH_SECONDS)
     done = store.finished(retry_failed)
     todo = [t for t in tasks if t["key"] not in done]

@@ -202,3 +202,78 @@ def test_bench_finds_the_checkout_or_says_how(tmp_path, capsys, monkeypatch):
     _one_line_error(capsys, "--repo")
     assert cli.main(["bench", "--repo", str(tmp_path), "--out", str(tmp_path / "b")]) == 2
     _one_line_error(capsys, "--repo")
+
+
+def _solved_folder(tmp_path, **task):
+    """A saved (fake) solution of the swing task ``task`` (N 20) with its task.toml."""
+    cfg = config.validate({"task": {"N": 20, **task}})
+    import dataclasses
+    prob = config.build(cfg)[0]
+    sol = dataclasses.replace(_fake_swing_solution(), params=prob.params)
+    d = tmp_path / "solved"
+    io.save_solution(d, sol)
+    config.write_task(d / "task.toml", cfg)
+    return d
+
+
+def test_simulate_refuses_a_task_file_that_does_not_describe_the_solution(tmp_path, capsys):
+    """A task.toml copied from another folder re-simulated the solution on another robot or
+    grid and reported its errors as the solution's (session 34's review); a push that
+    starts after the simulated movement never acts and is refused; the pushes are recorded
+    as numbers."""
+    d = _solved_folder(tmp_path)
+    assert cli.main(["simulate", str(d), "--quiet", "--push", "0.3:0.05:2:5.0"]) == 0
+    assert json.loads((d / "simulate.json").read_text())["pushes"] == [[0.3, 0.05, 2, 5.0]]
+    config.write_task(d / "task.toml", {"task": {"N": 20, "d_target": 0.5}})
+    assert cli.main(["simulate", str(d)]) == 2
+    _one_line_error(capsys, "task.toml", "does not describe the solution", "target")
+    config.write_task(d / "task.toml", {"task": {"N": 30}})
+    assert cli.main(["simulate", str(d)]) == 2
+    _one_line_error(capsys, "[30] steps per phase", "[20] steps")
+    config.write_task(d / "task.toml", {"task": {"N": 20}})
+    assert cli.main(["simulate", str(d), "--push", "5:0.05:2:5"]) == 2
+    _one_line_error(capsys, "--push", "never act")
+
+
+def test_export_refuses_a_folder_as_output_and_a_rate_beyond_its_row_limit(tmp_path, capsys):
+    d = _saved(tmp_path)
+    assert cli.main(["export", str(d), "--output", str(d)]) == 2
+    _one_line_error(capsys, "--output", "is a folder")
+    assert cli.main(["export", str(d), "--rate", "1e9"]) == 2
+    _one_line_error(capsys, "--rate", "rows")
+
+
+def test_ctrl_c_exits_130_not_the_status_of_a_bad_input(monkeypatch, capsys):
+    def interrupted(a):
+        raise KeyboardInterrupt
+    monkeypatch.setitem(cli.COMMANDS, "export", interrupted)
+    assert cli.main(["export", "somewhere"]) == cli.INTERRUPTED == 130
+    assert "interrupted" in capsys.readouterr().err
+
+
+def test_a_sweep_fails_fast_where_out_cannot_be_made_or_the_scheduler_does_not_answer(
+        tmp_path, capsys, monkeypatch):
+    """--out that cannot be made was an internal error (exit 1); a --scheduler address that
+    accepts the connection but never answers (an HTTP server, the dashboard's port) hung
+    the sweep forever: both exit 2 with one line."""
+    import socket
+    import threading
+
+    from stiffopt import sweep
+    tasks = ROOT / "examples" / "sweep_kappa.toml"
+    assert cli.main(["sweep", str(tasks), "--out", str(_blocked(tmp_path)), "--workers", "0",
+                     "--quiet"]) == 2
+    _one_line_error(capsys, "--out")
+    pytest.importorskip("dask.distributed")
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(4)
+    held = []
+    threading.Thread(target=lambda: [held.append(srv.accept()) for _ in range(4)],
+                     daemon=True).start()
+    monkeypatch.setattr(sweep, "CONNECT_SECONDS", 1.0)
+    port = srv.getsockname()[1]
+    assert cli.main(["sweep", str(tasks), "--out", str(tmp_path / "o"), "--scheduler",
+                     f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
+    _one_line_error(capsys, "--scheduler", "cannot connect to a Dask scheduler")
+    srv.close()

@@ -92,3 +92,19 @@ def test_hopping_docstring_says_what_is_counted():
     from stiffopt.experiments import hopping
     doc = " ".join(hopping.run_cycles.__doc__.split())
     assert "ahead of the hip" not in doc and "count_hops" in doc
+
+
+def test_the_task_file_reference_is_the_schema():
+    """docs/howto/task-files.md holds config.reference() (every key of SCHEMA, its range,
+    default and meaning): a key added to the schema without a line there fails here."""
+    from stiffopt import config
+    page = (ROOT / "docs" / "howto" / "task-files.md").read_text()
+    assert config.reference() in page
+    for sec, table in config.SCHEMA.items():
+        for k in table:
+            assert f"`[{sec}] {k}`" in page, (sec, k)
+    # the defaults are what a task without the key builds
+    prob = config.build({})[0]
+    d = config.defaults()
+    assert prob.num_steps[0] == d["task.N"]
+    assert list(map(float, prob.params["QT"])) == d["cost.QT"]
