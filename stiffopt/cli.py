@@ -320,8 +320,16 @@ def _cmd_simulate(a):
     fig = plots.plt.figure(figsize=(7, 4))
     ax = fig.add_subplot(111)
     for j in range(len(sol.x)):
-        ax.plot(sol.t[j], sol.x[j][:, :2], color="0.6", lw=1)
-        ax.plot(rep.t[j], rep.x[j][:, :2], lw=2)
+        ax.plot(sol.t[j], sol.x[j][:, 0], color="0.6", lw=1, label="plan" if j == 0 else None)
+        ax.plot(sol.t[j], sol.x[j][:, 1], color="0.6", lw=1, ls="--")
+        ax.plot(rep.t[j], rep.x[j][:, 0], color="C0", lw=2, label="q1 simulated" if j == 0
+                else None)
+        ax.plot(rep.t[j], rep.x[j][:, 1], color="C1", lw=2, label="q2 simulated" if j == 0
+                else None)
+    for k, (t0, dur, idx, val) in enumerate(pushes):
+        ax.axvspan(t0, t0 + dur, color="C3", alpha=0.2,
+                   label=f"push: {val:+g} on dx[{idx}]/dt" if k == 0 else None)
+    ax.legend(fontsize=8, loc="best")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("q1, q2 [rad]")
     ax.set_title(f"replay ({'feedback' if a.feedback else 'open loop'}): final error {err:.4f} m")
@@ -365,14 +373,18 @@ def _simulate_event_based(a, prob, sol, dist, d, pushes=()):
     grasped = len(sim["events"]) > 0
     t_grasp = sim["events"][0][0] if grasped else None
     err = bx.gripper_error(sim["x"][-1], prob)
+    # without a grasp the last state is 1.5 T in: the closest approach says how near it came
+    closest = float(min(bx.gripper_error(x, prob) for x in sim["x"]))
     write_json(d / "simulate_event_based.json", {"grasped": grasped, "t_grasp": t_grasp,
                                                  "planned_T": sol.final_time, "error_m": err,
+                                                 "closest_m": closest,
                                                  "feedback": a.feedback,
                                                  "pushes": [list(p) for p in pushes]})
     if not a.quiet:
         print(f"{'grasped' if grasped else 'no grasp'}"
               + (f" at t = {t_grasp:.4f} s (planned {sol.final_time:.4f} s)" if grasped else
-                 f" within {1.5 * sol.final_time:.3f} s") + f"; wrote {d / 'simulate_event_based.json'}")
+                 f" within {1.5 * sol.final_time:.3f} s (closest {closest:.4f} m)")
+              + f"; wrote {d / 'simulate_event_based.json'}")
     return 0
 
 
@@ -420,9 +432,11 @@ def _simulate_mpc(a, prob, sol, dist, d, pushes=()):
     if prob.num_phases != 1 or prob.initial_state is not None:
         raise InputError("--mpc: expected a variable-stiffness single swing (stiffopt solve "
                          "brachiation without --fixed-stiffness)")
+    from .driver import progress_bars
     ctrl = MPCController(prob, sol, MPCOptions(replan_period=0.1, solver=bx.SOLVER_OPTIONS))
-    run = swing_run(prob, sol, ctrl, prob.params,
-                    disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
+    with progress_bars(False):      # the re-plans' inner solves are no progress to show
+        run = swing_run(prob, sol, ctrl, prob.params,
+                        disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
     res = {**run, "pushes": [list(p) for p in pushes], "replan_ms": ctrl.timing(),
            "status": ctrl.status}
     write_json(d / "simulate_mpc.json", res)

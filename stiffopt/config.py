@@ -173,6 +173,10 @@ def validate(cfg: dict) -> dict:
     out = {}
     for sec, table in cfg.items():
         if sec not in SCHEMA:
+            owners = [s for s, keys in SCHEMA.items() if sec in keys]
+            if owners and not isinstance(table, dict):
+                raise ConfigError(f"{sec}: a key outside any table; expected it in "
+                                  f"[{owners[0]}] (a line '[{owners[0]}]' above it)")
             raise ConfigError(f"{sec}: unknown section; allowed: {', '.join(SCHEMA)}")
         if not isinstance(table, dict):
             raise refuse(sec, table, "a table")

@@ -140,6 +140,10 @@ def parse_sweep(table) -> tuple:
             raise refuse(f"sweep.{name}", v, "a list of values or a range {start, stop, num}")
         if not vals:
             raise refuse(f"sweep.{name}", [], "at least one value")
+        clash = next((a[0] for a in axes if (a[1], a[2]) == (sec, k)), None)
+        if clash is not None:
+            raise ConfigError(f"sweep.{name}: not allowed beside sweep.{clash}: both name "
+                              f"{sec}.{k}; give its values once")
         axes.append((name, sec, k, vals))
     if mode == "zip" and len({len(a[3]) for a in axes}) > 1:
         raise ConfigError("sweep.mode: value 'zip' is not allowed: the lists have different "

@@ -277,3 +277,13 @@ def test_a_sweep_fails_fast_where_out_cannot_be_made_or_the_scheduler_does_not_a
                      f"tcp://127.0.0.1:{port}", "--quiet"]) == 2
     _one_line_error(capsys, "--scheduler", "cannot connect to a Dask scheduler")
     srv.close()
+
+
+def test_a_key_outside_its_table_and_a_key_swept_twice_are_named():
+    """'d_start = 0.4' above any table read as an unknown section; sweeping kappa and
+    actuator.kappa said 'task 2 repeats task 1'."""
+    from stiffopt import sweep
+    with pytest.raises(config.ConfigError, match=r"d_start: a key outside any table; expected it in \[task\]"):
+        config.validate({"d_start": 0.4})
+    with pytest.raises(config.ConfigError, match=r"sweep.actuator.kappa: not allowed beside sweep.kappa"):
+        sweep.parse_sweep({"kappa": [700.0, 800.0], "actuator": {"kappa": [900.0]}})
