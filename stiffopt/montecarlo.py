@@ -120,7 +120,10 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
         guards: optional per-phase ``g(x, params) -> ()`` (hashable callables): switch
             state-triggered instead, when ``g`` crosses zero upwards (no earlier than half
             the planned phase; the crossing is located inside its step by bisection),
-            or after ``N_j + max_extra`` steps if it never does.
+            or after ``N_j + max_extra`` steps if it never does (``return_events`` says
+            which). Upwards only: a guard of :class:`~stiffopt.simulate.EventPhase` with
+            ``direction=-1`` is passed here negated, as a function defined once (e.g. at
+            module level: a new lambda at every call would compile the rollouts again).
         max_extra: steps a state-triggered phase may run past its plan.
         return_events: also return the ``(B, K+1)`` number of steps each phase ran and
             whether its guard fired (always ``False`` for time-based switching).
