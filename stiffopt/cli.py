@@ -49,7 +49,8 @@ def parser() -> argparse.ArgumentParser:
 
     sp = sub.add_parser("solve", help="solve a brachiation task from flags or a TOML file")
     sp.add_argument("kind", nargs="?", choices=["brachiation"], default=None)
-    sp.add_argument("--config", help="TOML task file (every key: docs/howto/task-files.md, or python -c \"import stiffopt.config as c; print(c.reference())\")")
+    sp.add_argument("--config", help="TOML task file (every key: docs/howto/task-files.md, "
+                    "or python -c \"import stiffopt.config as c; print(c.reference())\")")
     sp.add_argument("--d-start", type=float)
     sp.add_argument("--d-target", type=float)
     sp.add_argument("--T", type=float, help="nominal (or fixed) duration [s]")
