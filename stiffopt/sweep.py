@@ -303,9 +303,19 @@ def local_cluster(workers: int):
     on a free port of this machine only)."""
     import logging
 
+    import signal
+
     from dask.distributed import LocalCluster
-    return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                        dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    # the worker processes are started with Ctrl-C ignored (they inherit it): Ctrl-C at the
+    # terminal reaches the whole process group, and each worker then printed tracebacks of
+    # its interrupted task and cancelled RPCs; the sweep process alone handles it, keeps the
+    # finished rows and closes the cluster
+    before = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def _run_dask(todo, store, bar, workers, scheduler, chunk, replay):

@@ -140,6 +140,30 @@ def test_local_cluster_of_two_equals_in_process_and_compiles_once_per_worker(
         assert all(r["compiles"] == 0 for r in mine[1:])     # ... and never again
 
 
+def _sigint_disposition():
+    import signal
+    return signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+
+
+def test_the_local_clusters_workers_ignore_ctrl_c_and_the_sweep_process_does_not():
+    """Ctrl-C reaches the whole process group: each worker printed tracebacks of its
+    interrupted task and of cancelled RPCs after the sweep's own one line (session 34).
+    The workers start with SIGINT ignored; the sweep process keeps its handler."""
+    import signal
+
+    from dask.distributed import Client
+
+    from stiffopt.sweep import local_cluster
+    before = signal.getsignal(signal.SIGINT)
+    cluster = local_cluster(1)
+    try:
+        assert signal.getsignal(signal.SIGINT) is before
+        with Client(cluster) as client:
+            assert client.submit(_sigint_disposition, pure=False).result() is True
+    finally:
+        cluster.close()
+
+
 def test_second_run_solves_nothing(six_in_process, capsys):
     path, out = six_in_process
     before = (out / "results.parquet").read_bytes()
