@@ -60,11 +60,7 @@ def main(argv=None):
     # --8<-- [start:solve]
     # a small torque as the initial guess: u = 0 is a stationary point of the hanging
     # pendulum (no gradient leaves it), so start off it
-    # every inner solve to full precision (inexact_tol=None): with the default inexact
-    # inner solves the outer loop stalls on this problem short of the optimal T (see the
-    # tutorial page)
-    sol = so.solve_spatiotemporal(problem, u_init=np.array([0.5]),
-                                  temporal=so.TemporalOptions(inexact_tol=None))
+    sol = so.solve_spatiotemporal(problem, u_init=np.array([0.5]))
     # --8<-- [end:solve]
     elapsed = time.perf_counter() - t0
     print(sol)

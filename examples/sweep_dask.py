@@ -113,7 +113,7 @@ def figure(rows, k_opt, J_opt, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    ax.plot(rows["kappa"], rows["J"], "o-", color="C0", label="sweep (Dask), J* per design")
+    ax.plot(rows["kappa"], rows["J"], "o-", color="C0", label="sweep, J* per design (in process; Dask: identical)")
     ax.plot([k_opt], [J_opt], "*", ms=14, color="C3",
             label=f"co-design: {k_opt:.0f} N/m, J* = {J_opt:.3f}")
     ax.axvline(771.0, color="0.6", lw=1, ls=":", label="paper's kappa (771 N/m)")

@@ -291,8 +291,9 @@ def replan_summary(replans) -> dict:
     """``{"count", "median", "p95", "max" [ms], "budget_exhausted" (fraction)}``, and the
     CPU times' ``"cpu_median", "cpu_p95", "cpu_max"`` [ms] where recorded."""
     ms = np.array([1e3 * r.compute_s for r in replans])
-    if not len(ms):
-        return {"count": 0, "median": None, "p95": None, "max": None, "budget_exhausted": 0.0}
+    if not len(ms):         # the same keys, None: no re-plan yet
+        return {"count": 0, "median": None, "p95": None, "max": None, "budget_exhausted": 0.0,
+                "cpu_median": None, "cpu_p95": None, "cpu_max": None}
     out = {"count": int(len(ms)), "median": float(np.median(ms)),
            "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
            "budget_exhausted": float(np.mean([r.budget_exhausted for r in replans]))}
