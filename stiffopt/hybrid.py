@@ -220,6 +220,37 @@ class HybridProblem:
         return dataclasses.replace(self, **changes)
 
 
+def check_data(problem: "HybridProblem", data: ProblemData, name: str = "data") -> None:
+    """Refuse (ValueError, naming ``name`` and the field) numbers that
+    :meth:`HybridProblem.data` would not have built: durations not ``(K+1,)`` finite and
+    > 0, an ``x0`` not ``(n,)`` finite, bounds not ``(m,)`` with ``u_min <= u_max``, and
+    parameters without the structure and shapes of the problem's (a ProblemData made
+    otherwise, e.g. by :func:`batch_data` with overrides, failed inside compiled code with
+    an error naming nothing, or came back ``NON_FINITE``)."""
+    d = np.asarray(data.durations, dtype=float)
+    if d.shape != (problem.num_phases,):
+        raise ValueError(f"{name}.durations: expected shape ({problem.num_phases},), received "
+                         f"{d.shape}")
+    if not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise ValueError(f"{name}.durations: expected finite values > 0, received {d.tolist()}")
+    x0 = np.asarray(data.x0, dtype=float)
+    if x0.shape != (problem.state_dim,):
+        raise ValueError(f"{name}.x0: expected shape ({problem.state_dim},), received "
+                         f"{x0.shape}")
+    if not np.all(np.isfinite(x0)):
+        raise ValueError(f"{name}.x0: expected finite values, received {x0.tolist()}")
+    lo, hi = np.asarray(data.u_min, dtype=float), np.asarray(data.u_max, dtype=float)
+    m = problem.control_dim
+    if lo.shape != (m,) or hi.shape != (m,) or np.any(lo > hi) or np.any(np.isnan(lo)) \
+            or np.any(np.isnan(hi)):
+        raise ValueError(f"{name}.u_min/u_max: expected shape ({m},) each with u_min <= "
+                         f"u_max, received {lo.tolist()} / {hi.tolist()}")
+    try:
+        check_params_like(data.params, problem.params)
+    except ValueError as exc:
+        raise ValueError(f"{name}.{exc}") from None
+
+
 def check_params_like(params, reference):
     """Refuse (ValueError, naming the entry) parameters that do not have the structure and
     the leaf shapes of the problem's own ``reference``: the callables were checked with

@@ -16,6 +16,11 @@ values (the same count) never recompile.
 
 Two optima are the same when their costs differ by at most ``cost_tol`` (relative, with a
 floor of 1) and their durations by at most ``duration_tol`` in :math:`\log\tau`.
+
+To solve one start again on its own, pass the multistart's box:
+``solve_spatiotemporal(problem, durations=start, temporal=TemporalOptions(duration_bounds=
+(nominal / 4, nominal * 4)))``; without it the single solve centres its default box on
+``start`` instead, a different problem where an optimum lies near a bound.
 """
 from __future__ import annotations
 
@@ -159,6 +164,14 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
     if not np.all(np.isfinite(starts)) or np.any(starts < lo) or np.any(starts > hi):
         raise ValueError(f"starts: expected durations within temporal.duration_bounds "
                          f"[{lo.tolist()}, {hi.tolist()}], received {starts.tolist()}")
+    free = np.ones(K1, bool) if t.free is None else np.asarray(t.free, bool)
+    held = [j for j in range(K1) if not free[j] and np.any(starts[:, j] != nominal[j])]
+    if held:
+        # a fixed duration is the problem's: starts that differ there are other problems,
+        # whose optima the comparison below would mix
+        raise ValueError(f"starts: expected the nominal duration {float(nominal[held[0]])!r} in "
+                         f"column {held[0]} (a phase whose duration temporal.free keeps "
+                         f"fixed), received {starts[:, held[0]].tolist()}")
     S = starts.shape[0]
     for i in range(S):
         same = [k for k in range(i + 1, S) if np.array_equal(starts[i], starts[k])]

@@ -3,6 +3,11 @@ r"""Sequential, phase-by-phase optimization (paper eqs. 10-11), the baseline of 
 Phase ``j`` is optimized alone with its own cost
 :math:`J_j = \psi^j(x(T_j^-)) + \int_{T_{j-1}}^{T_j} h\,dt` (eq. 10; the last phase uses the
 terminal cost, eq. 11), starting from the previous phase's final state after the reset.
+Where the problem has a duration cost :math:`c(\tau)` (beyond the paper), each phase's
+cost also carries it, as a function of that phase's duration with the others held (so
+that a phase's duration is chosen against the whole movement's time cost); the phases'
+own costs (``info["phase_costs"]``) then add up to more than the composite J, by the
+duration cost counted once per phase after the first.
 Optionally each phase's duration is optimized too (with the same Algorithm 1). The total
 cost reported is the composite cost (eq. 9) of the concatenated result, so it compares
 directly with the multi-phase optimum.

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
-from .hybrid import HybridProblem, ProblemData, time_grids
+from .hybrid import HybridProblem, ProblemData, check_data, time_grids
 from .checks import invalid, require_float64
 from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop, ilqr_step,
                    jit_cost_breakdown, jit_init)
@@ -200,11 +200,16 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         message += ("; its feedback gains were computed with some Q_uu replaced by the "
                     "identity (indefinite up to mu_max, INDEFINITE_GAINS)")
     inner = info.get("inner_status")
-    if inner not in (None, Status.CONVERGED.name) and status in (Status.NO_PROGRESS,
-                                                                 Status.MAX_ITERATIONS):
+    joint = info.get("temporal", {}).get("method") == "joint"      # one iLQR, no inner solve
+    if inner not in (None, Status.CONVERGED.name) and not joint and status in (
+            Status.NO_PROGRESS, Status.MAX_ITERATIONS):
         # the outer message says the timing was re-solved; say how that solve ended
         message += (f"; the inner solve at that timing ended {inner}, not at the full "
                     f"inner tolerance (info['inner_status'])")
+    if info.get("durations_at_bound"):
+        message += ("; durations at a bound of temporal.duration_bounds: " + ", ".join(
+            f"phase {j} at its {side} bound {d:.6g} s" for j, side, d in
+            info["durations_at_bound"]) + " (the optimum may lie beyond it)")
     if state.gaps is not None and status != Status.NON_FINITE:
         status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)
@@ -422,6 +427,9 @@ def batch_controls(problem: HybridProblem, data_batch: ProblemData, u_init_batch
                          f"batch axis of size >= 1, received leading sizes "
                          f"{sorted(sizes, key=str)}")
     B = sizes.pop()
+    for b in range(B):      # every element as HybridProblem.data would have built it
+        check_data(problem, jax.tree_util.tree_map(lambda a: a[b], data_batch),
+                   f"data_batch[{b}]")
     us = tuple(u_init_batch)
     if len(us) != problem.num_phases:
         raise ValueError(f"u_init_batch: expected one array per phase ({problem.num_phases}), "

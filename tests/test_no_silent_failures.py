@@ -193,3 +193,55 @@ def test_float32_outputs_other_params_and_a_float32_jax_are_refused_by_name():
             so.solve(prob)
     finally:
         jax.config.update("jax_enable_x64", True)
+
+
+def test_a_batch_whose_elements_hybrid_problem_data_would_refuse_is_refused_by_element():
+    """The batched solve took its ProblemData as given: a missing or misshapen parameter
+    failed inside tracing (KeyError, a broadcasting TypeError), durations of another length
+    with an IndexError, and a negative duration or a NaN x0 in one element came back
+    NON_FINITE with a message about the initial guess (session 34's review)."""
+    from stiffopt.hybrid import batch_data
+    prob = _di(N=11)
+    data = prob.data()
+    us = [np.zeros((2, 11, 1))]
+    cases = [
+        (dict(params={"q": jnp.full(2, 100.0)}), r"data_batch\[0\]\.params: expected the structure"),
+        (dict(params={"q": jnp.full(2, 100.0), "t": jnp.zeros((2, 3))}),
+         r"data_batch\[0\]\.params\['t'\]: expected shape \(2,\)"),
+        (dict(durations=jnp.asarray([[1.0], [-1.0]])), r"data_batch\[1\]\.durations: expected finite values > 0"),
+        (dict(x0=jnp.asarray([[0.0, 0.0], [np.nan, 0.0]])), r"data_batch\[1\]\.x0: expected finite"),
+        (dict(x0=jnp.zeros((2, 3))), r"data_batch\[0\]\.x0: expected shape \(2,\)"),
+    ]
+    for over, match in cases:
+        with pytest.raises(ValueError, match=match):
+            so.solve_spatiotemporal_batch(prob, batch_data(data, 2, **over), us)
+
+
+def test_multistart_starts_that_move_a_fixed_duration_are_refused():
+    """Each start kept its own value of a duration temporal.free holds fixed, so the
+    'distinct optima' compared different problems."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    run = lambda x, u, p: u @ u  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, run, 10, 1.0), so.Phase(f, run, 10, 1.0)],
+                            [so.Transition()], lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2),
+                            2, 1, x0=np.zeros(2), duration_cost=lambda d, p: jnp.sum(d))
+    with pytest.raises(ValueError, match=r"starts: expected the nominal duration 1.0 in column 1"):
+        so.solve_multistart(prob, np.array([[1.0, 1.0], [1.5, 1.2]]),
+                            temporal=so.TemporalOptions(free=(True, False)))
+
+
+def test_a_duration_left_on_its_bound_is_named_in_the_message_and_info(tmp_path):
+    """The outer loop stopped on the default upper bound (4 x nominal) and nothing in the
+    status, message or info said so (session 34's review); the note survives save/load."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2))       # no cost on time: longer is always cheaper
+    sol = so.solve_spatiotemporal(prob, progress=False)
+    assert sol.durations[0] == pytest.approx(4.0)
+    assert sol.info["durations_at_bound"] == [[0, "upper", pytest.approx(4.0)]]
+    assert "phase 0 at its upper bound 4 s" in sol.message
+    so.save_solution(tmp_path / "s", sol)
+    back = so.load(tmp_path / "s")
+    assert back.info["durations_at_bound"] == sol.info["durations_at_bound"]
+    assert back.message == sol.message

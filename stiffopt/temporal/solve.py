@@ -166,6 +166,13 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "gradient": np.asarray(st.grad).tolist(),
             "finite_difference_gradient": bool(st.fd_mode),
             "outer_hessian": _model_hessian(st)}
+    # a free duration the loop left on its box: say so (the optimum may lie beyond it)
+    v, lo, hi = (np.asarray(a, dtype=float) for a in (st.v, settings.lo, settings.hi))
+    at = [[int(j), "upper" if v[i] >= hi[i] - 1e-9 else "lower", float(final.durations[j])]
+          for i, j in enumerate(variables.free_idx)
+          if v[i] >= hi[i] - 1e-9 or v[i] <= lo[i] + 1e-9]
+    if at:
+        info["durations_at_bound"] = at
     if inner_status == Status.INDEFINITE_GAINS:
         status = interrupted_stays(status, inner_status, info)
     elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
