@@ -219,7 +219,7 @@ point mass 64 / 113 as before: session 23)."""
 FD_QUADRATIC = 1e-4
 r"""The finite-difference stencil (:data:`FD_STEPS`) must stay where :math:`J^*` is close to
 its parabola: where the parabola through a variable's three costs rises by more than
-``FD_QUADRATIC * |J|`` over one offset (:math:`	frac12 |h_i| d_i^2`, ``h_i`` its
+``FD_QUADRATIC * |J|`` over one offset (:math:`\tfrac12 |h_i| d_i^2`, ``h_i`` its
 curvature), that offset shrinks to the one whose rise is ``FD_QUADRATIC * |J|`` (not below
 ``tol``, :func:`_fd_offsets`) and the stencil is solved again before its model is used. Why
 (session 34, a new user's hopper with via costs of weight 1e5): at offsets of 1e-3 the
