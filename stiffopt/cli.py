@@ -305,8 +305,8 @@ def _cmd_simulate(a):
                 dx[idx] += val
         return dx
     horizon = (1.5 if a.event_based else 1.0) * sol.final_time   # what each mode simulates
-    for s in a.push:
-        if _parse_push(s)[0] >= horizon:
+    for s, (t0, *_) in zip(a.push, pushes):
+        if t0 >= horizon:
             raise InputError(f"--push: {s!r} is not allowed: it starts at or after the end of "
                              f"the simulated movement ({horizon:.4g} s), so it would never act")
     if a.mpc:
