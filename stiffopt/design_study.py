@@ -176,6 +176,7 @@ def run_design(out: Path, quick=False, workers=None, verbose=False) -> dict:
     res = {"quick": quick, "tolerance_m": TOLERANCE, "N": N_STEPS, "d_start": 0.42,
            "grid": {k: s[k] for k in ("kappa", "B", "targets")}, "paper": PAPER,
            "tasks": len(rows) + len(cost_rows), "sweep_seconds": [t_range, t_cost],
+           "task_statuses": _status_counts(list(rows) + list(cost_rows)),
            "workers": workers, "reach": {}, "cost_curves": {}, "codesign": {}}
     for kind in KINDS:
         m = maps[kind]
@@ -271,8 +272,12 @@ def cost_figure(res: dict):
 
 def rows_design(res: dict) -> list:
     """The report's rows (``results.json`` of :func:`reproduce_design`)."""
-    rows = [("tasks solved (sweeps)", "-", f"{res['tasks']}",
-             f"{res['sweep_seconds'][0] + res['sweep_seconds'][1]:.0f} s")]
+    counts = res.get("task_statuses")
+    rows = [("tasks solved (sweeps)", "-", f"{res['tasks']}" + (
+        " (" + ", ".join(f"{n} {k}" for k, n in counts.items()) + ")" if counts else ""),
+             f"{res['sweep_seconds'][0] + res['sweep_seconds'][1]:.0f} s this run; a bar "
+             f"is reachable within {res.get('tolerance_m', TOLERANCE):g} m whatever the "
+             f"solve's status (not ERROR / NON_FINITE)")]
     g = res["grid"]
     for kind in KINDS:
         m = res["reach"][kind]
@@ -296,7 +301,8 @@ def rows_design(res: dict) -> list:
         tg = res["codesign_targets"]
         rows += [(f"co-design {kind} ({tg[0]:.2f}-{tg[-1]:.2f} m): kappa [N/m], B [m]",
                   f"{PAPER['kappa']:.0f}, {PAPER['B']:.3f}", f"{cd['kappa']:.1f}, {cd['B']:.4f}",
-                  f"{cd['evaluations']} evaluations, {cd['message'][:40]}"),
+                  f"{cd['evaluations']} evaluations, "
+                  f"{'success' if cd.get('success') else 'not successful'}: {cd['message']}"),
                  (f"co-design {kind}: sum J*", f"{cd['F_paper_design']:.3f} (paper's design)",
                   f"{cd['F']:.3f}", "co-design saving " + _pct(cd["F"], cd["F_paper_design"])),
                  # np.max: a NaN error is shown (Python's max skips one not in first place)
@@ -310,6 +316,15 @@ def rows_design(res: dict) -> list:
                          f"{cd['kappa']:.0f}, {cd['B']:.4f}, {cd['F']:.3f}",
                          "within neighbours" if cd["within_grid_neighbours"] else "outside"))
     return rows
+
+
+def _status_counts(rows) -> dict:
+    """``{status: count}`` of sweep rows, CONVERGED first, then by count."""
+    counts = {}
+    for r in rows:
+        k = str(r.get("status"))
+        counts[k] = counts.get(k, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (kv[0] != "CONVERGED", -kv[1], kv[0])))
 
 
 def _pct(a, b):

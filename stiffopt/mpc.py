@@ -456,8 +456,10 @@ class MPCController:
                                    gradient_at_cap=False, initial_hessian=hessian,
                                    final_resolve=bool(o.final_resolve))
         timed = o.time_budget_s is not None or o.lead_budget is not None
+        # no progress bar: a re-plan is one step of the controller (a study of hundreds of
+        # re-plans drew one bar each on stderr)
         return solve_spatiotemporal(sp, list(u_warm), temporal=temporal, durations=d,
-                                    params=params, options=inner,
+                                    params=params, options=inner, progress=False,
                                     should_stop=over if timed else None)
 
     def _floor(self, j):

@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .hybrid import HybridProblem, batch_data
-from .ilqr import ILQROptions, RUNNING, Status
+from .ilqr import ILQROptions, Status
+from .status import batch_status
 from .solution import Solution
 from .solver import initial_controls
 from .temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
@@ -96,10 +97,6 @@ def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
     return np.where(free[None, :], nominal[None, :] * f[:, None], nominal[None, :])
 
 
-def _status(outer: int, inner: int) -> Status:
-    inner_s = Status.MAX_ITERATIONS if inner == RUNNING else Status(inner)
-    s = Status.MAX_ITERATIONS if outer == RUNNING else Status(outer)
-    return inner_s if s == Status.CONVERGED and inner_s != Status.CONVERGED else s
 
 
 def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2) -> list:
@@ -184,7 +181,7 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
                                           mode=mode)
     costs, outer, inner = jax.device_get((st.cost, st.status, st.inner.status))
     costs = np.asarray(costs, dtype=float)
-    statuses = [_status(int(o), int(i)) for o, i in zip(outer, inner)]
+    statuses = [batch_status(int(o), int(i)) for o, i in zip(outer, inner)]
     optima = distinct_optima(costs, durs, statuses, cost_tol, duration_tol)
     if not optima:
         raise FloatingPointError("every start ended with a non-finite cost: "

@@ -177,10 +177,15 @@ def range_figure(res: dict):
     ax.axhline(res["tolerance_m"], color="k", ls="--", lw=1, label="0.01 m tolerance")
     for kind, c in (("variable", "C0"), ("fixed", "C1")):
         lo, hi = res["paper"][kind]
-        ax.axvspan(lo, hi, color=c, alpha=0.08)
+        ax.axvspan(lo, hi, color=c, alpha=0.08, label=f"paper's {kind} range")
+        bad = [(t["d_target"], t[f"{kind}_error_m"]) for t in res["targets"]
+               if t.get(f"{kind}_status", "CONVERGED") != "CONVERGED"]
+        if bad:
+            ax.plot(*zip(*bad), "x", color="k", ms=8, mew=1.5,
+                    label=f"{kind}: solve not CONVERGED")
     ax.set_xlabel("target distance d_target [m]")
     ax.set_ylabel("final gripper error [m]")
-    ax.set_title("Reachable range from d_start = 0.42 m (shaded: paper's ranges)")
+    ax.set_title("Reachable range from d_start = 0.42 m")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()

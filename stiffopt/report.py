@@ -91,6 +91,7 @@ def reproduce_stiffness(out: Path, quick=False, verbose=False):
     from .experiments import swing
     data = swing.run_stiffness(quick=quick, verbose=verbose)
     res = data["results"]
+    res["quick"] = quick     # a quick run's J is not the full one's
     _write_results(out, res, data, ("variable", "fixed"))
     plots.save(plots.stiffness_figure(data), out / "variable_vs_fixed.png")
     return res, rows_stiffness(res)
@@ -121,9 +122,20 @@ def rows_range(res):
     return [("range, variable stiffness [m]", fmt(res["paper"]["variable"]),
              fmt(res["variable"]), ""),
             ("range, fixed stiffness [m]", fmt(res["paper"]["fixed"]), fmt(res["fixed"]), "")] + [
+            (f"solves not CONVERGED, {kind} stiffness", "-",
+             ", ".join(f"{d:.2f}" for d in res.get(f"not_converged_{kind}", [])) or "none",
+             "targets [m]; their status in the rows below")
+            for kind in ("variable", "fixed") if f"not_converged_{kind}" in res] + [
             (f"final error at d_target = {t['d_target']:.2f} m, variable / fixed [m]", "-",
              f"{t['variable_error_m']:.4f} / {t['fixed_error_m']:.4f}",
-             f"T = {t['variable_T']:.3f} / {t['fixed_T']:.3f} s") for t in res["targets"]]
+             f"T = {t['variable_T']:.3f} / {t['fixed_T']:.3f} s" + _range_statuses(t))
+            for t in res["targets"]]
+
+
+def _range_statuses(t) -> str:
+    """``"; STATUS / STATUS"`` of a range row whose solves did not both converge."""
+    v, f = t.get("variable_status"), t.get("fixed_status")
+    return "" if v is None or (v == f == "CONVERGED") else f"; {v} / {f}"
 
 
 def reproduce_hopping(out: Path, quick=False, verbose=False):
@@ -131,6 +143,7 @@ def reproduce_hopping(out: Path, quick=False, verbose=False):
     from .experiments import hopping
     data = hopping.run_hopping(quick=quick, verbose=verbose)
     res = data["results"]
+    res["quick"] = quick     # a quick run's J is not the full one's
     _write_results(out, res, data, ("complete", "individual"))
     plots.save(ph.hopping_figure(data["push"], hopping.PUSHES,
                                  title="(complete-cycle controller, pushes shaded)"),
@@ -185,10 +198,10 @@ def reproduce(name: str, out_dir, quick=False, verbose=False, echo=print, reanal
     if workers is not None:
         from .sweep import check_run_args
         check_run_args(workers, None, None)
+    if reanalyze and name != "multiswing":     # before the folder is made
+        raise InputError(f"--reanalyze: only for multiswing, received {name!r}")
     out = check_writable(out_dir)
     if reanalyze:
-        if name != "multiswing":
-            raise InputError(f"--reanalyze: only for multiswing, received {name!r}")
         t0 = time.perf_counter()
         res, rows = reanalyze_multiswing(out)
         echo(f"\n== multiswing, re-analyzed ({time.perf_counter() - t0:.0f} s, results in "
@@ -233,6 +246,9 @@ def reanalyze_multiswing(out: Path):
         raise InputError(f"{f}: no multiswing results here: run `stiffopt reproduce multiswing "
                          f"--out {out}` first")
     res = json.loads(f.read_text())
+    if not isinstance(res, dict) or not {"dt", "w_q"} <= res.keys():
+        raise InputError(f"{f}: not the results of a multiswing run (no 'dt' and 'w_q'; "
+                         f"another experiment's folder?)")
     quick = res["dt"] > 0.0075
     mp = ms.multiswing_problem(dt=res["dt"], w_q=res["w_q"])
     full = load(out, "full")

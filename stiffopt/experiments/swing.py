@@ -12,7 +12,7 @@ import numpy as np
 from ..hybrid import batch_data
 from ..simulate import replay
 from ..solver import solve_batch
-from ..status import Status
+from ..status import Status, batch_status
 from ..temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
 from ..problems import brachiation as bx
 
@@ -128,9 +128,16 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
         elapsed = time.perf_counter() - t0
         xe = np.asarray(st.inner.xs[-1][:, -1])
         e = [bx.gripper_error(xe[i], prob, jnp.array([targets[i], 0.0])) for i in range(B)]
-        errs[kind] = (e, np.asarray(st.cost), durs[:, 0], elapsed)
+        # each solve's status (the outer one, or the inner one where the outer loop
+        # converged on an unconverged inner solve): a target within the tolerance whose
+        # solve did not converge is reached by a motion not shown optimal
+        status = [batch_status(int(st.status[i]), int(st.inner.status[i])).name
+                  for i in range(B)]
+        errs[kind] = (e, np.asarray(st.cost), durs[:, 0], elapsed, status)
         ok = [d for d, ei in zip(targets, e) if ei <= tolerance]
         out[kind] = [float(min(ok)), float(max(ok))] if ok else None
+        out[f"not_converged_{kind}"] = [float(d) for d, si in zip(targets, status)
+                                        if si != Status.CONVERGED.name]
         out[f"time_{kind}_s"] = elapsed
     for i, d in enumerate(targets):
         out["targets"].append({"d_target": float(d),
@@ -139,7 +146,10 @@ def run_range(quick: bool = False, tolerance: float = 0.01) -> dict:
                                "variable_J": float(errs["variable"][1][i]),
                                "fixed_J": float(errs["fixed"][1][i]),
                                "variable_T": float(errs["variable"][2][i]),
-                               "fixed_T": float(errs["fixed"][2][i])})
+                               "fixed_T": float(errs["fixed"][2][i]),
+                               "variable_status": errs["variable"][4][i],
+                               "fixed_status": errs["fixed"][4][i]})
     out["tolerance_m"] = tolerance
+    out["settings"] = {"N": s["N"], "integrator": s["integrator"], "quick": quick}
     out["paper"] = {"variable": PAPER["range_variable"], "fixed": PAPER["range_fixed"]}
     return {"results": out}
