@@ -88,24 +88,27 @@ def _reachable(row) -> bool:
 
 def reach_maps(rows, kappas, levers, targets) -> dict:
     """Per kind: ``max``, ``min`` ``(len(kappas), len(levers))`` farthest / nearest
-    reachable target (NaN: none), ``holes`` (a gap inside the interval), ``count``."""
+    reachable target (NaN: none), ``holes`` (a gap inside the interval), ``count``,
+    ``unconverged`` (some reachable target's solve did not end ``CONVERGED``)."""
     out = {}
     for kind in KINDS:
         fixed = kind == "fixed"
         mx = np.full((len(kappas), len(levers)), np.nan)
         mn, cnt = mx.copy(), np.zeros(mx.shape, int)
-        holes = np.zeros(mx.shape, bool)
+        holes, loose = np.zeros(mx.shape, bool), np.zeros(mx.shape, bool)
         for i, k in enumerate(kappas):
             for j, b in enumerate(levers):
-                ok = sorted(r["d_target"] for r in rows if r["fixed_stiffness"] == fixed
-                            and np.isclose(r["kappa"], k) and np.isclose(r["B"], b)
-                            and _reachable(r))
+                hit = [r for r in rows if r["fixed_stiffness"] == fixed
+                       and np.isclose(r["kappa"], k) and np.isclose(r["B"], b)
+                       and _reachable(r)]
+                ok = sorted(r["d_target"] for r in hit)
+                loose[i, j] = any(r.get("status") != "CONVERGED" for r in hit)
                 cnt[i, j] = len(ok)
                 if ok:
                     mx[i, j], mn[i, j] = ok[-1], ok[0]
                     inside = [t for t in targets if ok[0] - 1e-9 <= t <= ok[-1] + 1e-9]
                     holes[i, j] = len(inside) > len(ok)
-        out[kind] = {"max": mx, "min": mn, "count": cnt, "holes": holes}
+        out[kind] = {"max": mx, "min": mn, "count": cnt, "holes": holes, "unconverged": loose}
     return out
 
 
@@ -222,7 +225,8 @@ def reach_figure(res: dict, maps: dict = None):
         for i in range(m["max"].shape[0]):
             for j in range(m["max"].shape[1]):
                 txt = "none" if np.isnan(m["max"][i, j]) else \
-                    f"{m['min'][i, j]:.3f}-\n{m['max'][i, j]:.3f}" + ("*" if m["holes"][i, j] else "")
+                    f"{m['min'][i, j]:.3f}-\n{m['max'][i, j]:.3f}" + ("*" if m["holes"][i, j] else "") \
+                    + ("~" if m.get("unconverged", np.zeros_like(m["holes"]))[i, j] else "")
                 ax.text(j, i, txt, ha="center", va="center", fontsize=7,
                         color="w" if np.isnan(m["max"][i, j]) or m["max"][i, j] < np.mean(
                             g["targets"]) else "k")
@@ -240,7 +244,8 @@ def reach_figure(res: dict, maps: dict = None):
                                        fill=False, ec="r", lw=2))
     fig.colorbar(im, ax=axes, label="farthest reachable bar [m]")
     fig.suptitle(f"Reachable range from the bar at 0.42 m (gripper within {100 * TOLERANCE:.0f}"
-                 f" cm; red: paper's design; *: gaps; grey: none)", fontsize=10)
+                 f" cm; red: paper's design; *: gaps; ~: some solve not CONVERGED; grey: none)",
+                 fontsize=10)
     return fig
 
 
@@ -258,6 +263,9 @@ def cost_figure(res: dict):
             ax.semilogy(d, J, "-", color=c, label=f"kappa = {float(k):.0f} N/m")
             ax.semilogy(d[ok], J[ok], "o", color=c, ms=4)
             ax.semilogy(d[~ok & ~failed], J[~ok & ~failed], "x", color=c, ms=6)
+            # a solve that ended otherwise than CONVERGED: ringed (its J is not shown optimal)
+            loose = ~failed & np.array([p[3] != "CONVERGED" for p in pts])
+            ax.semilogy(d[loose], J[loose], "o", mfc="none", mec="k", ms=9, mew=1.0)
             if np.any(failed):      # no J to draw: marked on the axis, not left out
                 ax.plot(d[failed], np.zeros(int(failed.sum())), "v", color=c, ms=7,
                         clip_on=False, transform=ax.get_xaxis_transform())
@@ -265,8 +273,8 @@ def cost_figure(res: dict):
         ax.set_title(f"{kind} stiffness (B = 0.03 m)", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
     axes[0].set_ylabel("optimal cost J* (eq. 38)")
-    axes[0].legend(fontsize=8, title="o reached, x missed (1 cm), v on the axis: solve failed",
-                   title_fontsize=8)
+    axes[0].legend(fontsize=8, title="o reached, x missed (1 cm), v on the axis: solve failed;\n"
+                   "ringed: solve not CONVERGED", title_fontsize=8)
     return fig
 
 
