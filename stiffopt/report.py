@@ -287,7 +287,16 @@ def rows_multiswing(res):
                          f"t {g['t']:.3f} s (plan {g['t_planned']:.3f}), {1e3 * g['error_m']:.1f} mm"
                          if g["grasped"] else "missed") for g in st["grasps"]), ""))
     for r in res.get("robustness", {}).get("rows", []):
-        if r["perturbation"] == "nominal" or r["controller"] == "open loop" and r["size"] not in (0.01, 10.0):
+        if r["perturbation"] == "nominal":
+            # shown, not skipped: the batched rollouts' nominal robot can disagree with the
+            # event-based state-triggered run above (a quick run: 0 of 3 bars against 3)
+            rows.append((f"nominal robot, {r['controller']}: success (batched rollouts)", "-",
+                         f"{100 * r['success_rate']:.0f} % (per grasp "
+                         + ", ".join(f"{100 * v:.0f}" for v in r["grasp_success_rates"])
+                         + " %)", "fixed-step RK4 of the plan's grid; the event-based run "
+                         "above integrates adaptively"))
+            continue
+        if r["controller"] == "open loop" and r["size"] not in (0.01, 10.0):
             continue
         unit = " %" if r["perturbation"] == "parameters" else " ms"
         size = 100 * r["size"] if r["perturbation"] == "parameters" else r["size"]

@@ -245,3 +245,22 @@ def test_a_duration_left_on_its_bound_is_named_in_the_message_and_info(tmp_path)
     back = so.load(tmp_path / "s")
     assert back.info["durations_at_bound"] == sol.info["durations_at_bound"]
     assert back.message == sol.message
+
+
+def test_the_multiswing_table_shows_the_nominal_robots_rows():
+    """The table skipped the nominal rows of the mismatch study, so its batched
+    state-triggered 0 of 3 bars at nominal (against the event-based run's 3 of 3) was in
+    results.json only (session 34's review)."""
+    from stiffopt.report import rows_multiswing
+    run = {"J": 1.0, "status": "CONVERGED", "outer_iterations": 1, "final_error_m": 0.0,
+           "max_error_m": 0.0}
+    res = {"paper": {"T_switch": [1, 2], "T_f": 3, "J": 1.0,
+                     "sequential": {"J": 1.0, "final_error_m": 0.0},
+                     "multiphase": {"J": 1.0, "final_error_m": 0.0, "max_error_m": 0.0}},
+           "fixed_times": {"sequential": run, "multiphase": run}, "T_switch": [1.0, 2.0],
+           "T_f": 3.0, "grasp_errors_m": [0.0] * 3, "replay_feedback_errors_m": [0.0] * 3,
+           **run, "robustness": {"rows": [
+               {"perturbation": "nominal", "controller": "feedback, state-triggered",
+                "size": 0.0, "success_rate": 0.0, "grasp_success_rates": [1.0, 0.0, 0.0]}]}}
+    rows = [r for r in rows_multiswing(res) if r[0].startswith("nominal robot")]
+    assert rows and rows[0][2].startswith("0 % (per grasp 100, 0, 0 %)")
