@@ -192,17 +192,12 @@ class HybridProblem:
         """The problem's numbers as a :class:`ProblemData` (optionally overridden)."""
         lo, hi = self.bounds()
         d = self.durations if durations is None else np.asarray(durations, dtype=float)
-        if d.shape != (self.num_phases,):
-            raise ValueError(f"durations: expected shape ({self.num_phases},), received {d.shape}")
-        if not np.all(np.isfinite(d)) or np.any(d <= 0):
-            raise ValueError(f"durations: expected finite values > 0, received {d.tolist()}")
+        _check_durations(d, self.num_phases, "durations")
         x0 = self.x0 if x0 is None else x0
         x0 = jnp.asarray(x0, dtype=jnp.float64) if isinstance(x0, jax.Array) \
             else np.asarray(x0, dtype=np.float64)
-        if x0.shape != (self.state_dim,):
-            raise ValueError(f"x0: expected shape ({self.state_dim},), received {x0.shape}")
-        if isinstance(x0, np.ndarray) and not np.all(np.isfinite(x0)):  # a device array
-            raise ValueError(f"x0: expected finite values, received {x0.tolist()}")  # unread
+        # a device array's values are not read back (a re-plan's x0, every time)
+        _check_x0(x0, self.state_dim, "x0", values=isinstance(x0, np.ndarray))
         free = {"free_lo": np.full(len(self.free_initial), -np.inf),
                 "free_hi": np.full(len(self.free_initial), np.inf)} if self.free_initial else {}
         # one host-to-device transfer for all the numbers (one per array cost a re-plan of
@@ -220,6 +215,20 @@ class HybridProblem:
         return dataclasses.replace(self, **changes)
 
 
+def _check_durations(d: np.ndarray, num_phases: int, name: str) -> None:
+    if d.shape != (num_phases,):
+        raise ValueError(f"{name}: expected shape ({num_phases},), received {d.shape}")
+    if not np.all(np.isfinite(d)) or np.any(d <= 0):
+        raise ValueError(f"{name}: expected finite values > 0, received {d.tolist()}")
+
+
+def _check_x0(x0, n: int, name: str, values: bool = True) -> None:
+    if x0.shape != (n,):
+        raise ValueError(f"{name}: expected shape ({n},), received {x0.shape}")
+    if values and not np.all(np.isfinite(x0)):
+        raise ValueError(f"{name}: expected finite values, received {np.asarray(x0).tolist()}")
+
+
 def check_data(problem: "HybridProblem", data: ProblemData, name: str = "data") -> None:
     """Refuse (ValueError, naming ``name`` and the field) numbers that
     :meth:`HybridProblem.data` would not have built: durations not ``(K+1,)`` finite and
@@ -227,18 +236,9 @@ def check_data(problem: "HybridProblem", data: ProblemData, name: str = "data") 
     parameters without the structure and shapes of the problem's (a ProblemData made
     otherwise, e.g. by :func:`batch_data` with overrides, failed inside compiled code with
     an error naming nothing, or came back ``NON_FINITE``)."""
-    d = np.asarray(data.durations, dtype=float)
-    if d.shape != (problem.num_phases,):
-        raise ValueError(f"{name}.durations: expected shape ({problem.num_phases},), received "
-                         f"{d.shape}")
-    if not np.all(np.isfinite(d)) or np.any(d <= 0):
-        raise ValueError(f"{name}.durations: expected finite values > 0, received {d.tolist()}")
-    x0 = np.asarray(data.x0, dtype=float)
-    if x0.shape != (problem.state_dim,):
-        raise ValueError(f"{name}.x0: expected shape ({problem.state_dim},), received "
-                         f"{x0.shape}")
-    if not np.all(np.isfinite(x0)):
-        raise ValueError(f"{name}.x0: expected finite values, received {x0.tolist()}")
+    _check_durations(np.asarray(data.durations, dtype=float), problem.num_phases,
+                     f"{name}.durations")
+    _check_x0(np.asarray(data.x0, dtype=float), problem.state_dim, f"{name}.x0")
     lo, hi = np.asarray(data.u_min, dtype=float), np.asarray(data.u_max, dtype=float)
     m = problem.control_dim
     if lo.shape != (m,) or hi.shape != (m,) or np.any(lo > hi) or np.any(np.isnan(lo)) \

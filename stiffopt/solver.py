@@ -150,13 +150,15 @@ def _hold_last_finite(xs):
     return tuple(out)
 
 
-def _checked(status: Status, xs, us, gains):
+def _checked(status: Status, xs, us, gains, rollout_finite: Optional[bool] = None):
     """``(status, message, xs)``: a non-finite gain, control or state of a finished solve is
     the status ``NON_FINITE`` with a message naming the phase and node, never a zero. The
     states of a ``NON_FINITE`` solution are returned held at their last finite value from
-    that node on (the message says so); its gains are left as they are."""
+    that node on (the message says so); its gains are left as they are. ``rollout_finite``:
+    every state and control is finite (computed where not given)."""
     message = MESSAGES[status]
-    rollout_finite = first_nonfinite(xs) is None and first_nonfinite(us) is None
+    if rollout_finite is None:
+        rollout_finite = first_nonfinite(xs) is None and first_nonfinite(us) is None
     if status != Status.NON_FINITE or rollout_finite:
         for what, arrays in (("feedback gain", gains), ("control", us), ("state", xs)):
             where = first_nonfinite(arrays)
@@ -194,7 +196,7 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     breakdown = None if status == Status.NON_FINITE and not finite else \
         jax.device_get(jit_cost_breakdown(problem, data, state.xs, state.us))
     gains = tuple(np.asarray(a) for a in L)
-    status, message, xs = _checked(status, xs, us, gains)
+    status, message, xs = _checked(status, xs, us, gains, finite)
     info = dict(info or {})
     if info.get("indefinite_gains"):
         message += ("; its feedback gains were computed with some Q_uu replaced by the "

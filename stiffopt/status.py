@@ -90,10 +90,10 @@ MESSAGES = {
 
 
 def batch_status(outer: int, inner: int) -> Status:
-    """The status of one element of a batched temporal solve from its outer and inner
-    status codes: the outer one, or the inner one where the outer loop converged on an
-    unconverged inner solve (as :func:`stiffopt.solve_spatiotemporal` reports); a code
-    still ``RUNNING`` is ``MAX_ITERATIONS``."""
+    """The status of a temporal solve (one, or one element of a batch) from its outer and
+    inner status codes: the outer one, or the inner one where the outer loop converged on
+    an unconverged inner solve (:func:`stiffopt.solve_spatiotemporal`, the multistart, the
+    range experiment); a code still ``RUNNING`` is ``MAX_ITERATIONS``."""
     inner_s = Status.MAX_ITERATIONS if inner == RUNNING else Status(inner)
     s = Status.MAX_ITERATIONS if outer == RUNNING else Status(outer)
     return inner_s if s == Status.CONVERGED and inner_s != Status.CONVERGED else s

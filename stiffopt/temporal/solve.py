@@ -20,7 +20,7 @@ from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
 from ..solver import (HEADER, iteration_row, batch_controls, check_options, initial_controls, interrupted_stays,
                       make_solution, solve, traced_options)
-from ..status import RUNNING, Status
+from ..status import RUNNING, Status, batch_status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
 from .options import TemporalOptions, resolve
@@ -175,8 +175,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         info["durations_at_bound"] = at
     if inner_status == Status.INDEFINITE_GAINS:
         status = interrupted_stays(status, inner_status, info)
-    elif status == Status.CONVERGED and inner_status != Status.CONVERGED:
-        status = inner_status
+    else:       # the outer status, or the inner one where the outer loop converged on it
+        status = batch_status(int(status), int(inner_status))
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)
