@@ -126,8 +126,8 @@ def cost_curve_figure(res: dict):
         ax.plot([d["T"] for d in bad], [d["J"] for d in bad], "o", mfc="w", mec="C1", mew=1.5,
                 label="fixed T, not CONVERGED (" + ", ".join(sorted({d["status"] for d in bad}))
                 + ")")
-    ax.plot([res["T_opt"]], [res["J_opt"]], "r*", ms=14, label="temporal optimization")
-    ax.plot([res["paper"]["T_opt"]], [res["paper"]["J_opt"]], "bx", ms=10, mew=2, label="paper")
+    ax.plot([res["T_f"]], [res["J"]], "r*", ms=14, label="temporal optimization")
+    ax.plot([res["paper"]["T_f"]], [res["paper"]["J"]], "bx", ms=10, mew=2, label="paper")
     ax.set_xlabel("movement duration T [s]")
     ax.set_ylabel("cost J")
     ax.set_yscale("log")

@@ -49,7 +49,7 @@ def reproduce_swing(out: Path, quick=False, verbose=False):
     plots.save(plots.cost_curve_figure(res), out / "cost_vs_T.png")
     p = data["problem"].params
     plots.swing_animation(data["solution"].x[0], p["robot"], [-0.42, 0.0, 0.46],
-                          out / "swing.gif", title=f"optimal swing, T = {res['T_opt']:.3f} s")
+                          out / "swing.gif", title=f"optimal swing, T = {res['T_f']:.3f} s")
     return res, rows_swing(res)
 
 
@@ -65,15 +65,15 @@ def swing_task(settings: dict) -> dict:
 
 
 def rows_swing(res):
-    return [("T* [s]", res["paper"]["T_opt"], f"{res['T_opt']:.4f}",
-             _rel(res["T_opt"], res["paper"]["T_opt"])),
-            ("J*", res["paper"]["J_opt"], f"{res['J_opt']:.4f}",
-             _rel(res["J_opt"], res["paper"]["J_opt"])),
+    return [("T* [s]", res["paper"]["T_f"], f"{res['T_f']:.4f}",
+             _rel(res["T_f"], res["paper"]["T_f"])),
+            ("J*", res["paper"]["J"], f"{res['J']:.4f}",
+             _rel(res["J"], res["paper"]["J"])),
             ("final gripper error [m]", "-", f"{res['final_error_m']:.4f}", ""),
             ("replayed open-loop error [m]", "-", f"{res['replay_error_m']:.4f}", ""),
             ("replayed feedback error [m]", "-", f"{res['replay_feedback_error_m']:.4f}", ""),
             ("replayed cost", "-", f"{res['replay_cost']:.4f}",
-             _rel(res["replay_cost"], res["J_opt"]) + " vs discrete"),
+             _rel(res["replay_cost"], res["J"]) + " vs discrete"),
             ("argmin of fixed-T sweep [s]", "-", f"{res['dense_T_argmin']:.2f}", ""),
             ] + _status_row("solve status", res.get("status"))
 

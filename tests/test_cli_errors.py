@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stiffopt import Status, cli, config, io, plots, report
+from stiffopt import Status, cli, cli_simulate, config, io, plots, report
 from stiffopt.errors import InputError
 from stiffopt.experiments import brachiation as bx
 from stiffopt.experiments import swing
@@ -92,7 +92,7 @@ def test_simulate_works_on_a_folder_written_by_reproduce_swing(tmp_path, capsys,
                 "T_nominal": bx.T_NOMINAL, "QT": list(bx.QT), "R1": list(bx.R1), "R2": bx.R2}
     sol = _fake_swing_solution()
     monkeypatch.setattr(swing, "run_swing", lambda **k: {
-        "results": {"settings": settings, "T_opt": 0.8}, "solution": sol,
+        "results": {"settings": settings, "T_f": 0.8}, "solution": sol,
         "problem": bx.swing_problem(N=20, integrator="rk4")})
     for name in ("save", "swing_figure", "cost_curve_figure", "swing_animation"):
         monkeypatch.setattr(report.plots, name, lambda *a, **k: None)
@@ -133,8 +133,8 @@ def test_bad_input_stays_exit_2_and_a_config_error_is_an_input_error(tmp_path, c
                                   "-1:0.1:0:5", "0.2:0:0:5"])
 def test_a_push_that_would_never_act_is_refused(push):
     with pytest.raises(InputError, match="--push"):
-        cli._parse_push(push)
-    assert cli._parse_push("0.2:0.1:3:-5") == (0.2, 0.1, 3, -5.0)
+        cli_simulate.parse_push(push)
+    assert cli_simulate.parse_push("0.2:0.1:3:-5") == (0.2, 0.1, 3, -5.0)
 
 
 def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
@@ -224,6 +224,13 @@ def test_simulate_refuses_a_task_file_that_does_not_describe_the_solution(tmp_pa
     d = _solved_folder(tmp_path)
     assert cli.main(["simulate", str(d), "--quiet", "--push", "0.3:0.05:2:5.0"]) == 0
     assert json.loads((d / "simulate.json").read_text())["pushes"] == [[0.3, 0.05, 2, 5.0]]
+    # --out: the results go there, the solution's folder is left as it was
+    before = sorted(p.name for p in d.iterdir())
+    other = tmp_path / "elsewhere"
+    assert cli.main(["simulate", str(d), "--quiet", "--out", str(other)]) == 0
+    assert sorted(p.name for p in other.iterdir()) == ["simulate.json", "simulate.png"]
+    assert sorted(p.name for p in d.iterdir()) == before
+    assert json.loads((other / "simulate.json").read_text())["pushes"] == []
     config.write_task(d / "task.toml", {"task": {"N": 20, "d_target": 0.5}})
     assert cli.main(["simulate", str(d)]) == 2
     _one_line_error(capsys, "task.toml", "does not describe the solution", "target")

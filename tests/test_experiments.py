@@ -15,12 +15,12 @@ def test_quick_swing_reproduces_paper_within_tolerance(quick_swing):
     r = quick_swing["results"]
     assert r["status"] == "CONVERGED"
     # paper: T* = 0.806 s, J = 2.979 (N = 100 RK4 here; the full run uses N = 400)
-    assert r["T_opt"] == pytest.approx(0.806, rel=0.03)
-    assert r["J_opt"] == pytest.approx(2.979, rel=0.03)
+    assert r["T_f"] == pytest.approx(0.806, rel=0.03)
+    assert r["J"] == pytest.approx(2.979, rel=0.03)
     assert r["final_error_m"] < 0.01
     # the commands work on the continuous robot (adaptive DOP853 replay)
     assert r["replay_error_m"] < 0.01 and r["replay_feedback_error_m"] < 0.01
-    assert r["replay_cost"] == pytest.approx(r["J_opt"], rel=0.01)
+    assert r["replay_cost"] == pytest.approx(r["J"], rel=0.01)
 
 
 def test_temporal_optimum_sits_at_minimum_of_fixed_T_curve(quick_swing):
@@ -28,17 +28,17 @@ def test_temporal_optimum_sits_at_minimum_of_fixed_T_curve(quick_swing):
     J = {d["T"]: d["J"] for d in r["dense_T"]}
     # every fixed-T solve says how it ended, by name (results.json is read by people)
     assert all(d["status"] in Status.__members__ for d in r["dense_T"])
-    assert all(r["J_opt"] <= j * (1 + 1e-6) for j in J.values())
+    assert all(r["J"] <= j * (1 + 1e-6) for j in J.values())
     T = np.array(sorted(J))
     Jv = np.array([J[t] for t in T])
     i = int(np.argmin(Jv))
     assert 0 < i < len(T) - 1, "the fixed-T minimum must be inside the grid"
-    assert T[i - 1] < r["T_opt"] < T[i + 1]          # bracketed by the grid minimum
+    assert T[i - 1] < r["T_f"] < T[i + 1]          # bracketed by the grid minimum
     # the vertex of the parabola through the three grid points around the minimum lands
     # within 0.4 of the 0.05 s grid step of the temporal optimum (measured: 0.796 against
     # T* = 0.806 s; the curve is not symmetric about its minimum)
     a, b, _ = np.polyfit(T[i - 1:i + 2], Jv[i - 1:i + 2], 2)
-    assert a > 0 and abs(-b / (2 * a) - r["T_opt"]) < 0.02, (-b / (2 * a), r["T_opt"])
+    assert a > 0 and abs(-b / (2 * a) - r["T_f"]) < 0.02, (-b / (2 * a), r["T_f"])
 
 
 def test_quick_fixed_stiffness_costs_more():

@@ -82,7 +82,7 @@ def test_a_nan_difference_is_highlighted_as_missing():
 
 def test_headline_rows_name_the_solve_status():
     from stiffopt import report
-    res = {"paper": {"T_opt": 0.777, "J_opt": 2.98}, "T_opt": 0.8, "J_opt": 3.0,
+    res = {"paper": {"T_f": 0.777, "J": 2.98}, "T_f": 0.8, "J": 3.0,
            "final_error_m": 0.001, "replay_error_m": 0.001, "replay_feedback_error_m": 0.001,
            "replay_cost": 3.0, "dense_T_argmin": 0.8, "status": "MAX_ITERATIONS"}
     rows = report.rows_swing(res)

@@ -62,7 +62,7 @@ def run_swing(quick: bool = False, verbose: bool = False) -> dict:
     dense, st = fixed_horizon_sweep(prob, s["dense_T"], sol.u)
     t_sweep = time.perf_counter() - t1
     fixed = [d for d in dense if any(abs(d["T"] - T) < 1e-9 for T in FIXED_T)]
-    res = {"T_opt": sol.final_time, "J_opt": sol.cost,
+    res = {"T_f": sol.final_time, "J": sol.cost,
            "final_error_m": bx.gripper_error(sol.x[-1][-1], prob), **rep,
            "status": sol.status.name, "outer_iterations": sol.info["outer_iterations"],
            "inner_iterations": sol.iterations, "cost_terms": sol.cost_terms,
@@ -73,7 +73,7 @@ def run_swing(quick: bool = False, verbose: bool = False) -> dict:
            "settings": {"N": s["N"], "integrator": s["integrator"], "d_start": bx.D_START,
                         "d_target": bx.D_TARGET, "T_nominal": bx.T_NOMINAL,
                         "QT": list(bx.QT), "R1": list(bx.R1), "R2": bx.R2},
-           "paper": {"T_opt": PAPER["T_opt"], "J_opt": PAPER["J_opt"]}}
+           "paper": {"T_f": PAPER["T_opt"], "J": PAPER["J_opt"]}}
     fixed_traj = [{"T": float(T), "x": np.asarray(st.xs[0][i]), "u": np.asarray(st.us[0][i])}
                   for i, T in enumerate(s["dense_T"]) if any(abs(T - F) < 1e-9 for F in FIXED_T)]
     return {"results": res, "solution": sol, "problem": prob, "fixed": fixed_traj,
