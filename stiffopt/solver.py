@@ -19,8 +19,8 @@ import numpy as np
 from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
 from .hybrid import HybridProblem, ProblemData, check_data, time_grids
 from .checks import invalid, require_float64
-from .ilqr import (ILQROptions, ILQRState, gains_are_current, ilqr_init, ilqr_loop, ilqr_step,
-                   jit_cost_breakdown, jit_init)
+from .ilqr import (ILQROptions, ILQRState, converged_to, gains_are_current, ilqr_init, ilqr_loop,
+                   ilqr_step, jit_cost_breakdown, jit_init)
 from .phases import max_gap
 from .shooting import gap_report, initial_states, jit_init_guess
 from .solution import Solution
@@ -198,6 +198,8 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains, finite)
     info = dict(info or {})
+    if status == Status.CONVERGED and "stop_test" in info:     # which test fired, by name
+        message = converged_message(info, state, options)
     if info.get("indefinite_gains"):
         message += ("; its feedback gains were computed with some Q_uu replaced by the "
                     "identity (indefinite up to mu_max, INDEFINITE_GAINS)")
@@ -234,12 +236,57 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
 
 
 def stop_test(state: ILQRState, options) -> str:
-    """Which test ended a ``CONVERGED`` fixed-time solve (``Solution.info["stop_test"]``):
-    ``"stationarity"`` (the model's predicted reduction below ``tol * |J|``) or ``"stall at
-    model precision"`` (``stall_iter`` accepted steps without progress where the
-    unregularized Newton decrement is below ``stall_stationary * |J|``)."""
-    stalled = int(jax.device_get(state.stalled)) >= options.stall_iter
-    return "stall at model precision" if stalled else "stationarity"
+    """Which test ended a ``CONVERGED`` iLQR solve (``Solution.info["stop_test"]``, or
+    ``info["inner_stop_test"]`` of a temporal solve): ``"stationarity"`` (the model's
+    predicted reduction below ``tol * |J|``), ``"stall at model precision"`` (``stall_iter``
+    accepted steps without progress where the unregularized Newton decrement is below
+    ``stall_stationary * |J|``) or ``"early_tol"`` (the looser tolerance of the outer loop's
+    inner solves, where the timing was not re-solved at the full one)."""
+    if int(jax.device_get(state.stalled)) >= options.stall_iter:
+        return "stall at model precision"
+    return "stationarity" if bool(jax.device_get(converged_to(state, options.tol))) \
+        else "early_tol"
+
+
+OUTER_TESTS = {
+    "quasi-Newton": ("the outer loop's step or trust radius fell below its tol ({tol:g}) at a "
+                     "timing where its quasi-Newton step and its gradient of J* are small"),
+    "finite differences": ("the outer loop's step or trust radius fell below its tol ({tol:g}) "
+                           "at a timing where its finite-difference Newton step and gradient "
+                           "of J* are small (a collapse of the trust radius had switched it "
+                           "to finite differences)"),
+    "step": ("the outer loop's gradient step (eq. 30) fell below its tol ({tol:g}; this rule "
+             "has no stationarity test)"),
+}
+"""``Solution.info["stop_test"]`` of a ``CONVERGED`` temporal solve: the outer loop's test."""
+
+
+def converged_message(info: dict, state: ILQRState, options) -> str:
+    """The message of a ``CONVERGED`` solution naming the test that ended it, with its
+    numbers (``info["stop_test"]``; a temporal solve's outer test and ``inner_stop_test``)."""
+    inner = info.get("inner_stop_test", info.get("stop_test"))
+    scale = abs(float(jax.device_get(state.cost + state.dcost)))
+    measure = float(jax.device_get(state.expected))
+    if inner == "stall at model precision":
+        text = (f"converged at the local model's precision: {options.stall_iter} accepted "
+                f"steps in a row lowered J by less than stall_tol * |J| where the "
+                f"unregularized Newton decrement is {measure:.3g} <= stall_stationary * |J| "
+                f"({options.stall_stationary:g} * {scale:.6g}); the tol test did not fire")
+    elif inner == "early_tol":
+        text = (f"converged to the outer loop's looser inner tolerance (early_tol; the "
+                f"predicted reduction {measure:.3g}, tol * |J| = {options.tol * scale:.3g}): "
+                f"not re-solved at the full one (temporal.final_resolve off)")
+    else:
+        text = (f"converged: stationary point (the reduction the local model predicts along "
+                f"the step, {measure:.3g}, is below tol * |J| = {options.tol:g} * "
+                f"{scale:.6g})")
+    outer = info.get("inner_stop_test") and OUTER_TESTS.get(info.get("stop_test"))
+    if not outer:
+        return text
+    g = np.abs(np.asarray(info.get("gradient") or [0.0], dtype=float))
+    return (f"converged: {outer.format(tol=info['temporal']['tol'])} (largest |dJ*/dv| "
+            f"{g.max(initial=0.0):.3g}, info['gradient']); the inner solve there: "
+            + text.replace("converged: ", "", 1))
 
 
 def _with_gaps(status, message, gaps, xs, info):
@@ -400,12 +447,6 @@ def solve(problem: HybridProblem, u_init=None, *, x_init=None,
     if status == Status.CONVERGED:
         info["stop_test"] = stop_test(state, options)
     sol = make_solution(problem, data, state, options, status, list(history), info=info)
-    if sol.status == Status.CONVERGED and info["stop_test"] == "stall at model precision":
-        sol.message = (
-            f"converged at the local model's precision: {options.stall_iter} accepted steps "
-            f"in a row lowered J by less than stall_tol * |J| where the unregularized Newton "
-            f"decrement is {float(state.expected):.3g} <= stall_stationary * |J| "
-            f"({options.stall_stationary:g} * {abs(sol.cost):.6g}); the tol test did not fire")
     if verbose:
         print(sol)
     return sol

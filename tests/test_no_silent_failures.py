@@ -264,3 +264,29 @@ def test_the_multiswing_table_shows_the_nominal_robots_rows():
                 "size": 0.0, "success_rate": 0.0, "grasp_success_rates": [1.0, 0.0, 0.0]}]}}
     rows = [r for r in rows_multiswing(res) if r[0].startswith("nominal robot")]
     assert rows and rows[0][2].startswith("0 % (per grasp 100, 0, 0 %)")
+
+
+def test_a_converged_solution_names_the_test_that_ended_it(tmp_path):
+    """The CONVERGED message listed every criterion of iLQR and of the outer loop, whichever
+    fired (session 34's review); it now names the one that did, with its numbers, also in
+    info (`stop_test`, and a temporal solve's `inner_stop_test`), and survives save/load."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), duration_cost=lambda d, p: 2.0 * jnp.sum(d))
+    fixed = so.solve(prob)
+    assert fixed.status == so.Status.CONVERGED and fixed.info["stop_test"] == "stationarity"
+    assert fixed.message.startswith("converged: stationary point") and "outer" not in fixed.message
+    sol = so.solve_spatiotemporal(prob, progress=False)
+    assert sol.status == so.Status.CONVERGED
+    assert (sol.info["stop_test"], sol.info["inner_stop_test"]) == ("quasi-Newton", "stationarity")
+    assert "quasi-Newton step and its gradient of J* are small" in sol.message
+    assert "the inner solve there: stationary point" in sol.message
+    assert "finite-difference" not in sol.message and "stall" not in sol.message
+    grad = so.solve_spatiotemporal(prob, progress=False, temporal=so.TemporalOptions(
+        method="gradient", learning_rate=0.01))
+    assert grad.status == so.Status.CONVERGED and grad.info["stop_test"] == "step"
+    assert "gradient step (eq. 30) fell below its tol" in grad.message
+    np.testing.assert_allclose(grad.durations, sol.durations, rtol=1e-4)
+    so.save_solution(tmp_path / "s", sol)
+    assert so.load(tmp_path / "s").message == sol.message

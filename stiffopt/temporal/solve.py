@@ -19,11 +19,12 @@ from ..driver import EachStep, History, IterationTable, PackedSummary, ProgressB
 from ..hybrid import HybridProblem, ProblemData
 from ..ilqr import ILQROptions
 from ..solver import (HEADER, iteration_row, batch_controls, check_options, initial_controls, interrupted_stays,
-                      make_solution, solve, traced_options)
+                      make_solution, solve, stop_test, traced_options)
 from ..status import RUNNING, Status, batch_status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
 from .options import TemporalOptions, resolve
+from .updates import QuasiNewton
 from .variables import get_param, jit_unpack, unpack, with_floats
 
 
@@ -177,6 +178,10 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         status = interrupted_stays(status, inner_status, info)
     else:       # the outer status, or the inner one where the outer loop converged on it
         status = batch_status(int(status), int(inner_status))
+    if status == Status.CONVERGED:      # which tests fired, outer and inner (the message names them)
+        info["stop_test"] = "finite differences" if bool(st.fd_mode) else \
+            "quasi-Newton" if isinstance(update, QuasiNewton) else "step"
+        info["inner_stop_test"] = stop_test(inner, options)
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)
