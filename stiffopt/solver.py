@@ -203,6 +203,10 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     if info.get("indefinite_gains"):
         message += ("; its feedback gains were computed with some Q_uu replaced by the "
                     "identity (indefinite up to mu_max, INDEFINITE_GAINS)")
+    if status == Status.INDEFINITE_GAINS and info.get("stopped_as"):
+        stopped = Status[info["stopped_as"]]
+        message += (f"; the iteration itself ended {stopped.name}: "
+                    + MESSAGES[stopped].split(" (")[0])
     inner = info.get("inner_status")
     joint = info.get("temporal", {}).get("method") == "joint"      # one iLQR, no inner solve
     if inner not in (None, Status.CONVERGED.name) and not joint and status in (
@@ -334,12 +338,16 @@ def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> 
 
 def interrupted_stays(stopped: Status, status: Status, info: dict) -> Status:
     """The status of a solve whose loop ended ``stopped`` and whose final gains' pass gave
-    ``status``: an ``INTERRUPTED`` solve stays ``INTERRUPTED`` (callers act on it: Ctrl-C,
-    the MPC's time budget) where its gains came out indefinite, with
-    ``info["indefinite_gains"]`` (and the message, :func:`make_solution`) saying so."""
-    if stopped == Status.INTERRUPTED and status == Status.INDEFINITE_GAINS:
-        info["indefinite_gains"] = True
-        return Status.INTERRUPTED
+    ``status``. Where the gains came out indefinite (``INDEFINITE_GAINS``) the reason the
+    loop stopped is kept, never erased: an ``INTERRUPTED`` solve stays ``INTERRUPTED``
+    (callers act on it: Ctrl-C, the MPC's time budget) with ``info["indefinite_gains"]``;
+    any other is ``INDEFINITE_GAINS`` with ``info["stopped_as"]`` the loop's own status
+    (``CONVERGED``, ``MAX_ITERATIONS``, ...; the message says both, :func:`make_solution`)."""
+    if status == Status.INDEFINITE_GAINS and stopped != Status.INDEFINITE_GAINS:
+        if stopped == Status.INTERRUPTED:
+            info["indefinite_gains"] = True
+            return Status.INTERRUPTED
+        info["stopped_as"] = Status(int(stopped)).name
     return status
 
 

@@ -323,9 +323,13 @@ def test_an_interrupted_solve_stays_interrupted_when_its_gains_are_indefinite():
     assert interrupted_stays(so.Status.INTERRUPTED, so.Status.INDEFINITE_GAINS, info) \
         == so.Status.INTERRUPTED and info == {"indefinite_gains": True}
     for stopped in (so.Status.CONVERGED, so.Status.MAX_ITERATIONS):
+        # the reason the loop stopped is kept beside the flag (it was erased: session 35)
         info = {}
         assert interrupted_stays(stopped, so.Status.INDEFINITE_GAINS, info) \
-            == so.Status.INDEFINITE_GAINS and info == {}
+            == so.Status.INDEFINITE_GAINS and info == {"stopped_as": stopped.name}
+    info = {}
+    assert interrupted_stays(so.Status.MAX_ITERATIONS, so.Status.MAX_ITERATIONS, info) \
+        == so.Status.MAX_ITERATIONS and info == {}
 
 
 def test_a_nonfinite_initial_state_is_shown_as_it_is_not_as_zeros():

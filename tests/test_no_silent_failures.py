@@ -290,3 +290,47 @@ def test_a_converged_solution_names_the_test_that_ended_it(tmp_path):
     np.testing.assert_allclose(grad.durations, sol.durations, rtol=1e-4)
     so.save_solution(tmp_path / "s", sol)
     assert so.load(tmp_path / "s").message == sol.message
+
+
+@pytest.mark.parametrize("mode", ["loop", "vmap"])
+def test_a_batched_temporal_solve_is_finished_as_a_single_one(mode):
+    """The batch returned each element's last inner solve of the outer loop: at an outer
+    cap, a solve at the loose inner tolerance marked CONVERGED, and gains of the step
+    before the final trajectory (1.8e-3 off the single solve's; session 35's review). Each
+    element is now finished as solve_spatiotemporal finishes its one: the same cost,
+    durations and gains, the inner solve at the full tolerance."""
+    from stiffopt.hybrid import batch_data
+    from stiffopt.ilqr import converged_to
+    f = lambda x, u, p: jnp.array([x[1], u[0] - 0.5 * x[0] ** 3])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: 0.5 * u[0] ** 2 + p["w"] * x[0] ** 2,
+                                      20, 1.0)], [],
+                            lambda x, p: 50.0 * ((x[0] - 1.0) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), params={"w": 0.1},
+                            duration_cost=lambda d, p: 0.5 * jnp.sum(d))
+    for T in (so.TemporalOptions(max_outer=2), so.TemporalOptions()):
+        st, durs = so.solve_spatiotemporal_batch(prob, batch_data(prob.data(), 2),
+                                                 (jnp.zeros((2, 20, 1)),), temporal=T, mode=mode)
+        one = so.solve_spatiotemporal(prob, temporal=T, progress=False)
+        for b in range(2):
+            inner = jax.tree_util.tree_map(lambda a: a[b], st.inner)  # noqa: B023
+            assert bool(converged_to(inner, so.ILQROptions().tol))
+            np.testing.assert_allclose(durs[b], one.durations, rtol=1e-9)
+            assert float(st.cost[b]) == pytest.approx(one.cost, rel=1e-9)
+            np.testing.assert_allclose(np.asarray(inner.L[0]), one.gains[0], rtol=1e-6,
+                                       atol=1e-9)
+            assert so.status.batch_status(int(st.status[b]), int(inner.status)) == one.status
+
+
+def test_a_gradient_of_the_optimal_cost_that_is_not_finite_is_a_status():
+    """A NaN dJ*/dtau (here the duration cost sqrt|T - 1| at T = 1) made every outer step
+    NaN and the loop ran to its cap, MAX_ITERATIONS (session 35's review); it is NON_FINITE
+    at once, with a message naming the outer gradient."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2),
+                            duration_cost=lambda d, p: jnp.sum(jnp.sqrt(jnp.abs(d - 1.0))))
+    sol = so.solve_spatiotemporal(prob, progress=False)
+    assert sol.status == so.Status.NON_FINITE and sol.info["outer_iterations"] == 0
+    assert np.isnan(sol.info["gradient"][0]) and "gradient of J*" in sol.message
+    assert np.isfinite(sol.cost)           # the inner solve itself is finite, and kept

@@ -63,6 +63,11 @@ def test_final_gains_from_an_identity_hessian_are_flagged():
     start = ilqr.init_from_rollout(prob, st.xs, st.us, st.cost, gains_only)
     out = ilqr.ilqr_loop(prob, data, start, gains_only)
     assert int(out.status) == int(so.Status.INDEFINITE_GAINS)
+    # the reason the loop stopped is kept beside the flag, in info and the message
+    sol = make_solution(prob, prob.data(), st, so.ILQROptions(), so.Status.INDEFINITE_GAINS, [],
+                        info={"stopped_as": "MAX_ITERATIONS"})
+    assert sol.status == so.Status.INDEFINITE_GAINS
+    assert "the iteration itself ended MAX_ITERATIONS" in sol.message
     # a convex problem's gains are not flagged
     convex = _problem(lambda x, u, p: x @ x + u @ u)
     st = ilqr.jit_init(convex, convex.data(), (jnp.full((10, 1), 0.5),), opts)

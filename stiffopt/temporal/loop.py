@@ -153,7 +153,10 @@ def first_inner_solve(problem, variables, update, data, us, opts, settings, shou
 
 @partial(jax.jit, static_argnums=0)
 def _start_state(update, v, inner: ILQRState, g, H, ok, settings) -> OuterState:
-    status = jnp.where(inner.status == int(Status.NON_FINITE), int(Status.NON_FINITE), RUNNING)
+    # a gradient of J* that is not finite at the start has no step to give (the loop ran to
+    # its cap on NaN steps): NON_FINITE, as a non-finite first inner solve
+    status = jnp.where((inner.status == int(Status.NON_FINITE)) | ~jnp.all(jnp.isfinite(g)),
+                       int(Status.NON_FINITE), RUNNING)
     return _typed(OuterState(v, inner.cost, g, update.init(g, H, ok, settings), inner, 0,
                              inner.iteration, status, jnp.inf))
 

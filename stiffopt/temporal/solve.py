@@ -185,8 +185,16 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)
-    return make_solution(problem, final, inner, options, status, list(history), beta=beta,
-                         info=info, iterations=int(st.inner_iterations) + extra)
+    sol = make_solution(problem, final, inner, options, status, list(history), beta=beta,
+                        info=info, iterations=int(st.inner_iterations) + extra)
+    if sol.status == Status.NON_FINITE and int(inner.status) != int(Status.NON_FINITE) and \
+            not np.all(np.isfinite(info["gradient"])):
+        sol.message = ("the gradient of J* in the outer variables is not finite "
+                       "(info['gradient']: NaN or inf in a derivative of the duration cost, "
+                       "or of the dynamics or costs with respect to the durations or free "
+                       "parameters) where the inner solve is finite: the result is the solve "
+                       "at that timing, not a stationary one")
+    return sol
 
 
 def _model_hessian(st: OuterState):
@@ -238,7 +246,14 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
 
     Returns:
         the batched final :class:`~stiffopt.temporal.loop.OuterState` (``.v``, ``.cost``,
-        ``.inner.xs``, ...) and the ``(B, K+1)`` durations.
+        ``.inner.xs``, ...) and the ``(B, K+1)`` durations. Each element's inner state is
+        finished as :func:`solve_spatiotemporal` finishes its one (``final_solve``, one
+        element after another with the unbatched compiled solve): re-solved at the full
+        iLQR tolerance where the outer loop kept a looser one (unless
+        ``temporal.final_resolve`` is off), and its gains ``.inner.L`` computed at its own
+        final trajectory (the outer loop's last inner solve left those of the step before);
+        ``.inner_iterations`` counts the re-solves. The status of element ``b`` is
+        :func:`stiffopt.status.batch_status` of ``.status[b]`` and ``.inner.status[b]``.
     """
     options = check_options(options)
     if mode not in BATCH_MODES:
@@ -274,8 +289,26 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
                 raise KeyboardInterrupt
             one.append(st_b)
         st = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *one)
+    st = _finished(problem, variables, data_batch, st, opts, t.final_resolve, pick)
     durs = jax.vmap(lambda v, d: unpack(variables, v, d).durations)(st.v, data_batch)
     return st, np.asarray(durs)
+
+
+def _finished(problem, variables, data_batch, st, opts, resolve, pick):
+    """The batch ``st`` with every element's inner state finished by ``final_solve`` (the
+    full tolerance, the gains at the final trajectory), as a single solve's result is."""
+    B = int(np.shape(st.cost)[0])
+    inner, extra = [], []
+    for b in range(B):
+        st_b = pick(st, b)
+        done, more, _ = final_solve(problem, variables, pick(data_batch, b), st_b, opts,
+                                    resolve=resolve)
+        inner.append(done)
+        extra.append(more)
+    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *inner)
+    return st._replace(inner=stacked, cost=jnp.where(jnp.isfinite(stacked.cost),
+                                                     stacked.cost, st.cost),
+                       inner_iterations=st.inner_iterations + jnp.asarray(extra, jnp.int32))
 
 
 def _batched(problem, variables, update, data, us, opts, settings):

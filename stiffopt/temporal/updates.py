@@ -108,7 +108,8 @@ class GradientStep:
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
         stop = jnp.where(_max_abs(v_new - v) <= settings.tol, int(Status.CONVERGED), RUNNING)
-        return jnp.isfinite(cost_new), state, stop
+        # a point whose gradient is not finite is never kept (its next step would be NaN)
+        return jnp.isfinite(cost_new) & jnp.all(jnp.isfinite(g_new)), state, stop
 
 
 class TrustRegion(NamedTuple):
@@ -156,7 +157,9 @@ class QuasiNewton:
         the optimum blur it, and J*(tau) is far from quadratic there.)"""
         s = v_new - v
         step = _max_abs(s)
-        accept = jnp.isfinite(cost_new) & (cost_new < cost)
+        # a point whose gradient is not finite is never kept (its BFGS update, and every
+        # step after it, would be NaN)
+        accept = jnp.isfinite(cost_new) & (cost_new < cost) & jnp.all(jnp.isfinite(g_new))
         y = g_new - g
         sy = s @ y
         rho = 1.0 / jnp.where(sy > 1e-12, sy, 1.0)
