@@ -234,7 +234,10 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
         r = evaluate(s)[1]
         return np.where(np.isfinite(r), r, 1e6)
 
-    def jac(s, *_):
+    def jac(s, *_, raw=False):
+        """The Jacobian of the residuals in log weights; inside the fit (``raw`` False) a
+        non-finite entry is 0 (least squares cannot step on NaN; the result's analysis
+        below uses the raw one and names the figures it had to leave out)."""
         ev, r = evaluate(s)
         Jm = np.zeros((len(figs), len(names)))
         fd = [i for i, f in enumerate(figs)
@@ -256,7 +259,7 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
                 sk[k] += h
                 rk = evaluate(sk)[1]
                 Jm[fd, k] = (rk[fd] - r[fd]) / h
-        return np.where(np.isfinite(Jm), Jm, 0.0)
+        return Jm if raw else np.where(np.isfinite(Jm), Jm, 0.0)
 
     r0 = evaluate(s0)[1]
     if np.all(lo == hi):
@@ -269,15 +272,24 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
                             xtol=xtol, ftol=ftol, x_scale=1.0)
         s_fit, msg = _embed(out.x, s0, free_k), out.message
     ev, r = evaluate(s_fit)
-    Jm = jac(s_fit)
-    U, sv, Vt = np.linalg.svd(Jm, full_matrices=True)
+    Jm = jac(s_fit, raw=True)
+    # a figure that is not finite at the fit (its residual, or its row of the Jacobian) is
+    # left out of the rank, null_share and log_std and named in the message, never read as
+    # a row of zeros (a weight the figures would then seem not to see)
+    bad = ~np.isfinite(r) | ~np.all(np.isfinite(Jm), axis=1)
+    if np.any(bad):
+        msg = (f"{msg}; not finite at the fit: "
+               f"{', '.join(f for f, b in zip(figs, bad) if b)} (residual or Jacobian NaN or "
+               f"inf: left out of the rank, null_share and log_std; cost is NaN)")
+    Jm_ok = Jm[~bad]
+    U, sv, Vt = np.linalg.svd(Jm_ok.reshape(-1, len(names)), full_matrices=True)
     tiny = RANK_RTOL * max(sv.max(initial=0.0), 1e-300)
     rank = int(np.sum(sv > tiny))
     # share of each log-weight's unit vector outside the Jacobian's row space (1: the
     # figures do not see the weight at all; 0: fully determined)
     null_share = np.sqrt(np.sum(Vt[rank:] ** 2, axis=0))
     # linearized std (min-norm pseudo-inverse: undetermined directions held at the fit)
-    std = np.sqrt(np.maximum(np.diag(np.linalg.pinv(Jm.T @ Jm, rcond=RANK_RTOL ** 2,
+    std = np.sqrt(np.maximum(np.diag(np.linalg.pinv(Jm_ok.T @ Jm_ok, rcond=RANK_RTOL ** 2,
                                                     hermitian=True)), 0.0))
     return CalibrationResult(
         weights=dict(zip(names, np.exp(s_fit).tolist())),

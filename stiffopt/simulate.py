@@ -202,6 +202,14 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
         return jnp.asarray(x), (np.asarray(tg), np.asarray(traj), np.asarray(uj), run)
 
     x0 = initial_state(problem, problem.data(params=p))
+    start = np.asarray(sol.x[0][0], dtype=float)
+    if params is None and not problem.free_initial and np.all(np.isfinite(start)) and \
+            not np.allclose(np.asarray(x0), start, rtol=1e-9, atol=1e-12):
+        # a solution of another initial state (a batch element, a shortened problem, another
+        # x0) replayed from this problem's start compared two different movements
+        raise ValueError(f"replay: the problem starts at {np.asarray(x0).tolist()}, the solution "
+                         f"at {start.tolist()}: it was solved for another initial state; pass "
+                         f"the problem it was solved for")
     ts, xs, us, running = zip(*through_phases(models, x0, run_phase))
     via = [float(m.via(jnp.asarray(x[-1]))) for m, x in zip(models[1:], xs[:-1])]
     x = xs[-1][-1]

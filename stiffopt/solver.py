@@ -246,10 +246,11 @@ def stop_test(state: ILQRState, options) -> str:
     accepted steps without progress where the unregularized Newton decrement is below
     ``stall_stationary * |J|``) or ``"early_tol"`` (the looser tolerance of the outer loop's
     inner solves, where the timing was not re-solved at the full one)."""
+    if bool(jax.device_get(converged_to(state, options.tol))):   # it fired (maybe with a stall)
+        return "stationarity"
     if int(jax.device_get(state.stalled)) >= options.stall_iter:
         return "stall at model precision"
-    return "stationarity" if bool(jax.device_get(converged_to(state, options.tol))) \
-        else "early_tol"
+    return "early_tol"
 
 
 OUTER_TESTS = {

@@ -177,3 +177,21 @@ def test_new_weights_never_recompile():
     assert [f._cache_size() for f in jits] == n
     assert ev.figures["T"] == pytest.approx(analytic({"w_u": 2.0, "w_T": 0.5, "w_f": 20.0})["T"],
                                             rel=1e-6)
+
+
+def test_a_figure_that_is_not_finite_at_the_fit_is_named_not_read_as_zeros():
+    """A NaN figure at the fit had its Jacobian row set to 0: the weight looked determined
+    by it (rank, null_share, log_std) and the message said only `gtol` (session 35's
+    review). The row is kept NaN, left out of the analysis and named in the message."""
+    def family(w):
+        a = w["a"]
+        return {"f1": a, "f2": a ** 2 if a < 1.5 else float("nan")}    # f2 fails past 1.5
+    r = calibrate(family, {"a": (0.5, 4.0, 2.0)}, {"f1": (2.0, 1.0), "f2": (4.0, 1.0)},
+                  max_nfev=5)
+    assert np.isnan(r.residuals["f2"]) and np.isnan(r.cost)
+    assert np.all(np.isnan(r.jacobian[1])) and "not finite at the fit: f2" in r.message
+    # the analysis is f1's alone: d f1 / d log(a) = a (a forward difference of diff_step),
+    # so log_std = 1 / that row's entry
+    assert r.jacobian[0, 0] == pytest.approx(r.weights["a"], rel=0.05)
+    assert r.log_std["a"] == pytest.approx(1.0 / r.jacobian[0, 0], rel=1e-9)
+    assert r.null_share["a"] == pytest.approx(0.0, abs=1e-12)

@@ -334,3 +334,18 @@ def test_a_gradient_of_the_optimal_cost_that_is_not_finite_is_a_status():
     assert sol.status == so.Status.NON_FINITE and sol.info["outer_iterations"] == 0
     assert np.isnan(sol.info["gradient"][0]) and "gradient of J*" in sol.message
     assert np.isfinite(sol.cost)           # the inner solve itself is finite, and kept
+
+
+def test_replay_refuses_a_solution_of_another_initial_state():
+    """replay started from the problem's x0 whatever state the solution started from (a
+    batch element, a shortened problem), comparing two different movements (session 35's
+    review)."""
+    from stiffopt.simulate import replay
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2))
+    sol = so.solve(prob)
+    assert replay(prob, sol).cost == pytest.approx(sol.cost, rel=1e-2)     # its own start (Euler, N 14)
+    with pytest.raises(ValueError, match="solved for another initial state"):
+        replay(prob.replace(x0=np.array([0.1, 0.0])), sol)
