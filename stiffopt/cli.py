@@ -67,6 +67,9 @@ def parser() -> argparse.ArgumentParser:
     ep.add_argument("--format", choices=["csv"], default="csv")
     ep.add_argument("--gains", action="store_true", help="also write the feedback gains")
     ep.add_argument("--output", help="file to write (default DIR/commands_<rate>Hz.csv)")
+    ep.add_argument("--name", default="solution",
+                    help="the saved solution's name: DIR/NAME.npz and DIR/NAME.json (as "
+                         "stiffopt.save_solution(DIR, sol, name=NAME) wrote them)")
 
     mp = sub.add_parser("simulate", help="re-run a saved controller on the continuous model")
     mp.add_argument("dir")
@@ -195,7 +198,7 @@ def _cmd_export(a):
     from .io import check_writable
     if a.rate <= 0 or not np.isfinite(a.rate):
         raise not_allowed("--rate", a.rate, "a rate > 0 Hz", InputError)
-    sol = load(a.dir)
+    sol = load(a.dir, name=a.name)
     if sol.status == Status.NON_FINITE:
         raise InputError(f"{a.dir}: a NON_FINITE solution has no commands to export "
                          f"({sol.message})")

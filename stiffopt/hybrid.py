@@ -207,6 +207,7 @@ class HybridProblem:
                                  "u_max": np.asarray(hi, dtype=np.float64), **free})
         if params is not None and params is not self.params:
             check_params_like(params, self.params)
+            params = _floats_where_floats(params, self.params)
         return ProblemData(params=normalize_params(self.params if params is None else params),
                            **arrays)
 
@@ -266,6 +267,34 @@ def check_params_like(params, reference):
         if np.shape(a) != np.shape(b):
             raise ValueError(f"params{jax.tree_util.keystr(path)}: expected shape "
                              f"{np.shape(b)} (the problem's), received {np.shape(a)}")
+
+
+def _is_float(v) -> bool:
+    return isinstance(v, float) or jnp.issubdtype(np.asarray(v).dtype, jnp.floating) if \
+        not isinstance(v, jax.Array) else jnp.issubdtype(v.dtype, jnp.floating)
+
+
+def _floats_where_floats(params, reference):
+    """``params`` (of ``reference``'s structure) with each integer leaf made float where the
+    problem's own leaf is a float: ``10`` for ``10.0`` is the same number, but as an integer
+    it is another type to ``jax.jit`` and compiled the solver again (a new user's hip mass,
+    session 35; 18 s). A float where the problem has an integer is refused (it would be
+    rounded or compile again)."""
+    got, tree = jax.tree_util.tree_flatten_with_path(params)
+    want = jax.tree_util.tree_leaves(reference)
+    out = []
+    for (path, a), b in zip(got, want):
+        if isinstance(a, bool) or isinstance(b, bool) or np.asarray(a).dtype == bool or \
+                np.asarray(b).dtype == bool:
+            out.append(a)
+        elif _is_float(b) and not _is_float(a):
+            out.append(np.asarray(a, dtype=np.float64))
+        elif _is_float(a) and not _is_float(b):
+            raise ValueError(f"params{jax.tree_util.keystr(path)}: expected an integer (the "
+                             f"problem's {b!r}), received the float {a!r}")
+        else:
+            out.append(a)
+    return jax.tree_util.tree_unflatten(tree, out)
 
 
 def normalize_params(params):

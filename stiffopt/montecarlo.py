@@ -19,6 +19,7 @@ leaves of a parameter pytree.
 """
 from __future__ import annotations
 
+import warnings
 from functools import partial
 from typing import Sequence
 
@@ -169,6 +170,13 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
     out = _rollouts(problem, max_shift, int(substeps), guards, data, plan, params_batch,
                     jnp.asarray(shifts), jnp.asarray(1.0 if feedback else 0.0))
     out = tuple(np.asarray(o) for o in out)
+    if guards is not None and not return_events and not np.all(out[2]):
+        # those samples' "end of phase" is the state after N_j + max_extra steps: say so
+        missed = {j: int(np.sum(~out[2][:, j])) for j in range(K1) if not np.all(out[2][:, j])}
+        warnings.warn("perturbed_rollouts: the guard never fired for "
+                      + ", ".join(f"{c} of {B} samples in phase {j}" for j, c in missed.items())
+                      + f": their end states are those after N_j + max_extra ({max_extra}) "
+                      f"steps, not switches (return_events=True says which)", stacklevel=2)
     return out if return_events else out[0]
 
 

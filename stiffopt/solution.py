@@ -18,9 +18,15 @@ from .status import Status
 
 
 
+NEGATIVE_TIME = 1e-9
+"""[s] a time since the phase began below ``-NEGATIVE_TIME`` is refused by the policies (one
+a rounding error below 0, from a simulator's ``t - t_event``, is the phase's start)."""
+
+
 def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.ndarray:
     """``x`` as an ``(n,)`` float array, after refusing (ValueError, naming the argument) a
-    phase index outside ``0 .. num_phases - 1``, a time that is not finite and a state of
+    phase index outside ``0 .. num_phases - 1``, a time that is not finite or is negative
+    (below :data:`NEGATIVE_TIME`) and a state of
     another shape (a NaN state is passed on: the law's NaN is the caller's status to
     report): the arguments of a feedback law's
     ``policy(phase, t_in_phase, x)`` (:meth:`Solution.policy`,
@@ -29,8 +35,10 @@ def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.
             not 0 <= phase < num_phases:
         raise ValueError(f"phase: expected an integer in 0..{num_phases - 1}, received "
                          f"{phase!r}")
-    if not np.isfinite(t_in_phase):
-        raise ValueError(f"t_in_phase: expected a finite time [s], received {t_in_phase!r}")
+    if not np.isfinite(t_in_phase) or t_in_phase < -NEGATIVE_TIME:
+        # a negative time (before the phase began) was taken as its first step silently
+        raise ValueError(f"t_in_phase: expected a finite time >= 0 [s] since the phase "
+                         f"began, received {t_in_phase!r}")
     x = np.asarray(x, dtype=float)
     if x.shape != (n,):
         raise ValueError(f"x: expected a state of shape ({n},), received shape {x.shape}")

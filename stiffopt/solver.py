@@ -218,6 +218,10 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         message += ("; durations at a bound of temporal.duration_bounds: " + ", ".join(
             f"phase {j} at its {side} bound {d:.6g} s" for j, side, d in
             info["durations_at_bound"]) + " (the optimum may lie beyond it)")
+    if info.get("params_at_bound"):
+        message += ("; parameters at a bound of temporal.param_bounds: " + ", ".join(
+            f"{name} at its {side} bound {val:.6g}" for name, side, val in
+            info["params_at_bound"]) + " (the optimum may lie beyond it)")
     if state.gaps is not None and status != Status.NON_FINITE:
         status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)
@@ -288,10 +292,12 @@ def converged_message(info: dict, state: ILQRState, options) -> str:
     outer = info.get("inner_stop_test") and OUTER_TESTS.get(info.get("stop_test"))
     if not outer:
         return text
-    g = np.abs(np.asarray(info.get("gradient") or [0.0], dtype=float))
+    g = info.get("free_gradient_max")
+    if g is None:
+        g = float(np.abs(np.asarray(info.get("gradient") or [0.0], dtype=float)).max())
     return (f"converged: {outer.format(tol=info['temporal']['tol'])} (largest |dJ*/dv| "
-            f"{g.max(initial=0.0):.3g}, info['gradient']); the inner solve there: "
-            + text.replace("converged: ", "", 1))
+            f"{g:.3g} of the variables not held on a bound, info['gradient']); the inner "
+            f"solve there: " + text.replace("converged: ", "", 1))
 
 
 def _with_gaps(status, message, gaps, xs, info):

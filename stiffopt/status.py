@@ -21,7 +21,9 @@ import enum
 
 
 class Status(enum.IntEnum):
-    """Outcome of a solve; ``MESSAGES[status]`` is the readable explanation."""
+    """Outcome of a solve; ``MESSAGES[status]`` is the readable explanation. Printed (``str``,
+    f-strings) as its name, ``CONVERGED``, not as the integer (Python 3.11's ``IntEnum``
+    prints ``0``); it still compares and converts as that integer."""
 
     CONVERGED = 0
     MAX_ITERATIONS = 1
@@ -34,6 +36,13 @@ class Status(enum.IntEnum):
     ABOVE_REFERENCE = 8
     INFEASIBLE = 9
     COST_JUMP = 10
+
+    def __str__(self) -> str:
+        return self.name
+
+    def __format__(self, spec: str) -> str:
+        # f"{status}" as its name; a numeric spec (f"{status:d}") formats the integer
+        return format(int(self), spec) if spec and spec[-1] in "bcdoxXn" else format(self.name, spec)
 
 
 RUNNING = -1

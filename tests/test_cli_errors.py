@@ -250,6 +250,17 @@ def test_export_refuses_a_folder_as_output_and_a_rate_beyond_its_row_limit(tmp_p
     _one_line_error(capsys, "--rate", "rows")
 
 
+def test_export_reads_a_solution_saved_under_another_name(tmp_path, capsys):
+    """save_solution(DIR, sol, name=...) is documented; export could only read solution.npz
+    (a new user's walker, session 35)."""
+    d = tmp_path / "named"
+    io.save_solution(d, _fake_swing_solution(), name="walk")
+    assert cli.main(["export", str(d)]) == 2
+    _one_line_error(capsys, "solution.npz")
+    assert cli.main(["export", str(d), "--name", "walk", "--rate", "100"]) == 0
+    assert (d / "commands_100Hz.csv").is_file()
+
+
 def test_ctrl_c_exits_130_not_the_status_of_a_bad_input(monkeypatch, capsys):
     def interrupted(a):
         raise KeyboardInterrupt

@@ -229,6 +229,14 @@ def test_python_floats_and_arrays_share_compiled_code():
                                     options=ONE_STEP).cost)
         sizes.append(solver.jit_chunk._cache_size())
     assert sizes[1:] == sizes[:1] * 3, sizes
+    # an integer override of a float parameter is that float (it compiled again: 18 s for a
+    # new user's hip mass, session 35); a float for an integer parameter is refused
+    for Q in (5, np.int64(6)):
+        assert np.isfinite(so.solve(base, params=dict(base.params, Q=Q), options=ONE_STEP).cost)
+    assert solver.jit_chunk._cache_size() == sizes[0]
+    counted = base.replace(params=dict(base.params, n=3))
+    with pytest.raises(ValueError, match=r"params\['n'\]: expected an integer"):
+        counted.data(params=dict(counted.params, n=3.5))
 
 
 def test_normalized_numbers_are_strong_float64_and_kept_where_they_already_are():

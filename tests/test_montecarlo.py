@@ -87,6 +87,11 @@ def test_state_triggered_switching_stops_at_the_guard():
     np.testing.assert_array_equal(fired[:, 0], [True, True, False])
     np.testing.assert_array_equal(steps[:, 0], [6, 9, 12])
     assert ends[2, 0, 0] == pytest.approx(1.2)           # ran N + max_extra steps
+    # without return_events a guard that never fired is said (its state looked like a switch)
+    with pytest.warns(UserWarning, match=r"guard never fired for 1 of 3 samples in phase 0"):
+        again = perturbed_rollouts(prob, sol, params, feedback=False, guards=(_ramp_guard,),
+                                   max_extra=2)
+    np.testing.assert_array_equal(again, ends)
 
 
 def test_sample_parameters_scales_only_the_named_leaves():

@@ -160,6 +160,10 @@ def test_a_refused_policy_call_leaves_the_controller_as_it_was():
     np.testing.assert_array_equal(ctrl.policy(0, 0.5, x0 + 0.1), sol.policy(0, 0.5, x0 + 0.1))
     with pytest.raises(ValueError, match=r"x: expected a state of shape \(2,\)"):
         sol.policy(0, 0.1, np.zeros(3))
+    # a time before the phase began was its first step, silently (session 35's review)
+    with pytest.raises(ValueError, match=r"t_in_phase: expected a finite time >= 0"):
+        sol.policy(0, -0.5, x0)
+    np.testing.assert_array_equal(sol.policy(0, -1e-12, x0), sol.policy(0, 0.0, x0))
     with pytest.raises(ValueError, match=r"plan: expected a solution of this problem's grid"):
         so.MPCController(_di(N=13), sol, so.MPCOptions(max_iter=2))
     with pytest.raises(ValueError, match=r"reset\(\)"):
@@ -349,3 +353,39 @@ def test_replay_refuses_a_solution_of_another_initial_state():
     assert replay(prob, sol).cost == pytest.approx(sol.cost, rel=1e-2)     # its own start (Euler, N 14)
     with pytest.raises(ValueError, match="solved for another initial state"):
         replay(prob.replace(x0=np.array([0.1, 0.0])), sol)
+
+
+def test_a_free_parameter_pressing_on_its_bound_does_not_stall_the_durations():
+    """The quasi-Newton step moved the durations by the coupling of a parameter's outward
+    gradient and the box then clipped the parameter back: a new user's free stiffness on
+    its bound ended NO_PROGRESS (38 outer iterations; here 28, at a duration whose own
+    gradient was still -0.2), and a stencil at a bound was never usable, so the
+    finite-difference mode ran to the cap (session 35). The step holds a variable that
+    presses on its bound there (updates.projected_newton); the stencil is one-sided at a
+    bound."""
+    from stiffopt.temporal import updates
+    f = lambda x, u, p: jnp.array([x[1], p["g"] * u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 20, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), params={"g": 1.0},
+                            duration_cost=lambda d, p: jnp.sum(d))
+    sol = so.solve_spatiotemporal(prob, progress=False, temporal=so.TemporalOptions(
+        free_params=("g",), param_bounds={"g": (0.5, 1.5)}))
+    assert sol.status == so.Status.CONVERGED and sol.params["g"] == pytest.approx(1.5)
+    g_T, g_g = sol.info["gradient"]
+    assert abs(g_T) < 1e-5 * sol.cost and g_g < 0          # T stationary, g pressing up
+    assert sol.info["params_at_bound"] == [["g", "upper", pytest.approx(1.5)]]
+    assert "g at its upper bound 1.5" in sol.message
+    # with the parameter held at its bound, the same duration and cost
+    held = so.solve_spatiotemporal(prob.replace(params={"g": 1.5}), progress=False)
+    np.testing.assert_allclose(held.durations, sol.durations, rtol=1e-5)
+    assert held.cost == pytest.approx(sol.cost, rel=1e-9)
+    # the projected step is the Newton step of the model restricted to the free variables
+    H = np.array([[2.0, 0.7, 0.1], [0.7, 1.5, -0.3], [0.1, -0.3, 1.0]])
+    g = np.array([0.4, -2.0, 0.3])
+    active = np.array([False, True, False])
+    d = np.asarray(updates.projected_newton(jnp.asarray(np.linalg.inv(H)), jnp.asarray(g),
+                                            jnp.asarray(active)))
+    F = ~active
+    np.testing.assert_allclose(d[F], -np.linalg.solve(H[np.ix_(F, F)], g[F]), rtol=1e-12)
+    assert d[1] == 0.0

@@ -70,7 +70,7 @@ from .inner import (fd_inner_options, inner_options, inner_solve, polled_inner_s
                     stops_before, timed_work, zero_policy)
 from .options import OuterSettings
 from .sensitivities import jit_outer_derivatives
-from .updates import stationary
+from .updates import outward, stationary
 from .variables import pack
 
 
@@ -246,18 +246,27 @@ def _fd_model(v, cost, fd, step, settings):
     variable, offsets clipped to the box); ``g_ok`` where every offset is positive and every
     value finite, ``h_ok`` where also every curvature is positive (a negative one: a lower
     cost next to the kept one, whose solve found a higher valley; the quasi-Newton matrix is
-    then kept); ``curvature``: ``(nv,)`` the parabolas' curvatures, whatever their sign."""
+    then kept); ``curvature``: ``(nv,)`` the parabolas' curvatures, whatever their sign.
+
+    A variable on a bound of its box has one side only: its gradient is the one-sided
+    difference, its curvature is not measured (0, and 1 in ``H``), and it counts as
+    ``h_ok`` only where that gradient presses on the bound (:func:`~stiffopt.temporal.
+    updates.outward`: the projected Newton step holds it there and needs no curvature of
+    it). Without this a stencil at a bound was never ``g_ok``, so a free parameter resting
+    on its bound ran the finite-difference mode to the outer cap (session 35)."""
     dp = jnp.clip(v + step, settings.lo, settings.hi) - v
     dm = v - jnp.clip(v - step, settings.lo, settings.hi)
     Jp, Jm = fd[0::2], fd[1::2]
     safe = lambda d: jnp.where(d > 0, d, 1.0)  # noqa: E731
     a = (Jp - cost) / safe(dp)
     b = (cost - Jm) / safe(dm)
-    h = 2.0 * (a - b) / safe(dp + dm)
-    g = (a * dm + b * dp) / safe(dp + dm)
-    g_ok = jnp.all((dp > 0) & (dm > 0) & jnp.isfinite(Jp) & jnp.isfinite(Jm)) \
-        & jnp.isfinite(cost) & (v.shape[0] > 0)
-    h_ok = g_ok & jnp.all(h > 0)
+    both = (dp > 0) & (dm > 0)
+    h = jnp.where(both, 2.0 * (a - b) / safe(dp + dm), 0.0)
+    g = jnp.where(both, (a * dm + b * dp) / safe(dp + dm), jnp.where(dp > 0, a, b))
+    used = jnp.where(dp > 0, jnp.isfinite(Jp), True) & jnp.where(dm > 0, jnp.isfinite(Jm), True)
+    g_ok = jnp.all((dp > 0) | (dm > 0)) & jnp.all(used) & jnp.isfinite(cost) & (v.shape[0] > 0)
+    pressing = outward(v, g, settings)
+    h_ok = g_ok & jnp.all(jnp.where(both, h > 0, pressing))
     return jnp.where(g_ok, g, 0.0), jnp.diag(jnp.where(h > 0, h, 1.0)), g_ok, h_ok, h
 
 
@@ -337,6 +346,11 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     status = jnp.where(stop != RUNNING, stop,
                        jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
     grad = jnp.where(use_fd, g_fd, keep(g_new, state.grad))
+    # a kept gradient that is not finite gives the next step nothing (every step after it
+    # was NaN, to the cap): NON_FINITE. (A gradient left uncomputed on purpose, NaN at the
+    # cap without derivatives or after a stop, ends the loop there anyway.)
+    status = jnp.where((status == RUNNING) & ~jnp.all(jnp.isfinite(grad)),
+                       int(Status.NON_FINITE), status)
     return _typed(OuterState(keep(v_new, state.v), keep(inner.cost, state.cost), grad,
                              rule_state, keep(inner, state.inner), it,
                              state.inner_iterations + inner.iteration, status, step, again,

@@ -174,6 +174,17 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
           if v[i] >= hi[i] - 1e-9 or v[i] <= lo[i] + 1e-9]
     if at:
         info["durations_at_bound"] = at
+    nf = len(variables.free_idx)     # and a free parameter (packed after the durations)
+    at_p = [[name, "upper" if v[nf + k] >= hi[nf + k] - 1e-9 else "lower",
+             float(np.asarray(get_param(final.params, name)))]
+            for k, name in enumerate(variables.param_names)
+            if v[nf + k] >= hi[nf + k] - 1e-9 or v[nf + k] <= lo[nf + k] + 1e-9]
+    if at_p:
+        info["params_at_bound"] = at_p
+    # the gradient's part that a step may follow (the variables pressing on a bound held)
+    g = np.asarray(st.grad, dtype=float)
+    pressing = ((v >= hi - 1e-9) & (g < 0)) | ((v <= lo + 1e-9) & (g > 0))
+    info["free_gradient_max"] = float(np.max(np.abs(np.where(pressing, 0.0, g)), initial=0.0))
     if inner_status == Status.INDEFINITE_GAINS:
         status = interrupted_stays(status, inner_status, info)
     else:       # the outer status, or the inner one where the outer loop converged on it

@@ -65,14 +65,40 @@ def _inverse_or(H, ok, fallback):
     return jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(H.shape[0]))), fallback)
 
 
+def outward(v, g, settings):
+    """``(nv,)`` bool: the variables on a bound of their box whose gradient points out of it
+    (a descent step would leave the box there): the active set of the box constraints."""
+    return ((v >= settings.hi - 1e-9) & (g < 0)) | ((v <= settings.lo + 1e-9) & (g > 0))
+
+
+def projected_newton(Hinv, g, active):
+    r"""The quasi-Newton step with the ``active`` variables held on their bounds:
+    :math:`d_F = -(H_{FF})^{-1} g_F` on the free set :math:`F`, :math:`d_A = 0`, where
+    :math:`H = H_{inv}^{-1}`; by the Schur complement
+    :math:`(H_{FF})^{-1} = H^{inv}_{FF} - H^{inv}_{FA} (H^{inv}_{AA})^{-1} H^{inv}_{AF}`.
+
+    The full step :math:`-H_{inv}\,g` moves the free variables by the coupling of the
+    active ones' outward gradient, then the box clips the active ones back: a step no model
+    asked for (a new user's free stiffness on its upper bound, gradient -0.11 against 5e-3
+    for the durations, ended ``NO_PROGRESS`` after 38 outer iterations, session 35)."""
+    nv = g.shape[0]
+    if nv == 0:
+        return g
+    y = Hinv @ jnp.where(active, 0.0, g)
+    both = active[:, None] & active[None, :]
+    z = jnp.linalg.solve(jnp.where(both, Hinv, jnp.eye(nv)), jnp.where(active, y, 0.0))
+    return jnp.where(active, 0.0, -(y - Hinv @ jnp.where(active, z, 0.0)))
+
+
 def stationary(v, g, Hinv, cost, settings):
     """Whether the timing ``v`` with gradient ``g`` and inverse Hessian estimate ``Hinv`` is
-    stationary: the full Newton step ``-Hinv g`` (projected on the variables' box) is below
+    stationary: the Newton step with the variables that press on a bound of the box held
+    there (:func:`projected_newton`, then clipped to the box) is below
     :data:`STATIONARY_STEPS` ``* tol`` and the gradient (its inward part at a bound) below
     :data:`STATIONARY_GRADIENT` ``* |J|``."""
-    outward = ((v >= settings.hi - 1e-9) & (g < 0)) | ((v <= settings.lo + 1e-9) & (g > 0))
-    g_free = jnp.where(outward, 0.0, g)
-    newton = jnp.clip(v - Hinv @ g, settings.lo, settings.hi) - v
+    active = outward(v, g, settings)
+    g_free = jnp.where(active, 0.0, g)
+    newton = jnp.clip(v + projected_newton(Hinv, g, active), settings.lo, settings.hi) - v
     return (_max_abs(newton) <= STATIONARY_STEPS * settings.tol) & (
         _max_abs(g_free) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost), 1e-12))
 
@@ -108,8 +134,7 @@ class GradientStep:
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
         stop = jnp.where(_max_abs(v_new - v) <= settings.tol, int(Status.CONVERGED), RUNNING)
-        # a point whose gradient is not finite is never kept (its next step would be NaN)
-        return jnp.isfinite(cost_new) & jnp.all(jnp.isfinite(g_new)), state, stop
+        return jnp.isfinite(cost_new), state, stop
 
 
 class TrustRegion(NamedTuple):
@@ -142,7 +167,9 @@ class QuasiNewton:
         return TrustRegion(_inverse_or(H, ok, state.Hinv), state.radius)
 
     def propose(self, state, variables, v, g, settings):
-        dv = -state.Hinv @ g
+        # the variables pressing on a bound stay there; the others take the Newton step of
+        # the model restricted to them (projected_newton)
+        dv = projected_newton(state.Hinv, g, outward(v, g, settings))
         dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
         return jnp.clip(v + dv, settings.lo, settings.hi)
 
@@ -157,9 +184,7 @@ class QuasiNewton:
         the optimum blur it, and J*(tau) is far from quadratic there.)"""
         s = v_new - v
         step = _max_abs(s)
-        # a point whose gradient is not finite is never kept (its BFGS update, and every
-        # step after it, would be NaN)
-        accept = jnp.isfinite(cost_new) & (cost_new < cost) & jnp.all(jnp.isfinite(g_new))
+        accept = jnp.isfinite(cost_new) & (cost_new < cost)
         y = g_new - g
         sy = s @ y
         rho = 1.0 / jnp.where(sy > 1e-12, sy, 1.0)
