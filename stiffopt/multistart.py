@@ -48,12 +48,16 @@ class LocalOptimum(NamedTuple):
         status: the solve's :class:`~stiffopt.Status` (outer, or the inner one where the
             outer loop converged on an unconverged inner solve).
         starts: indices of the starts that ended here.
+        gradient: the outer loop's gradient of :math:`J^*` at the optimum (of its best
+            start; in ``log tau``, then the free parameters), to tell a stationary point
+            from a stop on a bound or by a collapse (``None`` where not given).
     """
 
     cost: float
     durations: np.ndarray
     status: Status
     starts: tuple
+    gradient: Optional[np.ndarray] = None
 
 
 class MultistartResult(NamedTuple):
@@ -72,6 +76,8 @@ class MultistartResult(NamedTuple):
         costs: ``(S,)`` the final J of each start (``inf``/NaN where it failed).
         durations: ``(S, K+1)`` the final durations of each start.
         statuses: ``(S,)`` the final :class:`~stiffopt.Status` of each start.
+        gradients: ``(S, nv)`` the outer loop's final gradient of :math:`J^*` of each start
+            (``log tau`` of the free durations, then the free parameters).
     """
 
     best: Solution
@@ -80,6 +86,7 @@ class MultistartResult(NamedTuple):
     costs: np.ndarray
     durations: np.ndarray
     statuses: list
+    gradients: Optional[np.ndarray] = None
 
 
 def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
@@ -99,7 +106,8 @@ def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
 
 
 
-def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2) -> list:
+def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2,
+                    gradients=None) -> list:
     """Group final points into distinct optima (best first); non-finite costs are dropped
     (they are failures, listed by their status in ``MultistartResult.statuses``)."""
     order = np.argsort(np.where(np.isfinite(costs), costs, np.inf))
@@ -116,7 +124,8 @@ def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2
         else:
             groups.append([int(i)])
     return [LocalOptimum(float(costs[g[0]]), np.asarray(durations[g[0]]), statuses[g[0]],
-                         tuple(g)) for g in groups]
+                         tuple(g), None if gradients is None else np.asarray(gradients[g[0]]))
+            for g in groups]
 
 
 def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: float = 3.0,
@@ -179,10 +188,11 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
     us = tuple(jnp.broadcast_to(u, (S,) + u.shape) for u in initial_controls(problem, u_init))
     st, durs = solve_spatiotemporal_batch(problem, data, us, temporal=t, options=options,
                                           mode=mode)
-    costs, outer, inner = jax.device_get((st.cost, st.status, st.inner.status))
+    costs, outer, inner, grads = jax.device_get((st.cost, st.status, st.inner.status, st.grad))
     costs = np.asarray(costs, dtype=float)
+    grads = np.asarray(grads, dtype=float)
     statuses = [batch_status(int(o), int(i)) for o, i in zip(outer, inner)]
-    optima = distinct_optima(costs, durs, statuses, cost_tol, duration_tol)
+    optima = distinct_optima(costs, durs, statuses, cost_tol, duration_tol, grads)
     if not optima:
         raise FloatingPointError("every start ended with a non-finite cost: "
                                  + ", ".join(s.name for s in statuses))
@@ -191,4 +201,4 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
                                 temporal=t, options=options, durations=durs[b], progress=False)
     # the re-solve starts at the optimum's durations; beta (eq. 29) is the problem's
     best.beta = np.asarray(nominal, float) / np.asarray(best.durations, float)
-    return MultistartResult(best, optima, starts, costs, np.asarray(durs), statuses)
+    return MultistartResult(best, optima, starts, costs, np.asarray(durs), statuses, grads)

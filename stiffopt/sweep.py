@@ -318,7 +318,10 @@ def local_cluster(workers: int):
         signal.signal(signal.SIGINT, before)
 
 
-def _run_dask(todo, store, bar, workers, scheduler, chunk, replay):
+def _run_dask(todo, store, bar, workers, scheduler, chunk, run_chunk, **kwargs):
+    """Solve ``todo`` on Dask, ``run_chunk(chunk, **kwargs) -> rows`` per chunk, the rows
+    into ``store`` as they come (a chunk that raises, e.g. its worker died, is rows
+    ``ERROR``)."""
     from dask.distributed import as_completed
     client, cluster = _client(workers, scheduler)
     futures = []
@@ -326,7 +329,7 @@ def _run_dask(todo, store, bar, workers, scheduler, chunk, replay):
         n = len(client.scheduler_info()["workers"]) or 1
         size = chunk or max(1, min(16, math.ceil(len(todo) / (4 * n))))
         parts = chunks(todo, size)
-        futures = client.map(sweep_tasks.run_chunk, parts, replay=replay, pure=False)
+        futures = client.map(run_chunk, parts, pure=False, **kwargs)
         part_of = {f.key: p for f, p in zip(futures, parts)}
         for f in as_completed(futures):
             try:
@@ -408,7 +411,8 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
                 bar(rows)
         elif todo:
             n = default_workers() if workers is None and scheduler is None else workers
-            _run_dask(todo, store, bar, n, scheduler, chunk, replay)
+            _run_dask(todo, store, bar, n, scheduler, chunk, sweep_tasks.run_chunk,
+                      replay=replay)
     finally:
         pbar.close()
         store.flush()

@@ -52,6 +52,11 @@ def test_multistart_finds_both_valleys_and_returns_the_better():
         assert opt.durations[0] == pytest.approx(T, rel=1e-3)
         assert opt.cost == pytest.approx(J, rel=1e-6)
         assert opt.status == so.Status.CONVERGED
+        # its gradient, dJ*/ds of the analytic J*(s) = 1 + (s^2 - 1)^2 + tilt s: zero there
+        assert abs(opt.gradient[0]) < 1e-3 and opt.gradient.shape == (1,)
+    assert res.gradients.shape == (6, 1)
+    s = np.log(res.durations[:, 0])
+    np.testing.assert_allclose(res.gradients[:, 0], 4 * s * (s ** 2 - 1) + 0.3, atol=1e-3)
     assert res.best.durations[0] == pytest.approx(T_opt[0], rel=1e-3)
     assert res.best.cost == pytest.approx(J_opt[0], rel=1e-6)
     assert res.best.status == so.Status.CONVERGED

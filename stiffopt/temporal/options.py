@@ -28,7 +28,8 @@ class TemporalOptions:
             only, no ``free_params``).
         free: which phase durations are optimized (``None``: all).
         duration_bounds: ``(lo, hi)``, each a number or ``(K+1,)``; default
-            ``(nominal/4, 4*nominal)``.
+            ``(nominal/4, 4*nominal)`` of the durations the solve starts from (the
+            ``durations=`` of :func:`~stiffopt.solve_spatiotemporal` where given).
         free_params: paths of scalar entries of a dict ``params`` optimized with the
             durations: a key (``("u2",)`` for fixed stiffness) or a path into a nested
             NamedTuple or dict (``"act.kappa"``, ``"act.B"``). The gradient is exact for

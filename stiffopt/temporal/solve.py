@@ -84,7 +84,11 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             returned.
         temporal: :class:`TemporalOptions` (method, free durations, bounds, ...).
         options: :class:`~stiffopt.ILQROptions` of the inner solves.
-        durations, params: override the problem's nominal durations / parameters.
+        durations, params: override the problem's nominal durations / parameters. The
+            default duration box (``temporal.duration_bounds=None``) is a quarter to four
+            times *these* durations, so a start away from the problem's nominal ones also
+            moves the box (:func:`~stiffopt.solve_multistart` keeps the problem's box for
+            every start: give ``duration_bounds`` to compare the two).
         verbose: print one line per outer iteration (installs the
             :class:`~stiffopt.driver.IterationTable` callback).
         progress: ``True`` for a tqdm progress bar over outer iterations, a callable
