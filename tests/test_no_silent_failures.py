@@ -292,6 +292,14 @@ def test_a_converged_solution_names_the_test_that_ended_it(tmp_path):
     assert grad.status == so.Status.CONVERGED and grad.info["stop_test"] == "step"
     assert "gradient step (eq. 30) fell below its tol" in grad.message
     np.testing.assert_allclose(grad.durations, sol.durations, rtol=1e-4)
+    # a learning rate far too large for this cost: eq. 30's steps went to the duration box
+    # (0.25 s, J 88 against 5.46, MAX_ITERATIONS); a step that raises J* is now rejected
+    # and the rate halved (session 35)
+    fast = so.solve_spatiotemporal(prob, progress=False, temporal=so.TemporalOptions(
+        method="gradient", learning_rate=0.5))
+    assert fast.status == so.Status.CONVERGED and fast.cost == pytest.approx(sol.cost, rel=1e-6)
+    costs = [h["cost"] for h in fast.history]
+    assert all(b <= a for a, b in zip(costs, costs[1:]))         # never above the kept one
     so.save_solution(tmp_path / "s", sol)
     assert so.load(tmp_path / "s").message == sol.message
 

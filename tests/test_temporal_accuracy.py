@@ -127,8 +127,8 @@ def test_a_collapsed_outer_step_restarts_once_from_a_full_solve_then_stops():
 def test_finite_difference_model_of_the_outer_cost():
     """The parabola through J(v - d), J(v), J(v + d) per outer variable gives the gradient and
     the diagonal curvature exactly on a quadratic; a negative curvature (a lower cost beside
-    the kept one) keeps the gradient but not the curvature; a stencil cut by a bound, or a
-    non-finite cost, gives neither."""
+    the kept one) keeps the gradient but not the curvature; a non-finite cost gives
+    neither."""
     prob = _integrator()
     _, _, _, settings, v = _setup(prob)
     d = loop.FD_STEPS * float(settings.tol)
@@ -142,8 +142,18 @@ def test_finite_difference_model_of_the_outer_cost():
     g, H, g_ok, h_ok, curv = loop._fd_model(v, J(0.0) + 1.0, fd, step, settings)
     assert bool(g_ok) and not bool(h_ok) and float(g[0]) == pytest.approx(2.0, rel=1e-9)
     assert float(curv[0]) < 0
+    # on a bound the stencil is one-sided (it gave no model there: a free parameter on its
+    # bound ran the finite-difference mode to the cap, session 35): the gradient is the
+    # one-sided difference; the curvature is not measured, which the model may skip only
+    # where the gradient presses on the bound (the projected step holds it there)
     at_bound = jnp.asarray(settings.hi)
-    assert not bool(loop._fd_model(at_bound, J(0.0), fd, step, settings)[2])
+    g, H, g_ok, h_ok, curv = loop._fd_model(at_bound, J(0.0), fd, step, settings)
+    assert bool(g_ok) and not bool(h_ok) and float(curv[0]) == 0.0
+    assert float(g[0]) == pytest.approx((J(0.0) - J(-d)) / d, rel=1e-9)     # > 0: inward
+    down = lambda s: 3.0 - 2.0 * s  # noqa: E731     (lower beyond the bound: presses on it)
+    g, H, g_ok, h_ok, _ = loop._fd_model(at_bound, down(0.0), jnp.asarray([down(d), down(-d)]),
+                                         step, settings)
+    assert bool(g_ok) and bool(h_ok) and float(g[0]) == pytest.approx(-2.0, rel=1e-9)
     assert not bool(loop._fd_model(v, J(0.0), jnp.asarray([J(d), jnp.inf]), step,
                                    settings)[2])
 

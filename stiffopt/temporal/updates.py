@@ -107,34 +107,53 @@ class NoState(NamedTuple):
     """The state of a rule that keeps none."""
 
 
+class StepScale(NamedTuple):
+    """State of :class:`GradientStep`: the factor on the learning rate (halved by every
+    step that does not lower the cost)."""
+
+    scale: jnp.ndarray    # ()
+
+
 @dataclass(frozen=True)
 class GradientStep:
-    """The paper's gradient step on :math:`\\beta` (eq. 30)."""
+    """The paper's gradient step on :math:`\beta` (eq. 30), with a safeguard the paper does
+    not have: a step that does not lower :math:`J^*` is rejected and the learning rate
+    halved for the steps after it (the fixed rate of eq. 30 diverged on a new user's walker:
+    J 94 -> 148 -> 8780 -> 200030 between the duration bounds, every step kept, the result
+    2000 times worse than its start; session 35). Where the rate fits the problem no step is
+    rejected and the iterates are eq. 30's."""
 
     exact_hessian: bool = False
     inexact_inner: bool = False
 
-    def init(self, g, H, ok, settings) -> NoState:
-        return NoState()
+    def init(self, g, H, ok, settings) -> StepScale:
+        return StepScale(jnp.asarray(1.0, jnp.float64))
 
     def propose(self, state, variables, v, g, settings):
         nf = variables.num_durations
+        eta = settings.eta * state.scale
         # dJ/dbeta = dJ/dlog(tau) * dlog(tau)/dbeta = g * (-1/beta)
         b = var.beta(variables, v, settings.nominal)
-        b_new = b - settings.eta * (g[:nf] * (-1.0 / b))
+        b_new = b - eta * (g[:nf] * (-1.0 / b))
         tau_nom = var.nominal_free(variables, settings.nominal)
         b_new = jnp.clip(b_new, tau_nom / jnp.exp(settings.hi[:nf]),
                          tau_nom / jnp.exp(settings.lo[:nf]))
         v_new = jnp.concatenate([var.from_beta(variables, b_new, settings.nominal),
-                                 v[nf:] - settings.eta * g[nf:]])
+                                 v[nf:] - eta * g[nf:]])
         return jnp.clip(v_new, settings.lo, settings.hi)
 
-    def refresh(self, state, g, H, ok, settings) -> NoState:
+    def refresh(self, state, g, H, ok, settings) -> StepScale:
         return state
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
-        stop = jnp.where(_max_abs(v_new - v) <= settings.tol, int(Status.CONVERGED), RUNNING)
-        return jnp.isfinite(cost_new), state, stop
+        """Keep a step that lowers the cost; otherwise halve the rate. A step below the
+        tolerance stops: ``CONVERGED`` where it was kept (the rule's own test: no
+        stationarity test), ``NO_PROGRESS`` where the rate has shrunk on rejected steps."""
+        accept = jnp.isfinite(cost_new) & (cost_new < cost)
+        small = _max_abs(v_new - v) <= settings.tol
+        stop = jnp.where(small, jnp.where(accept, int(Status.CONVERGED),
+                                          int(Status.NO_PROGRESS)), RUNNING)
+        return accept, StepScale(jnp.where(accept, state.scale, 0.5 * state.scale)), stop
 
 
 class TrustRegion(NamedTuple):
