@@ -162,7 +162,9 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
             ``TemporalOptions(trust_radius=0.05)``); it must not free the design
             parameters.
         options: :class:`~stiffopt.ILQROptions` of the inner iLQR.
-        max_iter: L-BFGS-B iterations.
+        max_iter: L-BFGS-B iterations; ``0`` evaluates F and its envelope gradient at the
+            start design only (for a check against finite differences; ``success`` is then
+            ``False``: nothing was optimized).
         tol: L-BFGS-B's ``ftol`` (relative decrease of F) and ``gtol``.
         verbose: print one line per evaluation.
 
@@ -225,8 +227,16 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
             best.update(F=F, z=np.array(z), sols=sols, g=g)
         return F, g
 
-    res = minimize(evaluate, z0, jac=True, method="L-BFGS-B", bounds=scipy_bounds,
-                   options={"maxiter": int(max_iter), "ftol": float(tol), "gtol": float(tol)})
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise ValueError(f"max_iter: expected an integer >= 0, received {max_iter!r}")
+    if max_iter == 0:       # SciPy's maxiter = 0 still takes a line-search step: evaluate only
+        evaluate(z0)
+        res = type("Evaluated", (), {"success": False, "message": (
+            "max_iter = 0: F and its gradient at the start design, not optimized")})()
+    else:
+        res = minimize(evaluate, z0, jac=True, method="L-BFGS-B", bounds=scipy_bounds,
+                       options={"maxiter": int(max_iter), "ftol": float(tol),
+                                "gtol": float(tol)})
     if not best:
         raise FloatingPointError(f"co-design: no finite cost was reached (inner statuses "
                                  f"{history[-1]['statuses']})")

@@ -140,6 +140,18 @@ def test_codesign_rejects_bad_arguments(swing60):
                          free_params=("u2",))), "temporal.free_params")]:
         with pytest.raises(ValueError, match=word):
             cd.solve_codesign(swing60, **kw)
+    with pytest.raises(ValueError, match="max_iter"):
+        cd.solve_codesign(swing60, free_params=("act.kappa",), max_iter=-1)
+
+
+def test_max_iter_zero_evaluates_the_start_design_only(swing60):
+    """SciPy's maxiter = 0 still took a line-search step: a new user's gradient check at
+    the start design moved the design (60 -> 79 N/m, session 35)."""
+    r = cd.solve_codesign(swing60, free_params=("act.kappa",), max_iter=0, temporal=INNER,
+                          options=TIGHT)
+    assert r.evaluations == 1 and not r.success and "not optimized" in r.message
+    assert r.params["act.kappa"] == pytest.approx(float(swing60.params["act"].kappa), rel=1e-12)
+    assert np.isfinite(r.gradient["act.kappa"])
 
 
 @pytest.mark.slow
