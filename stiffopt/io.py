@@ -150,6 +150,8 @@ def save_solution(directory, sol: Solution, name: str = "solution", extra: dict 
         arrays[f"t_{j}"] = sol.t[j]
     if sol.beta is not None:
         arrays["beta"] = sol.beta
+    if sol.bounds is not None:
+        arrays["u_min"], arrays["u_max"] = sol.bounds
 
     def write(fh):
         np.savez(fh, **arrays)
@@ -201,6 +203,7 @@ def load(directory, name: str = "solution") -> Solution:
             t = tuple(z[f"t_{j}"] for j in range(P))
             durations = z["durations"]
             beta = z["beta"] if "beta" in z else None
+            bounds = (z["u_min"], z["u_max"]) if "u_min" in z and "u_max" in z else None
     except KeyError as exc:
         raise InputError(f"{npz}: does not match {js} ({P} phases): missing "
                          f"{_reason(exc)}") from None
@@ -214,13 +217,17 @@ def load(directory, name: str = "solution") -> Solution:
                              f"u {u[j].shape}, gains {gains[j].shape}, t {t[j].shape}")
     if durations.shape != (P,):
         raise InputError(f"{npz}: durations of shape {durations.shape}, expected ({P},)")
+    m = u[0].shape[1]
+    if bounds is not None and (bounds[0].shape != (m,) or bounds[1].shape != (m,)):
+        raise InputError(f"{npz}: control bounds of shapes {bounds[0].shape} / "
+                         f"{bounds[1].shape}, expected ({m},) each")
     message = meta.get("message")
     return Solution(x=x, u=u, gains=gains, t=t, durations=durations, cost=cost,
                     cost_terms=_nonfinite_back(meta.get("cost_terms")), status=status,
                     message=message if isinstance(message, str) else MESSAGES[status],
                     iterations=iterations, history=_nonfinite_back(meta.get("history", [])),
                     beta=beta, params=_params_from_json(meta.get("params")),
-                    info=_nonfinite_back(meta.get("info", {})))
+                    info=_nonfinite_back(meta.get("info", {})), bounds=bounds)
 
 
 _NONFINITE = {"inf": float("inf"), "-inf": float("-inf"), "nan": float("nan")}

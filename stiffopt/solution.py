@@ -65,6 +65,8 @@ class Solution:
             (:math:`\beta > 1` is faster), or ``None`` for a fixed-time solve.
         params: the parameters used (optimized static parameters included).
         info: free-form extras (solver settings, timing).
+        bounds: ``(u_min, u_max)``, each ``(m,)``, the control box the solve respected
+            (:meth:`policy` clips its commands to it), or ``None`` where not known.
     """
 
     x: tuple
@@ -81,6 +83,7 @@ class Solution:
     beta: Optional[np.ndarray] = None
     params: Any = None
     info: dict = field(default_factory=dict)
+    bounds: Optional[tuple] = None
 
     @property
     def switching_times(self) -> np.ndarray:
@@ -99,13 +102,15 @@ class Solution:
 
     def policy(self, phase: int, t_in_phase: float, x, bounds=None) -> np.ndarray:
         """Feedback law of phase ``phase`` at time ``t_in_phase`` since the phase began
-        (:func:`stiffopt.phases.feedback_law`), clipped to ``bounds = (u_min, u_max)``
-        where given.
+        (:func:`stiffopt.phases.feedback_law`), clipped to ``bounds = (u_min, u_max)``,
+        by default the box the solve respected (:attr:`bounds`; the law
+        :math:`u_{opt} + L (x - x_{opt})` of a state away from the plan leaves it, as the
+        actuators cannot: it was returned unclipped, session 35).
 
-        Past the planned end of the phase the last gain and control are held, before its
-        start (``t_in_phase < 0``) the first. A phase index outside ``0 .. K`` or a time
-        that is not finite is refused (ValueError): an index of -1 would silently take the
-        last phase, a NaN time the first step.
+        Past the planned end of the phase the last gain and control are held. A phase
+        index outside ``0 .. K``, a time that is not finite or negative (before the phase
+        began, beyond rounding) is refused (ValueError): an index of -1 would silently
+        take the last phase, a NaN time the first step.
         """
         x = check_policy_arguments(phase, t_in_phase, x, len(self.u), self.x[0].shape[1])
         tj = self.t[phase] - self.t[phase][0]
@@ -113,6 +118,7 @@ class Solution:
         # a time on a grid point up to round-off belongs to the step that starts there
         eps = 1e-6 * (tj[1] - tj[0])
         k = int(np.clip(np.searchsorted(tj, t_in_phase + eps, side="right") - 1, 0, N - 1))
+        bounds = self.bounds if bounds is None else bounds
         lo, hi = (None, None) if bounds is None else bounds
         return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k], x, lo, hi)
 

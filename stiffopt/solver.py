@@ -240,7 +240,9 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         t=time_grids(problem, durations), durations=durations, cost=cost, cost_terms=terms,
         status=status, message=message,
         iterations=int(iteration) if iterations is None else iterations,
-        history=history, beta=beta, params=_to_numpy(data.params), info=info)
+        history=history, beta=beta, params=_to_numpy(data.params), info=info,
+        bounds=tuple(np.asarray(b, dtype=float) for b in jax.device_get((data.u_min,
+                                                                        data.u_max))))
 
 
 def stop_test(state: ILQRState, options) -> str:

@@ -397,3 +397,27 @@ def test_a_free_parameter_pressing_on_its_bound_does_not_stall_the_durations():
     F = ~active
     np.testing.assert_allclose(d[F], -np.linalg.solve(H[np.ix_(F, F)], g[F]), rtol=1e-12)
     assert d[1] == 0.0
+
+
+def test_the_policy_clips_to_the_solves_control_box_by_default(tmp_path):
+    """Solution.policy returned u_opt + L (x - x_opt) unclipped unless bounds were passed,
+    so a law handed to simulate_events commanded beyond the actuators (session 35's
+    review); replay, the Monte-Carlo rollouts and the MPC clip. The box is kept with the
+    solution, saved and loaded."""
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), u_min=-3.0, u_max=3.0)
+    sol = so.solve(prob)
+    np.testing.assert_array_equal(sol.bounds[0], [-3.0])
+    k = int(np.argmin(np.abs(sol.u[0][:, 0])))      # a step inside the box (its gain acts)
+    t = float(sol.t[0][k])
+    free = (np.array([-np.inf]), np.array([np.inf]))
+    far = max((sol.x[0][k] + d * np.array([1.0, 1.0]) for d in (-50.0, 50.0)),
+              key=lambda x: abs(sol.policy(0, t, x, bounds=free)[0]))
+    raw = sol.policy(0, t, far, bounds=free)[0]
+    assert abs(raw) > 3.0 and sol.policy(0, t, far)[0] == np.clip(raw, -3.0, 3.0)
+    so.save_solution(tmp_path / "s", sol)
+    back = so.load(tmp_path / "s")
+    np.testing.assert_array_equal(back.bounds[1], [3.0])
+    assert back.policy(0, t, far)[0] == np.clip(raw, -3.0, 3.0)
