@@ -265,7 +265,8 @@ def sampled_law(sol: Solution, phase: int, t: float, x) -> np.ndarray:
     r"""The plan's law (eq. 27) at any time ``t`` into ``phase``, not only at its nodes:
     :math:`u = u_k + L_k (x - x_{ref}(t))` with :math:`u_k, L_k` of the step holding ``t``
     (zero-order hold, as the plan applies them) and :math:`x_{ref}(t)` linear between the
-    step's nodes :math:`x_k, x_{k+1}`. At the nodes it is :meth:`Solution.policy`.
+    step's nodes :math:`x_k, x_{k+1}`. At the nodes it is :meth:`Solution.policy` before
+    that clips to the control box (the callers clip).
 
     Why: a law sampled faster than its plan's grid (2 ms against the multi-swing plan's
     10 ms) with the node's state held as reference feeds back the plan's own motion within

@@ -184,7 +184,9 @@ def test_the_sampled_law_follows_the_plan_between_its_nodes(di_plan):
     tk, tk1 = (float(sol.t[0][i] - sol.t[0][0]) for i in (k, k + 1))
     for i, t in ((k, tk), (k + 1, tk1)):
         x = sol.x[0][i] + np.array([0.03, -0.02])
-        np.testing.assert_allclose(sampled_law(sol, 0, t, x), sol.policy(0, t, x), atol=1e-12)
+        unclipped = (np.full(1, -np.inf), np.full(1, np.inf))     # sampled_law does not clip
+        np.testing.assert_allclose(sampled_law(sol, 0, t, x),
+                                   sol.policy(0, t, x, bounds=unclipped), atol=1e-12)
     t = tk + 0.3 * (tk1 - tk)
     x_mid = 0.7 * np.asarray(sol.x[0][k]) + 0.3 * np.asarray(sol.x[0][k + 1])
     np.testing.assert_allclose(sampled_law(sol, 0, t, x_mid), sol.u[0][k], atol=1e-12)
