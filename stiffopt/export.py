@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .io import atomic_write
-from .solution import Solution
+from .solution import Solution, step_index
 
 
 def resample(sol: Solution, rate: float):
@@ -26,10 +26,8 @@ def resample(sol: Solution, rate: float):
     phase = np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(sol.u) - 1)
     u, L = [], []
     for ti, j in zip(t, phase):
-        tj = sol.t[j] - sol.t[j][0]
-        eps = 1e-9 * (tj[1] - tj[0])  # a sample on a grid point takes the new step's control
-        k = int(np.clip(np.searchsorted(tj, ti - starts[j] + eps, side="right") - 1, 0,
-                        len(sol.u[j]) - 1))
+        # a sample on a grid point takes the new step's control
+        k = int(step_index(sol.t[j] - sol.t[j][0], ti - starts[j], rel_eps=1e-9))
         u.append(sol.u[j][k])
         L.append(sol.gains[j][k])
     return t, phase, np.asarray(u), np.asarray(L)

@@ -24,7 +24,7 @@ import numpy as np
 
 from .hybrid import HybridProblem, Phase, Transition, trajectory_cost
 from .phases import Law, phase_models, rollout_phases
-from .solution import Solution
+from .solution import Solution, step_index
 
 # ---------------------------------------------------------------------- suffix problems
 _WRAPPED: "OrderedDict" = OrderedDict()
@@ -169,11 +169,7 @@ def interp_states(t, tj, x):
     return np.stack([np.interp(t, tj, x[:, i]) for i in range(x.shape[1])], axis=-1)
 
 
-def _step_index(tj, t):
-    """Index of the step of grid ``tj`` ``(N+1,)`` that holds time ``t`` (as Solution.policy)."""
-    N = len(tj) - 1
-    eps = 1e-6 * (tj[1] - tj[0])
-    return np.clip(np.searchsorted(tj, t + eps, side="right") - 1, 0, N - 1)
+_step_index = step_index     # the step of a grid that holds a time (as Solution.policy)
 
 
 def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None):

@@ -18,6 +18,17 @@ from .status import Status
 
 
 
+def step_index(tj, t, rel_eps: float = 1e-6):
+    """Index ``k`` of the step of the grid ``tj`` (``(N+1,)``, from 0) whose zero-order hold
+    applies at time ``t``: a time on a grid point, up to ``rel_eps`` of a step of round-off,
+    belongs to the step that starts there; before the grid the first step, past it the
+    last (the one rule of :meth:`Solution.policy`, the MPC's shifted plans and the export).
+    ``t`` may be an array of times (then an array of indices)."""
+    N = len(tj) - 1
+    eps = rel_eps * (tj[1] - tj[0])
+    return np.clip(np.searchsorted(tj, np.asarray(t) + eps, side="right") - 1, 0, N - 1)
+
+
 NEGATIVE_TIME = 1e-9
 """[s] a time since the phase began below ``-NEGATIVE_TIME`` is refused by the policies (one
 a rounding error below 0, from a simulator's ``t - t_event``, is the phase's start)."""
@@ -113,11 +124,7 @@ class Solution:
         take the last phase, a NaN time the first step.
         """
         x = check_policy_arguments(phase, t_in_phase, x, len(self.u), self.x[0].shape[1])
-        tj = self.t[phase] - self.t[phase][0]
-        N = self.u[phase].shape[0]
-        # a time on a grid point up to round-off belongs to the step that starts there
-        eps = 1e-6 * (tj[1] - tj[0])
-        k = int(np.clip(np.searchsorted(tj, t_in_phase + eps, side="right") - 1, 0, N - 1))
+        k = int(step_index(self.t[phase] - self.t[phase][0], t_in_phase))
         bounds = self.bounds if bounds is None else bounds
         lo, hi = (None, None) if bounds is None else bounds
         return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k], x, lo, hi)
