@@ -372,8 +372,6 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
         ConfigError: bad tasks file or arguments (before anything runs).
         KeyboardInterrupt: after writing the rows finished so far.
     """
-    from tqdm.auto import tqdm
-
     from .sweep_results import ResultStore
     check_run_args(workers, scheduler, chunk)
     tasks = load_tasks(tasks_path)
@@ -393,6 +391,18 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     todo = [t for t in tasks if t["key"] not in done]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write(out / "tasks.toml", Path(tasks_path).read_text())
+    return solve_and_report(todo, len(tasks), store, out, workers, scheduler, chunk, progress,
+                            echo, lambda t: sweep_tasks.run_task(t, replay),
+                            sweep_tasks.run_chunk, replay=replay)
+
+
+def solve_and_report(todo, num_tasks, store, out, workers, scheduler, chunk, progress, echo,
+                     run_one, run_chunk, **chunk_kwargs) -> dict:
+    """Solve the tasks ``todo`` into ``store`` (``run_one(task) -> row`` in this process
+    where ``workers == 0``, else ``run_chunk(chunk, **chunk_kwargs) -> rows`` on Dask), with
+    a progress bar, the table flushed at the end (also on Ctrl-C); the summary of
+    :func:`run` (of :func:`stiffopt.sweep_map.run` likewise) and its closing line."""
+    from tqdm.auto import tqdm
     statuses = {}       # rows of this run per status (ERROR: the task raised)
     pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
 
@@ -406,20 +416,19 @@ def run(tasks_path, out, *, workers=None, scheduler=None, chunk=None, replay=Fal
     try:
         if todo and workers == 0:
             for t in todo:
-                rows = [sweep_tasks.run_task(t, replay)]
+                rows = [run_one(t)]
                 store.add(rows)
                 bar(rows)
         elif todo:
             n = default_workers() if workers is None and scheduler is None else workers
-            _run_dask(todo, store, bar, n, scheduler, chunk, sweep_tasks.run_chunk,
-                      replay=replay)
+            _run_dask(todo, store, bar, n, scheduler, chunk, run_chunk, **chunk_kwargs)
     finally:
         pbar.close()
         store.flush()
     seconds = time.perf_counter() - t0
     n, failed = sum(statuses.values()), statuses.get(sweep_tasks.ERROR, 0)
     converged = statuses.get("CONVERGED", 0)
-    res = {"tasks": len(tasks), "skipped": len(tasks) - len(todo), "solved": n - failed,
+    res = {"tasks": num_tasks, "skipped": num_tasks - len(todo), "solved": n - failed,
            "converged": converged, "failed": failed, "statuses": dict(sorted(statuses.items())),
            "seconds": seconds, "out": str(out)}
     other = {k: v for k, v in res["statuses"].items() if k not in ("CONVERGED", sweep_tasks.ERROR)}

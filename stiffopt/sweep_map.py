@@ -147,9 +147,7 @@ def run(solve_one, inputs, out, *, workers=None, scheduler=None, chunk=None,
         ConfigError: bad arguments, before anything runs.
         KeyboardInterrupt: after writing the rows finished so far.
     """
-    from tqdm.auto import tqdm
-
-    from .sweep import _run_dask, check_run_args, default_workers
+    from .sweep import check_run_args, solve_and_report
     from .sweep_results import ResultStore
     if not callable(solve_one):
         raise ConfigError(f"solve_one: expected a callable, received {solve_one!r}")
@@ -188,37 +186,9 @@ def run(solve_one, inputs, out, *, workers=None, scheduler=None, chunk=None,
     done = store.finished(retry_failed)
     todo = [t for t in tasks if t["key"] not in done]
     atomic_write(out / RECORD, json.dumps(record))
-    statuses = {}
-    pbar = tqdm(total=len(todo), unit="task", desc="sweep", disable=not progress or not todo)
-
-    def bar(rows):
-        for r in rows:
-            statuses[str(r.get("status"))] = statuses.get(str(r.get("status")), 0) + 1
-        pbar.update(len(rows))
-        pbar.set_postfix(failed=statuses.get(sweep_tasks.ERROR, 0), refresh=False)
-
-    t0 = time.perf_counter()
-    try:
-        if todo and workers == 0:
-            for t in todo:
-                rows = [run_one(solve_one, t)]
-                store.add(rows)
-                bar(rows)
-        elif todo:
-            n = default_workers() if workers is None and scheduler is None else workers
-            _run_dask(todo, store, bar, n, scheduler, chunk, run_chunk, solve_one=solve_one)
-    finally:
-        pbar.close()
-        store.flush()
-    seconds = time.perf_counter() - t0
-    n, failed = sum(statuses.values()), statuses.get(sweep_tasks.ERROR, 0)
-    res = {"tasks": len(tasks), "skipped": len(tasks) - len(todo), "solved": n - failed,
-           "converged": statuses.get("CONVERGED", 0), "failed": failed,
-           "statuses": dict(sorted(statuses.items())), "seconds": seconds, "out": str(out)}
-    echo(f"{res['solved']} solved ({res['converged']} CONVERGED), {failed} failed (ERROR), "
-         f"{res['skipped']} already in {out}; results in {out / 'results.parquet'} and "
-         f"results.csv")
-    return res
+    return solve_and_report(todo, len(tasks), store, out, workers, scheduler, chunk,
+                            progress, echo, lambda t: run_one(solve_one, t), run_chunk,
+                            solve_one=solve_one)
 
 
 __all__ = ["grid", "run", "run_one"]
