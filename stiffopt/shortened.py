@@ -277,11 +277,9 @@ def sampled_law(sol: Solution, phase: int, t: float, x) -> np.ndarray:
     Returns:
         ``(m,)`` control (not clipped).
     """
-    tj = sol.t[phase] - sol.t[phase][0]
-    k = int(_step_index(tj, t))
-    s = float(np.clip((t - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
-    xr = (1.0 - s) * np.asarray(sol.x[phase][k]) + s * np.asarray(sol.x[phase][k + 1])
-    return np.asarray(sol.u[phase][k]) + np.asarray(sol.gains[phase][k]) @ (np.asarray(x) - xr)
+    m = np.shape(sol.u[phase])[1]
+    free = (np.full(m, -np.inf), np.full(m, np.inf))
+    return sol.policy(phase, t, x, bounds=free, reference="interpolate")
 
 
 def replan_summary(replans) -> dict:

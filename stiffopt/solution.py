@@ -111,23 +111,42 @@ class Solution:
     def converged(self) -> bool:
         return self.status == Status.CONVERGED
 
-    def policy(self, phase: int, t_in_phase: float, x, bounds=None) -> np.ndarray:
+    def policy(self, phase: int, t_in_phase: float, x, bounds=None,
+               reference: str = "hold") -> np.ndarray:
         """Feedback law of phase ``phase`` at time ``t_in_phase`` since the phase began
         (:func:`stiffopt.phases.feedback_law`), clipped to ``bounds = (u_min, u_max)``,
         by default the box the solve respected (:attr:`bounds`; the law
         :math:`u_{opt} + L (x - x_{opt})` of a state away from the plan leaves it, as the
         actuators cannot: it was returned unclipped, session 35).
 
+        ``reference``: the state the law compares ``x`` with within a step. ``"hold"``
+        (default, eq. 27 as the solver's forward pass applies it): the step's first node
+        :math:`x_{opt,k}`, right at the plan's own sampling (one call per step). Sampled
+        faster than the plan's grid (a 1 kHz robot, a 10 ms plan) it feeds back the plan's
+        own motion within the step, :math:`L_k (x_{opt}(t) - x_{opt,k})`, and the motion
+        drifts off the plan on the nominal model itself (a new user's juggling paddle
+        missed its apex by 15 cm at 1 kHz, session 35): there use ``"interpolate"``, the
+        reference linear between the step's nodes (the plan's control on the plan's
+        trajectory, and the node's law at the nodes; :func:`stiffopt.mpc.sampled_law`).
+
         Past the planned end of the phase the last gain and control are held. A phase
         index outside ``0 .. K``, a time that is not finite or negative (before the phase
         began, beyond rounding) is refused (ValueError): an index of -1 would silently
         take the last phase, a NaN time the first step.
         """
+        if reference not in ("hold", "interpolate"):
+            raise ValueError(f"reference: expected 'hold' or 'interpolate', received "
+                             f"{reference!r}")
         x = check_policy_arguments(phase, t_in_phase, x, len(self.u), self.x[0].shape[1])
-        k = int(step_index(self.t[phase] - self.t[phase][0], t_in_phase))
+        tj = self.t[phase] - self.t[phase][0]
+        k = int(step_index(tj, t_in_phase))
+        xr = np.asarray(self.x[phase][k])
+        if reference == "interpolate":
+            s = float(np.clip((t_in_phase - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
+            xr = (1.0 - s) * xr + s * np.asarray(self.x[phase][k + 1])
         bounds = self.bounds if bounds is None else bounds
         lo, hi = (None, None) if bounds is None else bounds
-        return feedback_law(self.u[phase][k], self.x[phase][k], self.gains[phase][k], x, lo, hi)
+        return feedback_law(self.u[phase][k], xr, self.gains[phase][k], x, lo, hi)
 
     def concatenated(self):
         """``(t, x, u)`` stacked over phases: t ``(sum N_j + K + 1,)``, x likewise,
