@@ -421,3 +421,12 @@ def test_the_policy_clips_to_the_solves_control_box_by_default(tmp_path):
     back = so.load(tmp_path / "s")
     np.testing.assert_array_equal(back.bounds[1], [3.0])
     assert back.policy(0, t, far)[0] == np.clip(raw, -3.0, 3.0)
+    # sampled within a step on the plan's own trajectory, the interpolated reference gives
+    # the plan's control; the held one feeds back the plan's motion (session 35)
+    t_mid = t + 0.5 * float(sol.t[0][k + 1] - sol.t[0][k])
+    x_mid = 0.5 * (sol.x[0][k] + sol.x[0][k + 1])
+    np.testing.assert_allclose(sol.policy(0, t_mid, x_mid, reference="interpolate"),
+                               sol.u[0][k], atol=1e-12)
+    assert abs(sol.policy(0, t_mid, x_mid, bounds=free)[0] - sol.u[0][k][0]) > 1e-6
+    with pytest.raises(ValueError, match="reference"):
+        sol.policy(0, t, far, reference="linear")
