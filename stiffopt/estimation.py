@@ -107,6 +107,47 @@ def _lm_update(steps, paths, derive, iterations, nominal, theta, X, U, Xn, dt, b
     return th, f, lam, _with_theta(nominal, paths, th, derive)
 
 
+_SEEN = {}
+"""``(problem, path)`` pairs already checked by :func:`_check_seen` (a problem's equality is
+its structure: an estimator per simulated robot checks once)."""
+
+
+def _check_seen(problem, path: str, samples: int = 8, seed: int = 0) -> None:
+    """Refuse (ValueError) a parameter that no phase's dynamics depends on: the fit matches
+    the measured motion *within* phases, so a parameter that enters only a reset map or a
+    cost (a restitution coefficient) is never seen, and its estimate stayed at the nominal
+    value without a word (a new user's juggling paddle, session 35). Tested by the
+    derivative of every phase's dynamics with respect to it at ``samples`` states around
+    ``x0`` and controls inside the box: all exactly zero means it does not enter."""
+    try:
+        if _SEEN.get((problem, path)):
+            return
+    except TypeError:       # an unhashable problem (parameters in its fields): check again
+        pass
+    rng = np.random.default_rng(seed)
+    x0 = np.asarray(problem.x0, float)
+    lo, hi = (np.asarray(b, float) for b in problem.bounds())
+    lo, hi = np.where(np.isfinite(lo), lo, -1.0), np.where(np.isfinite(hi), hi, 1.0)
+    value = jnp.asarray(get_param(problem.params, path), jnp.float64)
+    for ph in problem.phases:
+        def f(p, x, u, ph=ph):
+            return ph.dynamics(x, u, set_param(problem.params, path, p))
+        for _ in range(samples):
+            x = x0 + rng.standard_normal(x0.shape)
+            u = lo + (hi - lo) * rng.uniform(size=lo.shape)
+            d = np.asarray(jax.jacfwd(f)(value, jnp.asarray(x), jnp.asarray(u)))
+            if not np.all(d == 0.0):
+                try:
+                    _SEEN[(problem, path)] = True
+                except TypeError:
+                    pass
+                return
+    raise ValueError(f"paths: {path!r} does not enter the dynamics of any phase (its "
+                     f"derivative is 0 at {samples} states around x0 in every phase): the "
+                     f"estimator fits the motion within phases and cannot see a parameter "
+                     f"of a reset map or a cost only")
+
+
 class ParameterEstimator:
     """Least-squares estimates of named model parameters from the measured motion.
 
@@ -154,6 +195,8 @@ class ParameterEstimator:
             if leaf.shape != () or not leaf > 0:
                 raise ValueError(f"paths: {path!r} must be a positive scalar, received "
                                  f"{leaf!r}")
+        for path in paths:
+            _check_seen(problem, path)
         self.problem, self.paths = problem, tuple(paths)
         self.window, self.min_samples = int(window), int(min_samples)
         self.prior, self.iterations, self.max_log = float(prior), int(iterations), float(max_log)

@@ -113,6 +113,10 @@ def test_bad_input_is_refused_with_the_name_of_the_argument():
         ParameterEstimator(prob, ["b"], window=1)
     with pytest.raises(ValueError, match="prior"):
         ParameterEstimator(prob, ["b"], prior=float("nan"))
+    # a parameter no phase's dynamics uses (here one for derive only; a restitution in a
+    # reset map likewise) was accepted, its estimate the nominal forever (session 35)
+    with pytest.raises(ValueError, match="'twice_m' does not enter the dynamics"):
+        ParameterEstimator(prob, ["twice_m"])
     est = ParameterEstimator(prob, ["b"])
     with pytest.raises(ValueError, match="phase"):
         est.record(True, 0.0, np.zeros(2), np.zeros(1))
