@@ -280,7 +280,8 @@ def calibrate(family: Callable[[dict], Evaluation], free: Mapping[str, tuple],
     if np.any(bad):
         msg = (f"{msg}; not finite at the fit: "
                f"{', '.join(f for f, b in zip(figs, bad) if b)} (residual or Jacobian NaN or "
-               f"inf: left out of the rank, null_share and log_std; cost is NaN)")
+               f"inf: left out of the rank, null_share and log_std"
+               + ("; cost is NaN)" if not np.all(np.isfinite(r)) else ")"))
     Jm_ok = Jm[~bad]
     U, sv, Vt = np.linalg.svd(Jm_ok.reshape(-1, len(names)), full_matrices=True)
     tiny = RANK_RTOL * max(sv.max(initial=0.0), 1e-300)

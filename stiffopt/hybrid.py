@@ -278,7 +278,8 @@ def _floats_where_floats(params, reference):
     """``params`` (of ``reference``'s structure) with each integer leaf made float where the
     problem's own leaf is a float: ``10`` for ``10.0`` is the same number, but as an integer
     it is another type to ``jax.jit`` and compiled the solver again (a new user's hip mass,
-    session 35; 18 s). A float where the problem has an integer is refused (it would be
+    session 35; 18 s). A float where the problem has an integer is that integer where it is
+    integral (a loaded solution's parameters are floats), refused otherwise (it would be
     rounded or compile again)."""
     got, tree = jax.tree_util.tree_flatten_with_path(params)
     want = jax.tree_util.tree_leaves(reference)
@@ -290,8 +291,14 @@ def _floats_where_floats(params, reference):
         elif _is_float(b) and not _is_float(a):
             out.append(np.asarray(a, dtype=np.float64))
         elif _is_float(a) and not _is_float(b):
-            raise ValueError(f"params{jax.tree_util.keystr(path)}: expected an integer (the "
-                             f"problem's {b!r}), received the float {a!r}")
+            # integral floats (a saved solution's parameters come back as floats) are those
+            # integers; any other is refused (it would be rounded or compile again)
+            arr = np.asarray(a)
+            if isinstance(a, jax.Array) or not np.all(np.isfinite(arr)) or \
+                    not np.all(arr == np.round(arr)):
+                raise ValueError(f"params{jax.tree_util.keystr(path)}: expected an integer "
+                                 f"(the problem's {b!r}), received the float {a!r}")
+            out.append(arr.astype(np.asarray(b).dtype))
         else:
             out.append(a)
     return jax.tree_util.tree_unflatten(tree, out)

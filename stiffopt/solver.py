@@ -264,8 +264,8 @@ OUTER_TESTS = {
                      "timing where its quasi-Newton step and its gradient of J* are small"),
     "finite differences": ("the outer loop's step or trust radius fell below its tol ({tol:g}) "
                            "at a timing where its finite-difference Newton step and gradient "
-                           "of J* are small (a collapse of the trust radius had switched it "
-                           "to finite differences)"),
+                           "of J* are small (its steps had collapsed on rejections after a "
+                           "restart, which switched it to finite differences)"),
     "step": ("the outer loop's gradient step (eq. 30) fell below its tol ({tol:g}; this rule "
              "has no stationarity test)"),
 }
@@ -297,9 +297,10 @@ def converged_message(info: dict, state: ILQRState, options) -> str:
     g = info.get("free_gradient_max")
     if g is None:
         g = float(np.abs(np.asarray(info.get("gradient") or [0.0], dtype=float)).max())
-    return (f"converged: {outer.format(tol=info['temporal']['tol'])} (largest |dJ*/dv| "
-            f"{g:.3g} of the variables not held on a bound, info['gradient']); the inner "
-            f"solve there: " + text.replace("converged: ", "", 1))
+    grad = (f"largest |dJ*/dv| {g:.3g} of the variables not held on a bound" if np.isfinite(g)
+            else "its gradient not computed at the last step")
+    return (f"converged: {outer.format(tol=info['temporal']['tol'])} ({grad}, "
+            f"info['gradient']); the inner solve there: " + text.replace("converged: ", "", 1))
 
 
 def _with_gaps(status, message, gaps, xs, info):

@@ -41,8 +41,11 @@ class Status(enum.IntEnum):
         return self.name
 
     def __format__(self, spec: str) -> str:
-        # f"{status}" as its name; a numeric spec (f"{status:d}") formats the integer
-        return format(int(self), spec) if spec and spec[-1] in "bcdoxXn" else format(self.name, spec)
+        # f"{status}" as its name (also with a width or alignment, f"{status:>12}"); a
+        # numeric spec (f"{status:d}", ":.1f", ":03") formats the integer, as before
+        numeric = bool(spec) and (spec[-1] in "bcdoxXneEfFgG%" or spec.lstrip("<>=^+- ")
+                                  .startswith("0"))
+        return format(int(self), spec) if numeric else format(self.name, spec)
 
 
 RUNNING = -1

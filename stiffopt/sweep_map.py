@@ -29,6 +29,7 @@ not as constants of new callables (docs/concepts.md).
 """
 from __future__ import annotations
 
+import enum
 import itertools
 import json
 import os
@@ -58,8 +59,17 @@ def grid(**axes) -> list:
     return [dict(zip(names, combo)) for combo in itertools.product(*axes.values())]
 
 
+RESERVED = ("task", "key", "task_time_s", "cpu_time_s", "compiles", "compile_time_s",
+            "cache_hits", "worker", "pid", "error")
+"""Columns every row has: refused as input names and as result keys (an input ``key``
+replaced the row's hash, so a re-run never resumed)."""
+
+
 def _plain(v):
-    """A JSON and Parquet value: NumPy scalars and arrays as Python numbers and lists."""
+    """A JSON and Parquet value: NumPy scalars and arrays as Python numbers and lists, an
+    enum (a :class:`~stiffopt.Status`) as its name."""
+    if isinstance(v, enum.Enum):
+        return v.name
     if isinstance(v, np.ndarray):
         return v.tolist()
     if isinstance(v, np.generic):
@@ -100,10 +110,11 @@ def run_one(solve_one, task: dict) -> dict:
         out, error = {"status": sweep_tasks.ERROR}, \
             f"{type(exc).__name__}: {exc}".replace("\n", " ")
     n1, s1, h1 = sweep_tasks._counts()
-    clash = sorted(set(out) & set(task["inputs"]))
+    clash = sorted(set(out) & (set(task["inputs"]) | set(RESERVED)))
     if clash and not error:
         out, error = {"status": sweep_tasks.ERROR}, (
-            f"ValueError: solve_one returned {clash}, which are names of its inputs")
+            f"ValueError: solve_one returned {clash}, which are names of its inputs or of "
+            f"the row's own columns {list(RESERVED)}")
     row = {"task": task["task"], "key": task["key"], **task["inputs"], **out}
     row.update(task_time_s=time.perf_counter() - t0, cpu_time_s=time.process_time() - c0,
                compiles=n1 - n0, compile_time_s=s1 - s0, cache_hits=h1 - h0,
@@ -159,6 +170,10 @@ def run(solve_one, inputs, out, *, workers=None, scheduler=None, chunk=None,
     tasks = []
     for i, d in enumerate(inputs):
         plain = {str(k): _plain(v) for k, v in d.items()}
+        taken = sorted(set(plain) & set(RESERVED))
+        if taken:
+            raise ConfigError(f"inputs[{i}]: {taken} are names of the row's own columns "
+                              f"{list(RESERVED)}: rename them")
         try:
             key = _key(plain)
         except TypeError as exc:

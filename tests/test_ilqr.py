@@ -237,6 +237,11 @@ def test_python_floats_and_arrays_share_compiled_code():
     counted = base.replace(params=dict(base.params, n=3))
     with pytest.raises(ValueError, match=r"params\['n'\]: expected an integer"):
         counted.data(params=dict(counted.params, n=3.5))
+    # an integral float (a loaded solution's parameters are floats) is that integer
+    assert counted.data(params=dict(counted.params, n=4.0)).params["n"].dtype.kind == "i"
+    # a Status prints as its name, with a width too; numeric specs give the integer
+    s = so.Status.NON_FINITE
+    assert (str(s), f"{s:>11}", f"{s:d}", f"{s:03}") == ("NON_FINITE", " NON_FINITE", "3", "003")
 
 
 def test_normalized_numbers_are_strong_float64_and_kept_where_they_already_are():

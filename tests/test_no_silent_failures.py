@@ -389,14 +389,26 @@ def test_a_free_parameter_pressing_on_its_bound_does_not_stall_the_durations():
     np.testing.assert_allclose(held.durations, sol.durations, rtol=1e-5)
     assert held.cost == pytest.approx(sol.cost, rel=1e-9)
     # the projected step is the Newton step of the model restricted to the free variables
-    H = np.array([[2.0, 0.7, 0.1], [0.7, 1.5, -0.3], [0.1, -0.3, 1.0]])
-    g = np.array([0.4, -2.0, 0.3])
-    active = np.array([False, True, False])
-    d = np.asarray(updates.projected_newton(jnp.asarray(np.linalg.inv(H)), jnp.asarray(g),
-                                            jnp.asarray(active)))
-    F = ~active
-    np.testing.assert_allclose(d[F], -np.linalg.solve(H[np.ix_(F, F)], g[F]), rtol=1e-12)
-    assert d[1] == 0.0
+    H = np.array([[2.0, 0.7, 0.1, 0.2], [0.7, 1.5, -0.3, 0.1], [0.1, -0.3, 1.0, 0.05],
+                  [0.2, 0.1, 0.05, 0.8]])
+    g = np.array([0.4, -2.0, 0.3, 0.9])
+    for active in (np.array([False, True, False, False]), np.array([False, True, False, True]),
+                   np.array([True, True, True, True])):
+        d = np.asarray(updates.projected_newton(jnp.asarray(np.linalg.inv(H)), jnp.asarray(g),
+                                                jnp.asarray(active)))
+        F = ~active
+        if F.any():
+            np.testing.assert_allclose(d[F], -np.linalg.solve(H[np.ix_(F, F)], g[F]),
+                                       rtol=1e-10)
+        assert np.all(d[active] == 0.0)
+    # the gradient rule at a bound: its zero step ends CONVERGED at once (a rejection of the
+    # equal cost sent it through two restarts and the finite-difference mode)
+    grad = so.solve_spatiotemporal(prob.replace(duration_cost=lambda d, p: -jnp.sum(d)),
+                                   progress=False, temporal=so.TemporalOptions(
+                                       method="gradient", learning_rate=0.5,
+                                       duration_bounds=(0.5, 2.0)))
+    assert grad.status == so.Status.CONVERGED and grad.durations[0] == pytest.approx(2.0)
+    assert grad.info["outer_iterations"] <= 3 and not grad.info["finite_difference_gradient"]
 
 
 def test_the_policy_clips_to_the_solves_control_box_by_default(tmp_path):

@@ -66,6 +66,29 @@ def test_a_failed_task_is_an_error_row_and_retry_solves_it_again(tmp_path):
     assert retry["skipped"] == 1 and retry["failed"] == 1
 
 
+def _status_enum(target, g):
+    if g == 2.0:
+        raise RuntimeError("no robot here")
+    return {"J": 1.0, "status": so.Status.CONVERGED}
+
+
+def test_a_status_enum_is_stored_as_its_name_and_row_columns_are_reserved(tmp_path):
+    """A Status in the results mixed ints and 'ERROR' in one column and the table write
+    failed after every solve; an input named `key` replaced the row's hash and a re-run
+    never resumed (session 35's review)."""
+    tasks = sweep_map.grid(target=[0.5], g=[1.0, 2.0])
+    res = sweep_map.run(_status_enum, tasks, tmp_path / "o", workers=0, progress=False,
+                        echo=lambda *a: None)
+    assert res["converged"] == 1 and res["failed"] == 1
+    rows = {r["g"]: r for r in read_rows(tmp_path / "o" / "results.parquet")}
+    assert rows[1.0]["status"] == "CONVERGED" and rows[2.0]["status"] == "ERROR"
+    with pytest.raises(ConfigError, match=r"\['key'\] are names of the row's own columns"):
+        sweep_map.run(_status_enum, [{"key": 1.0}], tmp_path / "p", workers=0)
+    row = sweep_map.run_one(lambda g: {"worker": "me"}, {"task": 0, "key": "k",
+                                                         "inputs": {"g": 1.0}})
+    assert row["status"] == "ERROR" and "row's own columns" in row["error"]
+
+
 def test_bad_arguments_are_refused_before_anything_runs(tmp_path):
     with pytest.raises(ConfigError, match="inputs"):
         sweep_map.run(solve_one, [], tmp_path / "o", workers=0)

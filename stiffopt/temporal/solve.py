@@ -24,7 +24,7 @@ from ..status import RUNNING, Status, batch_status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
 from .options import TemporalOptions, resolve
-from .updates import QuasiNewton
+from .updates import BOUND_TOL, QuasiNewton, outward
 from .variables import get_param, jit_unpack, unpack, with_floats
 
 
@@ -171,23 +171,21 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "gradient": np.asarray(st.grad).tolist(),
             "finite_difference_gradient": bool(st.fd_mode),
             "outer_hessian": _model_hessian(st)}
-    # a free duration the loop left on its box: say so (the optimum may lie beyond it)
+    # the variables the loop left on their box: say so (the optimum may lie beyond them)
     v, lo, hi = (np.asarray(a, dtype=float) for a in (st.v, settings.lo, settings.hi))
-    at = [[int(j), "upper" if v[i] >= hi[i] - 1e-9 else "lower", float(final.durations[j])]
-          for i, j in enumerate(variables.free_idx)
-          if v[i] >= hi[i] - 1e-9 or v[i] <= lo[i] + 1e-9]
+    side = np.where(v >= hi - BOUND_TOL, "upper", np.where(v <= lo + BOUND_TOL, "lower", ""))
+    nf = len(variables.free_idx)     # durations first, then the free parameters
+    at = [[int(j), str(side[i]), float(final.durations[j])]
+          for i, j in enumerate(variables.free_idx) if side[i]]
     if at:
         info["durations_at_bound"] = at
-    nf = len(variables.free_idx)     # and a free parameter (packed after the durations)
-    at_p = [[name, "upper" if v[nf + k] >= hi[nf + k] - 1e-9 else "lower",
-             float(np.asarray(get_param(final.params, name)))]
-            for k, name in enumerate(variables.param_names)
-            if v[nf + k] >= hi[nf + k] - 1e-9 or v[nf + k] <= lo[nf + k] + 1e-9]
+    at_p = [[name, str(side[nf + k]), float(np.asarray(get_param(final.params, name)))]
+            for k, name in enumerate(variables.param_names) if side[nf + k]]
     if at_p:
         info["params_at_bound"] = at_p
     # the gradient's part that a step may follow (the variables pressing on a bound held)
     g = np.asarray(st.grad, dtype=float)
-    pressing = ((v >= hi - 1e-9) & (g < 0)) | ((v <= lo + 1e-9) & (g > 0))
+    pressing = np.asarray(outward(st.v, st.grad, settings))
     info["free_gradient_max"] = float(np.max(np.abs(np.where(pressing, 0.0, g)), initial=0.0))
     if inner_status == Status.INDEFINITE_GAINS:
         status = interrupted_stays(status, inner_status, info)
@@ -321,8 +319,7 @@ def _finished(problem, variables, data_batch, st, opts, resolve, pick):
         inner.append(done)
         extra.append(more)
     stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *inner)
-    return st._replace(inner=stacked, cost=jnp.where(jnp.isfinite(stacked.cost),
-                                                     stacked.cost, st.cost),
+    return st._replace(inner=stacked, cost=stacked.cost,
                        inner_iterations=st.inner_iterations + jnp.asarray(extra, jnp.int32))
 
 

@@ -8,7 +8,9 @@ An update rule is a static (hashable) object with the shape of an optax transfor
   their bounds;
 * ``update(state, v, g, cost, v_new, cost_new, g_new, settings) -> (accept, state, stop)``:
   whether the inner solve at ``v_new`` is kept, the new state, and the stop code: ``RUNNING``
-  (-1) or ``CONVERGED`` (a step, or the trust radius, below the tolerance);
+  (-1), ``CONVERGED`` (a step, or the trust radius, below the tolerance at a point shown
+  stationary, or, for the gradient rule, a small step that did not raise the cost) or
+  ``NO_PROGRESS`` (below it on rejected steps);
 * ``refresh(state, g, H, ok, settings) -> state``: the state with a measured Hessian ``H``
   (where ``ok``) as its model, the step control kept (the outer loop's finite-difference
   model after a collapse, :data:`~stiffopt.temporal.loop.FD_STEPS`);
@@ -21,9 +23,10 @@ and two flags the loop reads: ``exact_hessian`` (compute the Hessian at the firs
 Rules:
     * :class:`GradientStep` -- the paper's eq. 30, :math:`\beta \leftarrow \beta -
       \eta\nabla_\beta J`, with :math:`\beta` kept in the box implied by the duration bounds
-      (so it stays > 0); a plain gradient step on free parameters. Every step is accepted, so
-      its inner solves stay exact (an inexact gradient is not caught by a cost test: with
-      loose solves it ran to the duration bound on the swing).
+      (so it stays > 0); a plain gradient step on free parameters. Its inner solves stay
+      exact (an inexact gradient is not caught by a cost test: with loose solves it ran to
+      the duration bound on the swing). Beyond the paper, a step that raises the cost is
+      rejected and the rate halved (eq. 30's fixed rate diverged on a new user's walker).
     * :class:`QuasiNewton` (default, beyond the paper) -- BFGS in :math:`s = \log\tau` with a
       trust region on the step; a step is kept only if the re-optimized cost decreases.
       Working in :math:`\log\tau` keeps durations positive and makes the problem scale-free.
@@ -65,10 +68,15 @@ def _inverse_or(H, ok, fallback):
     return jnp.where(ok, jnp.linalg.inv(jnp.where(ok, H, jnp.eye(H.shape[0]))), fallback)
 
 
+BOUND_TOL = 1e-9
+"""An outer variable within this of a bound of its box is on it (log-duration or parameter
+units)."""
+
+
 def outward(v, g, settings):
     """``(nv,)`` bool: the variables on a bound of their box whose gradient points out of it
     (a descent step would leave the box there): the active set of the box constraints."""
-    return ((v >= settings.hi - 1e-9) & (g < 0)) | ((v <= settings.lo + 1e-9) & (g > 0))
+    return ((v >= settings.hi - BOUND_TOL) & (g < 0)) | ((v <= settings.lo + BOUND_TOL) & (g > 0))
 
 
 def projected_newton(Hinv, g, active):
@@ -116,7 +124,7 @@ class StepScale(NamedTuple):
 
 @dataclass(frozen=True)
 class GradientStep:
-    """The paper's gradient step on :math:`\beta` (eq. 30), with a safeguard the paper does
+    r"""The paper's gradient step on :math:`\beta` (eq. 30), with a safeguard the paper does
     not have: a step that does not lower :math:`J^*` is rejected and the learning rate
     halved for the steps after it (the fixed rate of eq. 30 diverged on a new user's walker:
     J 94 -> 148 -> 8780 -> 200030 between the duration bounds, every step kept, the result
@@ -147,11 +155,13 @@ class GradientStep:
 
     def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
         """Keep a step that lowers the cost; otherwise halve the rate. A step below the
-        tolerance stops: ``CONVERGED`` where it was kept (the rule's own test: no
-        stationarity test), ``NO_PROGRESS`` where the rate has shrunk on rejected steps."""
+        tolerance stops: ``CONVERGED`` where it did not raise the cost (the rule's own test,
+        no stationarity test; a zero step, with every variable pressing on a bound, ends
+        here), ``NO_PROGRESS`` where it did (the rate shrank on rejected steps)."""
         accept = jnp.isfinite(cost_new) & (cost_new < cost)
         small = _max_abs(v_new - v) <= settings.tol
-        stop = jnp.where(small, jnp.where(accept, int(Status.CONVERGED),
+        held = jnp.isfinite(cost_new) & (cost_new <= cost)
+        stop = jnp.where(small, jnp.where(held, int(Status.CONVERGED),
                                           int(Status.NO_PROGRESS)), RUNNING)
         return accept, StepScale(jnp.where(accept, state.scale, 0.5 * state.scale)), stop
 
