@@ -220,8 +220,13 @@ class MPCController:
         self._lo, self._hi = self.problem.bounds()
         self.reset()
 
-    def reset(self):
-        """Back to the start of the movement with the original plan (records kept)."""
+    def reset(self, records: bool = False):
+        """Back to the start of the movement with the original plan. The re-plan records
+        (``replans``, which :meth:`timing` and :attr:`status` summarize) are kept across
+        runs unless ``records`` (a new user pooled the timings of three scenarios
+        unawares)."""
+        if records:
+            self.replans.clear()
         self._active = _Plan(self.plan, 0, 0, 0.0)
         self._pending: List[_Plan] = []
         self._phase, self._cycle, self._t_last = None, 0, 0.0
@@ -640,7 +645,8 @@ class MPCController:
 
     # ------------------------------------------------------------------ reporting
     def timing(self) -> dict:
-        """Compute times of the re-plans [ms]: ``{"count", "median", "p95", "max",
+        """Compute times of the re-plans [ms] since the controller was built (or since
+        ``reset(records=True)``): ``{"count", "median", "p95", "max",
         "budget_exhausted", "cpu_median", "cpu_p95", "cpu_max"}`` (``budget_exhausted``:
         the fraction of re-plans cut by the budget; ``cpu_*``: the process's CPU time;
         :func:`~stiffopt.shortened.replan_summary`)."""

@@ -168,6 +168,13 @@ def test_a_refused_policy_call_leaves_the_controller_as_it_was():
         so.MPCController(_di(N=13), sol, so.MPCOptions(max_iter=2))
     with pytest.raises(ValueError, match=r"reset\(\)"):
         ctrl.policy(0, 0.0, x0)            # the same controller run again from the start
+    # the re-plan records pool across runs unless reset says otherwise (a new user's
+    # timings of three scenarios added up, session 35)
+    ctrl.replans.append(object())
+    ctrl.reset()
+    assert len(ctrl.replans) >= 1
+    ctrl.reset(records=True)
+    assert ctrl.replans == [] and ctrl.timing()["count"] == 0
 
 
 def test_an_event_direction_other_than_minus_one_zero_or_one_is_refused():
