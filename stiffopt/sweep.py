@@ -112,7 +112,9 @@ def _range(name: str, rule, r: dict) -> list:
     num = r["num"]
     if isinstance(num, bool) or not isinstance(num, int) or num < 1:
         raise refuse(f"sweep.{name}.num", num, "an integer >= 1")
-    vals = np.linspace(float(r["start"]), float(r["stop"]), num).tolist()
+    # to 15 significant digits: the points as written (0.44, not linspace's
+    # 0.44000000000000006, which the table showed and the task key hashed)
+    vals = [float(f"{v:.15g}") for v in np.linspace(float(r["start"]), float(r["stop"]), num)]
     if rule[0] == "int":
         if any(abs(v - round(v)) > 1e-9 for v in vals):
             raise ConfigError(f"sweep.{name}: value {r!r} is not allowed: the range of an "

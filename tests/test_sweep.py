@@ -42,6 +42,9 @@ def test_grid_and_zip_expansion():
         (500.0, 0.40), (750.0, 0.45), (1000.0, 0.50)]
     # a task's key is the hash of its configuration: the same task in both expansions
     assert zipped[1]["key"] == grid[4]["key"] and len({t["key"] for t in grid}) == 9
+    # a range's points as written: linspace's 0.44000000000000006 was stored and hashed
+    points = sweep.expand({"sweep": {"d_target": {"start": 0.40, "stop": 0.48, "num": 5}}})
+    assert [t["inputs"]["d_target"] for t in points] == [0.40, 0.42, 0.44, 0.46, 0.48]
     # dotted keys (nested or quoted), multi-start over T, integer ranges
     other = sweep.expand({"sweep": {"temporal": {"tol": [1e-4, 1e-5]}, "actuator.B": [0.03],
                                     "T": [0.7, 0.9], "N": {"start": 50, "stop": 100, "num": 2}}})
