@@ -85,6 +85,8 @@ def parser() -> argparse.ArgumentParser:
     mp.add_argument("--push", action="append", default=[], metavar="T0:DUR:INDEX:VALUE",
                     help="add VALUE to d(x[INDEX])/dt for t in [T0, T0+DUR] (repeatable)")
     mp.add_argument("--out", help="folder for the results (default: DIR)")
+    mp.add_argument("--name", default="solution",
+                    help="the saved solution's name (DIR/NAME.npz, DIR/NAME.json)")
     _add_verbosity(mp)
 
     wp = sub.add_parser("sweep", help="solve a grid or zip of tasks (TOML) on Dask, into a "

@@ -24,10 +24,10 @@ from .checks import not_allowed
 from .errors import InputError
 
 
-def load_task(d: Path):
+def load_task(d: Path, name: str = "solution"):
     from .config import build, load_toml
     from .io import load
-    sol = load(d)
+    sol = load(d, name=name)
     task = d / "task.toml"
     if not task.exists():
         raise InputError(f"{task}: no task description: folders written by 'stiffopt solve' "
@@ -98,7 +98,7 @@ def cmd_simulate(a):
     if a.grasp_radius is not None and not a.event_based:
         raise InputError("--grasp-radius: only with --event-based (the planned-time replay "
                          "and --mpc do not use it)")
-    prob, sol = load_task(d)
+    prob, sol = load_task(d, getattr(a, "name", "solution"))
     out = Path(a.out) if a.out else d
     check_writable(out, "--out" if a.out else "DIR")
     pushes = [parse_push(s) for s in a.push]

@@ -79,7 +79,9 @@ class CodesignResult:
         solutions: per task the :class:`~stiffopt.Solution` at ``params``.
         success, message: SciPy's verdict on the outer problem.
         evaluations: number of :math:`F` evaluations (each ``B`` inner solves).
-        history: one dict per evaluation (``params``, ``cost``, ``costs``, ``statuses``).
+        history: one dict per evaluation (``params``, ``cost``, ``costs``, ``statuses``,
+            ``gradient``: dF/dz in the packed design variables, log units for log
+            parameters).
     """
 
     params: dict

@@ -145,6 +145,8 @@ class Solution:
             s = float(np.clip((t_in_phase - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
             xr = (1.0 - s) * xr + s * np.asarray(self.x[phase][k + 1])
         bounds = self.bounds if bounds is None else bounds
+        if bounds is not None and (not isinstance(bounds, (tuple, list)) or len(bounds) != 2):
+            raise ValueError(f"bounds: expected a pair (u_min, u_max), received {bounds!r}")
         lo, hi = (None, None) if bounds is None else bounds
         return feedback_law(self.u[phase][k], xr, self.gains[phase][k], x, lo, hi)
 

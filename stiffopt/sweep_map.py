@@ -18,6 +18,12 @@ status ``ERROR`` and its message, never a stopped sweep::
     sweep_map.run(solve_one, sweep_map.grid(d_target=[0.4, 0.5], kappa=[600., 800.]),
                   "out/my_sweep", workers=2)
 
+With ``workers > 0`` (a ``LocalCluster`` of processes) call :func:`run` under
+``if __name__ == "__main__":`` in a script: the worker processes import the script again, and
+without the guard each starts a cluster of its own (Dask prints "Nanny failed to start").
+A row's ``task`` is the index of its inputs in the list of the call that solved it; ``key``
+(a hash of the inputs) is what identifies a task across runs.
+
 ``solve_one(**inputs)`` returns a :class:`~stiffopt.Solution` (its row: ``J``, ``T_f``,
 ``durations``, ``status``, ``iterations``, ``outer_iterations``, ``solve_time_s``) or a dict
 of numbers, strings and lists (a ``status`` entry, if any, is counted as a solve's). Each

@@ -305,3 +305,14 @@ def test_a_key_outside_its_table_and_a_key_swept_twice_are_named():
         config.validate({"d_start": 0.4})
     with pytest.raises(config.ConfigError, match=r"sweep.actuator.kappa: not allowed beside sweep.kappa"):
         sweep.parse_sweep({"kappa": [700.0, 800.0], "actuator": {"kappa": [900.0]}})
+
+
+def test_simulate_reads_a_solution_saved_under_another_name(tmp_path, capsys):
+    """export took --name; simulate could not (a new user's check, session 35)."""
+    d = _solved_folder(tmp_path)
+    (d / "solution.npz").rename(d / "plan.npz")
+    (d / "solution.json").rename(d / "plan.json")
+    assert cli.main(["simulate", str(d), "--quiet"]) == 2
+    _one_line_error(capsys, "solution.npz")
+    assert cli.main(["simulate", str(d), "--quiet", "--name", "plan"]) == 0
+    assert (d / "simulate.json").is_file()

@@ -449,3 +449,5 @@ def test_the_policy_clips_to_the_solves_control_box_by_default(tmp_path):
     assert abs(sol.policy(0, t_mid, x_mid, bounds=free)[0] - sol.u[0][k][0]) > 1e-6
     with pytest.raises(ValueError, match="reference"):
         sol.policy(0, t, far, reference="linear")
+    with pytest.raises(ValueError, match=r"bounds: expected a pair"):
+        sol.policy(0, t, far, bounds=(1.0,))
