@@ -37,6 +37,8 @@ from .status import batch_status
 from .solution import Solution
 from .solver import initial_controls
 from .temporal import TemporalOptions, solve_spatiotemporal, solve_spatiotemporal_batch
+from .temporal.options import resolve
+from .temporal.variables import get_param, unpack
 
 
 class LocalOptimum(NamedTuple):
@@ -51,6 +53,9 @@ class LocalOptimum(NamedTuple):
         gradient: the outer loop's gradient of :math:`J^*` at the optimum (of its best
             start; in ``log tau``, then the free parameters), to tell a stationary point
             from a stop on a bound or by a collapse (``None`` where not given).
+        params: ``{path: value}`` of the free parameters (``TemporalOptions.free_params``)
+            at the optimum (``{}`` without any; ``None`` where not given). Optima are told
+            apart by cost and durations only.
     """
 
     cost: float
@@ -58,6 +63,7 @@ class LocalOptimum(NamedTuple):
     status: Status
     starts: tuple
     gradient: Optional[np.ndarray] = None
+    params: Optional[dict] = None
 
 
 class MultistartResult(NamedTuple):
@@ -107,7 +113,7 @@ def duration_grid(problem: HybridProblem, num: int = 8, span: float = 3.0,
 
 
 def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2,
-                    gradients=None) -> list:
+                    gradients=None, params=None) -> list:
     """Group final points into distinct optima (best first); non-finite costs are dropped
     (they are failures, listed by their status in ``MultistartResult.statuses``)."""
     order = np.argsort(np.where(np.isfinite(costs), costs, np.inf))
@@ -124,7 +130,8 @@ def distinct_optima(costs, durations, statuses, cost_tol=1e-3, duration_tol=1e-2
         else:
             groups.append([int(i)])
     return [LocalOptimum(float(costs[g[0]]), np.asarray(durations[g[0]]), statuses[g[0]],
-                         tuple(g), None if gradients is None else np.asarray(gradients[g[0]]))
+                         tuple(g), None if gradients is None else np.asarray(gradients[g[0]]),
+                         None if params is None else params[g[0]])
             for g in groups]
 
 
@@ -192,7 +199,13 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
     costs = np.asarray(costs, dtype=float)
     grads = np.asarray(grads, dtype=float)
     statuses = [batch_status(int(o), int(i)) for o, i in zip(outer, inner)]
-    optima = distinct_optima(costs, durs, statuses, cost_tol, duration_tol, grads)
+    _, variables, _, _ = resolve(problem, t, problem.data())
+    vs = np.asarray(jax.device_get(st.v), dtype=float)
+    pick = lambda d, b: jax.tree_util.tree_map(lambda a: a[b], d)  # noqa: E731
+    values = [{name: float(np.asarray(get_param(unpack(variables, jnp.asarray(vs[b]),
+                                                        pick(data, b)).params, name)))
+               for name in variables.param_names} for b in range(S)]
+    optima = distinct_optima(costs, durs, statuses, cost_tol, duration_tol, grads, values)
     if not optima:
         raise FloatingPointError("every start ended with a non-finite cost: "
                                  + ", ".join(s.name for s in statuses))

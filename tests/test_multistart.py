@@ -54,7 +54,7 @@ def test_multistart_finds_both_valleys_and_returns_the_better():
         assert opt.status == so.Status.CONVERGED
         # its gradient, dJ*/ds of the analytic J*(s) = 1 + (s^2 - 1)^2 + tilt s: zero there
         assert abs(opt.gradient[0]) < 1e-3 and opt.gradient.shape == (1,)
-    assert res.gradients.shape == (6, 1)
+    assert res.gradients.shape == (6, 1) and res.optima[0].params == {}
     s = np.log(res.durations[:, 0])
     np.testing.assert_allclose(res.gradients[:, 0], 4 * s * (s ** 2 - 1) + 0.3, atol=1e-3)
     assert res.best.durations[0] == pytest.approx(T_opt[0], rel=1e-3)
@@ -138,3 +138,18 @@ def test_batch_refuses_controls_of_another_shape_or_count():
         so.solve_batch(prob, data, (jnp.zeros((3, 10, 1)),) * 2)
     with pytest.raises(ValueError, match=r"u_init_batch\[0\]: expected finite"):
         so.solve_batch(prob, data, (jnp.full((3, 10, 1), jnp.nan),))
+
+
+def test_optima_carry_the_values_of_their_free_parameters():
+    """With free_params the optima said nothing of where the parameters ended (only
+    best.params did; a new user's check, session 35)."""
+    f = lambda x, u, p: jnp.array([x[1], p["g"] * u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u + p["g"] ** 2, 20, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2), params={"g": 1.0},
+                            duration_cost=lambda d, p: jnp.sum(d))
+    res = so.solve_multistart(prob, starts=3, span=1.5, temporal=so.TemporalOptions(
+        free_params=("g",), param_bounds={"g": (0.5, 1.5)}))
+    best = res.optima[0]
+    assert set(best.params) == {"g"} and 0.5 < best.params["g"] < 1.5
+    assert best.params["g"] == pytest.approx(float(res.best.params["g"]), rel=1e-5)
