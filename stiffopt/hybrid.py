@@ -270,8 +270,9 @@ def check_params_like(params, reference):
 
 
 def _is_float(v) -> bool:
-    return isinstance(v, float) or jnp.issubdtype(np.asarray(v).dtype, jnp.floating) if \
-        not isinstance(v, jax.Array) else jnp.issubdtype(v.dtype, jnp.floating)
+    """Whether a parameter leaf is a floating-point number or array."""
+    dtype = v.dtype if isinstance(v, jax.Array) else np.asarray(v).dtype
+    return bool(jnp.issubdtype(dtype, jnp.floating))
 
 
 def _floats_where_floats(params, reference):

@@ -151,7 +151,7 @@ def regrid(u, x, L, steps: int):
         return u, x, L
     old = np.linspace(0.0, 1.0, N + 1)
     new = np.linspace(0.0, 1.0, int(steps) + 1)
-    k = _step_index(old, new[:-1])
+    k = step_index(old, new[:-1])
     return u[k], interp_states(new, old, x), L[k]
 
 
@@ -167,9 +167,6 @@ def interp_states(t, tj, x):
     """States ``x`` ``(N+1, n)`` on grid ``tj`` linearly interpolated at ``t`` (a time:
     ``(n,)``; an array of times: ``(len(t), n)``), held at the ends outside the grid."""
     return np.stack([np.interp(t, tj, x[:, i]) for i in range(x.shape[1])], axis=-1)
-
-
-_step_index = step_index     # the step of a grid that holds a time (as Solution.policy)
 
 
 def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None):
@@ -189,7 +186,7 @@ def shift_plan(sol: Solution, phase: int, t: float, remaining: float, steps=None
     tj = sol.t[phase] - sol.t[phase][0]
     N = sol.u[phase].shape[0] if steps is None else int(steps)
     grid = t + np.linspace(0.0, remaining, N + 1)
-    k = _step_index(tj, grid[:-1])
+    k = step_index(tj, grid[:-1])
     x_new = interp_states(grid, tj, np.asarray(sol.x[phase]))
     us = (np.asarray(sol.u[phase])[k],) + tuple(np.asarray(u) for u in sol.u[phase + 1:])
     xs = (x_new,) + tuple(np.asarray(x) for x in sol.x[phase + 1:])

@@ -198,6 +198,14 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains, finite)
     info = dict(info or {})
+    if status == Status.NON_FINITE and int(state.status) != int(Status.NON_FINITE) and \
+            info.get("gradient") is not None and not np.all(np.isfinite(info["gradient"])):
+        # a temporal solve whose gradient of J* is not finite at a finite inner solve
+        message = ("the gradient of J* in the outer variables is not finite "
+                   "(info['gradient']: NaN or inf in a derivative of the duration cost, or of "
+                   "the dynamics or costs with respect to the durations or free parameters) "
+                   "where the inner solve is finite: the result is the solve at that timing, "
+                   "not a stationary one")
     if status == Status.CONVERGED and "stop_test" in info:     # which test fired, by name
         message = converged_message(info, state, options)
     if info.get("indefinite_gains"):

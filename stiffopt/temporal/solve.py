@@ -198,16 +198,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
     if feasibility is not None:
         extra += feasibility.iterations
         info["feasibility_solve"] = _feasibility_info(feasibility)
-    sol = make_solution(problem, final, inner, options, status, list(history), beta=beta,
-                        info=info, iterations=int(st.inner_iterations) + extra)
-    if sol.status == Status.NON_FINITE and int(inner.status) != int(Status.NON_FINITE) and \
-            not np.all(np.isfinite(info["gradient"])):
-        sol.message = ("the gradient of J* in the outer variables is not finite "
-                       "(info['gradient']: NaN or inf in a derivative of the duration cost, "
-                       "or of the dynamics or costs with respect to the durations or free "
-                       "parameters) where the inner solve is finite: the result is the solve "
-                       "at that timing, not a stationary one")
-    return sol
+    return make_solution(problem, final, inner, options, status, list(history), beta=beta,
+                         info=info, iterations=int(st.inner_iterations) + extra)
 
 
 def _model_hessian(st: OuterState):
@@ -288,10 +280,13 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
                          "'quasi-newton' or 'gradient', received 'joint' (solve the elements "
                          "with solve_spatiotemporal instead)")
     opts = traced_options(options)
+    finish = lambda st_b, b: _finished(problem, variables, pick(data_batch, b), st_b,  # noqa: E731
+                                       opts, t.final_resolve)
     if mode == "vmap":
         settings = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *settings_b)
         st = _batched_outer(problem, variables, update, data_batch, tuple(u_init_batch), opts,
                             settings)
+        one = [finish(pick(st, b), b) for b in range(B)]
     else:
         one = []
         for b in range(B):
@@ -300,27 +295,19 @@ def solve_spatiotemporal_batch(problem: HybridProblem, data_batch: ProblemData, 
                                              settings_b[b])
             if status == Status.INTERRUPTED:
                 raise KeyboardInterrupt
-            one.append(st_b)
-        st = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *one)
-    st = _finished(problem, variables, data_batch, st, opts, t.final_resolve, pick)
+            one.append(finish(st_b, b))
+    st = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *one)
     durs = jax.vmap(lambda v, d: unpack(variables, v, d).durations)(st.v, data_batch)
     return st, np.asarray(durs)
 
 
-def _finished(problem, variables, data_batch, st, opts, resolve, pick):
-    """The batch ``st`` with every element's inner state finished by ``final_solve`` (the
-    full tolerance, the gains at the final trajectory), as a single solve's result is."""
-    B = int(np.shape(st.cost)[0])
-    inner, extra = [], []
-    for b in range(B):
-        st_b = pick(st, b)
-        done, more, _ = final_solve(problem, variables, pick(data_batch, b), st_b, opts,
-                                    resolve=resolve)
-        inner.append(done)
-        extra.append(more)
-    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *inner)
-    return st._replace(inner=stacked, cost=stacked.cost,
-                       inner_iterations=st.inner_iterations + jnp.asarray(extra, jnp.int32))
+def _finished(problem, variables, data, st: OuterState, opts, resolve) -> OuterState:
+    """One element's outer state with its inner state finished by ``final_solve`` (the full
+    tolerance, the gains at the final trajectory), as a single solve's result is; its cost
+    that inner state's, its ``inner_iterations`` counting the re-solve."""
+    done, more, _ = final_solve(problem, variables, data, st, opts, resolve=resolve)
+    return st._replace(inner=done, cost=done.cost,
+                       inner_iterations=st.inner_iterations + jnp.asarray(more, jnp.int32))
 
 
 def _batched(problem, variables, update, data, us, opts, settings):
