@@ -29,7 +29,7 @@ import numpy as np
 
 from .hybrid import HybridProblem
 from .phases import feedback_law, initial_state, phase_models, through_phases
-from .solution import Solution
+from .solution import Solution, check_grid
 
 
 BISECTIONS = 40
@@ -148,15 +148,7 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
     if isinstance(max_extra, bool) or not isinstance(max_extra, (int, np.integer)) or \
             max_extra < 0:
         raise ValueError(f"max_extra: expected an integer >= 0, received {max_extra!r}")
-    # the plan must be on the problem's grid (an out-of-range step index is clamped by
-    # JAX: a plan of another step count would run without an error)
-    if len(sol.u) != K1 or any(
-            np.shape(u) != (N, problem.control_dim) or np.shape(x) != (N + 1, problem.state_dim)
-            or np.shape(L) != (N, problem.control_dim, problem.state_dim)
-            for u, x, L, N in zip(sol.u, sol.x, sol.gains, problem.num_steps)):
-        raise ValueError(f"sol: expected a plan of the problem's grid, {K1} phases of "
-                         f"{list(problem.num_steps)} steps, received "
-                         f"{[np.shape(u)[0] for u in sol.u]} steps")
+    check_grid(sol, problem)
     if guards is not None:
         guards = tuple(guards)
         if len(guards) != K1:

@@ -104,7 +104,7 @@ from .shortened import (closed_loop_controls, interp_states, regrid, repeated_pr
                         replan_summary, sampled_law, shift_plan, step_counts,
                         suffix_problem, warm_start, with_x0)
 from .driver import EachStep
-from .solution import Solution, check_policy_arguments
+from .solution import Solution, check_grid, check_policy_arguments
 
 
 @dataclass
@@ -175,14 +175,7 @@ class MPCController:
     replans: List[Replan] = field(default_factory=list)
 
     def __post_init__(self):
-        steps = tuple(int(ph.num_steps) for ph in self.problem.phases)
-        got = tuple(np.shape(u)[0] for u in self.plan.u)
-        if got != steps or any(np.shape(u)[1:] != (self.problem.control_dim,)
-                               for u in self.plan.u):
-            raise ValueError(f"plan: expected a solution of this problem's grid ({steps} "
-                             f"steps per phase, {self.problem.control_dim} controls), received "
-                             f"{got} steps of controls of shapes "
-                             f"{[np.shape(u)[1:] for u in self.plan.u]}")
+        check_grid(self.plan, self.problem, "plan")
         self._deadline_costs = {}
         self._period_of, self._steps_of, self._lead_steps = resolve(self.options,
                                                                      self.problem, self.plan)

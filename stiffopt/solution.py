@@ -55,6 +55,23 @@ def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.
         raise ValueError(f"x: expected a state of shape ({n},), received shape {x.shape}")
     return x
 
+def check_grid(sol, problem, name: str = "sol") -> None:
+    """Refuse (ValueError, naming ``name``) a solution that is not on ``problem``'s grid:
+    another number of phases, or per phase controls other than ``(N_j, m)``, states other
+    than ``(N_j+1, n)`` or gains other than ``(N_j, m, n)``. A plan of another step count
+    would otherwise run without an error (JAX clamps an out-of-range step index) or compile
+    every use anew (the Monte-Carlo rollouts, :class:`stiffopt.MPCController`)."""
+    steps = [int(N) for N in problem.num_steps]
+    m, n = problem.control_dim, problem.state_dim
+    if len(sol.u) != len(steps) or any(
+            np.shape(u) != (N, m) or np.shape(x) != (N + 1, n) or np.shape(L) != (N, m, n)
+            for u, x, L, N in zip(sol.u, sol.x, sol.gains, steps)):
+        raise ValueError(f"{name}: expected a solution of the problem's grid, "
+                         f"{len(steps)} phases of {steps} steps, {m} controls and {n} states, "
+                         f"received {len(sol.u)} phases of {[np.shape(u)[0] for u in sol.u]} "
+                         f"steps, controls of shapes {[np.shape(u)[1:] for u in sol.u]}")
+
+
 @dataclass
 class Solution:
     """Optimal trajectory and feedback law of a hybrid problem.

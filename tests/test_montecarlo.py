@@ -199,7 +199,7 @@ def test_a_plan_of_another_grid_or_a_negative_extra_is_refused(switched):
     import dataclasses
     other = so.solve(prob.replace(phases=[dataclasses.replace(prob.phases[0], num_steps=9),
                                           prob.phases[1]]), options=so.ILQROptions(max_iter=2))
-    with pytest.raises(ValueError, match="sol: expected a plan of the problem's grid"):
+    with pytest.raises(ValueError, match="sol: expected a solution of the problem's grid"):
         perturbed_rollouts(prob, other, _batch(prob.data().params, 2), feedback=True)
     with pytest.raises(ValueError, match="max_extra"):
         perturbed_rollouts(prob, sol, _batch(prob.data().params, 2), feedback=True,

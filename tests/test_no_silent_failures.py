@@ -164,7 +164,7 @@ def test_a_refused_policy_call_leaves_the_controller_as_it_was():
     with pytest.raises(ValueError, match=r"t_in_phase: expected a finite time >= 0"):
         sol.policy(0, -0.5, x0)
     np.testing.assert_array_equal(sol.policy(0, -1e-12, x0), sol.policy(0, 0.0, x0))
-    with pytest.raises(ValueError, match=r"plan: expected a solution of this problem's grid"):
+    with pytest.raises(ValueError, match=r"plan: expected a solution of the problem's grid"):
         so.MPCController(_di(N=13), sol, so.MPCOptions(max_iter=2))
     with pytest.raises(ValueError, match=r"reset\(\)"):
         ctrl.policy(0, 0.0, x0)            # the same controller run again from the start
