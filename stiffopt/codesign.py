@@ -54,7 +54,7 @@ from .status import Status
 from .temporal import TemporalOptions, solve_spatiotemporal
 from .temporal.options import resolve
 from .temporal.sensitivities import outer_gradient
-from .temporal.variables import OuterVariables, pack, set_param, with_floats
+from .temporal.variables import OuterVariables, get_param, pack, set_param, with_floats
 
 REJECTED = {"robot.": "the initial state x0 (hanging posture) is computed from the link "
                       "lengths in NumPy, outside the traced code",
@@ -77,7 +77,9 @@ class CodesignResult:
         gradient: ``{path: dF/dtheta}`` at ``params`` (physical units).
         durations: ``(B, K+1)`` per-task optimal durations.
         solutions: per task the :class:`~stiffopt.Solution` at ``params``.
-        success, message: SciPy's verdict on the outer problem.
+        success, message: SciPy's verdict on the outer problem, ``False`` also where a
+            task's solve at the result did not converge or F's gradient there is not small
+            (:func:`not_stationary`; the message names them).
         evaluations: number of :math:`F` evaluations (each ``B`` inner solves).
         history: one dict per evaluation (``params``, ``cost``, ``costs``, ``statuses``,
             ``gradient``: dF/dz in the packed design variables, log units for log
@@ -139,6 +141,18 @@ def task_gradient(problem: HybridProblem, variables: OuterVariables, solution, x
                                 tuple(solution.u)))
 
 
+def not_stationary(z, g, lo, hi, tol, names) -> list:
+    """The design variables whose gradient ``g`` (of F in units of its start value, per unit
+    of the packed ``z``) is above ``sqrt(tol)`` where no bound holds them (at a bound, only
+    a gradient pushing inward counts): ``["name dF/dz = value", ...]``. L-BFGS-B also stops
+    where F stops decreasing, which a cost that jumps between the tasks' local optima does
+    at a point of any slope (a new user's jumper: SciPy's success at the start design, the
+    slope 0.13 |F| per unit of log c)."""
+    held = ((z <= lo) & (g > 0)) | ((z >= hi) & (g < 0))
+    bad = (~held) & ~(np.abs(g) <= np.sqrt(tol))       # a NaN slope is not stationary
+    return [f"{nm} dF/dz = {g[i]:.3g}" for i, nm in enumerate(names) if bad[i]]
+
+
 def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
                    free_params: Sequence[str], log_params: Optional[Sequence[str]] = None,
                    param_bounds: Optional[dict] = None, u_init=None,
@@ -167,7 +181,10 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
         max_iter: L-BFGS-B iterations; ``0`` evaluates F and its envelope gradient at the
             start design only (for a check against finite differences; ``success`` is then
             ``False``: nothing was optimized).
-        tol: L-BFGS-B's ``ftol`` (relative decrease of F) and ``gtol``.
+        tol: L-BFGS-B's ``ftol`` and ``gtol`` on F in units of its value at the start design
+            (relative at every scale of the cost); ``success`` also needs the result's
+            projected gradient (same units, per unit of the packed variables) below
+            ``sqrt(tol)`` (:func:`not_stationary`).
         verbose: print one line per evaluation.
 
     Returns:
@@ -198,10 +215,21 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
     lo, hi = np.asarray(settings.lo), np.asarray(settings.hi)
     scipy_bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
                     for a, b in zip(lo, hi)]
-    z0 = np.asarray(pack(variables, tasks[0]._replace(
-        params=with_floats(tasks[0].params, names))))
-    to_theta = lambda z: {nm: float(np.exp(z[i]) if nm in logs else z[i])  # noqa: E731
-                          for i, nm in enumerate(names)}
+    params0 = with_floats(tasks[0].params, names)
+    z0 = np.asarray(pack(variables, tasks[0]._replace(params=params0)))
+    start = {nm: float(get_param(params0, nm)) for nm in names}
+
+    def to_theta(z):
+        # the start design exactly as given (exp(log theta) can differ in the last bit, and
+        # a solve whose optimum jumps there would give another F than the user's re-solve)
+        if np.array_equal(z, z0):
+            return dict(start)
+        theta = {}
+        for i, nm in enumerate(names):
+            theta[nm] = float(np.exp(z[i]) if nm in logs else z[i])
+            if nm in bounds and (z[i] <= lo[i] or z[i] >= hi[i]):    # a bound as given
+                theta[nm] = float(bounds[nm][0] if z[i] <= lo[i] else bounds[nm][1])
+        return theta
     history, best = [], {}
 
     def evaluate(z):
@@ -236,7 +264,18 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
         res = type("Evaluated", (), {"success": False, "message": (
             "max_iter = 0: F and its gradient at the start design, not optimized")})()
     else:
-        res = minimize(evaluate, z0, jac=True, method="L-BFGS-B", bounds=scipy_bounds,
+        # F in units of |F| at the start, so that the tolerances are relative at every
+        # scale of the cost (SciPy's ftol divides by max(|F|, 1): absolute for F < 1)
+        F0, g0 = evaluate(z0)
+        scale = abs(F0) if np.isfinite(F0) and F0 != 0 else 1.0
+        cached = {z0.tobytes(): (F0, g0)}
+
+        def scaled(z):
+            z = np.asarray(z, dtype=float)
+            F, g = cached.pop(z.tobytes(), None) or evaluate(z)
+            return F / scale, g / scale
+
+        res = minimize(scaled, z0, jac=True, method="L-BFGS-B", bounds=scipy_bounds,
                        options={"maxiter": int(max_iter), "ftol": float(tol),
                                 "gtol": float(tol)})
     if not best:
@@ -247,13 +286,17 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
     sols = best["sols"]
     unconverged = [f"task {i} {s.status.name}" for i, s in enumerate(sols)
                    if s.status != Status.CONVERGED]
+    moving = [] if max_iter == 0 else not_stationary(z, best["g"] / scale, lo, hi, tol, names)
     return CodesignResult(
         params=to_theta(z), cost=best["F"], costs=np.array([s.cost for s in sols]),
         gradient={nm: float(best["g"][i] / dz[i]) for i, nm in enumerate(names)},
         durations=np.array([np.asarray(s.durations) for s in sols]), solutions=sols,
-        success=bool(res.success) and not unconverged,
+        success=bool(res.success) and not unconverged and not moving,
         message=str(res.message) + ("" if not unconverged else "; the tasks' solves at the "
-                                    "result did not all converge: " + ", ".join(unconverged)),
+                                    "result did not all converge: " + ", ".join(unconverged))
+        + ("" if not moving else "; but F is not stationary there: " + ", ".join(moving)
+           + f" (dF/dz relative to |F| at the start, above sqrt(tol) = {np.sqrt(tol):.1e}; "
+           "F may jump between the tasks' local optima near this design: see history)"),
         evaluations=len(history), history=history)
 
 

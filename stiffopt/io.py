@@ -140,7 +140,17 @@ def write_json(path, obj):
 
 def save_solution(directory, sol: Solution, name: str = "solution", extra: dict = None):
     """Write ``DIR/{name}.npz`` (trajectories, controls, gains, time grids) and
-    ``DIR/{name}.json`` (costs, times, status, settings, parameters, versions)."""
+    ``DIR/{name}.json`` (costs, times, status, settings, parameters, versions).
+
+    Raises:
+        ValueError: ``sol`` not a :class:`~stiffopt.Solution` or ``directory`` not a path
+            (the arguments swapped gave pathlib's TypeError about a Solution)."""
+    if not isinstance(sol, Solution):
+        raise ValueError(f"sol: expected a stiffopt.Solution, received {type(sol).__name__} "
+                         f"(the call is save_solution(directory, sol))")
+    if not isinstance(directory, (str, os.PathLike)):
+        raise ValueError(f"directory: expected a path, received {type(directory).__name__} "
+                         f"(the call is save_solution(directory, sol))")
     directory = Path(directory)
     arrays = {"durations": sol.durations}
     for j in range(len(sol.x)):

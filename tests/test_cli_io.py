@@ -113,6 +113,8 @@ def test_save_load_roundtrip_and_replay_is_identical(tmp_path):
     assert not list(tmp_path.glob(".*.tmp"))  # atomic writes leave no temporaries
     with pytest.raises(InputError, match="missing"):
         load(tmp_path / "missing")
+    with pytest.raises(ValueError, match="sol: expected a stiffopt.Solution"):
+        save_solution(sol, tmp_path)           # swapped: pathlib's TypeError before
 
 
 def test_a_failed_solve_loads_with_its_message_and_non_finite_numbers(tmp_path):

@@ -154,6 +154,33 @@ def test_max_iter_zero_evaluates_the_start_design_only(swing60):
     assert np.isfinite(r.gradient["act.kappa"])
 
 
+def test_codesign_stops_at_the_same_design_at_every_scale_of_the_cost(swing60):
+    """F scaled by 1e-4 (the task's weight): the same design after the same evaluations.
+    SciPy's ftol divides by max(|F|, 1), an absolute test below F = 1; a new user's jumper
+    (F 0.0166) stopped at its start design with the slope 0.13 |F| per unit of log c and
+    SciPy's success (session 36). The start design is evaluated exactly as given."""
+    kw = dict(free_params=("act.kappa",), param_bounds={"act.kappa": (200.0, 3000.0)},
+              max_iter=6, temporal=INNER, options=TIGHT)
+    a = cd.solve_codesign(swing60, **kw)
+    b = cd.solve_codesign(swing60, weights=[1e-4], **kw)
+    assert b.evaluations == a.evaluations
+    assert b.params["act.kappa"] == pytest.approx(a.params["act.kappa"], rel=1e-9)
+    assert b.cost == pytest.approx(1e-4 * a.cost, rel=1e-9)
+    assert a.history[0]["params"]["act.kappa"] == float(swing60.params["act"].kappa)
+
+
+def test_a_design_where_F_still_slopes_is_not_a_success():
+    z, lo, hi = np.array([0.0, 1.0, 2.0]), np.array([-1.0, 1.0, -1.0]), np.array([1.0, 3.0, 2.0])
+    names = ("a", "b", "c")
+    # free with a slope; on the lower bound pressing outward (held); on the upper bound
+    # pressing inward (not held)
+    assert cd.not_stationary(z, np.array([1e-2, 5.0, 1e-2]), lo, hi, 1e-7, names) == [
+        "a dF/dz = 0.01", "c dF/dz = 0.01"]
+    assert cd.not_stationary(z, np.array([1e-5, 5.0, -5.0]), lo, hi, 1e-7, names) == []
+    assert cd.not_stationary(z, np.array([np.nan, 0.0, 0.0]), lo, hi, 1e-7, names) == [
+        "a dF/dz = nan"]
+
+
 @pytest.mark.slow
 def test_bilevel_codesign_agrees_with_algorithm_1_over_parameters_and_duration():
     """Two independent outer methods on one task (kappa, B, T free, N = 100): L-BFGS-B over
