@@ -354,7 +354,16 @@ def rollout(problem: HybridProblem, data: ProblemData, us: Sequence[Array]) -> t
 
     Returns:
         tuple of per-phase ``(N_j + 1, n)`` states.
+
+    Raises:
+        ValueError: ``us`` not one ``(N_j, m)`` array per phase (fewer steps rolled a
+            shorter phase out, more were ignored, an extra control column was read as
+            another control: each a wrong cost without an error).
     """
+    steps, m = problem.num_steps, problem.control_dim
+    if len(us) != len(steps) or any(np.shape(u) != (N, m) for u, N in zip(us, steps)):
+        raise ValueError(f"us: expected one array per phase, of shapes "
+                         f"{[(N, m) for N in steps]}, received {[np.shape(u) for u in us]}")
     return rollout_phases(phase_models(problem, data), initial_state(problem, data), us)[0]
 
 

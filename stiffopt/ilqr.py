@@ -173,6 +173,10 @@ _ALPHAS = 0.5 ** jnp.arange(16)
 LINE_SEARCH_WIDTH = 4
 """Step sizes tried together per line-search round (must divide 16). On CPU the rollout of a
 small robot costs its kernel launches, not its arithmetic: 4 rollouts at once take 1.5x one."""
+SCALE_FLOOR = 1e-12
+"""The smallest ``|J|`` the relative tests of :func:`ilqr_step` scale by (a cost driven to 0
+has no scale of its own; its tests then are absolute at this level)."""
+
 HOPELESS = 0.1
 """With ``early_tol`` set, an inner solve whose cost is above ``early_below`` stops
 (``ABOVE_REFERENCE``) once its stationarity measure is below ``HOPELESS`` times the gap to
@@ -287,7 +291,7 @@ def _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, m
     gaps (``gap_terms`` of the backward pass) FDDP's expected reduction and acceptance while
     they are open, and no convergence before they are closed (:mod:`stiffopt.shooting`)."""
     decrement = stationarity(dV1, dV2)
-    scale = jnp.maximum(jnp.abs(state.cost), 1e-12)
+    scale = jnp.maximum(jnp.abs(state.cost), SCALE_FLOOR)
     small_expected = (~failed) & (decrement <= options.tol * scale)
 
     # Backtracking over alpha = 1, 1/2, 1/4, ... in rounds of LINE_SEARCH_WIDTH step sizes
@@ -416,7 +420,7 @@ def converged_to(state: ILQRState, tol):
     """Whether a finished state met the stationarity test of :func:`ilqr_step` at ``tol``
     (not only a looser ``early_tol``): the stationarity measure of its last iteration (kept
     in ``state.expected``) was below ``tol`` times the cost before that iteration's step."""
-    scale = jnp.maximum(jnp.abs(state.cost + state.dcost), 1e-12)
+    scale = jnp.maximum(jnp.abs(state.cost + state.dcost), SCALE_FLOOR)
     return (state.status == int(Status.CONVERGED)) & (state.expected <= tol * scale)
 
 

@@ -163,6 +163,9 @@ def solve_multistart(problem: HybridProblem, starts=8, u_init=None, *, span: flo
         raise ValueError(f"temporal: expected stiffopt.TemporalOptions, received "
                          f"{type(t).__name__}")
     nominal = problem.durations
+    if t.free is not None and not any(bool(b) for b in t.free):
+        raise ValueError(f"temporal.free: expected at least one True (a multistart varies the "
+                         f"free durations), received {list(t.free)}")
     if t.duration_bounds is None:
         t = dataclasses.replace(t, duration_bounds=(nominal / 4.0, nominal * 4.0))
     if np.ndim(starts) == 0:

@@ -55,6 +55,29 @@ def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.
         raise ValueError(f"x: expected a state of shape ({n},), received shape {x.shape}")
     return x
 
+def check_bounds(bounds, m: int):
+    """``(lo, hi)``, each ``(m,)``, from a pair of numbers or ``(m,)`` arrays (``None``: no
+    bound on that side), after refusing (ValueError naming ``bounds``) another shape, a
+    NaN or ``lo > hi``: a policy clipped to ``(zeros(2), ones(2))`` for one control returned
+    two commands, and one to ``(1, -1)`` the upper bound (a review, session 36)."""
+    out = []
+    for side in bounds:
+        if side is None:
+            out.append(None)
+            continue
+        try:
+            a = np.broadcast_to(np.asarray(side, dtype=float), (m,))
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds: expected (u_min, u_max), each a number or an "
+                             f"({m},) array, received {bounds!r}") from None
+        out.append(a)
+    lo, hi = out
+    if any(a is not None and np.any(np.isnan(a)) for a in out) or (
+            lo is not None and hi is not None and np.any(lo > hi)):
+        raise ValueError(f"bounds: expected u_min <= u_max, no NaN, received {bounds!r}")
+    return lo, hi
+
+
 def check_grid(sol, problem, name: str = "sol") -> None:
     """Refuse (ValueError, naming ``name``) a solution that is not on ``problem``'s grid:
     another number of phases, or per phase controls other than ``(N_j, m)``, states other
@@ -164,7 +187,7 @@ class Solution:
         bounds = self.bounds if bounds is None else bounds
         if bounds is not None and (not isinstance(bounds, (tuple, list)) or len(bounds) != 2):
             raise ValueError(f"bounds: expected a pair (u_min, u_max), received {bounds!r}")
-        lo, hi = (None, None) if bounds is None else bounds
+        lo, hi = (None, None) if bounds is None else check_bounds(bounds, self.u[0].shape[1])
         return feedback_law(self.u[phase][k], xr, self.gains[phase][k], x, lo, hi)
 
     def concatenated(self):

@@ -19,8 +19,8 @@ import numpy as np
 from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
 from .hybrid import HybridProblem, ProblemData, check_data, time_grids
 from .checks import invalid, require_float64
-from .ilqr import (ILQROptions, ILQRState, converged_to, gains_are_current, ilqr_init, ilqr_loop,
-                   ilqr_step, jit_cost_breakdown, jit_init)
+from .ilqr import (SCALE_FLOOR, ILQROptions, ILQRState, converged_to, gains_are_current,
+                   ilqr_init, ilqr_loop, ilqr_step, jit_cost_breakdown, jit_init)
 from .phases import max_gap
 from .shooting import gap_report, initial_states, jit_init_guess
 from .solution import Solution
@@ -72,8 +72,13 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
     options = ILQROptions() if options is None else options
     if not isinstance(options, ILQROptions):
         raise invalid("options", "stiffopt.ILQROptions", type(options).__name__)
-    if int(options.max_iter) < 1:
-        raise invalid("options.max_iter", "an integer >= 1", options.max_iter)
+    for nm in ("max_iter", "stall_iter"):
+        v = getattr(options, nm)
+        # an integral float (an option read back from JSON) is an integer; 1.5 ran 2
+        # iterations and True one
+        if isinstance(v, (bool, np.bool_)) or not np.isfinite(float(v)) or \
+                float(v) != int(float(v)) or int(float(v)) < 1:
+            raise invalid(f"options.{nm}", "an integer >= 1", v)
     for nm in ("tol", "mu_min", "mu_max", "mu_factor", "c1", "min_alpha"):
         v = float(getattr(options, nm))
         if not np.isfinite(v) or v <= 0:
@@ -92,10 +97,12 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
                       (options.reg_control, options.reg_state))
     if np.isnan(float(options.early_below)):
         raise invalid("options.early_below", "a number (not NaN)", options.early_below)
-    if int(options.stall_iter) < 1:
-        raise invalid("options.stall_iter", "an integer >= 1", options.stall_iter)
     if float(options.mu_min) > float(options.mu_max):
         raise invalid("options.mu_min", f"<= mu_max ({options.mu_max})", options.mu_min)
+    if float(options.c1) >= 1:
+        # c1 >= 1 asks a step to lower J by more than its model predicts: no step of a
+        # quadratic passes (LINE_SEARCH_FAILED on an LQ problem, blaming the problem)
+        raise invalid("options.c1", "a sufficient-decrease ratio in (0, 1)", options.c1)
     if float(options.min_alpha) > 1:
         raise invalid("options.min_alpha", "a step fraction in (0, 1]", options.min_alpha)
     return options
@@ -197,6 +204,13 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         jax.device_get(jit_cost_breakdown(problem, data, state.xs, state.us))
     gains = tuple(np.asarray(a) for a in L)
     status, message, xs = _checked(status, xs, us, gains, finite)
+    if status == Status.NON_FINITE and finite and breakdown is not None and \
+            first_nonfinite(gains) is None and not np.isfinite(float(breakdown.total)):
+        # finite states and controls with a NaN or inf cost: a cost term (or a parameter of
+        # one) is not finite; "its rollout is finite" alone read as a finite cost
+        message = (f"the cost of the last iterate is not finite (J = {float(breakdown.total)}: "
+                   f"NaN or inf in a cost term or in a parameter it uses; the states and "
+                   f"controls are finite): the result is that iterate, not a solution")
     info = dict(info or {})
     if status == Status.NON_FINITE and int(state.status) != int(Status.NON_FINITE) and \
             info.get("gradient") is not None and not np.all(np.isfinite(info["gradient"])):
@@ -235,7 +249,8 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
         terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
-                 "running": [float("inf")] * problem.num_phases, "duration": float("inf")}
+                 "running": [float("inf")] * problem.num_phases,
+                 "duration": float("inf") if problem.duration_cost is not None else 0.0}
         cost = float("inf")
     else:
         terms = {"terminal": float(breakdown.terminal),
@@ -284,7 +299,8 @@ def converged_message(info: dict, state: ILQRState, options) -> str:
     """The message of a ``CONVERGED`` solution naming the test that ended it, with its
     numbers (``info["stop_test"]``; a temporal solve's outer test and ``inner_stop_test``)."""
     inner = info.get("inner_stop_test", info.get("stop_test"))
-    scale = abs(float(jax.device_get(state.cost + state.dcost)))
+    # the tests' own scale: |J| floored at ilqr.SCALE_FLOOR
+    scale = max(abs(float(jax.device_get(state.cost + state.dcost))), SCALE_FLOOR)
     measure = float(jax.device_get(state.expected))
     if inner == "stall at model precision":
         text = (f"converged at the local model's precision: {options.stall_iter} accepted "

@@ -451,3 +451,78 @@ def test_the_policy_clips_to_the_solves_control_box_by_default(tmp_path):
         sol.policy(0, t, far, reference="linear")
     with pytest.raises(ValueError, match=r"bounds: expected a pair"):
         sol.policy(0, t, far, bounds=(1.0,))
+
+
+def test_every_duration_fixed_and_no_parameter_free_is_refused_by_name():
+    """Each update rule failed inside on its empty variables (a NumPy reduction error, an
+    IndexError, an AttributeError), and the multistart blamed its starts (session 36)."""
+    prob = _two_phases()
+    for method in ("quasi-newton", "gradient", "joint"):
+        with pytest.raises(ValueError, match="temporal.free: expected at least one True"):
+            so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(
+                method=method, free=[False, False]), progress=False)
+    with pytest.raises(ValueError, match="temporal.free: expected at least one True"):
+        so.solve_multistart(prob, 2, temporal=so.TemporalOptions(free=[False, False]))
+    with pytest.raises(ValueError, match="temporal.duration_bounds: expected"):
+        so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(
+            duration_bounds=([0.1, 0.1, 0.1], [3.0, 3.0])), progress=False)
+
+
+def test_rollout_and_total_cost_refuse_controls_of_another_grid():
+    """9 steps in a 12-step phase rolled a shorter phase out, an extra control column was
+    read as a control: each a wrong cost without an error."""
+    prob = _di()
+    data = prob.data()
+    good = (jnp.zeros((12, 1)),)
+    assert np.isfinite(float(so.total_cost(prob, data, good)))
+    for us in ((jnp.zeros((9, 1)),), (jnp.zeros((12, 2)),), (jnp.zeros(12),),
+               (jnp.zeros((12, 1)), jnp.zeros((12, 1)))):
+        with pytest.raises(ValueError, match="us: expected one array per phase"):
+            so.rollout(prob, data, us)
+        with pytest.raises(ValueError, match="us: expected one array per phase"):
+            so.total_cost(prob, data, us)
+
+
+def test_the_joint_solve_names_the_durations_it_left_on_their_bounds():
+    f = lambda x, u, p: jnp.array([x[1], u[0]])  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: u @ u, 14, 1.0)], [],
+                            lambda x, p: 100.0 * ((x[0] - 1) ** 2 + x[1] ** 2), 2, 1,
+                            x0=np.zeros(2))       # no cost on time: longer is always cheaper
+    sol = so.solve_spatiotemporal(prob, temporal=so.TemporalOptions(method="joint"),
+                                  progress=False)
+    assert sol.durations[0] == pytest.approx(4.0)
+    assert sol.info["durations_at_bound"] == [[0, "upper", pytest.approx(4.0)]]
+    assert "phase 0 at its upper bound 4 s" in sol.message
+
+
+def test_policy_bounds_and_integer_options_are_checked():
+    prob = _di()
+    sol = so.solve(prob)
+    x = sol.x[0][0] + 10.0
+    for bounds in ((np.zeros(2), np.ones(2)), (1.0, -1.0), (np.nan, 1.0)):
+        with pytest.raises(ValueError, match="bounds: expected"):
+            sol.policy(0, 0.3, x, bounds=bounds)
+    assert sol.policy(0, 0.3, x, bounds=(-0.5, None))[0] >= -0.5
+    for kw, name in (({"max_iter": 1.5}, "max_iter"), ({"max_iter": True}, "max_iter"),
+                     ({"stall_iter": 2.5}, "stall_iter"), ({"c1": 2.0}, "c1")):
+        with pytest.raises(ValueError, match=f"options.{name}"):
+            so.solve(prob, options=so.ILQROptions(**kw))
+    assert so.solve(prob, options=so.ILQROptions(max_iter=3.0)).iterations <= 3
+
+
+def _blows_up(x, u, p):
+    return jnp.array([x[1], u[0] + 0.0 * jnp.sqrt(x[0] + 0.1)])    # NaN for x[0] < -0.1
+
+
+def test_a_non_finite_cost_says_so_and_absent_terms_stay_zero():
+    """A NaN weight: the message said the rollout was finite (it is: its cost is not). A
+    rollout that blows up listed an infinite duration cost the problem does not have."""
+    prob = _di()
+    sol = so.solve(prob, params={"q": np.nan, "t": np.zeros(2)})
+    assert sol.status == so.Status.NON_FINITE and np.isnan(sol.cost)
+    assert "the cost of the last iterate is not finite" in sol.message
+    bad = so.HybridProblem([so.Phase(_blows_up, lambda x, u, p: u @ u, 20, 1.0)], [],
+                           lambda x, p: (x[0] - 1.0) ** 2, 2, 1, x0=np.zeros(2))
+    sol = so.solve(bad, u_init=np.array([-3.0]))
+    assert sol.status == so.Status.NON_FINITE
+    assert sol.cost_terms["duration"] == 0.0 and sol.cost_terms["running"] == [np.inf]

@@ -255,3 +255,40 @@ def test_finite_difference_mode_solves_its_inner_problems_with_the_state_space_r
     assert not lowered, lowered
     own = opts._replace(reg_state=jnp.asarray(3.0))
     assert float(inner.fd_inner_options(own).reg_state) == 3.0
+
+
+def _fall(x, u, p):
+    return jnp.array([x[1], -9.81 + u[0]])
+
+
+def _effort(x, u, p):
+    return u @ u
+
+
+def _on_floor(x, p):
+    return 1e4 * x[0] ** 2
+
+
+def _bounce(x, p):
+    return x.at[1].set(-0.8 * x[1])
+
+
+def _apex(x, p):
+    return 1e4 * ((x[0] - p["H"]) ** 2 + x[1] ** 2)
+
+
+def test_an_optimum_of_zero_cost_is_converged():
+    """A ball dropped from 1 m, bounced with restitution 0.8 to its apex at 0.64 m: J* = 0
+    at the closed-form durations sqrt(2/g) and 0.8 sqrt(2/g). The outer gradient test was
+    relative to |J| (8.9e-23 there, the gradient 1.8e-8 of rounding): NO_PROGRESS at the
+    exact optimum (session 36, a review). Its floor is now 1e-6 of the start's cost."""
+    t1 = np.sqrt(2.0 / 9.81)
+    for H in (0.64, 0.65):
+        phases = [so.Phase(_fall, _effort, 20, 0.4), so.Phase(_fall, _effort, 20, 0.4)]
+        prob = so.HybridProblem(phases, [so.Transition(_bounce, _on_floor)], _apex, 2, 1,
+                                x0=np.array([1.0, 0.0]), params={"H": H}, integrator="rk4")
+        sol = so.solve_spatiotemporal(prob, progress=False)
+        assert sol.status == so.Status.CONVERGED, sol.message
+        if H == 0.64:
+            assert sol.cost < 1e-18
+            np.testing.assert_allclose(sol.durations, [t1, 0.8 * t1], rtol=1e-6)

@@ -47,6 +47,7 @@ from ..ilqr import ILQRState
 from ..solver import (CHUNK, FixedTimeHistory, state_summary, finish, interrupted_stays,
                       jit_chunk, jit_init, make_solution, stop_test, traced_options)
 from ..status import Status
+from .updates import at_bounds
 
 _CACHE: dict = {}
 
@@ -167,6 +168,8 @@ def solve_joint(problem, data, us, options, t, variables, settings, callbacks=()
             # step (log units, at mu = 0, from the final gains' pass) says how stationary
             "gradient": None, "duration_step": np.asarray(state.l[-1].step).tolist(),
             "finite_difference_gradient": False}
+    info.update(at_bounds(variables, np.log(durations[list(free)]), settings.lo, settings.hi,
+                          durations, data.params))
     status = interrupted_stays(stopped, status, info)
     if status == Status.CONVERGED:
         info["stop_test"] = stop_test(state, options)

@@ -96,6 +96,8 @@ class OuterState(NamedTuple):
             finite differences of :math:`J^*` (after the last restart, :data:`FD_STEPS`).
         fd_step: ``(nv,)`` the stencil's offset per variable (0: not yet adapted,
             ``FD_STEPS * tol``; :data:`FD_QUADRATIC`).
+        cost0: ``()`` the cost of the first inner solve (the scale of the stationarity
+            test where J* goes to zero, :data:`~stiffopt.temporal.updates.STATIONARY_FLOOR`).
     """
 
     v: jnp.ndarray
@@ -113,6 +115,7 @@ class OuterState(NamedTuple):
     fd: jnp.ndarray = None
     fd_mode: jnp.ndarray = False
     fd_step: jnp.ndarray = None
+    cost0: jnp.ndarray = None
 
 
 def _typed(state: OuterState) -> OuterState:
@@ -129,7 +132,9 @@ def _typed(state: OuterState) -> OuterState:
                           else jnp.full((2 * state.v.shape[0],), jnp.inf, f),
                           fd_mode=jnp.asarray(state.fd_mode, bool),
                           fd_step=jnp.asarray(state.fd_step, f) if state.fd_step is not None
-                          else jnp.zeros((state.v.shape[0],), f))
+                          else jnp.zeros((state.v.shape[0],), f),
+                          cost0=jnp.asarray(state.cost if state.cost0 is None else state.cost0,
+                                            f))
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -301,7 +306,7 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     # in finite-difference mode the analytic gradient enters no quasi-Newton update (y = 0)
     g_rule = jnp.where(state.fd_mode, state.grad, g_new)
     ok, rule_state, stop = update.update(state.update, state.v, state.grad, state.cost, v_new,
-                                         inner.cost, g_rule, settings)
+                                         inner.cost, g_rule, settings, state.cost0)
     probing = state.probe > 0
     refined = state.refine & jnp.isfinite(inner.cost) & (inner.cost <= state.cost)
     ok = jnp.where(state.refine, refined, ok) & ~probing
@@ -333,7 +338,8 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     rule_state = _pick(use_fd, update.refresh(rule_state, g_fd, H_fd, h_ok, settings),
                        rule_state)
     Hinv_fd = jnp.diag(1.0 / jnp.diag(H_fd))
-    stop = jnp.where(use_fd & h_ok & stationary(state.v, g_fd, Hinv_fd, state.cost, settings),
+    stop = jnp.where(use_fd & h_ok & stationary(state.v, g_fd, Hinv_fd, state.cost, settings,
+                                                   state.cost0),
                      int(Status.CONVERGED), stop)
     probe = jnp.where(start_probes | redo, 1, jnp.where(probing & ~last, state.probe + 1, 0))
     s = v_new - state.v
@@ -356,7 +362,8 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
                              state.inner_iterations + inner.iteration, status, step, again,
                              state.restarts + again, probe,
                              jnp.where(start_probes | redo, jnp.inf, fd),
-                             state.fd_mode | fd_now, jnp.where(redo, new_offsets, offsets)))
+                             state.fd_mode | fd_now, jnp.where(redo, new_offsets, offsets),
+                             state.cost0))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,

@@ -179,8 +179,12 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
     if t.duration_bounds is None:
         lo, hi = nominal / 4.0, nominal * 4.0
     else:
-        lo = np.broadcast_to(np.asarray(t.duration_bounds[0], dtype=float), (K1,))
-        hi = np.broadcast_to(np.asarray(t.duration_bounds[1], dtype=float), (K1,))
+        try:
+            lo, hi = (np.broadcast_to(np.asarray(b, dtype=float), (K1,))
+                      for b in t.duration_bounds)
+        except (TypeError, ValueError):
+            raise _bad("duration_bounds", f"(lo, hi), each a number or {K1} numbers (one per "
+                       f"phase)", t.duration_bounds) from None
         if np.any(~np.isfinite(lo)) or np.any(lo <= 0) or np.any(~(hi >= lo)):   # NaN too
             raise _bad("duration_bounds", "0 < lo <= hi", f"lo={lo.tolist()}, hi={hi.tolist()}")
         if np.any(nominal < lo) or np.any(nominal > hi):
@@ -188,6 +192,11 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
                              f"[{lo.tolist()}, {hi.tolist()}], received {nominal.tolist()}")
     idx = tuple(i for i in range(K1) if free[i])
     names = tuple(t.free_params)
+    if not idx and not names:
+        # nothing to optimize: each update rule failed inside on its empty variables
+        raise _bad("free", "at least one True, or free_params (with every duration fixed "
+                   "and no parameter free there is nothing to optimize: stiffopt.solve is "
+                   "the fixed-time solve)", list(free))
     if names and not isinstance(data.params, dict):
         raise _bad("free_params", "problem.params to be a dict", type(data.params).__name__)
     logs = tuple(t.log_params)

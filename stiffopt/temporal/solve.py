@@ -24,7 +24,7 @@ from ..status import RUNNING, Status, batch_status
 from .loop import OuterState, final_solve, outer_loop, solve_from_python
 from .joint import solve_joint
 from .options import TemporalOptions, resolve
-from .updates import BOUND_TOL, QuasiNewton, outward
+from .updates import QuasiNewton, at_bounds, outward
 from .variables import get_param, jit_unpack, unpack, with_floats
 
 
@@ -172,17 +172,8 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "finite_difference_gradient": bool(st.fd_mode),
             "outer_hessian": _model_hessian(st)}
     # the variables the loop left on their box: say so (the optimum may lie beyond them)
-    v, lo, hi = (np.asarray(a, dtype=float) for a in (st.v, settings.lo, settings.hi))
-    side = np.where(v >= hi - BOUND_TOL, "upper", np.where(v <= lo + BOUND_TOL, "lower", ""))
-    nf = len(variables.free_idx)     # durations first, then the free parameters
-    at = [[int(j), str(side[i]), float(final.durations[j])]
-          for i, j in enumerate(variables.free_idx) if side[i]]
-    if at:
-        info["durations_at_bound"] = at
-    at_p = [[name, str(side[nf + k]), float(np.asarray(get_param(final.params, name)))]
-            for k, name in enumerate(variables.param_names) if side[nf + k]]
-    if at_p:
-        info["params_at_bound"] = at_p
+    info.update(at_bounds(variables, st.v, settings.lo, settings.hi, final.durations,
+                          final.params))
     # the gradient's part that a step may follow (the variables pressing on a bound held)
     g = np.asarray(st.grad, dtype=float)
     pressing = np.asarray(outward(st.v, st.grad, settings))

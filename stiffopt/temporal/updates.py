@@ -39,7 +39,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 
+from ..ilqr import SCALE_FLOOR
 from ..status import RUNNING, Status
 from . import variables as var
 
@@ -98,17 +100,49 @@ def projected_newton(Hinv, g, active):
     return jnp.where(active, 0.0, -(y - Hinv @ jnp.where(active, z, 0.0)))
 
 
-def stationary(v, g, Hinv, cost, settings):
+STATIONARY_FLOOR = 1e-6
+"""... where ``|J|`` is at least ``STATIONARY_FLOOR`` times the cost of the first inner solve
+(the start's): below that the gradient test takes this floor instead, and a cost below the
+inner solves' absolute floor (:data:`stiffopt.ilqr.SCALE_FLOOR`) is zero to the solver's
+precision (the Newton step's test alone decides). A cost driven to zero (a bouncing ball's
+exact apex: J 8.9e-23 at the closed-form durations, the gradient 1.8e-8 of rounding) has
+no scale of its own, and a test relative to it failed at its exact optimum
+(``NO_PROGRESS``, session 36), also where a solve starts there (a multistart's re-solve)."""
+
+
+def at_bounds(variables, v, lo, hi, durations, params) -> dict:
+    """``Solution.info``'s entries for the outer variables left on their box:
+    ``{"durations_at_bound": [[phase, "lower" | "upper", duration], ...], "params_at_bound":
+    [[name, side, value], ...]}``, each only where some is (the optimum may lie beyond them;
+    the outer loop's and the joint solve's messages name them)."""
+    v, lo, hi = (np.asarray(a, dtype=float) for a in (v, lo, hi))
+    side = np.where(v >= hi - BOUND_TOL, "upper", np.where(v <= lo + BOUND_TOL, "lower", ""))
+    nf = len(variables.free_idx)     # durations first, then the free parameters
+    out = {}
+    at = [[int(j), str(side[i]), float(durations[j])]
+          for i, j in enumerate(variables.free_idx) if side[i]]
+    if at:
+        out["durations_at_bound"] = at
+    at_p = [[name, str(side[nf + k]), float(np.asarray(var.get_param(params, name)))]
+            for k, name in enumerate(variables.param_names) if side[nf + k]]
+    if at_p:
+        out["params_at_bound"] = at_p
+    return out
+
+
+def stationary(v, g, Hinv, cost, settings, cost0=0.0):
     """Whether the timing ``v`` with gradient ``g`` and inverse Hessian estimate ``Hinv`` is
     stationary: the Newton step with the variables that press on a bound of the box held
     there (:func:`projected_newton`, then clipped to the box) is below
     :data:`STATIONARY_STEPS` ``* tol`` and the gradient (its inward part at a bound) below
-    :data:`STATIONARY_GRADIENT` ``* |J|``."""
+    :data:`STATIONARY_GRADIENT` ``* |J|`` (``|J|`` floored at :data:`STATIONARY_FLOOR`
+    times the start's cost ``cost0``; none below :data:`stiffopt.ilqr.SCALE_FLOOR`)."""
     active = outward(v, g, settings)
     g_free = jnp.where(active, 0.0, g)
     newton = jnp.clip(v + projected_newton(Hinv, g, active), settings.lo, settings.hi) - v
+    scale = jnp.maximum(jnp.abs(cost), STATIONARY_FLOOR * jnp.abs(cost0))
     return (_max_abs(newton) <= STATIONARY_STEPS * settings.tol) & (
-        _max_abs(g_free) <= STATIONARY_GRADIENT * jnp.maximum(jnp.abs(cost), 1e-12))
+        (_max_abs(g_free) <= STATIONARY_GRADIENT * scale) | (jnp.abs(cost) <= SCALE_FLOOR))
 
 
 class NoState(NamedTuple):
@@ -153,7 +187,7 @@ class GradientStep:
     def refresh(self, state, g, H, ok, settings) -> StepScale:
         return state
 
-    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
+    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings, cost0=0.0):
         """Keep a step that lowers the cost; otherwise halve the rate. A step below the
         tolerance stops: ``CONVERGED`` where it did not raise the cost (the rule's own test,
         no stationarity test; a zero step, with every variable pressing on a bound, ends
@@ -202,7 +236,7 @@ class QuasiNewton:
         dv = dv * jnp.minimum(1.0, state.radius / jnp.maximum(jnp.max(jnp.abs(dv)), 1e-300))
         return jnp.clip(v + dv, settings.lo, settings.hi)
 
-    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings):
+    def update(self, state, v, g, cost, v_new, cost_new, g_new, settings, cost0=0.0):
         """Accept a step that lowers the cost; BFGS update of the inverse Hessian on an
         accepted step with positive curvature; the radius doubles (up to its maximum) on
         acceptance and shrinks to a quarter of the step on rejection. A step or a radius
@@ -235,7 +269,8 @@ class QuasiNewton:
         g_kept = jnp.where(accept, g_new, g)
         cost_kept = jnp.where(accept, cost_new, cost)
         small = (step <= settings.tol) | (radius <= settings.tol)
-        stop = jnp.where(small, jnp.where(stationary(v_kept, g_kept, Hinv, cost_kept, settings),
+        stop = jnp.where(small, jnp.where(stationary(v_kept, g_kept, Hinv, cost_kept, settings,
+                                                     cost0),
                                           int(Status.CONVERGED), int(Status.NO_PROGRESS)),
                          RUNNING)
         return accept, TrustRegion(Hinv, jnp.asarray(radius, jnp.float64)), stop
