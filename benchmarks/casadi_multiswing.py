@@ -96,7 +96,7 @@ def solve(mp, u_guess, x_guess, verbose=False, max_iter=3000):
     opti.set_initial(tau, nominal)
     opti.minimize(J)
     t_setup = time.perf_counter() - t_setup
-    sol, status, elapsed = run_ipopt(opti, verbose, max_iter)
+    sol, status, elapsed, _ = run_ipopt(opti, verbose, max_iter)   # setup included
     durations = np.asarray(sol.value(tau), dtype=float).ravel()
     xs = [np.asarray(sol.value(X)).T for X in Xs]
     errors = ms.grasp_errors(xs, mp)

@@ -41,22 +41,43 @@ def casadi_dynamics(ca, robot, act):
     return f, Ffun
 
 
-def run_ipopt(opti, verbose=False, max_iter=3000):
-    """Solve ``opti`` with IPOPT; returns ``(solution or last iterate, status, seconds)``."""
+def run_ipopt(opti, verbose=False, max_iter=3000, repeats=0):
+    """Solve ``opti`` with IPOPT; returns ``(solution or last iterate, status, solve_s,
+    first_s)``.
+
+    ``first_s`` is the first ``opti.solve()``: CasADi builds the NLP solver's functions
+    (its derivatives' expression graphs, the compilation of this peer) and IPOPT solves.
+    ``solve_s`` is the median of ``repeats`` further solves of the built problem from the
+    same initial guess (Opti keeps the initial values it was given; a re-solve that takes
+    another number of iterations is refused, it would not be the same solve): the peer's
+    time after its setup, as stiffopt's times are after compilation. With ``repeats = 0``
+    it is ``first_s``, setup included."""
     opti.solver("ipopt", {"ipopt.print_level": 5 if verbose else 0, "print_time": False,
                           "ipopt.max_iter": max_iter, "ipopt.tol": 1e-8})
-    t0 = time.perf_counter()
-    try:
-        sol = opti.solve()
-        status = "Solve_Succeeded"
-    except RuntimeError:
-        sol = opti.debug
-        status = opti.stats().get("return_status", "failed")
-    return sol, status, time.perf_counter() - t0
+
+    def once():
+        t0 = time.perf_counter()
+        try:
+            sol = opti.solve()
+            status = "Solve_Succeeded"
+        except RuntimeError:
+            sol = opti.debug
+            status = opti.stats().get("return_status", "failed")
+        return sol, status, time.perf_counter() - t0, int(opti.stats()["iter_count"])
+
+    sol, status, first_s, iters = once()
+    times = []
+    for _ in range(repeats):
+        sol, again, elapsed, it = once()
+        if (again, it) != (status, iters):
+            raise RuntimeError(f"IPOPT's re-solve from the same guess ended {again} after {it} "
+                               f"iterations, the first solve {status} after {iters}")
+        times.append(elapsed)
+    return sol, status, float(np.median(times)) if times else first_s, first_s
 
 
 def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose=False,
-          d_start=0.42):
+          d_start=0.42, repeats=0):
     import casadi as ca
     import jax.numpy as jnp
 
@@ -117,9 +138,9 @@ def solve(N=400, fixed_stiffness=False, T0=0.8, u2_0=0.3, d_target=0.46, verbose
     if not fixed_stiffness:
         opti.set_initial(U2, 0.0)
     t_setup = time.perf_counter() - t_setup
-    sol, status, elapsed = run_ipopt(opti, verbose)
+    sol, status, elapsed, first_s = run_ipopt(opti, verbose, repeats=repeats)
     return {"J": float(sol.value(J)), "T": float(sol.value(T)), "solve_s": elapsed,
-            "setup_s": t_setup, "status": status, "iterations": int(opti.stats()["iter_count"]),
+            "first_s": first_s, "setup_s": t_setup, "status": status, "iterations": int(opti.stats()["iter_count"]),
             "u2": float(sol.value(u2c)) if fixed_stiffness else None, "model_max_diff": err}
 
 

@@ -81,13 +81,13 @@ def peer_casadi(N, fixed=False):
         t0 = time.perf_counter()
         sol = so.solve_spatiotemporal(prob, u0, temporal=t_opts, options=bx.SOLVER_OPTIONS)
         runs.append(time.perf_counter() - t0)
-    peer = [ipopt_solve(N, fixed) for _ in range(2)]
-    ours_s, peer_s = float(np.median(runs)), float(np.median([p["solve_s"] for p in peer]))
+    peer = [ipopt_solve(N, fixed, repeats=2)]     # built once, timed over 2 re-solves
+    ours_s, peer_s = float(np.median(runs)), peer[0]["solve_s"]
     return {"name": f"swing_free_T{'_fixed_stiffness' if fixed else ''}_N{N}",
             "peer": "casadi+ipopt", "ours_s": ours_s, "peer_s": peer_s,
             "ratio": peer_s / ours_s, "ours_J": sol.cost, "peer_J": peer[0]["J"],
             "ours_T": sol.final_time, "peer_T": peer[0]["T"], "ours_setup_s": setup,
-            "peer_setup_s": peer[0]["setup_s"], "ours_iterations": sol.iterations,
+            "peer_setup_s": peer[0]["setup_s"], "peer_first_s": peer[0]["first_s"], "ours_iterations": sol.iterations,
             "peer_iterations": peer[0]["iterations"], "peer_status": peer[0]["status"]}
 
 

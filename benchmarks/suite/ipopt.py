@@ -37,8 +37,11 @@ def _step(ca, f, integrator):
     return ca.Function("F", [x, u, dt], [xn])
 
 
-def solve(sp: SuiteProblem, verbose=False, max_iter=3000) -> dict:
-    """Solve ``sp`` with IPOPT. Returns ``{J, durations, status, iterations, solve_s}``."""
+def solve(sp: SuiteProblem, verbose=False, max_iter=3000, repeats=0) -> dict:
+    """Solve ``sp`` with IPOPT. Returns ``{J, durations, status, iterations, solve_s,
+    first_s}``: ``solve_s`` the median of ``repeats`` re-solves of the built problem (after
+    CasADi's setup, as stiffopt's times are after compilation), ``first_s`` the first solve
+    with the setup (``casadi_swing.run_ipopt``)."""
     import casadi as ca
     M = casadi_ops()
     n, m, p = sp.state_dim, sp.control_dim, sp.params
@@ -82,7 +85,8 @@ def solve(sp: SuiteProblem, verbose=False, max_iter=3000) -> dict:
     if sp.duration_cost is not None:
         J += sp.duration_cost(ca.vertcat(*taus), p, M)
     opti.minimize(J)
-    sol, status, elapsed = run_ipopt(opti, verbose, max_iter)
+    sol, status, elapsed, first_s = run_ipopt(opti, verbose, max_iter, repeats)
     durs = np.array([float(sol.value(t)) if not isinstance(t, float) else t for t in taus])
     return {"J": float(sol.value(J)), "durations": durs.tolist(), "status": status,
-            "iterations": int(opti.stats()["iter_count"]), "solve_s": elapsed}
+            "iterations": int(opti.stats()["iter_count"]), "solve_s": elapsed,
+            "first_s": first_s}

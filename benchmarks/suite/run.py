@@ -5,7 +5,9 @@ default options (``stiffopt.solve`` for fixed times, ``stiffopt.solve_spatiotemp
 free ones) and by each peer that applies (CasADi + IPOPT always; Crocoddyl on fixed-time
 single-phase problems; trajax on those without bounds), on the same discretization, cost
 and initial guess. Per solver: status, iterations, wall time (after compilation, median of
-``--repeats``), J and durations; for stiffopt also the compile time and its time to reach
+``--repeats``; IPOPT's after CasADi's setup, its NLP built once and re-solved from the same
+guess: before session 36 each repeat built it anew, which counted CasADi's construction of
+the solver's functions in IPOPT's time and none of stiffopt's compilation), J and durations; for stiffopt also the compile time and its time to reach
 each peer's final J within 0.5 % (from its per-iteration history: the wall time times the
 fraction of its iLQR iterations done when the cost first got there; "never" if it did not).
 
@@ -105,8 +107,8 @@ def cases(quick):
     N = 100 if quick else 400
     for ds, dt in (swing.TASKS[:2] if quick else swing.TASKS):
         out.append((swing.task_name(ds, dt, N), swing.stiffopt_problem(ds, dt, N), swing.GUESS,
-                    True, {"ipopt": lambda ds=ds, dt=dt: _median_ipopt(
-                        lambda: swing.solve_ipopt(ds, dt, N))}))
+                    True, {"ipopt": lambda ds=ds, dt=dt: swing.solve_ipopt(ds, dt, N,
+                                                                          REPEATS[0])}))
     return out
 
 
@@ -115,15 +117,10 @@ TRAJAX = [None]
 
 
 def peers_ipopt(sp):
+    """IPOPT's solve: built once, timed over ``REPEATS`` re-solves from the same guess (its
+    setup, CasADi's counterpart of stiffopt's compilation, in ``first_s``)."""
     from suite import ipopt
-    return _median_ipopt(lambda: ipopt.solve(sp))
-
-
-def _median_ipopt(fn):
-    runs = [fn() for _ in range(REPEATS[0])]
-    r = dict(runs[0])
-    r["solve_s"] = float(np.median([x["solve_s"] for x in runs]))
-    return r
+    return ipopt.solve(sp, repeats=REPEATS[0])
 
 
 def compare(ours, sol, rows):
@@ -287,7 +284,8 @@ def main(argv=None):
           "options (rows `stiffopt reg_state`: the state-space regularization instead, "
           "`reg_control = 0, reg_state = 1`, compared with the best peer; `stiffopt "
           f"multistart {MULTISTARTS}`: {MULTISTARTS} start durations); times after "
-          f"compilation, median of {REPEATS[0]}; ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
+          f"compilation, median of {REPEATS[0]} (IPOPT: after CasADi's setup, the NLP built "
+          "once and re-solved from the same guess); ratios: peer/ours time (> 1: stiffopt faster), ours/peer J (> 1: "
           "stiffopt worse); 'ours to peer J': stiffopt's time to first reach the peer's J "
           "within 0.5 %.", "", *table(rows), "", *summary(rows), *[f"\nNote: {n}" for n in notes]]
     print("\n".join(summary(rows)))

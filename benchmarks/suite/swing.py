@@ -29,11 +29,11 @@ def stiffopt_problem(d_start, d_target, N):
     return bx.swing_problem(d_start=d_start, d_target=d_target, N=N)
 
 
-def solve_ipopt(d_start, d_target, N) -> dict:
+def solve_ipopt(d_start, d_target, N, repeats=0) -> dict:
     from casadi_swing import solve
-    r = solve(N, d_start=d_start, d_target=d_target)
+    r = solve(N, d_start=d_start, d_target=d_target, repeats=repeats)
     return {"J": r["J"], "durations": [r["T"]], "status": r["status"],
-            "iterations": r["iterations"], "solve_s": r["solve_s"]}
+            "iterations": r["iterations"], "solve_s": r["solve_s"], "first_s": r["first_s"]}
 
 
 GUESS = np.zeros(2)
