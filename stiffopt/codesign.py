@@ -182,7 +182,9 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
             start design only (for a check against finite differences; ``success`` is then
             ``False``: nothing was optimized).
         tol: L-BFGS-B's ``ftol`` and ``gtol`` on F in units of its value at the start design
-            (relative at every scale of the cost); ``success`` also needs the result's
+            (so independent of the cost's scale, though relative to the start's F, not to
+            the current one: below it SciPy's ftol test is ``tol |F_start|``); ``success``
+            also needs the result's
             projected gradient (same units, per unit of the packed variables) below
             ``sqrt(tol)`` (:func:`not_stationary`).
         verbose: print one line per evaluation.
@@ -264,8 +266,8 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
         res = type("Evaluated", (), {"success": False, "message": (
             "max_iter = 0: F and its gradient at the start design, not optimized")})()
     else:
-        # F in units of |F| at the start, so that the tolerances are relative at every
-        # scale of the cost (SciPy's ftol divides by max(|F|, 1): absolute for F < 1)
+        # F in units of |F| at the start, so that the tolerances do not depend on the
+        # cost's scale (SciPy's ftol divides by max(|F|, 1): absolute for F < 1)
         F0, g0 = evaluate(z0)
         scale = abs(F0) if np.isfinite(F0) and F0 != 0 else 1.0
         cached = {z0.tobytes(): (F0, g0)}

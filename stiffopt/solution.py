@@ -57,14 +57,14 @@ def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.
 
 def check_bounds(bounds, m: int):
     """``(lo, hi)``, each ``(m,)``, from a pair of numbers or ``(m,)`` arrays (``None``: no
-    bound on that side), after refusing (ValueError naming ``bounds``) another shape, a
+    bound on that side, returned as -inf / +inf: ``(None, u_max)`` had been ignored whole),
+    after refusing (ValueError naming ``bounds``) another shape, a
     NaN or ``lo > hi``: a policy clipped to ``(zeros(2), ones(2))`` for one control returned
     two commands, and one to ``(1, -1)`` the upper bound (a review, session 36)."""
     out = []
-    for side in bounds:
-        if side is None:
-            out.append(None)
-            continue
+    for side, none in zip(bounds, (-np.inf, np.inf)):
+        if side is None:        # no bound on that side (feedback_law clips only with both)
+            side = none
         try:
             a = np.broadcast_to(np.asarray(side, dtype=float), (m,))
         except (TypeError, ValueError):
@@ -72,8 +72,7 @@ def check_bounds(bounds, m: int):
                              f"({m},) array, received {bounds!r}") from None
         out.append(a)
     lo, hi = out
-    if any(a is not None and np.any(np.isnan(a)) for a in out) or (
-            lo is not None and hi is not None and np.any(lo > hi)):
+    if any(np.any(np.isnan(a)) for a in out) or np.any(lo > hi):
         raise ValueError(f"bounds: expected u_min <= u_max, no NaN, received {bounds!r}")
     return lo, hi
 

@@ -503,6 +503,7 @@ def test_policy_bounds_and_integer_options_are_checked():
         with pytest.raises(ValueError, match="bounds: expected"):
             sol.policy(0, 0.3, x, bounds=bounds)
     assert sol.policy(0, 0.3, x, bounds=(-0.5, None))[0] >= -0.5
+    assert sol.policy(0, 0.3, x, bounds=(None, 0.5))[0] <= 0.5      # was ignored whole
     for kw, name in (({"max_iter": 1.5}, "max_iter"), ({"max_iter": True}, "max_iter"),
                      ({"stall_iter": 2.5}, "stall_iter"), ({"c1": 2.0}, "c1")):
         with pytest.raises(ValueError, match=f"options.{name}"):

@@ -107,7 +107,8 @@ inner solves' absolute floor (:data:`stiffopt.ilqr.SCALE_FLOOR`) is zero to the 
 precision (the Newton step's test alone decides). A cost driven to zero (a bouncing ball's
 exact apex: J 8.9e-23 at the closed-form durations, the gradient 1.8e-8 of rounding) has
 no scale of its own, and a test relative to it failed at its exact optimum
-(``NO_PROGRESS``, session 36), also where a solve starts there (a multistart's re-solve)."""
+(``NO_PROGRESS``, session 36), also where a solve starts at such an optimum (a multistart's
+re-solve: there the start's cost is as small, and only a J* below ``SCALE_FLOOR`` passes)."""
 
 
 def at_bounds(variables, v, lo, hi, durations, params) -> dict:
