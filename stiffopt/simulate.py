@@ -249,7 +249,8 @@ class EventPhase:
 
 def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
                     t_end: float, max_events: int = 10000, control_dt=1e-3, arm_after=0.0,
-                    min_phase=1e-3, failure: Optional[Callable] = None, disturbance: Optional[Callable] = None,
+                    min_phase=1e-3, failure: Optional[Callable] = None,
+                    disturbance: Optional[Callable] = None, done: Optional[Callable] = None,
                     method: str = "DOP853", rtol: float = 1e-9, atol: float = 1e-9):
     """Event-based hybrid simulation with a time-indexed feedback policy.
 
@@ -266,6 +267,11 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         failure: optional ``fail(x) -> bool`` checked at every sample; stops the run.
         disturbance: optional ``d(t, x, phase) -> (n,)`` added to the state derivative
             (``phase`` the index of the running phase).
+        done: optional ``done(phase, t_in_phase, x) -> bool`` (the policy's arguments)
+            checked at every sample: ``True`` ends the run there, neither failed nor capped
+            (``result["done"]``), e.g. at the end of a last phase that a controller re-times,
+            which no guard on the state can tell:
+            ``done=lambda j, s, x: j == 3 and s >= ctrl.phase_end(3)``.
 
     Returns:
         dict with ``t`` ``(S,)``, ``x`` ``(S, n)``, ``u`` ``(S, m)``, ``phase`` ``(S,)``,
@@ -274,7 +280,8 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         each phase an event ended), ``failed`` (bool) / ``reason`` (``"chattering: ..."``,
         ``"non-finite state"``, ``"non-finite control ..."``, ``"non-finite state
         derivative ..."``, ``"the ODE solver failed ..."``, ``"failure condition"`` or
-        ``""``) and ``capped`` (the run stopped at ``max_events`` events before ``t_end``).
+        ``""``), ``capped`` (the run stopped at ``max_events`` events before ``t_end``) and
+        ``done`` (``done`` ended it).
         A run that reaches ``t_end`` is neither failed nor capped, whatever phase it is in
         then (``phase[-1]``; a guard that never fired leaves its phase running to
         ``t_end``: compare ``len(events)`` with the events you expect).
@@ -296,7 +303,7 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
                          f"received {control_dt}, {arm_after}, {min_phase}")
     t, x, j, t_phase = 0.0, np.asarray(x0, dtype=float), 0, 0.0
     T, X, U, PH, events, event_states, durations = [t], [x.copy()], [], [j], [], [], []
-    failed, reason = False, ""
+    failed, reason, finished = False, "", False
     while t < t_end and len(events) < max_events:
         u = np.asarray(policy(j, t - t_phase, x), dtype=float)
         if not np.all(np.isfinite(u)):
@@ -352,8 +359,12 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         if failure is not None and failure(x):
             failed, reason = True, "failure condition"
             break
+        if done is not None and done(j, t - t_phase, x):
+            finished = True
+            break
     U.append(U[-1] if U else np.zeros(0))
     return {"t": np.asarray(T), "x": np.asarray(X), "u": np.asarray(U), "phase": np.asarray(PH),
             "events": events, "event_states": np.asarray(event_states).reshape(-1, len(x)),
             "phase_durations": np.asarray(durations), "failed": failed, "reason": reason,
-            "capped": bool(not failed and len(events) >= max_events and t < t_end)}
+            "capped": bool(not failed and not finished and len(events) >= max_events
+                           and t < t_end), "done": finished}

@@ -36,6 +36,17 @@ def test_without_the_check_the_event_cap_is_flagged():
     assert not sim["failed"] and sim["capped"] and len(sim["events"]) == 40
 
 
+def test_a_run_ends_where_done_says_in_the_phase_s_own_time():
+    """The ball's second flight (phase 0 again after the first bounce: rising) ended by
+    ``done`` 0.1 s into it: the run stops there, neither failed nor capped, one event."""
+    sim = simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
+                          t_end=3.0, control_dt=1e-2,
+                          done=lambda j, s, x: s >= 0.1 - 1e-12 and x[1] > 0)
+    assert sim["done"] and not sim["failed"] and not sim["capped"]
+    assert len(sim["events"]) == 1
+    assert sim["t"][-1] == pytest.approx(np.sqrt(2 * H0 / G) + 0.1, abs=1e-9)
+
+
 def test_bad_min_phase_is_rejected():
     with pytest.raises(ValueError, match="min_phase"):
         simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
