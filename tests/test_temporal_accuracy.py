@@ -292,3 +292,37 @@ def test_an_optimum_of_zero_cost_is_converged():
         if H == 0.64:
             assert sol.cost < 1e-18
             np.testing.assert_allclose(sol.durations, [t1, 0.8 * t1], rtol=1e-6)
+
+
+def _pend(x, u, p):
+    return jnp.array([x[1], -9.81 * jnp.sin(x[0]) + u[0]])
+
+
+def _pend_running(x, u, p):
+    return p["s"] * (u @ u + 0.1 * x[1] ** 2)
+
+
+def _pend_up(x, p):
+    return p["s"] * 100.0 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2)
+
+
+def _pend_time(d, p):
+    return p["s"] * jnp.sum(d)
+
+
+def test_the_outer_loop_takes_the_same_path_at_every_scale_of_the_cost():
+    """A pendulum swing-up with free T, its cost x 1e-6: the same outer and inner
+    iterations and T*. The BFGS update's curvature test was absolute (s'y > 1e-12): at
+    scales 1e-4 and 1e-8 it skipped updates and T* moved in the 5th digit (a review,
+    session 36)."""
+    sols = []
+    for scale in (1.0, 1e-6):
+        prob = so.HybridProblem([so.Phase(_pend, _pend_running, 40, 3.0)], [], _pend_up, 2, 1,
+                                x0=np.zeros(2), params={"s": scale}, u_min=-4.0, u_max=4.0,
+                                duration_cost=_pend_time, integrator="rk4")
+        sols.append(so.solve_spatiotemporal(prob, u_init=np.array([0.5]), progress=False))
+    a, b = sols
+    assert a.status == b.status == so.Status.CONVERGED
+    assert (a.iterations, a.info["outer_iterations"]) == (b.iterations, b.info["outer_iterations"])
+    np.testing.assert_allclose(b.durations, a.durations, rtol=1e-9)
+    np.testing.assert_allclose(b.cost, 1e-6 * a.cost, rtol=1e-9)

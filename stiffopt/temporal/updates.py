@@ -100,6 +100,10 @@ def projected_newton(Hinv, g, active):
     return jnp.where(active, 0.0, -(y - Hinv @ jnp.where(active, z, 0.0)))
 
 
+BFGS_CURVATURE = 1e-12
+"""A BFGS update needs :math:`s^T y > ` ``BFGS_CURVATURE`` :math:`|s| |y|` (the cosine of the
+step and the gradient change; relative, so the updates do not depend on the cost's scale)."""
+
 STATIONARY_FLOOR = 1e-6
 """... where ``|J|`` is at least ``STATIONARY_FLOOR`` times the cost of the first inner solve
 (the start's): below that the gradient test takes this floor instead, and a cost below the
@@ -251,11 +255,14 @@ class QuasiNewton:
         accept = jnp.isfinite(cost_new) & (cost_new < cost)
         y = g_new - g
         sy = s @ y
-        rho = 1.0 / jnp.where(sy > 1e-12, sy, 1.0)
+        # positive curvature relative to |s| |y| (an absolute 1e-12 skipped the updates of a
+        # cost scaled by 1e-4: another path, T* in the 5th digit; a review, session 36)
+        curved = sy > BFGS_CURVATURE * jnp.sqrt((s @ s) * (y @ y))
+        rho = 1.0 / jnp.where(curved, sy, 1.0)
         I = jnp.eye(s.shape[0])
         H_bfgs = (I - rho * jnp.outer(s, y)) @ state.Hinv @ (I - rho * jnp.outer(y, s)) \
             + rho * jnp.outer(s, s)
-        Hinv = jnp.where(accept & (sy > 1e-12), H_bfgs, state.Hinv)
+        Hinv = jnp.where(accept & curved, H_bfgs, state.Hinv)
         radius = jnp.where(accept, jnp.minimum(2.0 * state.radius, settings.radius_max),
                            0.25 * jnp.minimum(state.radius, step))
         # A step or radius below tol stops. It is CONVERGED only where the kept point is
