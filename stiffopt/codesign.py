@@ -184,9 +184,8 @@ def solve_codesign(problem: HybridProblem, data_batch=None, weights=None, *,
         tol: L-BFGS-B's ``ftol`` and ``gtol`` on F in units of its value at the start design
             (so independent of the cost's scale, though relative to the start's F, not to
             the current one: below it SciPy's ftol test is ``tol |F_start|``); ``success``
-            also needs the result's
-            projected gradient (same units, per unit of the packed variables) below
-            ``sqrt(tol)`` (:func:`not_stationary`).
+            also needs the result's projected gradient (same units, per unit of the packed
+            variables) below ``sqrt(tol)`` (:func:`not_stationary`).
         verbose: print one line per evaluation.
 
     Returns:

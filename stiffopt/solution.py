@@ -55,6 +55,7 @@ def check_policy_arguments(phase, t_in_phase, x, num_phases: int, n: int) -> np.
         raise ValueError(f"x: expected a state of shape ({n},), received shape {x.shape}")
     return x
 
+
 def check_bounds(bounds, m: int):
     """``(lo, hi)``, each ``(m,)``, from a pair of numbers or ``(m,)`` arrays (``None``: no
     bound on that side, returned as -inf / +inf: ``(None, u_max)`` had been ignored whole),

@@ -248,7 +248,9 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
         status, message = _with_gaps(status, message, jax.device_get(state.gaps), xs, info)
     durations = np.asarray(data.durations, dtype=float)
     if breakdown is None:
-        terms = {"terminal": float("inf"), "via": [float("inf")] * len(problem.transitions),
+        terms = {"terminal": float("inf"),
+                 "via": [float("inf") if tr.via_cost is not None else 0.0
+                         for tr in problem.transitions],
                  "running": [float("inf")] * problem.num_phases,
                  "duration": float("inf") if problem.duration_cost is not None else 0.0}
         cost = float("inf")
