@@ -236,7 +236,8 @@ def reach_figure(res: dict, maps: dict = None):
         ax.set_ylabel("spring constant kappa [N/m]")
         cd = res["codesign"].get(kind)
         ax.set_title(f"{kind} stiffness: reachable bars [m]" + (
-            f"\nco-design 0.40-0.60 m: kappa {cd['kappa']:.0f}, B {cd['B']:.4f}" if cd else ""),
+            f"\nco-design 0.40-0.60 m: kappa {cd['kappa']:.0f}, B {cd['B']:.4f}"
+            + ("" if cd.get("success") else " (not successful)") if cd else ""),
             fontsize=9)
         if PAPER["kappa"] in g["kappa"] and PAPER["B"] in g["B"]:
             ax.add_patch(plt.Rectangle((g["B"].index(PAPER["B"]) - 0.5,
