@@ -528,11 +528,7 @@ class MPCController:
         # a plan whose start lies ahead (planned from a predicted state) applies its first
         # step until then, as the law before a phase's start always did
         t_plan = max(t_in_phase - off, 0.0)
-        if o.reference == "hold":
-            u = pl.sol.policy(lj, t_plan, x)
-        else:
-            u = sampled_law(pl.sol, lj, t_plan, x)
-        u = np.clip(u, self._lo, self._hi)
+        u = np.clip(pl.sol.policy(lj, t_plan, x, reference=o.reference), self._lo, self._hi)
         if self.estimator is not None:
             self.estimator.record(phase, t_in_phase, x, u)
         return u

@@ -62,6 +62,8 @@ def check_bounds(bounds, m: int):
     after refusing (ValueError naming ``bounds``) another shape, a
     NaN or ``lo > hi``: a policy clipped to ``(zeros(2), ones(2))`` for one control returned
     two commands, and one to ``(1, -1)`` the upper bound (a review, session 36)."""
+    if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+        raise ValueError(f"bounds: expected a pair (u_min, u_max), received {bounds!r}")
     out = []
     for side, none in zip(bounds, (-np.inf, np.inf)):
         if side is None:        # no bound on that side (feedback_law clips only with both)
@@ -184,10 +186,9 @@ class Solution:
         if reference == "interpolate":
             s = float(np.clip((t_in_phase - tj[k]) / (tj[k + 1] - tj[k]), 0.0, 1.0))
             xr = (1.0 - s) * xr + s * np.asarray(self.x[phase][k + 1])
-        bounds = self.bounds if bounds is None else bounds
-        if bounds is not None and (not isinstance(bounds, (tuple, list)) or len(bounds) != 2):
-            raise ValueError(f"bounds: expected a pair (u_min, u_max), received {bounds!r}")
-        lo, hi = (None, None) if bounds is None else check_bounds(bounds, self.u[0].shape[1])
+        # the solve's own box as it is (checked once, by the solve); a caller's checked
+        lo, hi = (self.bounds or (None, None)) if bounds is None else \
+            check_bounds(bounds, self.u[0].shape[1])
         return feedback_law(self.u[phase][k], xr, self.gains[phase][k], x, lo, hi)
 
     def concatenated(self):
