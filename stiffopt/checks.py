@@ -24,6 +24,35 @@ def not_allowed(key: str, value, expected: str, error: type = ValueError) -> Val
     return error(f"{key}: value {value!r} is not allowed: expected {expected}")
 
 
+def is_integer(v, lo, hi=None) -> bool:
+    """Whether ``v`` is an integer (not a bool; an integral float such as 5.0, an option read
+    back from JSON, allowed) in ``[lo, hi]``: a float like 1.9 or 0.5 is refused, never
+    truncated by ``int()`` (``max_iter = 1.5`` ran 2 iterations, ``max_outer = 2.5`` three
+    where ``gradient_at_cap`` counted two)."""
+    if isinstance(v, (bool, np.bool_)):
+        return False
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return False
+    return f.is_integer() and f >= lo and (hi is None or f <= hi)
+
+
+def _is_finite_number(v) -> bool:
+    try:
+        return bool(np.isfinite(float(v)))
+    except (TypeError, ValueError):
+        return False
+
+
+def _all_numeric(v) -> bool:
+    try:
+        np.asarray(v, dtype=float)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
 def positive_fields(p, fields, name: str, zero_ok: bool = False):
     """Each of ``fields`` of the NamedTuple ``p`` a finite number > 0 (``zero_ok``: >= 0),
     else the :func:`invalid` error naming ``name.field`` (raised)."""
@@ -61,7 +90,7 @@ def validate_problem(problem):
         if not isinstance(ph.num_steps, (int, np.integer)) or isinstance(ph.num_steps, bool) \
                 or ph.num_steps < 1:
             bad(f"phases[{j}].num_steps", "an integer >= 1", ph.num_steps)
-        if not hybrid._is_finite_number(ph.duration) or float(ph.duration) <= 0:
+        if not _is_finite_number(ph.duration) or float(ph.duration) <= 0:
             bad(f"phases[{j}].duration", "a finite duration > 0 s", ph.duration)
     fi = problem.free_initial
     if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool)
@@ -88,7 +117,7 @@ def validate_problem(problem):
             bad(nm, "a callable or None", fn)
     if problem.x0 is None:
         bad("x0", f"an array of shape ({problem.state_dim},)", None)
-    x0 = np.asarray(problem.x0, dtype=float) if hybrid._all_numeric(problem.x0) else None
+    x0 = np.asarray(problem.x0, dtype=float) if _all_numeric(problem.x0) else None
     if x0 is None or x0.shape != (problem.state_dim,):
         bad("x0", f"an array of shape ({problem.state_dim},)",
             getattr(np.asarray(problem.x0), "shape", problem.x0))

@@ -99,13 +99,6 @@ class ProblemData(NamedTuple):
     free_hi: Array = None
 
 
-def _is_finite_number(v) -> bool:
-    try:
-        return bool(np.isfinite(float(v)))
-    except (TypeError, ValueError):
-        return False
-
-
 @dataclass(frozen=True)
 class HybridProblem:
     """A hybrid optimal control problem with a known phase sequence (eqs. 7-9).
@@ -334,14 +327,6 @@ def batch_data(data: ProblemData, size: int, **overrides) -> ProblemData:
     ``overrides`` replace whole fields (already batched), e.g. ``durations=...``."""
     tiled = jax.tree_util.tree_map(lambda a: jnp.broadcast_to(a, (size,) + jnp.shape(a)), data)
     return tiled._replace(**overrides)
-
-
-def _all_numeric(v) -> bool:
-    try:
-        np.asarray(v, dtype=float)
-        return True
-    except (TypeError, ValueError):
-        return False
 
 
 # ---------------------------------------------------------------------- discretization

@@ -424,12 +424,6 @@ def converged_to(state: ILQRState, tol):
     return (state.status == int(Status.CONVERGED)) & (state.expected <= tol * scale)
 
 
-def gains_are_current(state: ILQRState):
-    """Whether ``state.l, state.L`` were computed at ``state``'s trajectory: its last step
-    took no step (``alpha = 0``), or was itself the gains-only step of a finished state."""
-    return state.alpha == 0.0
-
-
 def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
               options: ILQROptions) -> ILQRState:
     """Iterate :func:`ilqr_step` inside ``lax.while_loop`` until the status is final, then
@@ -441,9 +435,9 @@ def ilqr_loop(problem: HybridProblem, data: ProblemData, state: ILQRState,
     def body(c):
         s, _ = c
         s2 = ilqr_step(problem, data, s, options)
-        # a last step that moved nothing (converged on the expected reduction, or rejected)
-        # computed its gains at the final trajectory already
-        return s2, final(s) | (final(s2) & (~want | gains_are_current(s2)))
+        # the gains always come from a gains-only pass (at gains_mu): a last step that moved
+        # nothing computed gains at the trajectory, but at that iteration's regularization
+        return s2, final(s) | (final(s2) & ~want)
 
     return jax.lax.while_loop(lambda c: ~c[1], body, (state, done))[0]
 

@@ -471,12 +471,12 @@ class MPCController:
         return off + float(src.sol.durations[lj]) - t
 
     def _done_durations(self, j):
-        """Durations of the finished phases of this cycle (as seen; the plan's where the
-        controller did not see them, e.g. a re-plan called directly: not the problem's
-        initial guesses, which would charge the duration cost on the wrong total)."""
-        seen = self._durations_seen
-        return np.asarray(seen[:j]) if len(seen) >= j else \
-            np.asarray(self.plan.durations[:j], dtype=float)
+        """Durations of the finished phases of this cycle (as seen; the plan's for those the
+        controller did not see, e.g. a re-plan called directly: not the problem's initial
+        guesses, which would charge the duration cost on the wrong total; the ones seen are
+        kept where only some were)."""
+        seen = [float(d) for d in self._durations_seen[:j]]
+        return np.asarray(seen + [float(d) for d in self.plan.durations[len(seen):j]])
 
     # ------------------------------------------------------------------ the law
     def policy(self, phase: int, t_in_phase: float, x) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any, NamedTuple, Optional
 
 import numpy as np
 
-from .checks import invalid
+from .checks import invalid, is_integer
 from .hybrid import HybridProblem
 from .ilqr import ILQROptions, Status
 from .shortened import REFERENCES
@@ -212,7 +212,7 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
         raise ValueError(f"options: expected stiffopt.MPCOptions, received "
                          f"{type(options).__name__}")
     o = options
-    if not (_integer(o.max_iter, 1) and _integer(o.max_outer, 1)):
+    if not (is_integer(o.max_iter, 1) and is_integer(o.max_outer, 1)):
         raise ValueError(f"options.max_iter / max_outer: expected integers >= 1, received "
                          f"{o.max_iter!r} / {o.max_outer!r}")
     if not isinstance(o.apply_delay, (bool, np.bool_)):
@@ -242,7 +242,7 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          "S > 0 s) or None", o.period_steps, problem)
     if o.period_budget is not None and (
             np.ndim(o.period_budget) != 1 or len(o.period_budget) != 2
-            or not _integer(o.period_budget[0], 1) or not _integer(o.period_budget[1], 0)):
+            or not is_integer(o.period_budget[0], 1) or not is_integer(o.period_budget[1], 0)):
         raise ValueError(f"options.period_budget: expected None or (max_iter >= 1, "
                          f"max_outer >= 0), received {o.period_budget}")
     if not 0 < float(o.min_remaining) <= 1:
@@ -265,9 +265,9 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"starts otherwise), received {o.period_lead_steps!r} for P "
                          f"{[steps_of[j][0] for j in ahead]} in phases {ahead}")
     bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5)
-           or not _integer(e[0], 0, problem.num_phases - 1) or not float(e[1]) > 0
-           or (len(e) > 2 and e[2] is not None and not _integer(e[2], 1))
-           or (len(e) > 3 and not _integer(e[3], 1)) or (len(e) > 4 and not _integer(e[4], 1))]
+           or not is_integer(e[0], 0, problem.num_phases - 1) or not float(e[1]) > 0
+           or (len(e) > 2 and e[2] is not None and not is_integer(e[2], 1))
+           or (len(e) > 3 and not is_integer(e[3], 1)) or (len(e) > 4 and not is_integer(e[4], 1))]
     if bad:
         raise ValueError(f"options.replan_before: expected (phase in 0.."
                          f"{problem.num_phases - 1}, seconds > 0[, steps >= 1 or None"
@@ -322,18 +322,6 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     return periods, steps_of, lead_steps
 
 
-def _integer(v, lo, hi=None) -> bool:
-    """Whether ``v`` is an integer (not a bool; an integral float such as 5.0 allowed) in
-    ``[lo, hi]``: a float like 1.9 or 0.5 is refused, never truncated by ``int()``."""
-    if isinstance(v, (bool, np.bool_)):
-        return False
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return False
-    return f.is_integer() and f >= lo and (hi is None or f <= hi)
-
-
 def _periods(options, problem):
     """``options.replan_period`` per phase (``None``: no periodic re-plan there), or
     ``None`` where it is malformed."""
@@ -362,7 +350,7 @@ def _period_steps(options, problem, plan):
         P, S = tuple(e) if isinstance(e, (tuple, list)) and len(e) == 2 else \
             (None, None) if isinstance(e, (tuple, list)) else (e, None)
         try:
-            if P is None or not _integer(P, 1) or (S is not None and not float(S) > 0):
+            if P is None or not is_integer(P, 1) or (S is not None and not float(S) > 0):
                 return None
         except (TypeError, ValueError):
             return None
@@ -379,7 +367,7 @@ def _period_leads(options, problem):
         return [0] * K1
     per = list(k) if isinstance(k, (tuple, list)) else [k] * K1
     try:
-        if len(per) != K1 or any(not _integer(v, 0) for v in per):
+        if len(per) != K1 or any(not is_integer(v, 0) for v in per):
             return None
     except (TypeError, ValueError):
         return None

@@ -143,6 +143,10 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
         params: parameters for the callables; default ``sol.params`` (pass the problem's
             when the solution was loaded from disk, where structured parameters come back
             as plain dicts).
+
+    Raises:
+        ValueError: the solution starts elsewhere than the problem's initial state under
+            ``params`` (it was solved for another one: a batch element, a shortened problem).
     """
     p = sol.params if params is None else params
     n = problem.state_dim
@@ -203,7 +207,7 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
 
     x0 = initial_state(problem, problem.data(params=p))
     start = np.asarray(sol.x[0][0], dtype=float)
-    if params is None and not problem.free_initial and np.all(np.isfinite(start)) and \
+    if not problem.free_initial and np.all(np.isfinite(start)) and \
             not np.allclose(np.asarray(x0), start, rtol=1e-9, atol=1e-12):
         # a solution of another initial state (a batch element, a shortened problem, another
         # x0) replayed from this problem's start compared two different movements

@@ -18,8 +18,8 @@ import numpy as np
 
 from .driver import History, IterationTable, PackedSummary, chunk_loop, drive
 from .hybrid import HybridProblem, ProblemData, check_data, time_grids
-from .checks import invalid, require_float64
-from .ilqr import (SCALE_FLOOR, ILQROptions, ILQRState, converged_to, gains_are_current,
+from .checks import invalid, is_integer, require_float64
+from .ilqr import (SCALE_FLOOR, ILQROptions, ILQRState, converged_to,
                    ilqr_init, ilqr_loop, ilqr_step, jit_cost_breakdown, jit_init)
 from .phases import max_gap
 from .shooting import gap_report, initial_states, jit_init_guess
@@ -73,12 +73,8 @@ def check_options(options: Optional[ILQROptions]) -> ILQROptions:
     if not isinstance(options, ILQROptions):
         raise invalid("options", "stiffopt.ILQROptions", type(options).__name__)
     for nm in ("max_iter", "stall_iter"):
-        v = getattr(options, nm)
-        # an integral float (an option read back from JSON) is an integer; 1.5 ran 2
-        # iterations and True one
-        if isinstance(v, (bool, np.bool_)) or not np.isfinite(float(v)) or \
-                float(v) != int(float(v)) or int(float(v)) < 1:
-            raise invalid(f"options.{nm}", "an integer >= 1", v)
+        if not is_integer(getattr(options, nm), 1):
+            raise invalid(f"options.{nm}", "an integer >= 1", getattr(options, nm))
     for nm in ("tol", "mu_min", "mu_max", "mu_factor", "c1", "min_alpha"):
         v = float(getattr(options, nm))
         if not np.isfinite(v) or v <= 0:
@@ -325,6 +321,9 @@ def converged_message(info: dict, state: ILQRState, options) -> str:
         g = float(np.abs(np.asarray(info.get("gradient") or [0.0], dtype=float)).max())
     grad = (f"largest |dJ*/dv| {g:.3g} of the variables not held on a bound" if np.isfinite(g)
             else "its gradient not computed at the last step")
+    if info.get("gradient_corrected") is False:
+        grad += (", the envelope gradient: its correction for the inner solve's control "
+                 "error was not positive definite")
     return (f"converged: {outer.format(tol=info['temporal']['tol'])} ({grad}, "
             f"info['gradient']); the inner solve there: " + text.replace("converged: ", "", 1))
 
@@ -344,7 +343,7 @@ def _with_gaps(status, message, gaps, xs, info):
                                f"as {status.name}: {message}")
 
 
-def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> ILQRState:
+def with_final_gains(state: ILQRState, status, gains_at) -> ILQRState:
     """The one route to a result's feedback gains (Algorithm 1's output): ``state`` with the
     final ``status`` and the gains ``l, L`` at its own trajectory.
 
@@ -353,9 +352,11 @@ def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> 
         gains_at: a compiled function that, on a finished state, only recomputes the gains
             at its trajectory -- :func:`~stiffopt.ilqr.ilqr_step` (the fixed-time solve) or the temporal
             loop's inner solve with ``max_iter = 0`` -- so the gains need no code of their own.
-        reuse: keep the gains of a last step that moved nothing (they were computed at
-            this trajectory, with the same regularization ``gains_at`` would use); the
-            temporal route recomputes them at the initial regularization and never reuses.
+
+    The gains are always recomputed, never those of a last step that moved nothing: that
+    step computed them at its own regularization (mu grown by rejections), not at
+    ``gains_mu`` (session 37: ``gains_mu`` 0, 10 and 1e8 gave the same gains where the last
+    step was rejected).
 
     Returns:
         the state, its status ``INDEFINITE_GAINS`` where the gains' pass had to replace
@@ -364,8 +365,6 @@ def with_final_gains(state: ILQRState, status, gains_at, reuse: bool = True) -> 
     if int(status) == int(Status.NON_FINITE):
         return state
     state = state._replace(status=jnp.asarray(int(status), jnp.int32))
-    if reuse and int(state.iteration) > 0 and bool(gains_are_current(state)):
-        return state
     out = gains_at(state)
     flagged = int(out.status) == int(Status.INDEFINITE_GAINS)
     return state._replace(l=out.l, L=out.L, alpha=jnp.zeros_like(state.alpha),

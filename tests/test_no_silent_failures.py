@@ -368,6 +368,9 @@ def test_replay_refuses_a_solution_of_another_initial_state():
     assert replay(prob, sol).cost == pytest.approx(sol.cost, rel=1e-2)     # its own start (Euler, N 14)
     with pytest.raises(ValueError, match="solved for another initial state"):
         replay(prob.replace(x0=np.array([0.1, 0.0])), sol)
+    # with params given as well (a loaded solution's path: the check was skipped)
+    with pytest.raises(ValueError, match="solved for another initial state"):
+        replay(prob.replace(x0=np.array([0.1, 0.0])), sol, params=sol.params)
 
 
 def test_a_free_parameter_pressing_on_its_bound_does_not_stall_the_durations():
@@ -509,6 +512,11 @@ def test_policy_bounds_and_integer_options_are_checked():
         with pytest.raises(ValueError, match=f"options.{name}"):
             so.solve(prob, options=so.ILQROptions(**kw))
     assert so.solve(prob, options=so.ILQROptions(max_iter=3.0)).iterations <= 3
+    # the outer cap as well (2.5 ran three outer iterations where gradient_at_cap counted 2)
+    for bad in (2.5, True, 0):
+        with pytest.raises(ValueError, match="temporal.max_outer: expected an integer"):
+            so.solve_spatiotemporal(prob, progress=False,
+                                    temporal=so.TemporalOptions(max_outer=bad))
 
 
 def _blows_up(x, u, p):

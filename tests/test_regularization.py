@@ -116,7 +116,7 @@ def test_the_outer_hessian_floor_is_relative_like_the_inner_schedule():
         us = initial_controls(prob, None)
         st = loop.inner_solve(prob, layout, v, data, us, opts, *loop.zero_policy(prob, us))
         st = st._replace(mu=jnp.zeros_like(st.mu))      # the floor alone regularizes
-        g, H, ok = sensitivities.outer_derivatives(prob, layout, True, v, data, st, opts, True)
+        g, H, ok, _ = sensitivities.outer_derivatives(prob, layout, True, v, data, st, opts, True)
         assert bool(ok)
         Hs[c] = float(H[0, 0]) / c
     w, T = 4.0, 1.0

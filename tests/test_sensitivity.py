@@ -132,9 +132,9 @@ def test_adjoint_gradient_matches_reverse_mode_with_resets_and_free_params():
                    for n in prob.num_steps)
         st = ilqr.jit_init(prob, variables.unpack(layout, v, data), us,
                            traced_options(so.ILQROptions()))
-        g, H, ok = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st,
-                                                       traced_options(so.ILQROptions()),
-                                                       jnp.asarray(False))
+        g, H, ok, _ = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st,
+                                                          traced_options(so.ILQROptions()),
+                                                          jnp.asarray(False))
         ref = temporal.outer_gradient(prob, layout, v, data, st.us)
         assert g.shape == (len(layout.free_idx) + len(layout.param_names),)
         np.testing.assert_allclose(np.asarray(g), np.asarray(ref), rtol=1e-9,

@@ -87,6 +87,51 @@ def test_corrected_gradient_of_a_loose_nonlinear_solve_is_far_closer_to_the_exac
         assert abs(fixed - exact[0]) < 0.1 * abs(raw - exact[0]), (it, raw, fixed, exact)
 
 
+def _concave(T=1.0, N=20):
+    """x' = u with a running cost u^2 - u^4 / 2, concave in u where |u| > 1 / sqrt(3)."""
+    return so.HybridProblem(
+        [so.Phase(lambda x, u, p: u, lambda x, u, p: u @ u - 0.5 * (u @ u) ** 2, N, T)], [],
+        lambda x, p: 4.0 * (x[0] - 1.0) ** 2, 1, 1, x0=np.zeros(1), params={},
+        duration_cost=lambda d, p: 0.3 * jnp.sum(d), integrator="euler")
+
+
+@pytest.mark.parametrize("u0, corrected", [(0.1, True), (1.0, False)])
+def test_a_correction_whose_pass_fails_says_so_and_gives_the_envelope_gradient(u0, corrected):
+    """Where the correction's Riccati pass is not positive definite (controls where the
+    running cost is concave, no regularization) the gradient is the envelope gradient and
+    the flag says so (the swing 0.46 -> 0.36 m: 6 of its 10 outer gradients, session 37);
+    where it is, the corrected gradient differs from the envelope one."""
+    prob = _concave()
+    data, layout, _, _, v = _setup(prob)
+    opts = traced_options(so.ILQROptions())
+    st = ilqr.jit_init(prob, sensitivities.unpack(layout, v, data),
+                       (jnp.full((20, 1), u0),), opts)
+    g, _, _, ok = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st, opts,
+                                                      jnp.asarray(False), corrected=True)
+    raw = sensitivities.jit_outer_derivatives(prob, layout, True, v, data, st, opts,
+                                              jnp.asarray(False))
+    assert bool(raw[3]) and bool(ok) == corrected
+    assert (float(g[0]) == float(raw[0][0])) != corrected
+
+
+def test_the_outer_loop_counts_the_gradients_left_uncorrected():
+    """Every outer gradient whose correction failed is counted; the kept gradient's flag
+    follows the kept step (a rejected step leaves it); the solution's info reports both."""
+    prob, data, layout, update, settings, opts, state = _started_loop()
+    assert int(state.uncorrected) == 0 and bool(state.grad_corrected)
+    no = jnp.asarray(False)
+    worse = state.inner._replace(cost=state.cost + 1.0)     # rejected: the kept flag stays
+    out = loop.accept(update, state, state.v + 0.01, worse, state.grad, jnp.eye(1), no,
+                      settings, no)
+    assert int(out.uncorrected) == 1 and bool(out.grad_corrected)
+    better = state.inner._replace(cost=state.cost - 1e-3)
+    out = loop.accept(update, out, state.v + 1e-3, better, state.grad * 0.5, jnp.eye(1), no,
+                      settings, no)
+    assert int(out.uncorrected) == 2 and not bool(out.grad_corrected)
+    sol = so.solve_spatiotemporal(prob, progress=False)
+    assert sol.info["uncorrected_gradients"] == 0 and sol.info["gradient_corrected"] is True
+
+
 def _started_loop():
     """The outer loop on the integrator problem after its first inner solve."""
     prob = _integrator()

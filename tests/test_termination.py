@@ -5,6 +5,7 @@ import numpy as np
 
 import stiffopt as so
 from stiffopt import ilqr, solver
+from stiffopt.hybrid import batch_data
 from lq import random_params, switched_problem
 
 COST_KEYS = ("Q", "R", "q", "Qf", "Qv")
@@ -166,3 +167,23 @@ def test_a_smooth_stall_at_the_models_precision_is_converged_and_says_so():
     assert strict.status == so.Status.STALLED
     assert strict.iterations == sol.iterations
     np.testing.assert_allclose(strict.cost, sol.cost, rtol=1e-12)
+
+
+def test_final_gains_are_at_gains_mu_even_where_the_last_step_moved_nothing():
+    """The LQ solve ends on a step that moved nothing (alpha 0: its expected reduction is
+    zero). Its final gains still come from a pass at ``gains_mu`` (they were that step's
+    own, whatever gains_mu said, before session 37): larger gains_mu, smaller gains, the
+    batched solve's the same as the single one's."""
+    prob = _lq()
+    norms = []
+    for gm in (0.0, 10.0, 1e8):
+        opts = so.ILQROptions(mu_init=0.0, gains_mu=gm)
+        sol = so.solve(prob, np.ones(2) * 3.0, options=opts)
+        assert sol.status == so.Status.CONVERGED and sol.history[-1]["alpha"] == 0.0
+        batch = so.solve_batch(prob, batch_data(prob.data(), 1),
+                               [np.full((1, n, 2), 3.0) for n in prob.num_steps], options=opts)
+        for j in range(len(prob.num_steps)):
+            np.testing.assert_allclose(np.asarray(batch.L[j][0]), np.asarray(sol.gains[j]),
+                                       rtol=1e-8, atol=1e-12)
+        norms.append(np.linalg.norm(sol.gains[0]))
+    assert norms[0] > norms[1] > norms[2] and norms[2] < 1e-4 * norms[0]

@@ -38,7 +38,7 @@ def inner_solve(problem, variables: OuterVariables, v, data, us, opts: ILQROptio
     (:func:`zero_policy`) that is the open-loop rollout of ``us``; tracking the previous
     trajectory instead saves about a fifth of the inner iterations of the swing
     (benchmarks). With ``opts.max_iter = 0`` it only evaluates the feedback gains at that
-    rollout (:func:`final_gains`)."""
+    rollout (``ILQROptions.final_gains``)."""
     d = unpack(variables, v, data)
     zeros = tuple(jnp.zeros_like(u) for u in us)
     first = init_from_rollout(problem, *forward_pass(problem, d, xs, us, zeros, L, 0.0), opts)

@@ -18,7 +18,8 @@ are static). The unbatched solve calls them from Python (:func:`solve_from_pytho
 
 Inner solves (beyond the paper; :mod:`~stiffopt.temporal.inner`): each is warm-started
 from the closed-loop rollout of the previous feedback law at the new durations, and solved
-to the tolerance ``min(inexact_tol, |step|^2)`` as soon as its cost is below the current
+to the tolerance ``min(inexact_tol, INNER_ACCURACY |g . step| / |J|)``
+(:func:`~stiffopt.temporal.inner.inner_options`) as soon as its cost is below the current
 timing's (so the step is accepted), and otherwise until its own model says it will not get
 there (the reduction it still predicts, :func:`~stiffopt.ilqr.stationarity`, below
 :data:`~stiffopt.ilqr.HOPELESS` times the gap: ``ABOVE_REFERENCE``, the step is rejected)
@@ -98,6 +99,10 @@ class OuterState(NamedTuple):
             ``FD_STEPS * tol``; :data:`FD_QUADRATIC`).
         cost0: ``()`` the cost of the first inner solve (the scale of the stationarity
             test where J* goes to zero, :data:`~stiffopt.temporal.updates.STATIONARY_FLOOR`).
+        uncorrected: ``()`` how many outer gradients were the envelope gradient because
+            their correction's pass failed
+            (:func:`~stiffopt.temporal.sensitivities.newton_corrected_gradient`);
+            grad_corrected: ``()`` bool, ``grad`` is not one of them.
     """
 
     v: jnp.ndarray
@@ -116,6 +121,8 @@ class OuterState(NamedTuple):
     fd_mode: jnp.ndarray = False
     fd_step: jnp.ndarray = None
     cost0: jnp.ndarray = None
+    uncorrected: jnp.ndarray = 0
+    grad_corrected: jnp.ndarray = True
 
 
 def _typed(state: OuterState) -> OuterState:
@@ -134,7 +141,9 @@ def _typed(state: OuterState) -> OuterState:
                           fd_step=jnp.asarray(state.fd_step, f) if state.fd_step is not None
                           else jnp.zeros((state.v.shape[0],), f),
                           cost0=jnp.asarray(state.cost if state.cost0 is None else state.cost0,
-                                            f))
+                                            f),
+                          uncorrected=jnp.asarray(state.uncorrected, i),
+                          grad_corrected=jnp.asarray(state.grad_corrected, bool))
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -157,13 +166,15 @@ def first_inner_solve(problem, variables, update, data, us, opts, settings, shou
 
 
 @partial(jax.jit, static_argnums=0)
-def _start_state(update, v, inner: ILQRState, g, H, ok, settings) -> OuterState:
+def _start_state(update, v, inner: ILQRState, g, H, ok, settings, corrected=True) -> OuterState:
     # a gradient of J* that is not finite at the start has no step to give (the loop ran to
     # its cap on NaN steps): NON_FINITE, as a non-finite first inner solve
     status = jnp.where((inner.status == int(Status.NON_FINITE)) | ~jnp.all(jnp.isfinite(g)),
                        int(Status.NON_FINITE), RUNNING)
     return _typed(OuterState(v, inner.cost, g, update.init(g, H, ok, settings), inner, 0,
-                             inner.iteration, status, jnp.inf))
+                             inner.iteration, status, jnp.inf,
+                             uncorrected=(~jnp.asarray(corrected)).astype(jnp.int32),
+                             grad_corrected=corrected))
 
 
 def start(problem, variables, update, data, v, inner, opts, settings,
@@ -174,11 +185,12 @@ def start(problem, variables, update, data, v, inner, opts, settings,
     only and that matrix: the same compiled functions, whose Hessian branch is then not
     taken)."""
     given = initial_hessian is not None
-    g, H, ok = jit_outer_derivatives(problem, variables, update.exact_hessian, v, data, inner,
-                                     opts, jnp.asarray(not given), corrected=True)
+    g, H, ok, corrected = jit_outer_derivatives(problem, variables, update.exact_hessian, v,
+                                                data, inner, opts, jnp.asarray(not given),
+                                                corrected=True)
     if given:
         H, ok = jax.device_put((np.asarray(initial_hessian, float), np.bool_(True)))
-    return _start_state(update, v, inner, g, H, ok, settings)
+    return _start_state(update, v, inner, g, H, ok, settings, corrected)
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -292,7 +304,7 @@ def _pick(c, a, b):
 
 @partial(jax.jit, static_argnums=0)
 def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
-           settings: OuterSettings) -> OuterState:
+           settings: OuterSettings, g_corrected=True) -> OuterState:
     """Keep or reject the inner solve at ``v_new`` (the rule decides) and test the stop.
 
     After a refining iteration (``state.refine``: ``v_new`` is the kept timing, solved at
@@ -352,6 +364,7 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
     status = jnp.where(stop != RUNNING, stop,
                        jnp.where(it >= settings.max_outer, int(Status.MAX_ITERATIONS), RUNNING))
     grad = jnp.where(use_fd, g_fd, keep(g_new, state.grad))
+    grad_corrected = use_fd | keep(jnp.asarray(g_corrected), state.grad_corrected)
     # a kept gradient that is not finite gives the next step nothing (every step after it
     # was NaN, to the cap): NON_FINITE. (A gradient left uncomputed on purpose, NaN at the
     # cap without derivatives or after a stop, ends the loop there anyway.)
@@ -363,7 +376,8 @@ def accept(update, state: OuterState, v_new, inner: ILQRState, g_new, H, H_ok,
                              state.restarts + again, probe,
                              jnp.where(start_probes | redo, jnp.inf, fd),
                              state.fd_mode | fd_now, jnp.where(redo, new_offsets, offsets),
-                             state.cost0))
+                             state.cost0, state.uncorrected + (~jnp.asarray(g_corrected)),
+                             grad_corrected))
 
 
 def outer_step(problem, variables, update, data, state: OuterState, opts,
@@ -388,10 +402,10 @@ def outer_step(problem, variables, update, data, state: OuterState, opts,
         return stopped_state(state, v_new, inner)
     if not derivatives:
         return _without_derivatives(update, state, v_new, inner, settings)
-    g_new, H, H_ok = timed_work(should_stop, "step", lambda: jit_outer_derivatives(
+    g_new, H, H_ok, corrected = timed_work(should_stop, "step", lambda: jit_outer_derivatives(
         problem, variables, update.exact_hessian, v_new, data, inner, opts, state.refine,
         corrected=True))
-    return accept(update, state, v_new, inner, g_new, H, H_ok, settings)
+    return accept(update, state, v_new, inner, g_new, H, H_ok, settings, corrected)
 
 
 @partial(jax.jit, static_argnums=(0, 1))
@@ -417,8 +431,9 @@ def _without_derivatives(update, state: OuterState, v_new, inner: ILQRState, set
     cap's ``MAX_ITERATIONS``). Host arithmetic and transfers only (nothing compiles inside
     a controller's time limit)."""
     nv = state.v.shape[0]
-    g, H, ok = jax.device_put((np.full(nv, np.nan), np.eye(nv), np.bool_(False)))
-    out = accept(update, state, v_new, inner, g, H, ok, settings)
+    g, H, ok, corrected = jax.device_put((np.full(nv, np.nan), np.eye(nv), np.bool_(False),
+                                          np.bool_(True)))
+    out = accept(update, state, v_new, inner, g, H, ok, settings, corrected)
     if int(out.status) == int(Status.NO_PROGRESS):      # (at the cap it is never RUNNING)
         out = out._replace(status=jax.device_put(np.int32(Status.MAX_ITERATIONS)))
     return out
@@ -473,7 +488,7 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
     gains_at = lambda s: inner_solve(problem, variables, state.v, data, s.us,  # noqa: E731
                                      gains_only, *zero_policy(problem, s.us))
     if not resolve or bool(converged_to(inner, opts.tol)):
-        return with_final_gains(inner, int(inner.status), gains_at, reuse=False), 0, False
+        return with_final_gains(inner, int(inner.status), gains_at), 0, False
     full = opts._replace(final_gains=jnp.asarray(True), mu_init=jnp.zeros_like(opts.mu_init))
     if should_stop is None:
         again = inner_solve(problem, variables, state.v, data, inner.us, full, inner.xs,
@@ -485,7 +500,7 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
                                         inner.xs, inner.L, should_stop)
     if int(again.status) == int(Status.NON_FINITE):
         return again, int(again.iteration), stopped
-    return with_final_gains(again, int(again.status), gains_at, reuse=False), \
+    return with_final_gains(again, int(again.status), gains_at), \
         int(again.iteration), stopped
 
 
@@ -560,8 +575,9 @@ def solve_from_python(problem, variables, update, data, us, opts, settings, call
                 if compiling is not None:
                     compiling.join()
                 nv = v.shape[0]     # no gradient (NaN); transfers only: nothing compiles
-                return _start_state(update, v, inner, *jax.device_put(
-                    (np.full(nv, np.nan), np.eye(nv), np.bool_(False))), settings)._replace(
+                g, H, ok, corrected = jax.device_put(
+                    (np.full(nv, np.nan), np.eye(nv), np.bool_(False), np.bool_(True)))
+                return _start_state(update, v, inner, g, H, ok, settings, corrected)._replace(
                     status=jax.device_put(np.int32(Status.INTERRUPTED)))
         if compiling is not None:
             compiling.join()

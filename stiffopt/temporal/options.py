@@ -13,6 +13,7 @@ from typing import NamedTuple, Optional, Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from ..checks import is_integer
 from .updates import METHODS, Update, update_rule
 from .variables import OuterVariables, get_param, has_param
 
@@ -46,9 +47,10 @@ class TemporalOptions:
         learning_rate: :math:`\\eta` of eq. 30 (``"gradient"`` only).
         trust_radius: initial and maximum step of ``"quasi-newton"``.
         inexact_tol: loosest tolerance of the inner solves while the timing still moves
-            (an inner solve reached by step ``s`` may stop at ``min(inexact_tol, |s|^2)``
-            once its cost is below the current one); ``None`` solves every inner problem to
-            the iLQR ``tol``.
+            (an inner solve reached by step ``s`` from a timing of gradient ``g`` may stop at
+            ``min(inexact_tol, INNER_ACCURACY |g . s| / |J|)`` once its cost is below the
+            current one, :func:`~stiffopt.temporal.inner.inner_options`); ``None`` solves
+            every inner problem to the iLQR ``tol``.
         exact_hessian: start the quasi-Newton matrix from the exact Hessian of
             :math:`J^*` (:func:`~stiffopt.temporal.optimal_cost_derivatives`); ``False``
             starts it from a scaled identity, which skips compiling the second-order
@@ -228,7 +230,7 @@ def resolve(problem, temporal: Optional[TemporalOptions], data):
                 lo_b, hi_b = np.log(lo_b), np.log(hi_b)
         plo.append(float(lo_b))
         phi.append(float(hi_b))
-    if int(t.max_outer) < 1:
+    if not is_integer(t.max_outer, 1):
         raise _bad("max_outer", "an integer >= 1", t.max_outer)
     for nm in ("tol", "learning_rate", "trust_radius"):
         v = float(getattr(t, nm))

@@ -322,19 +322,21 @@ def newton_corrected_gradient(problem, variables, v, data, adjoint: _OuterGradie
     not positive definite or not finite, ``g``.
 
     Returns:
-        ``(nv,)`` the corrected gradient.
+        ``(g, ok)``: ``(nv,)`` the corrected gradient, and ``()`` whether it is (``False``:
+        the envelope gradient; counted in ``Solution.info["uncorrected_gradients"]``: the
+        swing 0.46 -> 0.36 m, 6 of its 10 outer gradients, session 37).
     """
     d = _second_order(adjoint.model, adjoint.costates, "outer")
     (*_, failed, Vz, _), _ = _floored_pass(problem, unpack(variables, v, data), d, us, mu,
                                            options)
     g = adjoint.S.T @ Vz
     ok = (~failed) & jnp.all(jnp.isfinite(g))
-    return jnp.where(ok, g, adjoint.g)
+    return jnp.where(ok, g, adjoint.g), ok
 
 
 def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQRState,
                       opts: ILQROptions, hessian, corrected: bool = False):
-    r"""``(g, H, ok)`` for Algorithm 1's outer step at a solved inner state: the exact
+    r"""``(g, H, ok, corrected)`` for Algorithm 1's outer step at a solved inner state: the exact
     gradient :math:`dJ^*/dv` (the adjoint of the fixed-control rollout through the
     augmented model; with the static ``corrected``, as the outer loop asks, corrected for
     the inner solve's remaining control error, :func:`newton_corrected_gradient`) and,
@@ -343,6 +345,8 @@ def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQR
     with the inner solve's final mu, floored at ``mu_min`` in the units of the inner
     schedule, :func:`_value_hessian`) and whether it is usable (finite, every
     :math:`Q_{uu}` positive definite, H positive definite); otherwise ``(g, I, False)``.
+    ``corrected``: ``False`` only where the correction was asked for and its pass failed
+    (``g`` is then the envelope gradient).
 
     The gradient and the Hessian share one augmented model; the Hessian's terms are computed
     only at the first solve and at the outer loop's restarts, where they start the BFGS
@@ -350,12 +354,12 @@ def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQR
     nv = v.shape[0]
     eye = jnp.eye(nv)
     if not nv:
-        return jnp.zeros((0,)), eye, jnp.asarray(False)
+        return jnp.zeros((0,)), eye, jnp.asarray(False), jnp.asarray(True)
     adjoint = _outer_gradient(problem, variables, v, data, st)
-    g = newton_corrected_gradient(problem, variables, v, data, adjoint, st.us, st.mu,
-                                  opts) if corrected else adjoint.g
+    g, g_ok = newton_corrected_gradient(problem, variables, v, data, adjoint, st.us, st.mu,
+                                        opts) if corrected else (adjoint.g, jnp.asarray(True))
     if not exact_hessian:
-        return g, eye, jnp.asarray(False)
+        return g, eye, jnp.asarray(False), g_ok
 
     def exact(_):
         H, failed = _value_hessian(problem, variables, v, data, adjoint, st.us, st.mu, True,
@@ -366,7 +370,7 @@ def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQR
 
     H, ok = jax.lax.cond(jnp.asarray(hessian, bool), exact, lambda _: (eye, jnp.asarray(False)),
                          None)
-    return g, H, ok
+    return g, H, ok, g_ok
 
 
 

@@ -111,7 +111,9 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
         law at the optimal timing, from an inner solve at the full iLQR tolerance
         (:func:`~stiffopt.temporal.loop.final_solve`); ``history`` has one entry per outer
         iteration. Status ``CONVERGED``: the last outer step or the trust radius was below
-        ``temporal.tol``.
+        ``temporal.tol`` at a timing shown stationary (the gradient test of
+        :func:`~stiffopt.temporal.updates.stationary`; a collapse elsewhere is
+        ``NO_PROGRESS``, after the restarts of :data:`~stiffopt.temporal.loop.MAX_RESTARTS`).
     """
     options = check_options(options)
     if should_stop is not None and not callable(should_stop):
@@ -170,6 +172,10 @@ def solve_spatiotemporal(problem: HybridProblem, u_init=None, *, x_init=None,
             "num_steps": list(problem.num_steps),
             "gradient": np.asarray(st.grad).tolist(),
             "finite_difference_gradient": bool(st.fd_mode),
+            # outer gradients left uncorrected for the inner solves' error (their
+            # correction's Riccati pass not positive definite): none silently
+            "uncorrected_gradients": int(st.uncorrected),
+            "gradient_corrected": bool(st.grad_corrected),
             "outer_hessian": _model_hessian(st)}
     # the variables the loop left on their box: say so (the optimum may lie beyond them)
     info.update(at_bounds(variables, st.v, settings.lo, settings.hi, final.durations,

@@ -6,8 +6,8 @@ An update rule is a static (hashable) object with the shape of an optax transfor
   gradient ``g`` and (where ``ok``) the exact Hessian ``H`` of :math:`J^*`;
 * ``propose(state, variables, v, g, settings) -> v_new``: the next outer variables, inside
   their bounds;
-* ``update(state, v, g, cost, v_new, cost_new, g_new, settings) -> (accept, state, stop)``:
-  whether the inner solve at ``v_new`` is kept, the new state, and the stop code: ``RUNNING``
+* ``update(state, v, g, cost, v_new, cost_new, g_new, settings, cost0) -> (accept, state,
+  stop)``: whether the inner solve at ``v_new`` is kept, the new state, and the stop code: ``RUNNING``
   (-1), ``CONVERGED`` (a step, or the trust radius, below the tolerance at a point shown
   stationary, or, for the gradient rule, a small step that did not raise the cost) or
   ``NO_PROGRESS`` (below it on rejected steps);
@@ -150,10 +150,6 @@ def stationary(v, g, Hinv, cost, settings, cost0=0.0):
         (_max_abs(g_free) <= STATIONARY_GRADIENT * scale) | (jnp.abs(cost) <= SCALE_FLOOR))
 
 
-class NoState(NamedTuple):
-    """The state of a rule that keeps none."""
-
-
 class StepScale(NamedTuple):
     """State of :class:`GradientStep`: the factor on the learning rate (halved by every
     step that does not lower the cost)."""
@@ -245,7 +241,8 @@ class QuasiNewton:
         """Accept a step that lowers the cost; BFGS update of the inverse Hessian on an
         accepted step with positive curvature; the radius doubles (up to its maximum) on
         acceptance and shrinks to a quarter of the step on rejection. A step or a radius
-        below the tolerance stops with ``CONVERGED``.
+        below the tolerance stops with ``CONVERGED`` where the timing is stationary
+        (:func:`stationary`), else with ``NO_PROGRESS``.
 
         (Recomputing the exact Hessian at every outer step instead of updating BFGS took as
         many inner iterations and more time on the swing: the inexact inner solves far from
@@ -285,7 +282,7 @@ class QuasiNewton:
 
 
 Update = (GradientStep, QuasiNewton)
-"""The update rules (for ``isinstance`` checks)."""
+"""The update rules (the types ``resolve`` returns one of)."""
 
 
 def update_rule(method: str, exact_hessian: bool = True):
