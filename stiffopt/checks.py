@@ -29,13 +29,25 @@ def is_integer(v, lo, hi=None) -> bool:
     back from JSON, allowed) in ``[lo, hi]``: a float like 1.9 or 0.5 is refused, never
     truncated by ``int()`` (``max_iter = 1.5`` ran 2 iterations, ``max_outer = 2.5`` three
     where ``gradient_at_cap`` counted two)."""
-    if isinstance(v, (bool, np.bool_)):
+    if isinstance(v, (bool, np.bool_, str, bytes)):     # float("5") is 5.0
         return False
     try:
         f = float(v)
     except (TypeError, ValueError):
         return False
     return f.is_integer() and f >= lo and (hi is None or f <= hi)
+
+
+def is_number(v) -> bool:
+    """Whether ``v`` is a real number (not a string, whose ``float()`` would parse it, nor a
+    bool), finite or not."""
+    if isinstance(v, (bool, np.bool_, str, bytes)):
+        return False
+    try:
+        float(v)
+        return True
+    except (TypeError, ValueError):
+        return False
 
 
 def _is_finite_number(v) -> bool:

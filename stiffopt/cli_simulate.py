@@ -112,7 +112,9 @@ def cmd_simulate(a):
             if t0 <= t <= t0 + dur:
                 dx[idx] += val
         return dx
-    horizon = (1.5 if a.event_based else 1.0) * sol.final_time   # what each mode simulates
+    from .experiments.robustness_brachiation import SWING_HORIZON
+    # what each mode simulates (the MPC's run to SWING_HORIZON T: a push after T was refused)
+    horizon = (1.5 if a.event_based else SWING_HORIZON if a.mpc else 1.0) * sol.final_time
     for s, (t0, *_) in zip(a.push, pushes):
         if t0 >= horizon:
             raise InputError(f"--push: {s!r} is not allowed: it starts at or after the end of "
@@ -211,6 +213,9 @@ def _simulate_mpc(a, prob, sol, dist, out, pushes=()):
         run = swing_run(prob, sol, ctrl, prob.params,
                         disturbance=(lambda t, x, j: dist(t, x)) if dist else None)
     res = {**run, "pushes": [list(p) for p in pushes], "replan_ms": ctrl.timing(),
+           # a cold controller: the first re-plans compile (the studies warm up first)
+           "replan_ms_note": "includes the compilation of the first re-plans (a cold "
+                             "controller; stiffopt reproduce robustness times warm ones)",
            "status": ctrl.status}
     write_json(out / "simulate_mpc.json", res)
     if not a.quiet:

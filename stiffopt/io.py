@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .checks import is_integer
 from .errors import InputError
 from .status import MESSAGES, Status
 from .solution import Solution
@@ -144,14 +145,22 @@ def save_solution(directory, sol: Solution, name: str = "solution", extra: dict 
 
     Raises:
         ValueError: ``sol`` not a :class:`~stiffopt.Solution` or ``directory`` not a path
-            (the arguments swapped gave pathlib's TypeError about a Solution)."""
+            (the arguments swapped gave pathlib's TypeError about a Solution), or ``name``
+            not a plain file name (``""`` wrote hidden ``.npz`` / ``.json`` files, ``"a/b"``
+            a subfolder).
+        InputError: ``directory`` cannot be written (a file, a path under a file, no
+            permission), naming it and why."""
     if not isinstance(sol, Solution):
         raise ValueError(f"sol: expected a stiffopt.Solution, received {type(sol).__name__} "
                          f"(the call is save_solution(directory, sol))")
     if not isinstance(directory, (str, os.PathLike)):
         raise ValueError(f"directory: expected a path, received {type(directory).__name__} "
                          f"(the call is save_solution(directory, sol))")
-    directory = Path(directory)
+    if not isinstance(name, str) or not name or name != Path(name).name or name in (".", "..") \
+            or name.startswith("."):
+        raise ValueError(f"name: expected a plain file name (no folder, not hidden), "
+                         f"received {name!r}")
+    directory = check_writable(directory, "directory")
     arrays = {"durations": sol.durations}
     for j in range(len(sol.x)):
         arrays[f"x_{j}"] = sol.x[j]
@@ -196,11 +205,12 @@ def load(directory, name: str = "solution") -> Solution:
         raise InputError(f"{js}: not a solution file: expected a JSON object, received "
                          f"{type(meta).__name__}")
     try:
-        P = int(meta["num_phases"])
-        status = Status[meta["status"]]
-        cost, iterations = float(meta["cost"]), int(meta["iterations"])
-        if P < 1:
-            raise ValueError(f"num_phases = {P}, expected >= 1")
+        P, status = meta["num_phases"], Status[meta["status"]]
+        cost, iterations = float(meta["cost"]), meta["iterations"]
+        for k, v, lo in (("num_phases", P, 1), ("iterations", iterations, 0)):
+            if not is_integer(v, lo):
+                raise ValueError(f"{k} = {v!r}, expected an integer >= {lo}")
+        P, iterations = int(P), int(iterations)
     except KeyError as exc:
         raise InputError(f"{js}: not a solution file: missing or unknown entry {exc}") from None
     except (TypeError, ValueError) as exc:
@@ -231,6 +241,7 @@ def load(directory, name: str = "solution") -> Solution:
     if bounds is not None and (bounds[0].shape != (m,) or bounds[1].shape != (m,)):
         raise InputError(f"{npz}: control bounds of shapes {bounds[0].shape} / "
                          f"{bounds[1].shape}, expected ({m},) each")
+    _check_contents(npz, js, meta, status, cost, x, u, gains, t, durations, beta, bounds)
     message = meta.get("message")
     return Solution(x=x, u=u, gains=gains, t=t, durations=durations, cost=cost,
                     cost_terms=_nonfinite_back(meta.get("cost_terms")), status=status,
@@ -238,6 +249,62 @@ def load(directory, name: str = "solution") -> Solution:
                     iterations=iterations, history=_nonfinite_back(meta.get("history", [])),
                     beta=beta, params=_params_from_json(meta.get("params")),
                     info=_nonfinite_back(meta.get("info", {})), bounds=bounds)
+
+
+def _check_contents(npz, js, meta, status, cost, x, u, gains, t, durations, beta, bounds):
+    """What :func:`load` refuses beyond the shapes of each phase (session 37's hostile
+    tester loaded every one of these as it was, and ``replay`` / ``stiffopt simulate`` then
+    ran them: a time grid x10 gave cost 65.8 for 7.17 with ``failed = False``): arrays that
+    are not real numbers; phases of other state or control sizes; durations not finite and
+    > 0, or other than the JSON's; a time grid other than the one the durations give (each
+    phase's uniform grid from its start, :func:`~stiffopt.hybrid.time_grids`); a ``beta`` of
+    another shape; bounds with ``u_min > u_max`` or NaN; and non-finite states, controls,
+    gains or cost under a ``CONVERGED`` status (a failed solve may hold NaN: its status
+    says so)."""
+    arrays = {"durations": durations, "beta": beta,
+              "u_min": None if bounds is None else bounds[0],
+              "u_max": None if bounds is None else bounds[1]}
+    for j in range(len(x)):
+        arrays.update({f"x_{j}": x[j], f"u_{j}": u[j], f"gains_{j}": gains[j], f"t_{j}": t[j]})
+    for k, a in arrays.items():
+        if a is not None and not (np.issubdtype(a.dtype, np.floating)
+                                  or np.issubdtype(a.dtype, np.integer)):
+            raise InputError(f"{npz}: {k} holds {a.dtype} values, expected real numbers")
+    n, m = x[0].shape[1], u[0].shape[1]
+    for j in range(1, len(x)):
+        if x[j].shape[1] != n or u[j].shape[1] != m:
+            raise InputError(f"{npz}: phase {j} has {x[j].shape[1]} states and {u[j].shape[1]} "
+                             f"controls, phase 0 {n} and {m}")
+    d = np.asarray(durations, dtype=float)
+    if not (np.all(np.isfinite(d)) and np.all(d > 0)):
+        raise InputError(f"{npz}: durations {d.tolist()}: expected finite values > 0")
+    saved = meta.get("durations")
+    try:
+        same = saved is None or np.allclose(np.asarray(saved, dtype=float), d, rtol=1e-12,
+                                            atol=0.0)
+    except (TypeError, ValueError):
+        same = False
+    if not same:
+        raise InputError(f"{js} and {npz} disagree: durations {saved} and {d.tolist()}")
+    start, scale = 0.0, max(1.0, float(np.sum(d)))
+    for j, (tj, dj) in enumerate(zip(t, d)):
+        grid = start + np.linspace(0.0, dj, len(tj))
+        if not np.allclose(np.asarray(tj, dtype=float), grid, rtol=0.0, atol=1e-9 * scale):
+            raise InputError(f"{npz}: t_{j} is not the time grid of the durations (phase {j} "
+                             f"from {start:.9g} s for {dj:.9g} s in {len(tj) - 1} steps; "
+                             f"saved from {float(tj[0]):.9g} to {float(tj[-1]):.9g} s)")
+        start += dj
+    if beta is not None and np.shape(beta) != d.shape:
+        raise InputError(f"{npz}: beta of shape {np.shape(beta)}, expected {d.shape}")
+    if bounds is not None and (np.any(np.isnan(bounds[0])) or np.any(np.isnan(bounds[1]))
+                               or np.any(bounds[0] > bounds[1])):
+        raise InputError(f"{npz}: control bounds u_min {bounds[0].tolist()}, u_max "
+                         f"{bounds[1].tolist()}: expected u_min <= u_max, no NaN")
+    if status == Status.CONVERGED:
+        bad = [k for k, a in arrays.items() if k[0] in "xug" and not np.all(np.isfinite(a))]
+        if bad or not np.isfinite(cost):
+            raise InputError(f"{js}: status CONVERGED with non-finite "
+                             f"{', '.join(bad) if bad else 'cost'} ({npz})")
 
 
 _NONFINITE = {"inf": float("inf"), "-inf": float("-inf"), "nan": float("nan")}

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .checks import is_integer
 from .hybrid import HybridProblem
 from .phases import feedback_law, initial_state, phase_models, through_phases
 from .solution import Solution, check_grid
@@ -136,15 +137,31 @@ def perturbed_rollouts(problem: HybridProblem, sol: Solution, params_batch, *,
     leaves = jax.tree_util.tree_leaves(params_batch)
     if not leaves:
         raise ValueError("params_batch: expected a pytree with array leaves, received none")
+    sizes = {np.shape(a)[0] if np.ndim(a) else None for a in leaves}
+    if len(sizes) != 1 or None in sizes:
+        raise ValueError(f"params_batch: expected every leaf with one leading batch axis of "
+                         f"the same size (stiffopt.hybrid.batch_data's), received leading "
+                         f"sizes {sorted(sizes, key=str)}")
     B = int(np.shape(leaves[0])[0])
     K1 = problem.num_phases
-    shifts = np.zeros((B, K1), dtype=int) if shifts is None else np.asarray(shifts, dtype=int)
+    if not isinstance(feedback, (bool, np.bool_)):
+        # "no" applied the feedback law
+        raise ValueError(f"feedback: expected True or False, received {feedback!r}")
+    if shifts is None:
+        shifts = np.zeros((B, K1), dtype=int)
+    else:   # 0.6 was read as 0: integers only, never truncated
+        raw = np.asarray(shifts)
+        if raw.dtype == bool or not (np.issubdtype(raw.dtype, np.number) and np.all(
+                np.isfinite(raw)) and np.all(raw == np.round(raw))):
+            raise ValueError(f"shifts: expected integers (control steps), received "
+                             f"{raw.ravel()[:6].tolist()}")
+        shifts = raw.astype(int)
     if shifts.shape != (B, K1):
         raise ValueError(f"shifts: expected shape ({B}, {K1}), received {shifts.shape}")
     if np.any(shifts < -np.asarray(problem.num_steps) + 1):
         raise ValueError("shifts: a phase cannot be cut by all of its steps")
-    if substeps < 1:
-        raise ValueError(f"substeps: expected an integer >= 1, received {substeps}")
+    if not is_integer(substeps, 1):     # 1.7 ran 1
+        raise ValueError(f"substeps: expected an integer >= 1, received {substeps!r}")
     if isinstance(max_extra, bool) or not isinstance(max_extra, (int, np.integer)) or \
             max_extra < 0:
         raise ValueError(f"max_extra: expected an integer >= 0, received {max_extra!r}")

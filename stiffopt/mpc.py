@@ -104,7 +104,8 @@ from .shortened import (closed_loop_controls, interp_states, regrid, repeated_pr
                         replan_summary, sampled_law, shift_plan, step_counts,
                         suffix_problem, warm_start, with_x0)
 from .driver import EachStep
-from .solution import Solution, check_grid, check_policy_arguments
+from .solution import (Solution, check_grid, check_plan_finite, check_policy_arguments,
+                       check_start)
 
 
 @dataclass
@@ -176,6 +177,8 @@ class MPCController:
 
     def __post_init__(self):
         check_grid(self.plan, self.problem, "plan")
+        check_plan_finite(self.plan, "plan")
+        check_start(self.plan, self.problem, self.plan.params, "plan")
         self._deadline_costs = {}
         self._period_of, self._steps_of, self._lead_steps = resolve(self.options,
                                                                      self.problem, self.plan)
@@ -487,16 +490,16 @@ class MPCController:
         # refused before anything is changed: a rejected call leaves the controller as it was
         x = check_policy_arguments(phase, t_in_phase, x, self.problem.num_phases,
                                    self.problem.state_dim)
+        event = self._phase is not None and (phase != self._phase
+                                             or t_in_phase < self._t_last - 1e-12)
+        if event:
+            self._check_event(phase, t_in_phase)
         if self._phase is None:
             self._phase = phase
-        elif phase != self._phase or t_in_phase < self._t_last - 1e-12:   # an event
+        elif event:
             self._phase_start += self._t_last
             self._durations_seen.append(self._t_last)
             if phase <= self._phase:                    # wrapped around: the next cycle
-                if not self.cyclic:
-                    raise ValueError(f"phase: expected phases in order, received {phase} after "
-                                     f"{self._phase} (a repeating movement needs cyclic=True; "
-                                     f"a new run of the movement starts with reset())")
                 self._cycle += 1
                 self._durations_seen = []
             self._phase, self._last_replan, self._fired = phase, 0.0, set()
@@ -532,6 +535,25 @@ class MPCController:
         if self.estimator is not None:
             self.estimator.record(phase, t_in_phase, x, u)
         return u
+
+    def _check_event(self, phase: int, t: float):
+        """Refuse (before anything changes) a phase change the movement cannot make: the
+        next phase only, phase 0 after the last one where the movement repeats (a skipped
+        phase was taken, and its duration charged as the plan's); a time going back within
+        a phase is no event."""
+        K = self.problem.num_phases - 1
+        if phase == self._phase + 1:
+            return
+        if phase == 0 and self._phase == K and self.cyclic:
+            return
+        if phase == self._phase:
+            raise ValueError(f"t_in_phase: went back from {self._t_last!r} to {t!r} within "
+                             f"phase {phase} (a new run of the movement starts with reset())")
+        raise ValueError(f"phase: expected phases in order, received {phase} after "
+                         f"{self._phase} (the next is {self._phase + 1 if self._phase < K else 0}"
+                         + ("" if self.cyclic or self._phase < K else
+                            ": a repeating movement needs cyclic=True")
+                         + "; a new run of the movement starts with reset())")
 
     def _due_before(self, j, t):
         """A re-plan of ``options.replan_before`` is due at ``t`` into phase ``j`` (each

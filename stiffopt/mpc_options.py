@@ -13,7 +13,7 @@ from typing import Any, NamedTuple, Optional
 
 import numpy as np
 
-from .checks import invalid, is_integer
+from .checks import invalid, is_integer, is_number
 from .hybrid import HybridProblem
 from .ilqr import ILQROptions, Status
 from .shortened import REFERENCES
@@ -232,7 +232,17 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"units), received {o.trust_radius!r}")
     periods = _periods(options, problem)
     if periods is None:
-        raise _per_phase("replan_period", "times > 0 s or None", o.replan_period, problem)
+        raise _per_phase("replan_period", "finite times > 0 s or None", o.replan_period,
+                         problem)
+    beyond = [j for j, P in enumerate(periods) if P is not None
+              and P >= float(plan.durations[j])]
+    if beyond and len(beyond) == sum(P is not None for P in periods):
+        # longer than every phase it is set for (1e9 ran "0 re-plans"): None says so (one
+        # period for all phases may well exceed a short one)
+        raise ValueError(f"options.replan_period: expected periods below the planned duration "
+                         f"of phase(s) {beyond} ({[float(plan.durations[j]) for j in beyond]} "
+                         f"s), received {o.replan_period!r}: no periodic re-plan would run "
+                         f"there (None turns them off)")
     if len(plan.u) != problem.num_phases:
         raise ValueError(f"plan: expected {problem.num_phases} phases, received "
                          f"{len(plan.u)}")
@@ -264,8 +274,14 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
                          f"period_pipelined (a re-plan is due before the plan before it "
                          f"starts otherwise), received {o.period_lead_steps!r} for P "
                          f"{[steps_of[j][0] for j in ahead]} in phases {ahead}")
+    if not isinstance(o.replan_before, (tuple, list)) or not all(
+            isinstance(e, (tuple, list)) for e in o.replan_before):
+        # (0, 0.5) for ((0, 0.5),) failed with "object of type 'int' has no len()"
+        raise ValueError(f"options.replan_before: expected a tuple of (phase, seconds, ...) "
+                         f"entries, e.g. ((0, 0.5),), received {o.replan_before!r}")
     bad = [e for e in o.replan_before if len(e) not in (2, 3, 4, 5)
-           or not is_integer(e[0], 0, problem.num_phases - 1) or not float(e[1]) > 0
+           or not is_integer(e[0], 0, problem.num_phases - 1) or not is_number(e[1])
+           or not float(e[1]) > 0
            or (len(e) > 2 and e[2] is not None and not is_integer(e[2], 1))
            or (len(e) > 3 and not is_integer(e[3], 1)) or (len(e) > 4 and not is_integer(e[4], 1))]
     if bad:
@@ -285,12 +301,12 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
         raise ValueError(f"options.replan_at_events: expected True, False or a tuple of "
                          f"phase indices in 0..{problem.num_phases - 1}, received "
                          f"{o.replan_at_events!r}")
-    if o.time_budget_s is not None and not (np.isfinite(o.time_budget_s)
-                                            and o.time_budget_s > 0):
+    if o.time_budget_s is not None and not (is_number(o.time_budget_s) and np.isfinite(
+            float(o.time_budget_s)) and float(o.time_budget_s) > 0):
         raise ValueError(f"options.time_budget_s: expected None or a finite time > 0 s, "
-                         f"received {o.time_budget_s}")
-    if o.lead_budget is not None and not (np.isfinite(o.lead_budget)
-                                          and 0 < o.lead_budget <= 1):
+                         f"received {o.time_budget_s!r}")
+    if o.lead_budget is not None and not (is_number(o.lead_budget) and np.isfinite(
+            float(o.lead_budget)) and 0 < float(o.lead_budget) <= 1):
         raise ValueError(f"options.lead_budget: expected None or a fraction of the lead "
                          f"in (0, 1], received {o.lead_budget}")
     if o.lead is not None and not np.all(np.isfinite(np.asarray(o.lead, float))):
@@ -314,6 +330,13 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     never = [j for j, e in enumerate(steps_of) if e is not None and (
         e[1] < 1 or e[1] * float(plan.durations[j]) / int(plan.u[j].shape[0])
         <= o.min_remaining * float(plan.durations[j]))]
+    # P at or beyond the phase's steps: the first re-plan would be due after its end
+    # (25 or 1e6 on a 25-step plan ran "0 re-plans", silently)
+    long = [j for j, e in enumerate(steps_of) if e is not None and e[0] >= int(plan.u[j].shape[0])]
+    if long:
+        raise ValueError(f"options.period_steps: expected P below the plan's step count of "
+                         f"phase(s) {long} ({[int(plan.u[j].shape[0]) for j in long]}), "
+                         f"received {o.period_steps!r}: no periodic re-plan would run there")
     if never:
         raise ValueError(f"options.period_steps: expected S above the min_remaining floor "
                          f"({o.min_remaining} of the phase's planned duration) and at least "
@@ -328,11 +351,13 @@ def _periods(options, problem):
     rp, K1 = options.replan_period, problem.num_phases
     per = [rp] * K1 if rp is None or np.ndim(rp) == 0 else list(rp)
     try:
-        if len(per) != K1 or not all(p is None or float(p) > 0 for p in per):
+        if len(per) != K1 or not all(p is None or (is_number(p) and np.isfinite(float(p))
+                                                   and float(p) > 0) for p in per):
             return None
     except (TypeError, ValueError):
         return None
     return [None if p is None else float(p) for p in per]
+
 
 def _period_steps(options, problem, plan):
     """``options.period_steps`` per phase as ``(P, K0)`` (``K0``: the most steps a

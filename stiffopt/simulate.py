@@ -33,7 +33,7 @@ from scipy.integrate import solve_ivp
 
 from .hybrid import HybridProblem
 from .phases import feedback_law, initial_state, phase_models, through_phases
-from .solution import Solution
+from .solution import Solution, check_start
 
 
 _COMPILED: "OrderedDict" = OrderedDict()
@@ -205,15 +205,8 @@ def replay(problem: HybridProblem, sol: Solution, *, feedback: bool = False,
             uj.append(u)
         return jnp.asarray(x), (np.asarray(tg), np.asarray(traj), np.asarray(uj), run)
 
+    check_start(sol, problem, p, "replay")
     x0 = initial_state(problem, problem.data(params=p))
-    start = np.asarray(sol.x[0][0], dtype=float)
-    if not problem.free_initial and np.all(np.isfinite(start)) and \
-            not np.allclose(np.asarray(x0), start, rtol=1e-9, atol=1e-12):
-        # a solution of another initial state (a batch element, a shortened problem, another
-        # x0) replayed from this problem's start compared two different movements
-        raise ValueError(f"replay: the problem starts at {np.asarray(x0).tolist()}, the solution "
-                         f"at {start.tolist()}: it was solved for another initial state; pass "
-                         f"the problem it was solved for")
     ts, xs, us, running = zip(*through_phases(models, x0, run_phase))
     via = [float(m.via(jnp.asarray(x[-1]))) for m, x in zip(models[1:], xs[:-1])]
     x = xs[-1][-1]
@@ -249,6 +242,16 @@ class EventPhase:
         if isinstance(self.direction, bool) or self.direction not in (-1, 0, 1):
             raise ValueError(f"direction: expected -1 (downwards), +1 (upwards) or 0 (either "
                              f"way), received {self.direction!r}")
+
+
+def _per_phase(v, P: int, name: str) -> np.ndarray:
+    """``v`` as one value per phase: a scalar repeated, or a sequence of ``P`` (another
+    length is refused, not a NumPy broadcasting error)."""
+    a = np.asarray(v, dtype=float)
+    if a.ndim > 1 or (a.ndim == 1 and a.shape[0] != P):
+        raise ValueError(f"{name}: expected one value or one per phase ({P}), received "
+                         f"shape {a.shape}")
+    return np.broadcast_to(a, (P,))
 
 
 def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, *,
@@ -295,21 +298,34 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
     if isinstance(max_events, bool) or not isinstance(max_events, (int, np.integer)) or \
             max_events < 1:
         raise ValueError(f"max_events: expected an integer >= 1, received {max_events!r}")
+    if len(phases) == 0 or not all(isinstance(ph, EventPhase) for ph in phases):
+        raise ValueError(f"phases: expected a non-empty sequence of EventPhase, received "
+                         f"{[type(ph).__name__ for ph in phases]}")
+    x = np.asarray(x0, dtype=float)
+    if x.ndim != 1 or not np.all(np.isfinite(x)):
+        raise ValueError(f"x0: expected a finite (n,) state, received "
+                         f"{x.tolist() if x.size <= 12 else f'shape {x.shape}'}")
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
     gs = [_numpy_map(ph.guard, params) for ph in phases]
     resets = [None if ph.reset is None else _numpy_map(ph.reset, params) for ph in phases]
     P = len(phases)
-    cdt = np.broadcast_to(np.asarray(control_dt, dtype=float), (P,))
-    arm = np.broadcast_to(np.asarray(arm_after, dtype=float), (P,))
-    tmin = np.broadcast_to(np.asarray(min_phase, dtype=float), (P,))
-    if np.any(cdt <= 0) or np.any(arm < 0) or not np.all(tmin >= 0):
-        raise ValueError(f"control_dt > 0, arm_after >= 0 and min_phase >= 0 expected, "
-                         f"received {control_dt}, {arm_after}, {min_phase}")
-    t, x, j, t_phase = 0.0, np.asarray(x0, dtype=float), 0, 0.0
+    cdt, arm, tmin = (_per_phase(v, P, nm) for v, nm in (
+        (control_dt, "control_dt"), (arm_after, "arm_after"), (min_phase, "min_phase")))
+    # (NaN fails every test: arm_after NaN watched no guard, 0 events, not failed)
+    if not (np.all(cdt > 0) and np.all(np.isfinite(cdt)) and np.all(arm >= 0)
+            and np.all(tmin >= 0)):
+        raise ValueError(f"control_dt > 0 (finite), arm_after >= 0 and min_phase >= 0 "
+                         f"expected, received {control_dt}, {arm_after}, {min_phase}")
+    t, j, t_phase, m = 0.0, 0, 0.0, None
     T, X, U, PH, events, event_states, durations = [t], [x.copy()], [], [j], [], [], []
     failed, reason, finished = False, "", False
     while t < t_end and len(events) < max_events:
         u = np.asarray(policy(j, t - t_phase, x), dtype=float)
+        if u.ndim != 1 or (m is not None and u.shape != m):
+            raise ValueError(f"policy: expected a (m,) control, received shape {u.shape} at "
+                             f"t = {t:.6g} s (phase {j})"
+                             + ("" if m is None else f", after {m} before"))
+        m = u.shape
         if not np.all(np.isfinite(u)):
             failed, reason = True, f"non-finite control at t = {t:.6g} s (phase {j})"
             break
@@ -317,6 +333,14 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         i = np.floor((t - t_phase) / cdt[j] + 1e-9) + 1
         t1 = min(t_phase + i * cdt[j], t_end)
         armed = t - t_phase >= arm[j] - 1e-12
+        if armed:   # a guard that is NaN never crosses zero: its phase would run silently on
+            g0 = np.asarray(gs[j](x), dtype=float)
+            if g0.shape != ():
+                raise ValueError(f"phases[{j}].guard: expected a scalar, received shape "
+                                 f"{g0.shape}")
+            if not np.isfinite(g0):
+                failed, reason = True, f"non-finite guard at t = {t:.6g} s (phase {j})"
+                break
 
         def ev(tt, z, j=j):
             return float(gs[j](np.asarray(z, dtype=float)))
@@ -325,7 +349,16 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
 
         def rhs(tt, z, u=u, j=j):
             dx = fs[j](z, u)
-            return _finite(dx if disturbance is None else dx + disturbance(tt, z, j), tt)
+            if np.shape(dx) != z.shape:
+                raise ValueError(f"phases[{j}].dynamics: returned shape {np.shape(dx)} for a "
+                                 f"state of shape {z.shape} (x0's)")
+            if disturbance is not None:
+                d = np.asarray(disturbance(tt, z, j), dtype=float)
+                if d.shape != np.shape(dx):
+                    raise ValueError(f"disturbance: expected shape {np.shape(dx)}, received "
+                                     f"{d.shape} (phase {j})")
+                dx = dx + d
+            return _finite(dx, tt)
 
         try:
             r = solve_ivp(rhs, (t, t1), x, method=method, rtol=rtol, atol=atol,
@@ -344,6 +377,9 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
             event_states.append(x.copy())
             if resets[j] is not None:
                 x = np.asarray(resets[j](x), dtype=float)
+                if x.shape != event_states[-1].shape:
+                    raise ValueError(f"phases[{j}].reset: expected shape "
+                                     f"{event_states[-1].shape}, received {x.shape}")
             events.append((t, j))
             durations.append(t - t_phase)
             if t - t_phase < tmin[j]:

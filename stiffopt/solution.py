@@ -97,6 +97,37 @@ def check_grid(sol, problem, name: str = "sol") -> None:
                          f"steps, controls of shapes {[np.shape(u)[1:] for u in sol.u]}")
 
 
+def check_start(sol, problem, params, name: str = "sol") -> None:
+    """Refuse (ValueError, naming ``name``) a solution whose first state is not ``problem``'s
+    initial state under ``params`` (unless the problem's start is free, or the solution's
+    is not finite): a solution of another initial state (a batch element, a shortened
+    problem, another x0) replayed or re-planned from this problem's start is another
+    movement (:func:`~stiffopt.simulate.replay`, :class:`stiffopt.MPCController`)."""
+    from .phases import initial_state
+    start = np.asarray(sol.x[0][0], dtype=float)
+    if problem.free_initial or not np.all(np.isfinite(start)):
+        return
+    x0 = np.asarray(initial_state(problem, problem.data(params=params)))
+    if not np.allclose(x0, start, rtol=1e-9, atol=1e-12):
+        raise ValueError(f"{name}: the problem starts at {x0.tolist()}, the solution at "
+                         f"{start.tolist()}: it was solved for another initial state; pass "
+                         f"the problem it was solved for")
+
+
+def check_plan_finite(sol, name: str = "plan") -> None:
+    """Refuse (ValueError, naming ``name``) a solution that cannot be a plan: durations not
+    finite and > 0, or non-finite states, controls or gains (a controller built from one
+    returned controls until a re-plan failed on internals the user never passed)."""
+    d = np.asarray(sol.durations, dtype=float)
+    if not (np.all(np.isfinite(d)) and np.all(d > 0)):
+        raise ValueError(f"{name}: expected finite durations > 0, received {d.tolist()}")
+    bad = [f"{k}[{j}]" for k, arrs in (("x", sol.x), ("u", sol.u), ("gains", sol.gains))
+           for j, a in enumerate(arrs) if not np.all(np.isfinite(a))]
+    if bad:
+        raise ValueError(f"{name}: expected finite states, controls and gains, received "
+                         f"non-finite values in {', '.join(bad)} (status {sol.status.name})")
+
+
 @dataclass
 class Solution:
     """Optimal trajectory and feedback law of a hybrid problem.

@@ -278,6 +278,11 @@ def _swing_guard(x, p):
     return jnp.where(e @ e < TOL ** 2, e @ y[2:], -1.0)
 
 
+SWING_HORIZON = 1.3
+"""A single swing under the MPC is simulated to this many times its planned duration (the
+re-timed grasp may come later than planned)."""
+
+
 def swing_run(prob, sol, ctrl, params, disturbance=None):
     """One single swing under ``ctrl`` (an :class:`MPCController`, reset here) on the robot
     ``params``; the hand closes at the closest approach within 1 cm of the bar, no earlier
@@ -286,7 +291,7 @@ def swing_run(prob, sol, ctrl, params, disturbance=None):
     ctrl.reset()
     ph = [EventPhase(prob.phases[0].dynamics, _swing_guard, 1.0, None)]
     x0 = np.asarray(initial_state(prob, prob.data()), float)
-    sim = simulate_events(ph, x0, ctrl.policy, params, t_end=1.3 * sol.final_time,
+    sim = simulate_events(ph, x0, ctrl.policy, params, t_end=SWING_HORIZON * sol.final_time,
                           max_events=1,
                           control_dt=min(float(sol.durations[0] / prob.num_steps[0]), CONTROL_DT),
                           arm_after=0.5 * sol.final_time, disturbance=disturbance)

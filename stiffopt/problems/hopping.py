@@ -238,6 +238,13 @@ def run_cycles(policy, x0, t_end, p=hp.HopperParams(), pushes=(), control_dt=1e-
         (a phase shorter than ``min_phase``) and a run stopped at the event cap are
         failures with their reason.
     """
+    for k, push in enumerate(pushes):    # a push that can never act is refused, not ignored
+        t0, dur, fx = (float(v) for v in push)
+        if not (np.isfinite(t0) and np.isfinite(dur) and np.isfinite(fx)
+                and dur > 0 and 0 <= t0 < t_end):
+            raise ValueError(f"pushes[{k}]: expected (t0, duration, fx) finite with duration > 0 "
+                             f"and 0 <= t0 < t_end = {t_end}, received {tuple(push)}")
+
     def dist(t, x, phase):
         z = np.zeros(10)
         for t0, dur, fx in pushes:
