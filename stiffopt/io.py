@@ -301,7 +301,8 @@ def _check_contents(npz, js, meta, status, cost, x, u, gains, t, durations, beta
         raise InputError(f"{npz}: control bounds u_min {bounds[0].tolist()}, u_max "
                          f"{bounds[1].tolist()}: expected u_min <= u_max, no NaN")
     if status == Status.CONVERGED:
-        bad = [k for k, a in arrays.items() if k[0] in "xug" and not np.all(np.isfinite(a))]
+        bad = [f"{k}_{j}" for k, arrs in (("x", x), ("u", u), ("gains", gains))
+               for j, a in enumerate(arrs) if not np.all(np.isfinite(a))]
         if bad or not np.isfinite(cost):
             raise InputError(f"{js}: status CONVERGED with non-finite "
                              f"{', '.join(bad) if bad else 'cost'} ({npz})")

@@ -52,9 +52,15 @@ def test_reproduce_into_impossible_out_is_one_line(tmp_path, capsys, monkeypatch
     _one_line_error(capsys, "--out")
 
 
-def _fake_swing_solution(N=20, T=0.8):
+def _fake_swing_solution(N=20, T=0.8, problem=None):
+    """A stand-in solution of the swing's sizes; with ``problem`` held at its first state
+    (replay refuses a solution of another start)."""
     t = np.linspace(0.0, T, N + 1)
-    return Solution(x=(np.zeros((N + 1, 8)),), u=(np.zeros((N, 2)),),
+    x = np.zeros((N + 1, 8))
+    if problem is not None:
+        from stiffopt.phases import initial_state
+        x[:] = np.asarray(initial_state(problem, problem.data()), dtype=float)
+    return Solution(x=(x,), u=(np.zeros((N, 2)),),
                     gains=(np.zeros((N, 2, 8)),), t=(t,), durations=np.array([T]), cost=1.0,
                     cost_terms={}, status=Status.MAX_ITERATIONS, message="", iterations=1, history=[],
                     beta=None, params={}, info={})
@@ -90,7 +96,7 @@ def test_simulate_works_on_a_folder_written_by_reproduce_swing(tmp_path, capsys,
     """`reproduce swing` writes task.toml; `simulate DIR` rebuilds the problem from it."""
     settings = {"N": 20, "integrator": "rk4", "d_start": bx.D_START, "d_target": bx.D_TARGET,
                 "T_nominal": bx.T_NOMINAL, "QT": list(bx.QT), "R1": list(bx.R1), "R2": bx.R2}
-    sol = _fake_swing_solution()
+    sol = _fake_swing_solution(problem=bx.swing_problem(N=20, integrator="rk4"))
     monkeypatch.setattr(swing, "run_swing", lambda **k: {
         "results": {"settings": settings, "T_f": 0.8}, "solution": sol,
         "problem": bx.swing_problem(N=20, integrator="rk4")})
@@ -205,11 +211,12 @@ def test_bench_finds_the_checkout_or_says_how(tmp_path, capsys, monkeypatch):
 
 
 def _solved_folder(tmp_path, **task):
-    """A saved (fake) solution of the swing task ``task`` (N 20) with its task.toml."""
+    """A saved (fake) solution of the swing task ``task`` (N 20) with its task.toml: held at
+    the task's first state (replay refuses a solution of another start)."""
     cfg = config.validate({"task": {"N": 20, **task}})
     import dataclasses
     prob = config.build(cfg)[0]
-    sol = dataclasses.replace(_fake_swing_solution(), params=prob.params)
+    sol = dataclasses.replace(_fake_swing_solution(problem=prob), params=prob.params)
     d = tmp_path / "solved"
     io.save_solution(d, sol)
     config.write_task(d / "task.toml", cfg)
