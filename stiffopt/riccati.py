@@ -280,12 +280,21 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
         mu = jnp.where(trip == 0, mu, jnp.where(
             init_now, jnp.where(gains_reg, options.gains_mu, options.mu_init) * unit(out),
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
+        # the gains of a finished solve whose unregularized pass is not positive definite:
+        # from the solve's own last regularization, not from the unit of that failed pass
+        # (its steps at the identity made it 3.7e13 on a new user's throwing arm, and the
+        # gains 1e-7 for 2; session 37)
+        own = gains_only & ~gains_reg & (trip == 1) & (state.mu > 0)
+        mu = jnp.where(own, state.mu, mu)
         return run(mu), mu, delta, trip + 1
 
     start_mu = jnp.where(rel_init | gains_only | probe, 0.0, state.mu)
     out = jax.eval_shape(run, start_mu)
     dummy = jax.tree_util.tree_map(lambda a: jnp.zeros(a.shape, a.dtype), out)
-    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, state.delta,
+    # the gains of a finished solve grow mu afresh from the solve's own (delta 1, body):
+    # the solve's delta, grown by a streak of rejections, would jump it by its factor
+    delta0 = jnp.where(gains_only, jnp.ones_like(state.delta), state.delta)
+    out, mu, delta, _ = jax.lax.while_loop(cond, body, (dummy, start_mu, delta0,
                                                         jnp.asarray(0)))
     newton = jnp.where(probe, jnp.where(out[4], jnp.inf, stationarity(out[2], out[3])),
                        state.newton)

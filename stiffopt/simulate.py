@@ -90,6 +90,11 @@ def _numpy_map(fn, params):
     return lambda x: jf(np.asarray(x, dtype=float), flat)
 
 
+def _called(fn, params):
+    """``fn(x, params)`` called as it is (``EventPhase(compiled=False)``), NumPy in."""
+    return lambda x: np.asarray(fn(np.asarray(x, dtype=float), params), dtype=float)
+
+
 class _NonFinite(Exception):
     """Raised in a right-hand side whose derivative is not finite: SciPy's step-size
     control never ends on a NaN error estimate (``h *= NaN``; the smallest-step test
@@ -229,12 +234,21 @@ class EventPhase:
         guard: ``g(x, params) -> ()``; the phase ends when it crosses zero in ``direction``.
         direction: ``-1`` (downwards), ``+1`` (upwards) or ``0`` (either way).
         reset: map applied at that event (or ``None``).
+        compiled: the guard and the reset are compiled once (JAX, per callable and
+            parameter structure), so they must be pure functions of ``(x, params)``: a
+            Python value they read is frozen at its first call (a guard reading a
+            threshold that a controller moves kept the first one). ``False``: both are
+            called as they are at every evaluation (NumPy in, a number / an array out;
+            slower), e.g. a release at the time a re-planning controller now plans:
+            ``guard=lambda x, p: t_of(x) - ctrl.phase_end(0), compiled=False``. The
+            dynamics are always compiled (pure).
     """
 
     dynamics: Callable
     guard: Callable
     direction: float
     reset: Optional[Callable] = None
+    compiled: bool = True
 
     def __post_init__(self):
         # SciPy reads any positive number as upwards and any negative one as downwards: a
@@ -242,6 +256,8 @@ class EventPhase:
         if isinstance(self.direction, bool) or self.direction not in (-1, 0, 1):
             raise ValueError(f"direction: expected -1 (downwards), +1 (upwards) or 0 (either "
                              f"way), received {self.direction!r}")
+        if not isinstance(self.compiled, (bool, np.bool_)):
+            raise ValueError(f"compiled: expected True or False, received {self.compiled!r}")
 
 
 def _per_phase(v, P: int, name: str) -> np.ndarray:
@@ -306,8 +322,10 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         raise ValueError(f"x0: expected a finite (n,) state, received "
                          f"{x.tolist() if x.size <= 12 else f'shape {x.shape}'}")
     fs = [_numpy_fn(ph.dynamics, params) for ph in phases]
-    gs = [_numpy_map(ph.guard, params) for ph in phases]
-    resets = [None if ph.reset is None else _numpy_map(ph.reset, params) for ph in phases]
+    gs = [_numpy_map(ph.guard, params) if ph.compiled else _called(ph.guard, params)
+          for ph in phases]
+    resets = [None if ph.reset is None else _numpy_map(ph.reset, params) if ph.compiled
+              else _called(ph.reset, params) for ph in phases]
     P = len(phases)
     cdt, arm, tmin = (_per_phase(v, P, nm) for v, nm in (
         (control_dt, "control_dt"), (arm_after, "arm_after"), (min_phase, "min_phase")))

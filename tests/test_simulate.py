@@ -127,3 +127,28 @@ def test_bad_run_length_is_rejected():
         with pytest.raises(ValueError, match=match):
             simulate_events([_ball()], np.array([H0, 0.0]), lambda j, t, x: np.zeros(1), {},
                             **kw)
+
+
+def test_a_guard_that_reads_a_moving_threshold_needs_compiled_false():
+    """Guards are compiled once: one that reads a Python value a controller moves keeps the
+    value of its first call (a new user's re-timed release fired at the old time, session
+    37). ``EventPhase(compiled=False)`` calls it as it is."""
+    from stiffopt.simulate import EventPhase, simulate_events
+    fired = {}
+    for compiled in (True, False):
+        thr = {"t": 1.0}
+
+        def policy(j, t, x, thr=thr):
+            if t >= 0.2:
+                thr["t"] = 0.5          # the switch re-timed at t = 0.2
+            return np.zeros(1)
+        phases = [EventPhase(lambda x, u, p: jnp.ones(1), lambda x, p, thr=thr: x[0] - thr["t"],
+                             1.0, None, compiled=compiled),
+                  EventPhase(lambda x, u, p: jnp.ones(1), lambda x, p: 1.0 + 0.0 * x[0], 0.0)]
+        r = simulate_events(phases, np.zeros(1), policy, {}, t_end=2.0, max_events=2,
+                            control_dt=0.01)
+        fired[compiled] = r["events"][0][0]
+    assert fired[True] == pytest.approx(1.0, abs=1e-9)      # frozen at its first call
+    assert fired[False] == pytest.approx(0.5, abs=1e-9)
+    with pytest.raises(ValueError, match="compiled: expected True or False"):
+        EventPhase(lambda x, u, p: x, lambda x, p: x[0], 1.0, compiled="no")
