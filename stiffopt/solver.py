@@ -227,6 +227,16 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
                     + MESSAGES[stopped].split(" (")[0])
     inner = info.get("inner_status")
     joint = info.get("temporal", {}).get("method") == "joint"      # one iLQR, no inner solve
+    cap = info.get("temporal", {}).get("max_outer")
+    if status == Status.MAX_ITERATIONS and not joint and cap is not None and \
+            info.get("outer_iterations", 0) >= int(cap):
+        # which cap, and how far from stationary (a new user read it as the inner one's)
+        g = info.get("free_gradient_max")
+        message += (f"; the outer loop reached temporal.max_outer = {int(cap)}"
+                    + (f" with the largest |dJ*/dv| {g:.3g} of the variables not held on a "
+                       f"bound (info['gradient']): raise max_outer, or start elsewhere "
+                       f"(solve_multistart)" if g is not None and np.isfinite(g) else
+                       " (its last gradient not computed)"))
     if inner not in (None, Status.CONVERGED.name) and not joint and status in (
             Status.NO_PROGRESS, Status.MAX_ITERATIONS):
         # the outer message says the timing was re-solved; say how that solve ended

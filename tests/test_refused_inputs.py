@@ -192,3 +192,17 @@ def test_a_push_that_can_never_act_is_refused():
     for push in ((100.0, 0.05, 80.0), (float("nan"), 0.05, 80.0), (0.3, -0.05, 80.0)):
         with pytest.raises(ValueError, match=r"pushes\[0\]: expected"):
             hopping.run_cycles(lambda j, t, x: np.zeros(2), g["x0"], 1.0, pushes=(push,))
+
+
+def test_a_temporal_solve_at_its_outer_cap_says_which_cap_and_its_gradient():
+    """MAX_ITERATIONS did not say that the outer loop's cap ended it, nor how far from
+    stationary it was (a new user read it as the inner solves')."""
+    f = lambda x, u, p: jnp.sin(x) + u  # noqa: E731
+    prob = so.HybridProblem([so.Phase(f, lambda x, u, p: 0.5 * u @ u, 30, 5.0)], [],
+                            lambda x, p: 50.0 * (x[0] - 2.0) ** 2, 1, 1, x0=np.array([0.1]),
+                            params={}, duration_cost=lambda d, p: 0.2 * jnp.sum(d))
+    sol = so.solve_spatiotemporal(prob, progress=False,
+                                  temporal=so.TemporalOptions(max_outer=1))
+    assert sol.status == so.Status.MAX_ITERATIONS
+    g = sol.info["free_gradient_max"]
+    assert g > 0.1 and f"temporal.max_outer = 1 with the largest |dJ*/dv| {g:.3g}" in sol.message
