@@ -191,8 +191,12 @@ class ILQRState(NamedTuple):
         feedforward of the last backward pass (with ``problem.free_initial`` followed by
         the step of those components of the first state); L: per phase ``(N_j, m, n)`` gains;
         cost: ``()``; mu, delta: regularization and its factor; iteration: ``()`` int;
-        status: ``()`` int (``RUNNING`` = -1 while iterating); expected: expected reduction
-        of the last step; alpha: last accepted step; dcost: last cost reduction;
+        status: ``()`` int (``RUNNING`` = -1 while iterating); expected: the measure the
+        last step's tests read: the stationarity measure of its pass
+        (:func:`~stiffopt.riccati.stationarity`) where it converged, stopped above its
+        reference or ran no line search; the probed Newton decrement where it converged at
+        the model's precision (``stall_stationary``); otherwise the expected reduction of
+        its step; alpha: last accepted step (0: none); dcost: last cost reduction;
         stalled: ``()`` int, accepted steps in a row without progress (``stall_tol``);
         gaps: per phase ``(N_j+1, n)`` multiple-shooting gaps (:mod:`stiffopt.shooting`),
         ``None`` for a single-shooting solve (then no gap term is traced at all);
