@@ -62,7 +62,10 @@ MESSAGES = {
                        "finite-difference Newton step and gradient are small)"),
     Status.MAX_ITERATIONS: "stopped at the maximum number of iterations before convergence",
     Status.LINE_SEARCH_FAILED: ("no step size reduced the cost even at the largest "
-                                "regularization; the result is the best iterate found"),
+                                "regularization (a trial whose rollout is not finite, NaN or "
+                                "inf in the dynamics or costs at the states it visits, "
+                                "counts as no reduction); the result is the best iterate "
+                                "found"),
     Status.NON_FINITE: ("the initial rollout is not finite (NaN or inf in the dynamics or "
                         "cost); fix the initial guess or the model"),
     Status.INTERRUPTED: "interrupted by the user; the result is the best iterate so far",
