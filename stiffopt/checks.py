@@ -33,7 +33,7 @@ def is_integer(v, lo, hi=None) -> bool:
         return False
     try:
         f = float(v)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):     # 10**400
         return False
     return f.is_integer() and f >= lo and (hi is None or f <= hi)
 

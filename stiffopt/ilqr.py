@@ -137,8 +137,11 @@ class ILQROptions(NamedTuple):
             regularization as a rejected one does (0: never; Tassa's schedule).
         gains_mu: the regularization of the final gains (``final_gains``; with
             ``mu_relative`` in units of :math:`Q_{uu}`'s curvature along the last step;
-            0: the unregularized model's gains, the default). Where a step's :math:`Q_{uu}` is far below that scale (a
-            bang-bang plan's few unclamped steps) the unregularized gains are huge.
+            0: the unregularized model's gains, the default; where that model is not
+            positive definite, those at the solve's own last mu, grown until it is:
+            :func:`~stiffopt.riccati.regularized_backward`). Where a step's :math:`Q_{uu}`
+            is far below that scale (a bang-bang plan's few unclamped steps) the
+            unregularized gains are huge.
 
     The defaults (``mu_init = 0``, relative ``mu_min = 1e-3``, ``reg_alpha = 0.3``) were
     chosen on the whole benchmark suite (``benchmarks/regularization.py``; the table is in

@@ -330,10 +330,11 @@ def resolve(options: MPCOptions, problem: HybridProblem, plan: Solution):
     never = [j for j, e in enumerate(steps_of) if e is not None and (
         e[1] < 1 or e[1] * float(plan.durations[j]) / int(plan.u[j].shape[0])
         <= o.min_remaining * float(plan.durations[j]))]
-    # P at or beyond the phase's steps: the first re-plan would be due after its end
-    # (25 or 1e6 on a 25-step plan ran "0 re-plans", silently)
+    # P at or beyond the steps of every phase it is set for: no re-plan would be due before
+    # a phase's end (25 or 1e6 on a 25-step plan ran "0 re-plans", silently); as for
+    # replan_period, one P for all phases may exceed a short one
     long = [j for j, e in enumerate(steps_of) if e is not None and e[0] >= int(plan.u[j].shape[0])]
-    if long:
+    if long and len(long) == sum(e is not None for e in steps_of):
         raise ValueError(f"options.period_steps: expected P below the plan's step count of "
                          f"phase(s) {long} ({[int(plan.u[j].shape[0]) for j in long]}), "
                          f"received {o.period_steps!r}: no periodic re-plan would run there")

@@ -243,7 +243,11 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
     ``mu_init > 0`` makes a first trip at mu = 0 to measure the :func:`curvature` of
     :math:`Q_{uu}`, then one at ``mu_init`` times it. With ``gains_only`` (the feedback law
     of a finished solve, Algorithm 1's output) it starts at mu = 0: the gains are those of
-    the unregularized model wherever it is positive definite.
+    the unregularized model wherever it is positive definite; where it is not, mu starts
+    from ``state.mu`` (the solve's own last regularization) and grows by ``mu_factor``
+    afresh, not from the unit of the failed pass (where ``state.mu`` is 0 that unit is
+    still the floor, and with ``gains_mu > 0`` its first trip is the unit's measure: a
+    known limit, docs/findings.md "Session 37").
     """
 
     def run(mu):
@@ -281,11 +285,12 @@ def regularized_backward(problem, data, d, state, options, gains_only=False):
             init_now, jnp.where(gains_reg, options.gains_mu, options.mu_init) * unit(out),
             jnp.maximum(options.mu_min * unit(out), mu * grow)))
         # the gains of a finished solve whose unregularized pass is not positive definite:
-        # from the solve's own last regularization, not from the unit of that failed pass
-        # (its steps at the identity made it 3.7e13 on a new user's throwing arm, and the
-        # gains 1e-7 for 2; session 37)
-        own = gains_only & ~gains_reg & (trip == 1) & (state.mu > 0)
-        mu = jnp.where(own, state.mu, mu)
+        # from the solve's own last regularization, growing by mu_factor afresh, never
+        # floored by the unit of a failed pass (its steps at the identity made that unit
+        # 3.7e13 on a new user's throwing arm, and the gains 1e-7 for 2; session 37).
+        # Where the solve's mu is 0 the unit of the failed pass is still the floor.
+        own = gains_only & ~gains_reg & (state.mu > 0)
+        mu = jnp.where(own & (trip == 1), state.mu, jnp.where(own & (trip > 1), mu * grow, mu))
         return run(mu), mu, delta, trip + 1
 
     start_mu = jnp.where(rel_init | gains_only | probe, 0.0, state.mu)

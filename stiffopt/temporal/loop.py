@@ -485,8 +485,13 @@ def final_solve(problem, variables, data, state: OuterState, opts, resolve: bool
         return inner, 0, False
     gains_only = opts._replace(max_iter=jnp.zeros_like(opts.max_iter),
                                final_gains=jnp.asarray(True))
-    gains_at = lambda s: inner_solve(problem, variables, state.v, data, s.us,  # noqa: E731
-                                     gains_only, *zero_policy(problem, s.us))
+    # the gains' pass starts from the finished solve's own mu (its rollout state would
+    # start from mu_init: regularized_backward's fallback where mu = 0 is not positive
+    # definite reads the unit of that failed pass)
+    gains_at = lambda s: inner_solve(  # noqa: E731
+        problem, variables, state.v, data, s.us,
+        gains_only._replace(mu_init=jnp.asarray(s.mu, jnp.asarray(gains_only.mu_init).dtype)),
+        *zero_policy(problem, s.us))
     if not resolve or bool(converged_to(inner, opts.tol)):
         return with_final_gains(inner, int(inner.status), gains_at), 0, False
     full = opts._replace(final_gains=jnp.asarray(True), mu_init=jnp.zeros_like(opts.mu_init))

@@ -344,8 +344,8 @@ def outer_derivatives(problem, variables, exact_hessian: bool, v, data, st: ILQR
     ``exact_hessian`` (the update rule's choice) ask for it, the exact Hessian (regularized
     with the inner solve's final mu, floored at ``mu_min`` in the units of the inner
     schedule, :func:`_value_hessian`) and whether it is usable (finite, every
-    :math:`Q_{uu}` positive definite, H positive definite); otherwise ``(g, I, False)``.
-    ``corrected``: ``False`` only where the correction was asked for and its pass failed
+    :math:`Q_{uu}` positive definite, H positive definite); otherwise ``(g, I, False,
+    corrected)``. ``corrected``: ``False`` only where the correction was asked for and its pass failed
     (``g`` is then the envelope gradient).
 
     The gradient and the Hessian share one augmented model; the Hessian's terms are computed
