@@ -270,8 +270,9 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
     """One iLQR iteration (Algorithm 1, lines 5): local models, backward pass, line search.
 
     On a state whose status is already final the step only recomputes the gains ``l, L`` at
-    its trajectory (the end of a solve, :data:`ILQROptions.final_gains`): the local models
-    and the backward pass are the iteration's own, so the gains cost no extra compiled code.
+    its trajectory (the end of a solve, :data:`ILQROptions.final_gains`), and ``mu`` becomes
+    the regularization they were computed at: the local models and the backward pass are
+    the iteration's own, so the gains cost no extra compiled code.
     Where some :math:`Q_{uu}` stays indefinite up to ``mu_max`` (replaced by the identity)
     that pass sets the status to ``INDEFINITE_GAINS``.
     """
@@ -286,7 +287,8 @@ def ilqr_step(problem: HybridProblem, data: ProblemData, state: ILQRState,
         lambda: _line_search_update(problem, data, state, options, l, L, dV1, dV2, failed, mu,
                                     delta, newton, out[5] if state.gaps is not None else None),
         lambda: _typed(state._replace(
-            l=l, L=L, alpha=jnp.asarray(0.0),
+            # mu: the regularization the gains were computed at (Solution.info["gains_mu"])
+            l=l, L=L, alpha=jnp.asarray(0.0), mu=mu,
             # gains from a Q_uu replaced by the identity are flagged, never returned silently
             status=jnp.where(failed & (state.status != int(Status.NON_FINITE)),
                              int(Status.INDEFINITE_GAINS), state.status))))

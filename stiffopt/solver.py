@@ -208,6 +208,11 @@ def make_solution(problem: HybridProblem, data: ProblemData, state: ILQRState, o
                    f"NaN or inf in a cost term or in a parameter it uses; the states and "
                    f"controls are finite): the result is that iterate, not a solution")
     info = dict(info or {})
+    if status != Status.NON_FINITE:
+        # the regularization of the returned gains (with_final_gains): 0 is the
+        # unregularized model's; a large one (the relative unit of a failed pass can make it
+        # 1e14, docs/findings.md "Session 37") gives gains near zero, a law near open loop
+        info["gains_mu"] = float(jax.device_get(state.mu))
     if status == Status.NON_FINITE and int(state.status) != int(Status.NON_FINITE) and \
             info.get("gradient") is not None and not np.all(np.isfinite(info["gradient"])):
         # a temporal solve whose gradient of J* is not finite at a finite inner solve
@@ -377,7 +382,8 @@ def with_final_gains(state: ILQRState, status, gains_at) -> ILQRState:
     state = state._replace(status=jnp.asarray(int(status), jnp.int32))
     out = gains_at(state)
     flagged = int(out.status) == int(Status.INDEFINITE_GAINS)
-    return state._replace(l=out.l, L=out.L, alpha=jnp.zeros_like(state.alpha),
+    # mu: the gains' own regularization (Solution.info["gains_mu"])
+    return state._replace(l=out.l, L=out.L, alpha=jnp.zeros_like(state.alpha), mu=out.mu,
                           status=out.status if flagged else state.status)
 
 

@@ -76,3 +76,17 @@ def test_final_gains_where_the_unregularized_pass_fails_are_not_shrunk_to_zero()
     assert sol.status == so.Status.MAX_ITERATIONS and np.isfinite(sol.cost)
     biggest = [float(np.abs(L).max()) for L in sol.gains]
     assert min(biggest) > 0.3, biggest
+    # the gains' regularization is reported: the solve's own mu here, not the 3.7e10 of old
+    assert 0.0 < sol.info["gains_mu"] < 1e3
+
+
+def test_the_gains_regularization_is_reported():
+    """0 where the unregularized model is positive definite (an LQ problem); the regularized
+    gains of a solve whose own mu grew large say so (they were silent)."""
+    from lq import random_params, switched_problem
+    rng = np.random.default_rng(3)
+    lq = switched_problem(random_params(rng, 3, 2), rng.normal(size=3))
+    sol = so.solve(lq, np.ones(2) * 3.0, options=so.ILQROptions(mu_init=0.0))
+    assert sol.status == so.Status.CONVERGED and sol.info["gains_mu"] == 0.0
+    temporal = so.solve_spatiotemporal(lq, np.ones(2), progress=False)
+    assert temporal.info["gains_mu"] == 0.0
