@@ -367,7 +367,14 @@ def switching_times(durations) -> np.ndarray:
 
 def time_grids(problem: HybridProblem, durations) -> tuple:
     """Per-phase ``(N_j + 1,)`` time grids starting at :math:`T_j`."""
+    return uniform_grids(durations, problem.num_steps)
+
+
+def uniform_grids(durations, num_steps) -> tuple:
+    """Per-phase ``(N_j + 1,)`` uniform time grids of ``num_steps[j]`` steps starting at
+    :math:`T_j` (:func:`time_grids` of a problem's step counts; :func:`stiffopt.io.load`
+    checks a saved solution's grids against them)."""
     durations = np.asarray(durations, dtype=float)
     starts = np.concatenate([[0.0], np.cumsum(durations)[:-1]])
     return tuple(s + np.linspace(0.0, d, n + 1)
-                 for s, d, n in zip(starts, durations, problem.num_steps))
+                 for s, d, n in zip(starts, durations, num_steps))

@@ -16,6 +16,7 @@ import numpy as np
 
 from .checks import is_integer
 from .errors import InputError
+from .hybrid import uniform_grids
 from .status import MESSAGES, Status
 from .solution import Solution
 
@@ -286,14 +287,13 @@ def _check_contents(npz, js, meta, status, cost, x, u, gains, t, durations, beta
         same = False
     if not same:
         raise InputError(f"{js} and {npz} disagree: durations {saved} and {d.tolist()}")
-    start, scale = 0.0, max(1.0, float(np.sum(d)))
-    for j, (tj, dj) in enumerate(zip(t, d)):
-        grid = start + np.linspace(0.0, dj, len(tj))
+    scale = max(1.0, float(np.sum(d)))
+    grids = uniform_grids(d, [len(tj) - 1 for tj in t])
+    for j, (tj, grid, dj) in enumerate(zip(t, grids, d)):
         if not np.allclose(np.asarray(tj, dtype=float), grid, rtol=0.0, atol=1e-9 * scale):
             raise InputError(f"{npz}: t_{j} is not the time grid of the durations (phase {j} "
-                             f"from {start:.9g} s for {dj:.9g} s in {len(tj) - 1} steps; "
+                             f"from {grid[0]:.9g} s for {dj:.9g} s in {len(tj) - 1} steps; "
                              f"saved from {float(tj[0]):.9g} to {float(tj[-1]):.9g} s)")
-        start += dj
     if beta is not None and np.shape(beta) != d.shape:
         raise InputError(f"{npz}: beta of shape {np.shape(beta)}, expected {d.shape}")
     if bounds is not None and (np.any(np.isnan(bounds[0])) or np.any(np.isnan(bounds[1]))

@@ -351,17 +351,17 @@ def simulate_events(phases: Sequence[EventPhase], x0, policy: Callable, params, 
         i = np.floor((t - t_phase) / cdt[j] + 1e-9) + 1
         t1 = min(t_phase + i * cdt[j], t_end)
         armed = t - t_phase >= arm[j] - 1e-12
-        if armed:   # a guard that is NaN never crosses zero: its phase would run silently on
-            g0 = np.asarray(gs[j](x), dtype=float)
-            if g0.shape != ():
-                raise ValueError(f"phases[{j}].guard: expected a scalar, received shape "
-                                 f"{g0.shape}")
-            if not np.isfinite(g0):
-                failed, reason = True, f"non-finite guard at t = {t:.6g} s (phase {j})"
-                break
 
         def ev(tt, z, j=j):
-            return float(gs[j](np.asarray(z, dtype=float)))
+            # checked where SciPy evaluates it (the start of the interval and every step):
+            # a NaN guard never crosses zero, so its phase would run on silently
+            g = np.asarray(gs[j](np.asarray(z, dtype=float)), dtype=float)
+            if g.shape != ():
+                raise ValueError(f"phases[{j}].guard: expected a scalar, received shape "
+                                 f"{g.shape}")
+            if not np.isfinite(g):
+                raise _NonFinite(f"non-finite guard at t = {tt:.6g} s")
+            return float(g)
         ev.terminal = True
         ev.direction = phases[j].direction
 
